@@ -1,0 +1,203 @@
+"""Tests for drake_shapeservo.jacobian.implicit."""
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RigidTransform, RotationMatrix
+
+from drake_shapeservo.jacobian.implicit import (
+    DampedPseudoInverse,
+    EulerSingularityError,
+    EulerSingularityWarning,
+    EvalWithGradients,
+    ImplicitModelError,
+    ImplicitShapeModel,
+    RotationMatrixFromZyz,
+    SingularJacobianError,
+    SolvePoseShapeJacobian,
+    ZyzFromRotationMatrix,
+    ZyzRateMatrix,
+)
+
+
+def _RandomRotation(rng) -> RotationMatrix:
+    q = rng.normal(size=4)
+    return RotationMatrix(Quaternion(q / np.linalg.norm(q)))
+
+
+def _Exp(w) -> np.ndarray:
+    angle = np.linalg.norm(w)
+    if angle == 0.0:
+        return np.eye(3)
+    from pydrake.common.eigen_geometry import AngleAxis
+
+    return RotationMatrix(AngleAxis(angle, w / angle)).matrix()
+
+
+def _Log(R) -> np.ndarray:
+    aa = RotationMatrix(R).ToAngleAxis()
+    return aa.axis() * aa.angle()
+
+
+class _FrameFeature(ImplicitShapeModel):
+    """y = [p (3), z (3), x (3)]: a feature that is the gripper frame."""
+
+    def h(self, y, R_WE, p_WE):
+        R = np.asarray(R_WE)
+        return np.concatenate(
+            [np.asarray(y[0:3]) - p_WE, y[3:6] - R[:, 2], y[6:9] - R[:, 0]]
+        )
+
+
+class _PointAxisFeature(ImplicitShapeModel):
+    """y = [p (3), z (3)]: rotation about z is not determined."""
+
+    def h(self, y, R_WE, p_WE):
+        return np.concatenate(
+            [np.asarray(y[0:3]) - p_WE, y[3:6] - np.asarray(R_WE)[:, 2]]
+        )
+
+
+@given(seed=st.integers(0, 2**31))
+@settings(max_examples=50, deadline=None)
+def test_custom_model_plugs_in(seed):
+    """A new feature only writes h; J_S is the known frame velocity."""
+    rng = np.random.default_rng(seed)
+    R = _RandomRotation(rng).matrix()
+    p = rng.normal(size=3)
+    X_WE = RigidTransform(RotationMatrix(R), p)
+    y = np.concatenate([p, R[:, 2], R[:, 0]])
+    w, v = rng.normal(size=3), rng.normal(size=3)
+    ydot = np.concatenate([v, np.cross(w, R[:, 2]), np.cross(w, R[:, 0])])
+    dut = _FrameFeature()
+    np.testing.assert_allclose(dut.CalcResidual(y, X_WE), 0.0, atol=1e-15)
+    J_S = dut.PoseShapeJacobian(y, X_WE)
+    assert J_S.shape == (6, 9)
+    np.testing.assert_allclose(J_S @ ydot, np.concatenate([w, v]), atol=1e-12)
+
+
+@given(seed=st.integers(0, 2**31))
+@settings(max_examples=30, deadline=None)
+def test_J2_matches_finite_differences(seed):
+    """Autodiff J2 vs central differences of exp([d]x) R and of Euler angles."""
+    rng = np.random.default_rng(seed)
+    dut = _FrameFeature()
+    X_WE = RigidTransform(_RandomRotation(rng), rng.normal(size=3))
+    y = rng.normal(size=9)
+    R, p = X_WE.rotation().matrix(), X_WE.translation()
+    _, J1, J2 = EvalWithGradients(dut.h, y, X_WE)
+    eps = 1e-6
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = eps
+        fd = (dut.h(y, _Exp(e) @ R, p) - dut.h(y, _Exp(-e) @ R, p)) / (2 * eps)
+        np.testing.assert_allclose(J2[:, i], fd, atol=1e-8)
+        fd = (dut.h(y, R, p + e) - dut.h(y, R, p - e)) / (2 * eps)
+        np.testing.assert_allclose(J2[:, 3 + i], fd, atol=1e-8)
+    np.testing.assert_allclose(J1, np.eye(9), atol=1e-15)
+    x = ZyzFromRotationMatrix(R)
+    if np.sin(x[1]) > 0.1:
+        _, _, J2z = EvalWithGradients(dut.h, y, X_WE, parametrization="zyz")
+        for i in range(3):
+            e = np.zeros(3)
+            e[i] = eps
+            fd = (
+                dut.h(y, RotationMatrixFromZyz(x + e), p)
+                - dut.h(y, RotationMatrixFromZyz(x - e), p)
+            ) / (2 * eps)
+            np.testing.assert_allclose(J2z[:, i], fd, atol=1e-8)
+
+
+@given(x=st.tuples(*[st.floats(-3.1, 3.1)] * 3))
+@settings(max_examples=50, deadline=None)
+def test_zyz_conventions(x):
+    x = np.array(x)
+    R = (
+        RotationMatrix.MakeZRotation(x[0])
+        @ RotationMatrix.MakeYRotation(x[1])
+        @ RotationMatrix.MakeZRotation(x[2])
+    ).matrix()
+    np.testing.assert_allclose(RotationMatrixFromZyz(x), R, atol=1e-14)
+    x_back = ZyzFromRotationMatrix(R)
+    assert 0.0 <= x_back[1] <= np.pi
+    # Exact away from the singularity, O(sin(x2)) within 1e-6 of it.
+    atol = 1e-9 if np.sin(x_back[1]) > 1e-6 else 2e-6
+    np.testing.assert_allclose(RotationMatrixFromZyz(x_back), R, atol=atol)
+    # w_WE = E(x) xdot, from the log map of R(x + h xdot) R(x - h xdot)^T.
+    xdot = np.array([0.3, -0.7, 1.1])
+    h = 1e-6
+    w = _Log(
+        RotationMatrixFromZyz(x + h * xdot)
+        @ RotationMatrixFromZyz(x - h * xdot).T
+    ) / (2 * h)
+    np.testing.assert_allclose(ZyzRateMatrix(x) @ xdot, w, atol=1e-8)
+    np.testing.assert_allclose(np.linalg.det(ZyzRateMatrix(x)), -np.sin(x[1]))
+
+
+def test_zyz_singularity_raises_and_warns():
+    dut = _FrameFeature()
+    y = np.zeros(9)
+    down = RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0, 0, 0.3])
+    with pytest.raises(EulerSingularityError, match="pointing straight down"):
+        dut.PoseShapeJacobian(y, down, parametrization="zyz")
+    # The default parametrisation has no problem there.
+    assert np.all(np.isfinite(dut.PoseShapeJacobian(y, down)))
+    near = RigidTransform(RotationMatrix.MakeYRotation(0.01), [0, 0, 0.3])
+    with pytest.warns(EulerSingularityWarning, match="singularity"):
+        dut.PoseShapeJacobian(y, near, parametrization="zyz")
+    far = RigidTransform(RotationMatrix.MakeYRotation(1.0), [0, 0, 0.3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        dut.PoseShapeJacobian(y, far, parametrization="zyz")
+
+
+def test_unknown_parametrization():
+    with pytest.raises(ImplicitModelError, match="parametrization"):
+        _FrameFeature().PoseShapeJacobian(
+            np.zeros(9), RigidTransform(), parametrization="rpy"
+        )
+
+
+def test_damped_pseudo_inverse():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(9, 6))
+    np.testing.assert_allclose(
+        DampedPseudoInverse(A), np.linalg.pinv(A), atol=1e-12
+    )
+    norms = []
+    for lam in (1e-8, 0.1, 1.0, 10.0):
+        dut = DampedPseudoInverse(A, damping=lam)
+        expected = np.linalg.solve(A.T @ A + lam**2 * np.eye(6), A.T)
+        np.testing.assert_allclose(dut, expected, atol=1e-12)
+        norms.append(np.linalg.norm(dut, 2))
+    assert np.all(np.diff(norms) < 0.0)
+    np.testing.assert_allclose(
+        DampedPseudoInverse(A, damping=1e-8), np.linalg.pinv(A), atol=1e-7
+    )
+    for bad in (-1.0, np.nan):
+        with pytest.raises(ImplicitModelError, match="damping"):
+            DampedPseudoInverse(A, damping=bad)
+
+
+def test_rank_deficient_J2():
+    """Undamped solve refuses a pose that h does not determine."""
+    dut = _PointAxisFeature()
+    y = np.array([0.1, 0.2, 0.3, 0.0, 0.0, 1.0])
+    with pytest.raises(SingularJacobianError, match="rank deficient"):
+        dut.PoseShapeJacobian(y, RigidTransform([0.1, 0.2, 0.3]))
+    J_S = dut.PoseShapeJacobian(
+        y, RigidTransform([0.1, 0.2, 0.3]), damping=1e-3
+    )
+    # Damped: the free rotation about z gets no velocity.
+    ydot = np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0])
+    np.testing.assert_allclose(
+        J_S @ ydot, [0, 0.5, 0, 0, 0, 0], rtol=1e-5, atol=1e-9
+    )
+    J1, J2 = dut.CalcJacobians(y, RigidTransform([0.1, 0.2, 0.3]))
+    np.testing.assert_allclose(
+        SolvePoseShapeJacobian(J1, J2, damping=1e-3), J_S, atol=1e-15
+    )
