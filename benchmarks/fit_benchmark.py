@@ -1,0 +1,290 @@
+"""Arc-fit benchmark: FitArc against the paper's generic least squares.
+
+Run by hand (not part of CI):
+
+    python benchmarks/fit_benchmark.py [--json out.json] [--quick]
+
+On identical seeded clouds in one run it measures
+
+* time per fit and RMS errors of FitArc and of a baseline that does what the
+  paper describes: scipy ``least_squares`` on the Eq. 1 residuals
+  ``f1 = n.(s - C)``, ``f2 = |s - C|^2 - r^2`` over ``y = [r, C, n]`` (7
+  parameters; n is normalised inside f1, otherwise n -> 0 zeroes f1), from a
+  generic start (centroid, mean distance to it, scatter-matrix normal);
+* the Cramer-Rao bound of radius and centre from the Fisher information of
+  the orthogonal-distance model, ``sigma^2 (J^T J)^-1`` at the true circle
+  and the sampled true points, averaged over the trials, and the ratio
+  RMS error / sqrt(CRB) (1.0 is efficient);
+* the same ratio with 20 % uniform outliers (``ransac=True``);
+* the centre bias of a 1 cm radius rod seen from one side (surface points on
+  the camera-facing half only), with and without the tube correction.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from drake_shapeservo.features.arc import FitArc
+
+RADIUS = 0.2
+SIGMA = 0.002
+
+
+def _Pose(rng):
+    R = Rotation.random(random_state=rng).as_matrix()
+    C = rng.uniform(-0.3, 0.3, 3) + np.array([0.0, 0.0, 0.5])
+    return R, C
+
+
+def _CleanArc(rng, n, sweep_deg, R, C, radius=RADIUS):
+    th = rng.uniform(0.0, math.radians(sweep_deg), n)
+    local = np.stack((radius * np.cos(th), radius * np.sin(th), 0 * th), 1)
+    return local @ R.T + C
+
+
+def _OrthoResiduals(x, R0, P):
+    """(z, rho - r) of points P to the circle x = [r, C, phi1, phi2]; the
+    normal is R0 e_z tilted by the angles phi (tangent-space chart)."""
+    r, C, phi = x[0], x[1:4], x[4:6]
+    n = R0 @ Rotation.from_rotvec([phi[0], phi[1], 0.0]).apply([0, 0, 1.0])
+    W = P - C
+    z = W @ n
+    rho = np.sqrt(np.maximum(np.einsum("ij,ij->i", W, W) - z * z, 0.0))
+    return np.concatenate((z, rho - r))
+
+
+def _Crb(P_true, R, C, radius=RADIUS, sigma=SIGMA):
+    """CRB (variance of r, total variance of C) by central differences."""
+    x0 = np.concatenate(([radius], C, [0.0, 0.0]))
+    J = np.empty((2 * P_true.shape[0], 6))
+    h = 1e-6
+    for i in range(6):
+        dx = np.zeros(6)
+        dx[i] = h
+        rp = _OrthoResiduals(x0 + dx, R, P_true)
+        rm = _OrthoResiduals(x0 - dx, R, P_true)
+        J[:, i] = (rp - rm) / (2 * h)
+    cov = sigma**2 * np.linalg.inv(J.T @ J)
+    return cov[0, 0], float(np.trace(cov[1:4, 1:4]))
+
+
+def _Baseline(P):
+    """The paper's fit: least_squares on Eq. 1 over y = [r, C, n]."""
+    c0 = P.mean(axis=0)
+    Q = P - c0
+    r0 = float(np.mean(np.linalg.norm(Q, axis=1)))
+    n0 = np.linalg.eigh(Q.T @ Q)[1][:, 0]
+
+    def F(y):
+        S = P - y[1:4]
+        n = y[4:7] / np.linalg.norm(y[4:7])
+        return np.concatenate((S @ n, np.einsum("ij,ij->i", S, S) - y[0] ** 2))
+
+    sol = least_squares(F, np.concatenate(([r0], c0, n0)))
+    return sol.x[0], sol.x[1:4]
+
+
+def _Time(fn, reps):
+    t = time.perf_counter()
+    for _ in range(reps):
+        out = fn()
+    return (time.perf_counter() - t) / reps, out
+
+
+def Main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", help="write the results to this file")
+    parser.add_argument("--quick", action="store_true", help="fewer trials")
+    args = parser.parse_args()
+    q = 5 if args.quick else 1
+    rng = np.random.default_rng(20240611)
+    results = {"gaussian": [], "outliers": [], "tube": []}
+
+    print(
+        "Gaussian noise sigma = 2 mm, r = 0.2 m. Times per fit; errors RMS "
+        "over trials; ratio = RMS / sqrt(CRB)."
+    )
+    hdr = (
+        f"{'N':>6} {'sweep':>5} {'trials':>6} | {'FitArc ms':>9} "
+        f"{'base ms':>9} {'speedup':>7} | {'r RMS mm':>8} {'r/CRB':>6} "
+        f"{'C RMS mm':>8} {'C/CRB':>6} | {'base r mm':>9} {'base C mm':>9}"
+    )
+    print(hdr)
+    print("-" * len(hdr))
+    trial_counts = {200: 1000, 2000: 600, 20000: 150}
+    base_counts = {200: 30, 2000: 6, 20000: 2}
+    for n in (200, 2000, 20000):
+        for sweep in (60, 120, 180):
+            trials = max(trial_counts[n] // q, 20)
+            er, ec, crb_r, crb_c, t_fit = [], [], [], [], []
+            eb_r, eb_c, t_base = [], [], []
+            for i in range(trials):
+                R, C = _Pose(rng)
+                Pt = _CleanArc(rng, n, sweep, R, C)
+                P = Pt + SIGMA * rng.standard_normal(Pt.shape)
+                dt, fit = _Time(lambda P=P: FitArc(P), 1)
+                t_fit.append(dt)
+                er.append(fit.radius - RADIUS)
+                ec.append(np.sum((fit.center - C) ** 2))
+                cr, cc = _Crb(Pt, R, C)
+                crb_r.append(cr)
+                crb_c.append(cc)
+                if i < base_counts[n]:
+                    dt, (rb, cb) = _Time(lambda P=P: _Baseline(P), 1)
+                    t_base.append(dt)
+                    eb_r.append(rb - RADIUS)
+                    eb_c.append(np.sum((cb - C) ** 2))
+            row = dict(
+                n=n,
+                sweep_deg=sweep,
+                trials=trials,
+                fit_ms=1e3 * float(np.median(t_fit)),
+                base_ms=1e3 * float(np.median(t_base)),
+                r_rms_mm=1e3 * math.sqrt(np.mean(np.square(er))),
+                c_rms_mm=1e3 * math.sqrt(np.mean(ec)),
+                r_crb_ratio=math.sqrt(np.mean(np.square(er)) / np.mean(crb_r)),
+                c_crb_ratio=math.sqrt(np.mean(ec) / np.mean(crb_c)),
+                base_r_rms_mm=1e3 * math.sqrt(np.mean(np.square(eb_r))),
+                base_c_rms_mm=1e3 * math.sqrt(np.mean(eb_c)),
+            )
+            row["speedup"] = row["base_ms"] / row["fit_ms"]
+            results["gaussian"].append(row)
+            print(
+                f"{n:>6} {sweep:>5} {trials:>6} | {row['fit_ms']:>9.3f} "
+                f"{row['base_ms']:>9.2f} {row['speedup']:>7.1f} | "
+                f"{row['r_rms_mm']:>8.3f} {row['r_crb_ratio']:>6.3f} "
+                f"{row['c_rms_mm']:>8.3f} {row['c_crb_ratio']:>6.3f} | "
+                f"{row['base_r_rms_mm']:>9.3f} {row['base_c_rms_mm']:>9.3f}"
+            )
+
+    print("\n20 % uniform outliers (box around the arc + 5 cm), N = 2000:")
+    hdr = (
+        f"{'sweep':>5} {'trials':>6} | {'mode':>12} {'ms':>7} "
+        f"{'r/CRB':>6} {'C/CRB':>6} {'outl. kept':>10}"
+    )
+    print(hdr)
+    print("-" * len(hdr))
+    for sweep in (60, 120, 180):
+        trials = max(200 // q, 20)
+        n_in, n_out = 1600, 400
+        stats = {
+            m: dict(er=[], ec=[], t=[], kept=[]) for m in ("ransac", "cauchy")
+        }
+        crb_r, crb_c = [], []
+        for _ in range(trials):
+            R, C = _Pose(rng)
+            Pt = _CleanArc(rng, n_in, sweep, R, C)
+            P_in = Pt + SIGMA * rng.standard_normal(Pt.shape)
+            lo, hi = P_in.min(0) - 0.05, P_in.max(0) + 0.05
+            P_out = rng.uniform(lo, hi, (n_out, 3))
+            P = np.concatenate((P_in, P_out))
+            cr, cc = _Crb(Pt, R, C)
+            crb_r.append(cr)
+            crb_c.append(cc)
+            for mode, kw in (
+                ("ransac", dict(ransac=True, seed=1)),
+                ("cauchy", dict(loss="cauchy")),
+            ):
+                dt, fit = _Time(lambda P=P, kw=kw: FitArc(P, **kw), 1)
+                s = stats[mode]
+                s["t"].append(dt)
+                s["er"].append(fit.radius - RADIUS)
+                s["ec"].append(np.sum((fit.center - C) ** 2))
+                s["kept"].append(np.mean(fit.inliers[n_in:]))
+        for mode, s in stats.items():
+            row = dict(
+                sweep_deg=sweep,
+                trials=trials,
+                mode=mode,
+                fit_ms=1e3 * float(np.median(s["t"])),
+                r_crb_ratio=math.sqrt(
+                    np.mean(np.square(s["er"])) / np.mean(crb_r)
+                ),
+                c_crb_ratio=math.sqrt(np.mean(s["ec"]) / np.mean(crb_c)),
+                outliers_kept=float(np.mean(s["kept"])),
+            )
+            results["outliers"].append(row)
+            print(
+                f"{sweep:>5} {trials:>6} | {mode:>12} {row['fit_ms']:>7.2f} "
+                f"{row['r_crb_ratio']:>6.3f} {row['c_crb_ratio']:>6.3f} "
+                f"{row['outliers_kept']:>10.3f}"
+            )
+
+    print(
+        "\nTube: rod radius 1 cm, r = 0.2 m, surface points on the camera-"
+        "facing half, N = 2000, noise 0.5 mm and 2 mm:"
+    )
+    hdr = (
+        f"{'sweep':>5} {'sigma mm':>8} {'trials':>6} | "
+        f"{'plain bias mm':>13} {'tube bias mm':>12} {'tube C RMS mm':>13}"
+    )
+    print(hdr)
+    print("-" * len(hdr))
+    rho = 0.01
+    for sweep in (60, 180):
+        for sigma in (0.0005, 0.002):
+            trials = max(200 // q, 20)
+            bias_plain, bias_tube = [], []
+            for _ in range(trials):
+                R, C = _Pose(rng)
+                P = _TubeSurface(rng, 2000, sweep, R, C, rho, sigma)
+                # Arc frame: the bias direction is fixed there.
+                bias_plain.append(R.T @ (FitArc(P).center - C))
+                bias_tube.append(R.T @ (FitArc(P, tube_radius=rho).center - C))
+            bias_plain = np.array(bias_plain)
+            bias_tube = np.array(bias_tube)
+            row = dict(
+                sweep_deg=sweep,
+                sigma_mm=1e3 * sigma,
+                trials=trials,
+                plain_bias_mm=1e3 * float(np.linalg.norm(bias_plain.mean(0))),
+                tube_bias_mm=1e3 * float(np.linalg.norm(bias_tube.mean(0))),
+                tube_c_rms_mm=1e3
+                * math.sqrt(float(np.mean(np.sum(bias_tube**2, 1)))),
+            )
+            results["tube"].append(row)
+            print(
+                f"{sweep:>5} {1e3 * sigma:>8.1f} {trials:>6} | "
+                f"{row['plain_bias_mm']:>13.3f} {row['tube_bias_mm']:>12.3f} "
+                f"{row['tube_c_rms_mm']:>13.3f}"
+            )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+
+
+def _TubeSurface(rng, n, sweep_deg, R, C, rho, sigma):
+    """Surface points of a tube about the arc, visible from one direction.
+
+    The camera direction (towards the camera, arc frame) is fixed, oblique
+    to the arc plane: points whose outward surface normal faces it are kept
+    (orthographic visibility, the camera-facing half of the tube).
+    """
+    cam = np.array([0.3, 0.2, 1.0])
+    cam /= np.linalg.norm(cam)
+    out = []
+    count = 0
+    while count < n:
+        m = 2 * n
+        th = rng.uniform(0.0, math.radians(sweep_deg), m)
+        ph = rng.uniform(0.0, 2 * math.pi, m)
+        radial = np.stack((np.cos(th), np.sin(th), 0 * th), 1)
+        ez = np.array([0.0, 0.0, 1.0])
+        nu = np.cos(ph)[:, None] * radial + np.sin(ph)[:, None] * ez
+        keep = nu @ cam > 0.0
+        pts = (RADIUS * radial + rho * nu)[keep]
+        out.append(pts)
+        count += len(pts)
+    local = np.concatenate(out)[:n]
+    return local @ R.T + C + sigma * rng.standard_normal((n, 3))
+
+
+if __name__ == "__main__":
+    Main()

@@ -1,0 +1,246 @@
+"""Tests of drake_shapeservo.features.arc."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from drake_shapeservo.features.arc import ArcFit, ArcFitError, FitArc
+
+
+def _Arc(n, sweep_deg, *, radius=0.2, R=None, C=None, sigma=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    R = np.eye(3) if R is None else R
+    C = np.zeros(3) if C is None else C
+    th = np.linspace(0.0, math.radians(sweep_deg), n)
+    local = np.stack((radius * np.cos(th), radius * np.sin(th), 0 * th), 1)
+    P = local @ R.T + C
+    return P + sigma * rng.standard_normal(P.shape), R[:, 2]
+
+
+def _ReferenceFit(P, x0):
+    """Independent orthogonal-distance fit with scipy (test only)."""
+
+    def F(x):
+        C, n = x[1:4], x[4:7] / np.linalg.norm(x[4:7])
+        W = P - C
+        z = W @ n
+        rho = np.sqrt(np.einsum("ij,ij->i", W, W) - z * z)
+        return np.concatenate((z, rho - x[0]))
+
+    sol = least_squares(F, x0, xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    return sol.x[0], sol.x[1:4], sol.x[4:7] / np.linalg.norm(sol.x[4:7])
+
+
+@pytest.mark.parametrize("sweep", [30, 90, 180, 300, 360])
+def test_exact_recovery_clean(sweep):
+    R = Rotation.from_euler("xyz", [0.3, -0.5, 1.1]).as_matrix()
+    C = np.array([0.1, -0.2, 0.4])
+    P, n = _Arc(50, sweep, R=R, C=C)
+    dut = FitArc(P, normal_hint=n)
+    assert dut.radius == pytest.approx(0.2, abs=1e-10)
+    np.testing.assert_allclose(dut.center, C, atol=1e-10)
+    np.testing.assert_allclose(dut.normal, n, atol=1e-10)
+    np.testing.assert_allclose(dut.y, [0.2, *C, *n], atol=1e-10)
+    assert dut.curvature == pytest.approx(5.0, rel=1e-9)
+    assert dut.rms_distance < 1e-11
+    assert dut.inliers.all() and dut.num_points == 50
+    expected_sweep = min(math.radians(sweep), 2 * math.pi * 49 / 50)
+    if sweep < 360:
+        assert dut.swept_angle == pytest.approx(math.radians(sweep), abs=1e-9)
+    else:
+        assert dut.swept_angle == pytest.approx(expected_sweep, abs=1e-2)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    quat=st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(
+        lambda q: np.linalg.norm(q) > 0.1
+    ),
+    center=st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+    radius=st.floats(0.05, 2.0),
+    sweep=st.floats(20.0, 359.0),
+    n=st.integers(3, 200),
+)
+def test_random_poses_clean(quat, center, radius, sweep, n):
+    R = Rotation.from_quat(quat).as_matrix()
+    C = np.array(center)
+    P, nrm = _Arc(n, sweep, radius=radius, R=R, C=C)
+    dut = FitArc(P, normal_hint=nrm)
+    assert dut.radius == pytest.approx(radius, rel=1e-7)
+    np.testing.assert_allclose(dut.center, C, atol=1e-7 * (1 + radius))
+    np.testing.assert_allclose(dut.normal, nrm, atol=1e-7)
+
+
+@pytest.mark.parametrize("sweep", [60, 180])
+def test_noisy_matches_reference_solver(sweep):
+    R = Rotation.from_euler("zyx", [0.7, 0.2, -0.4]).as_matrix()
+    P, n = _Arc(300, sweep, R=R, C=np.array([0.3, 0.1, 0.5]), sigma=0.002)
+    dut = FitArc(P, normal_hint=n)
+    r, C, nrm = _ReferenceFit(P, np.array([0.21, 0.3, 0.1, 0.5, *n]))
+    assert dut.radius == pytest.approx(r, abs=1e-8)
+    np.testing.assert_allclose(dut.center, C, atol=1e-8)
+    # The plane tilt about the chord is the flattest direction of the cost.
+    np.testing.assert_allclose(dut.normal, nrm * np.sign(nrm @ n), atol=1e-6)
+    # Statistics reported as documented.
+    S = P - dut.center
+    f1 = S @ dut.normal
+    f2 = np.sum(S * S, 1) - dut.radius**2
+    e = f1**2 + f2**2
+    assert dut.residual_mean == pytest.approx(e.mean(), rel=1e-9)
+    assert dut.residual_variance == pytest.approx(e.var(), rel=1e-9)
+    rho = np.sqrt(np.sum(S * S, 1) - f1**2)
+    rms = math.sqrt(np.mean(f1**2 + (rho - dut.radius) ** 2))
+    assert dut.rms_distance == pytest.approx(rms, rel=1e-9)
+
+
+def test_noise_statistics():
+    # Orthogonal residuals have 2 of 3 noise components: rms ~ sigma sqrt(2).
+    sigma = 0.001
+    errs, stds, rms = [], [], []
+    for seed in range(40):
+        P, n = _Arc(400, 120, sigma=sigma, seed=seed)
+        dut = FitArc(P, normal_hint=n)
+        errs.append(dut.curvature - 5.0)
+        stds.append(dut.curvature_std)
+        rms.append(dut.rms_distance)
+    assert np.mean(rms) == pytest.approx(sigma * math.sqrt(2), rel=0.03)
+    # The Gauss-Newton curvature std predicts the Monte-Carlo scatter.
+    assert np.std(errs) == pytest.approx(np.mean(stds), rel=0.35)
+    assert abs(np.mean(errs)) < 3 * np.mean(stds) / math.sqrt(40)
+
+
+def test_errors():
+    P, _ = _Arc(20, 90)
+    with pytest.raises(ArcFitError, match="at least 3 finite points"):
+        FitArc(P[:2])
+    bad = P.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ArcFitError, match="non-finite"):
+        FitArc(bad)
+    with pytest.raises(ArcFitError, match="shape"):
+        FitArc(P[:, :2])
+    line = np.outer(np.linspace(0, 1, 10), [1.0, 2.0, 3.0])
+    with pytest.raises(ArcFitError, match="straight line"):
+        FitArc(line)
+    with pytest.raises(ArcFitError, match="coincide"):
+        FitArc(np.ones((5, 3)))
+    with pytest.raises(ArcFitError, match="tube fit needs at least 6"):
+        FitArc(P[:5], tube_radius=0.01)
+    with pytest.raises(ArcFitError, match="loss"):
+        FitArc(P, loss="l1")
+    # A tube fatter than the arc: either no convergence or a radius check.
+    with pytest.raises(ArcFitError, match="tube radius|did not converge"):
+        FitArc(P, tube_radius=0.5)
+
+
+def test_too_straight():
+    # 1 m of rod with radius 1 km: sagitta 0.125 mm, under 2 mm noise.
+    rng = np.random.default_rng(1)
+
+    def Rod(radius):
+        th = np.linspace(-0.5, 0.5, 200) / radius
+        P = radius * np.stack((np.sin(th), 1 - np.cos(th), 0 * th), 1)
+        return P + 0.002 * rng.standard_normal(P.shape)
+
+    with pytest.raises(ArcFitError, match="too straight"):
+        FitArc(Rod(1000.0))
+    # Bent to r = 1 m (sagitta 3 cm) it is fine.
+    dut = FitArc(Rod(1.0))
+    assert dut.radius == pytest.approx(1.0, rel=0.05)
+    assert dut.curvature > 5 * dut.curvature_std
+
+
+def test_frozen():
+    P, _ = _Arc(20, 90)
+    dut = FitArc(P)
+    assert isinstance(dut, ArcFit)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        dut.radius = 1.0
+    with pytest.raises(ValueError):
+        dut.center[0] = 1.0
+
+
+def _TubeSurface(rng, n, sweep_deg, rho, sigma, cam):
+    out = []
+    while sum(len(o) for o in out) < n:
+        th = rng.uniform(0, math.radians(sweep_deg), 2 * n)
+        ph = rng.uniform(0, 2 * math.pi, 2 * n)
+        radial = np.stack((np.cos(th), np.sin(th), 0 * th), 1)
+        nu = np.cos(ph)[:, None] * radial + np.sin(ph)[:, None] * [0, 0, 1.0]
+        out.append((0.2 * radial + rho * nu)[nu @ cam > 0])
+    P = np.concatenate(out)[:n]
+    return P + sigma * rng.standard_normal(P.shape)
+
+
+@pytest.mark.parametrize("cam", [[0.0, 0.0, 1.0], [0.3, 0.2, 1.0]])
+def test_tube_correction_removes_bias(cam):
+    cam = np.array(cam) / np.linalg.norm(cam)
+    rng = np.random.default_rng(2)
+    P = _TubeSurface(rng, 3000, 180, 0.01, 0.0002, cam)
+    plain = FitArc(P)
+    dut = FitArc(P, tube_radius=0.01, normal_hint=[0, 0, 1])
+    # The plain fit sits on the visible surface, millimetres off.
+    assert np.linalg.norm(plain.center) > 2e-3
+    np.testing.assert_allclose(dut.center, 0.0, atol=2e-4)
+    assert dut.radius == pytest.approx(0.2, abs=2e-4)
+    np.testing.assert_allclose(dut.normal, [0, 0, 1], atol=2e-3)
+    assert dut.rms_distance == pytest.approx(0.0002 * 1.0, rel=0.3)
+    # Clean surface points: exact.
+    P0 = _TubeSurface(rng, 500, 120, 0.01, 0.0, cam)
+    dut0 = FitArc(P0, tube_radius=0.01)
+    np.testing.assert_allclose(dut0.center, 0.0, atol=1e-9)
+    assert dut0.radius == pytest.approx(0.2, abs=1e-9)
+
+
+def _WithOutliers(seed, frac=0.2, n=1000):
+    rng = np.random.default_rng(seed)
+    P, n_ = _Arc(int(n * (1 - frac)), 150, sigma=0.001, seed=seed)
+    lo, hi = P.min(0) - 0.05, P.max(0) + 0.05
+    Q = rng.uniform(lo, hi, (int(n * frac), 3))
+    return np.concatenate((P, Q)), int(n * (1 - frac)), n_
+
+
+def test_robust_options():
+    P, n_in, n = _WithOutliers(3)
+    plain = FitArc(P[:n_in], normal_hint=n)
+    for kw in (dict(ransac=True, seed=4), dict(loss="cauchy")):
+        dut = FitArc(P, normal_hint=n, **kw)
+        assert dut.radius == pytest.approx(0.2, abs=1e-3), kw
+        np.testing.assert_allclose(dut.center, 0.0, atol=1.5e-3)
+        assert dut.inliers[:n_in].mean() > 0.97
+        assert dut.inliers[n_in:].mean() < 0.1
+    # RANSAC then least squares on the inliers equals the clean fit closely.
+    dut = FitArc(P, ransac=True, seed=4, normal_hint=n)
+    assert dut.radius == pytest.approx(plain.radius, abs=3e-4)
+    # Seeded RANSAC is reproducible.
+    again = FitArc(P, ransac=True, seed=4, normal_hint=n)
+    np.testing.assert_array_equal(dut.center, again.center)
+    # Huber: bounded influence, better than least squares here.
+    ls = FitArc(P)
+    hub = FitArc(P, loss="huber")
+    assert abs(hub.radius - 0.2) < abs(ls.radius - 0.2)
+
+
+def test_warm_start_and_normal_sign():
+    P, n = _Arc(200, 120, sigma=0.001, seed=5)
+    first = FitArc(P, normal_hint=-n)
+    np.testing.assert_allclose(first.normal @ -n, 1.0, atol=1e-4)
+    second = FitArc(P, normal_hint=n)
+    np.testing.assert_allclose(second.normal, -first.normal, atol=1e-12)
+    np.testing.assert_allclose(second.center, first.center, atol=1e-12)
+    # Warm start from a slightly moved rod: same answer as a cold start,
+    # normal continuous with the initial fit.
+    R = Rotation.from_rotvec([0.02, -0.01, 0.03]).as_matrix()
+    P2 = P @ R.T + [0.003, 0.0, -0.002]
+    cold = FitArc(P2, normal_hint=first.normal)
+    dut = FitArc(P2, initial=first)
+    assert dut.normal @ first.normal > 0.99
+    assert dut.radius == pytest.approx(cold.radius, rel=1e-9)
+    np.testing.assert_allclose(dut.center, cold.center, atol=1e-9)
+    assert dut.iterations <= cold.iterations + 1
