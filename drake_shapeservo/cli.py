@@ -1,0 +1,309 @@
+"""The ``drake-shapeservo`` command line.
+
+Usage::
+
+    drake-shapeservo fit FILE [--tube-radius M] [--loss linear|huber|cauchy]
+                              [--ransac [--seed N] [--inlier-threshold M]]
+                              [--normal-hint X Y Z] [--json]
+
+Each subcommand is one ``_Add<Name>Arguments(parser)`` function that declares
+its options and one ``_Run<Name>(args) -> int`` function that does the work;
+both are listed in the ``_SUBCOMMANDS`` table. To add a subcommand
+(``simulate``, ``identify``, ``validate-jacobian``, ``sim-driver``, ...),
+write those two functions and append a ``_Subcommand`` row.
+
+Exit codes: 0 on success, 2 on a usage error or when the input cannot be
+processed (a bad file, an unfittable cloud); the error is one line on stderr
+naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+import drake_shapeservo
+from drake_shapeservo.cloud_io import LoadPointCloud, PointCloudFileError
+
+PROG = "drake-shapeservo"
+
+#: Exit code for a usage error or unprocessable input (argparse's own code).
+EXIT_INPUT_ERROR = 2
+
+
+class _CliError(Exception):
+    """A user-facing failure: printed as one line, exit code 2."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Subcommand:
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+def _NonNegativeMetres(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a length in metres, got {text!r}"
+        ) from None
+    if not math.isfinite(value) or value < 0.0:
+        raise argparse.ArgumentTypeError(
+            f"expected a finite length >= 0 in metres, got {text!r}"
+        )
+    return value
+
+
+def _PositiveMetres(text: str) -> float:
+    value = _NonNegativeMetres(text)
+    if value == 0.0:
+        raise argparse.ArgumentTypeError(
+            f"expected a length > 0 in metres, got {text!r}"
+        )
+    return value
+
+
+def _FiniteFloat(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number, got {text!r}"
+        ) from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number, got {text!r}"
+        )
+    return value
+
+
+# ---- fit ------------------------------------------------------------------
+
+
+def _AddFitArguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "file",
+        metavar="FILE",
+        help="point cloud of the rod: .npy (N,3), .csv/.txt/.xyz, ASCII "
+        ".ply or ASCII .pcd",
+    )
+    parser.add_argument(
+        "--tube-radius",
+        type=_NonNegativeMetres,
+        default=0.0,
+        metavar="M",
+        help="rod radius in metres; use it when the points lie on the rod's "
+        "surface rather than its centreline (default: 0)",
+    )
+    parser.add_argument(
+        "--loss",
+        choices=("linear", "huber", "cauchy"),
+        default="linear",
+        help="residual loss: linear (least squares), huber or cauchy "
+        "(robust to moderate outliers) (default: linear)",
+    )
+    parser.add_argument(
+        "--ransac",
+        action="store_true",
+        help="find inliers by RANSAC on 3-point circles before refining "
+        "(for clutter and gross outliers)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the RANSAC sampling, so runs are repeatable (default: 0)",
+    )
+    parser.add_argument(
+        "--inlier-threshold",
+        type=_PositiveMetres,
+        default=None,
+        metavar="M",
+        help="RANSAC inlier cut-off on the point-to-model distance in "
+        "metres (default: 3 sigma of a robust noise estimate)",
+    )
+    parser.add_argument(
+        "--normal-hint",
+        nargs=3,
+        type=_FiniteFloat,
+        metavar=("X", "Y", "Z"),
+        help="reference direction for the sign of the arc normal n (n is "
+        "chosen with n . hint > 0)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object instead of the readable summary",
+    )
+
+
+def _FloatOrNone(value: float) -> float | None:
+    # JSON has no NaN; an undefined statistic is null.
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _FitToDict(args: argparse.Namespace, num_points: int, fit) -> dict:
+    inliers = np.asarray(fit.inliers, dtype=bool)
+    return {
+        "file": args.file,
+        "num_points": int(num_points),
+        "num_inliers": int(np.count_nonzero(inliers)),
+        "swept_angle_deg": float(np.rad2deg(fit.swept_angle)),
+        "radius_std": _FloatOrNone(fit.radius_std),
+        "y": [float(v) for v in fit.y],
+        "radius": float(fit.radius),
+        "center": [float(v) for v in fit.center],
+        "normal": [float(v) for v in fit.normal],
+        "residual_mean": float(fit.residual_mean),
+        "residual_variance": float(fit.residual_variance),
+        "rms_distance": float(fit.rms_distance),
+        "iterations": int(fit.iterations),
+        "tube_radius": float(args.tube_radius),
+        "loss": args.loss,
+        "ransac": bool(args.ransac),
+        "seed": int(args.seed) if args.ransac else None,
+        "inlier_threshold": args.inlier_threshold if args.ransac else None,
+        "normal_hint": (
+            None if args.normal_hint is None else list(args.normal_hint)
+        ),
+    }
+
+
+def _Vector(values: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{v:+.5f}" for v in values) + "]"
+
+
+def _FormatFit(result: dict) -> str:
+    options = [f"loss {result['loss']}"]
+    if result["tube_radius"] > 0.0:
+        options.append(f"tube radius {result['tube_radius']:g} m")
+    if result["ransac"]:
+        options.append(f"RANSAC seed {result['seed']}")
+        if result["inlier_threshold"] is not None:
+            options.append(f"inlier threshold {result['inlier_threshold']:g} m")
+    if result["normal_hint"] is not None:
+        options.append(f"normal hint {_Vector(result['normal_hint'])}")
+    radius_std = result["radius_std"]
+    radius_std = "" if radius_std is None else f" (std {radius_std:.2g} m)"
+    lines = [
+        f"{result['file']}: {result['num_points']} points",
+        f"arc fit ({', '.join(options)})",
+        f"  radius  r     {result['radius']:.5f} m{radius_std}",
+        f"  centre  p_C   {_Vector(result['center'])} m",
+        f"  normal  n     {_Vector(result['normal'])}",
+        f"  y = [r, p_C, n] = {_Vector(result['y'])}",
+        f"  inliers       {result['num_inliers']} of {result['num_points']}",
+        f"  swept angle   {result['swept_angle_deg']:.1f} deg",
+        f"  rms distance  {1e3 * result['rms_distance']:.3f} mm",
+        f"  residuals     mean {result['residual_mean']:.3g}, "
+        f"variance {result['residual_variance']:.3g}",
+        f"  iterations    {result['iterations']}",
+    ]
+    return "\n".join(lines)
+
+
+def _RunFit(args: argparse.Namespace) -> int:
+    # Imported here so that the other subcommands and --help do not pay for
+    # (or depend on) the fitting module.
+    from drake_shapeservo.features.arc import ArcFitError, FitArc
+
+    try:
+        points = LoadPointCloud(args.file)
+    except PointCloudFileError as e:
+        raise _CliError(str(e)) from e
+    kwargs = dict(tube_radius=args.tube_radius, loss=args.loss)
+    if args.normal_hint is not None:
+        kwargs["normal_hint"] = np.array(args.normal_hint)
+    if args.ransac:
+        kwargs.update(
+            ransac=True, seed=args.seed, inlier_threshold=args.inlier_threshold
+        )
+    elif args.inlier_threshold is not None:
+        raise _CliError("--inlier-threshold needs --ransac.")
+    try:
+        fit = FitArc(points, **kwargs)
+    except ArcFitError as e:
+        raise _CliError(f"{args.file}: cannot fit an arc: {e}") from e
+    result = _FitToDict(args, len(points), fit)
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+    else:
+        print(_FormatFit(result))
+    return 0
+
+
+# ---- registration -----------------------------------------------------------
+
+_SUBCOMMANDS = (
+    _Subcommand(
+        name="fit",
+        help="fit a spatial arc to a rod point cloud and print the shape "
+        "feature y = [r, p_C, n]",
+        add_arguments=_AddFitArguments,
+        run=_RunFit,
+    ),
+)
+
+
+def MakeParser() -> argparse.ArgumentParser:
+    """Returns the argument parser of the ``drake-shapeservo`` command."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Vision-based shape servoing of elastic rods, built on "
+        "Drake.",
+    )
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=f"%(prog)s {drake_shapeservo.__version__}",
+    )
+    subparsers = parser.add_subparsers(
+        dest="command", metavar="COMMAND", title="commands"
+    )
+    for subcommand in _SUBCOMMANDS:
+        sub = subparsers.add_parser(
+            subcommand.name,
+            help=subcommand.help,
+            description=subcommand.help[0].upper() + subcommand.help[1:] + ".",
+        )
+        subcommand.add_arguments(sub)
+        sub.set_defaults(_run=subcommand.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the command line and returns its exit code.
+
+    Args:
+        argv: the arguments without the program name; None means
+            ``sys.argv[1:]``.
+
+    Returns:
+        0 on success, 2 on a usage error or an input that cannot be
+        processed (with a one-line message on stderr).
+    """
+    parser = MakeParser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, usage errors
+        return e.code if isinstance(e.code, int) else EXIT_INPUT_ERROR
+    if getattr(args, "_run", None) is None:
+        parser.print_usage(sys.stderr)
+        print(f"{PROG}: error: a command is required", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    try:
+        return args._run(args)
+    except _CliError as e:
+        message = " ".join(str(e).split())  # always one line
+        print(f"{PROG} {args.command}: error: {message}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
