@@ -145,18 +145,23 @@ def ApplyDepthNoise(
         baseline=baseline,
         dropout_probability=dropout_probability,
     )
-    clean = MapInvalidDepthToZero(depth)
-    valid = clean > 0.0
+    clean = MapInvalidDepthToZero(depth).astype(np.float32, copy=False)
+    # Only pixels with a return get noise: a typical frame has few of them,
+    # and drawing per valid pixel keeps the cost proportional to the scene.
+    valid_index = np.flatnonzero(clean > 0.0)
+    z = clean.ravel()[valid_index]
     sigma = DepthNoiseSigma(
-        clean, focal_px=focal_px, subpixel=subpixel, baseline=baseline
+        z, focal_px=focal_px, subpixel=subpixel, baseline=baseline
     ).astype(np.float32)
-    noisy = clean + sigma * rng.standard_normal(clean.shape, dtype=np.float32)
-    keep = valid & (noisy >= z_min) & (noisy <= z_max)
+    noisy = z + sigma * rng.standard_normal(z.shape, dtype=np.float32)
+    keep = (noisy >= z_min) & (noisy <= z_max)
     if dropout_probability > 0.0:
-        keep &= rng.random(clean.shape, dtype=np.float32) >= np.float32(
+        keep &= rng.random(z.shape, dtype=np.float32) >= np.float32(
             dropout_probability
         )
-    return np.where(keep, noisy, np.float32(0.0)).astype(np.float32)
+    out = np.zeros(clean.size, dtype=np.float32)
+    out[valid_index[keep]] = noisy[keep]
+    return out.reshape(clean.shape)
 
 
 def _CheckParameters(

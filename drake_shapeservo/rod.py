@@ -40,7 +40,7 @@ import math
 
 import numpy as np
 import scipy.optimize
-from pydrake.geometry import Cylinder, Sphere
+from pydrake.geometry import Cylinder
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import (
     DiscreteContactApproximation,
@@ -311,8 +311,8 @@ def AddRod(
 
     The clamped end F is fixed to `parent_frame` at X_PF (F's origin on the
     centreline at the clamped end, z the tangent into the rod); the rod lies
-    along F's +z axis at zero joint angles. Visual geometry (cylinders with
-    spheres filling the joints) is registered when the plant has a
+    along F's +z axis at zero joint angles. Visual geometry (cylinders that
+    overlap at the joints) is registered when the plant has a
     SceneGraph source; no collision geometry.
 
     Args:
@@ -406,22 +406,23 @@ def AddRod(
 
     if plant.geometry_source_is_registered():
         color = np.asarray(config.diffuse_color, dtype=float)
+        # Each cylinder overhangs its nodes by rho tan(20 deg / 2), which
+        # closes the wedge-shaped gap on the outside of a joint bent by up
+        # to 20 degrees (a half circle of 20 segments bends 9 degrees per
+        # node). Spheres at the joints would do the same but cost a
+        # rendered depth frame about 10 ms more (VTK tessellates them
+        # finely).
+        overhang = rho * math.tan(math.radians(10.0))
         for i, body in enumerate(segments):
+            start = 0.0 if i == 0 else -overhang
+            end = l_seg if i == N - 1 else l_seg + overhang
             plant.RegisterVisualGeometry(
                 body,
-                RigidTransform([0.0, 0.0, 0.5 * l_seg]),
-                Cylinder(rho, l_seg),
+                RigidTransform([0.0, 0.0, 0.5 * (start + end)]),
+                Cylinder(rho, end - start),
                 f"{name}_segment{i}_visual",
                 color,
             )
-            if i > 0:
-                plant.RegisterVisualGeometry(
-                    body,
-                    RigidTransform(),
-                    Sphere(rho),
-                    f"{name}_node{i}_visual",
-                    color,
-                )
     return RodModel(
         config=config,
         model_instance=instance,
