@@ -1,0 +1,102 @@
+# Named shape-servoing scenarios (drake_shapeservo.scenario.Scenario).
+#
+# Frames: W is the UR3 base frame. Lengths in metres, angles in radians
+# unless a key says deg. Load one with
+#   drake_shapeservo.scenario.LoadScenario("paper_bend")
+# or run it with
+#   drake-shapeservo simulate --scenario paper_bend
+#
+# The geometry of paper_bend resembles the paper's experiment: a 0.5 m rod
+# hangs as a U (a half circle of radius ~0.159 m, as the paper's initial
+# arc y0 = [0.159, ...]) in a near-vertical plane in front of the robot,
+# clamped at F and held from above at G. The centre sits where this model of
+# the UR3 can reach comfortably (the paper's centre is printed as
+# [-0.207, 0.444, -0.178]; ours is [-0.209, 0.30, ~0]).
+
+paper_bend: &paper_bend
+  seed: 7
+  duration: 15.0
+  gravity: true
+  robot:
+    # Grasp frame at G = (-0.05, 0.30, 0.00), tool pointing down.
+    q0: [2.11409, -2.45355, -1.25603, -4.14431, -1.57112, 3.68500]
+  rod:
+    length: 0.5
+    radius: 0.01
+    youngs_modulus: 1.0e8
+    num_segments: 20
+  # F = (-0.368, 0.30, 0.00); the rod leaves the clamp downwards (+z of F is
+  # -z of W).
+  X_WF:
+    translation: [-0.368, 0.30, 0.0]
+    rotation: !Rpy { deg: [180.0, 0.0, 0.0] }
+  camera:
+    config:
+      width: 848
+      height: 480
+      fps: 30.0
+      noise_enabled: true
+    look_from: [-0.21, 0.95, 0.05]
+    look_at: [-0.21, 0.30, -0.08]
+  perception:
+    box_min: [-0.60, 0.02, -0.40]
+    box_max: [0.20, 0.58, 0.06]
+    normal_hint: [0.0, 1.0, 0.0]
+  controller:
+    gains: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    max_linear_speed: 0.05
+    max_angular_speed: 0.5
+  target:
+    # Taught: G moved 5 cm out of the plane and tilted 30 deg outwards.
+    kind: taught
+    q_taught: [1.72035, -2.26661, -1.56292, -3.93864, -2.08796, 3.31385]
+
+# The paper's own Jacobian (offset on the left, decoupled blocks) on the
+# same task, for comparison.
+paper_bend_paper_jacobian:
+  <<: *paper_bend
+  controller:
+    coupling: paper
+
+# A softer, shorter rod bent towards the clamp, seen from above and to the
+# side; explicit target.
+soft_short:
+  <<: *paper_bend
+  seed: 11
+  rod:
+    length: 0.42
+    radius: 0.008
+    youngs_modulus: 6.0e7
+    num_segments: 20
+  X_WF:
+    translation: [-0.318, 0.30, 0.0]
+    rotation: !Rpy { deg: [180.0, 0.0, 0.0] }
+  camera:
+    config:
+      noise_enabled: true
+    look_from: [-0.05, 0.85, 0.35]
+    look_at: [-0.19, 0.30, -0.07]
+  target:
+    kind: taught
+    q_taught: [2.36636, -2.59468, -1.03370, -4.47993, -1.32908, 3.96820]
+
+# A stiffer, longer rod; camera from the other side; a twisting target.
+stiff_long:
+  <<: *paper_bend
+  seed: 13
+  rod:
+    length: 0.56
+    radius: 0.01
+    youngs_modulus: 2.0e8
+    num_segments: 20
+  X_WF:
+    translation: [-0.40, 0.30, 0.0]
+    rotation: !Rpy { deg: [180.0, 0.0, 0.0] }
+  camera:
+    config:
+      noise_enabled: true
+    look_from: [-0.45, 0.90, -0.05]
+    look_at: [-0.22, 0.30, -0.09]
+  target:
+    kind: taught
+    q_taught: [1.89469, -2.43722, -1.33523, -3.82872, -1.75826, 3.51242]
