@@ -1,0 +1,323 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_shapeservo.kinematics import GripperPoseFromJoints
+from drake_shapeservo.pose_integrator import (
+    AddGripperPoseController,
+    IntegratePose,
+    PoseIntegrator,
+    PoseIntegratorError,
+)
+from drake_shapeservo.ur3 import (
+    UR3_HOME_Q,
+    UR3_JOINT_POSITION_LIMITS,
+    UR3_JOINT_VELOCITY_LIMITS,
+    MakeUr3ControllerPlant,
+    Ur3DhForwardKinematics,
+    X_Tool0Grasp,
+)
+
+_PLANT = MakeUr3ControllerPlant()
+_X0 = RigidTransform(RotationMatrix.MakeYRotation(0.4), [0.3, -0.2, 0.3])
+
+
+def _Step(dut, context):
+    discrete = context.get_discrete_state().Clone()
+    dut.CalcForcedDiscreteVariableUpdate(context, discrete)
+    context.SetDiscreteState(discrete)
+    return dut.get_X_WE_desired_output_port().Eval(context)
+
+
+def _Fk(q):
+    return Ur3DhForwardKinematics(q) @ X_Tool0Grasp()
+
+
+def _PoseError(X, Y):
+    angle = X.rotation().InvertAndCompose(Y.rotation()).ToAngleAxis().angle()
+    return np.linalg.norm(X.translation() - Y.translation()), abs(angle)
+
+
+def _MakeIntegrator(**kwargs):
+    dut = PoseIntegrator(period=0.1, **kwargs)
+    context = dut.CreateDefaultContext()
+    dut.get_X_WE_measured_input_port().FixValue(context, _X0)
+    return dut, context
+
+
+def test_ports():
+    dut = PoseIntegrator(period=0.01)
+    assert dut.get_input_port(0).get_name() == "V_WE_commanded"
+    assert dut.get_input_port(0).size() == 6
+    assert dut.get_input_port(1).get_name() == "X_WE_measured"
+    assert dut.get_output_port(0).get_name() == "X_WE_desired"
+    with pytest.raises(PoseIntegratorError, match="period"):
+        PoseIntegrator(period=-1.0)
+    with pytest.raises(PoseIntegratorError, match="max_lead_distance"):
+        PoseIntegrator(period=0.1, max_lead_distance=0.0)
+
+
+def test_first_update_initialises_from_measured():
+    dut, context = _MakeIntegrator()
+    dut.get_V_WE_commanded_input_port().FixValue(context, np.ones(6))
+    assert not dut.IsInitialized(context)
+    X = _Step(dut, context)  # Initialises; does not integrate.
+    assert dut.IsInitialized(context)
+    np.testing.assert_allclose(X.GetAsMatrix4(), _X0.GetAsMatrix4(), atol=1e-15)
+
+
+def test_initialization_event_in_simulator():
+    dut, _ = _MakeIntegrator()
+    simulator = Simulator(dut)
+    context = simulator.get_mutable_context()
+    dut.get_X_WE_measured_input_port().FixValue(context, _X0)
+    dut.get_V_WE_commanded_input_port().FixValue(context, np.zeros(6))
+    simulator.Initialize()
+    assert dut.IsInitialized(context)
+    X = dut.get_X_WE_desired_output_port().Eval(context)
+    np.testing.assert_allclose(X.GetAsMatrix4(), _X0.GetAsMatrix4(), atol=1e-15)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    w=st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3),
+    v=st.lists(st.floats(-0.2, 0.2), min_size=3, max_size=3),
+    steps=st.integers(1, 30),
+)
+def test_constant_velocity_closed_form(w, v, steps):
+    dut, context = _MakeIntegrator()
+    dut.SetDesiredPose(context, _X0)
+    V = np.concatenate([w, v])
+    dut.get_V_WE_commanded_input_port().FixValue(context, V)
+    for _ in range(steps):
+        X = _Step(dut, context)
+    T = steps * 0.1
+    w = np.asarray(w)
+    # Closed form: constant w about a fixed world axis, G moves in a line.
+    angle = np.linalg.norm(w) * T
+    R_expected = (
+        RotationMatrix.MakeFromOneVector(w, 2)
+        @ RotationMatrix.MakeZRotation(angle)
+        @ RotationMatrix.MakeFromOneVector(w, 2).inverse()
+        if np.linalg.norm(w) > 1e-9
+        else RotationMatrix()
+    ) @ _X0.rotation()
+    np.testing.assert_allclose(
+        X.translation(), _X0.translation() + np.asarray(v) * T, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        X.rotation().matrix(), R_expected.matrix(), atol=1e-9
+    )
+
+
+def test_integrate_pose_matches_fine_euler():
+    # Independent check of the exponential: many tiny Euler steps.
+    V = np.array([0.3, -0.5, 0.8, 0.01, 0.02, -0.03])
+    X = IntegratePose(_X0, V, 0.7)
+    R, p = _X0.rotation().matrix(), _X0.translation().copy()
+    n = 20000
+    W = np.array([[0, -V[2], V[1]], [V[2], 0, -V[0]], [-V[1], V[0], 0]])
+    for _ in range(n):
+        R = R + (0.7 / n) * W @ R
+        p = p + (0.7 / n) * V[3:]
+    np.testing.assert_allclose(X.rotation().matrix(), R, atol=1e-4)
+    np.testing.assert_allclose(X.translation(), p, atol=1e-12)
+
+
+def test_nan_and_zero_command_hold():
+    dut, context = _MakeIntegrator()
+    dut.SetDesiredPose(context, _X0)
+    X0 = dut.get_X_WE_desired_output_port().Eval(context).GetAsMatrix4()
+    for V in (np.zeros(6), np.r_[np.nan, np.zeros(5)]):
+        dut.get_V_WE_commanded_input_port().FixValue(context, V)
+        X = _Step(dut, context)
+        np.testing.assert_array_equal(X.GetAsMatrix4(), X0)
+
+
+def test_leash():
+    dut, context = _MakeIntegrator(max_lead_distance=0.055, max_lead_angle=0.2)
+    dut.SetDesiredPose(context, _X0)
+    # 1 cm and 0.06 rad per step; the measured pose stays at _X0.
+    V = np.array([0.0, 0.0, 0.6, 0.1, 0.0, 0.0])
+    dut.get_V_WE_commanded_input_port().FixValue(context, V)
+    for _ in range(20):
+        X = _Step(dut, context)
+    dist, angle = _PoseError(X, _X0)
+    assert dist == pytest.approx(0.05, abs=1e-12)  # 5 steps taken, then held.
+    assert angle == pytest.approx(0.18, abs=1e-12)  # 3 steps; a 4th is 0.24.
+    # Moving back towards the measured pose is always allowed.
+    dut.get_V_WE_commanded_input_port().FixValue(context, -V)
+    X = _Step(dut, context)
+    dist, angle = _PoseError(X, _X0)
+    assert dist == pytest.approx(0.04, abs=1e-12)
+    assert angle == pytest.approx(0.12, abs=1e-12)
+
+
+def _IdealRobotDiagram(*, desired, q0, time_step=0.01, **kwargs):
+    """DiffIK whose joint command is fed back as the measured position."""
+    builder = DiagramBuilder()
+    ports = AddGripperPoseController(
+        builder, controller_plant=_PLANT, time_step=time_step, **kwargs
+    )
+    builder.Connect(ports.position_commanded, ports.position_measured)
+    builder.ExportInput(ports.X_WE_desired, "X_WE_desired")
+    builder.ExportOutput(ports.position_commanded, "ur3.position")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.get_input_port(0).FixValue(context, desired)
+    ports.diff_ik.SetPositions(
+        ports.diff_ik.GetMyMutableContextFromRoot(context), q0
+    )
+    simulator.Initialize()
+    return diagram, simulator, ports
+
+
+def test_diff_ik_ports_and_initialisation():
+    builder = DiagramBuilder()
+    ports = AddGripperPoseController(
+        builder, controller_plant=_PLANT, time_step=0.01
+    )
+    assert ports.X_WE_desired.get_name() == "X_AE_desired"
+    assert ports.position_commanded.size() == 6
+    assert ports.position_measured.size() == 6
+    builder.ExportInput(ports.X_WE_desired, "X_WE_desired")
+    builder.ExportInput(ports.position_measured, "ur3.position_measured")
+    builder.ExportOutput(ports.position_commanded, "ur3.position")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.get_input_port(0).FixValue(context, _Fk(UR3_HOME_Q))
+    diagram.get_input_port(1).FixValue(context, UR3_HOME_Q)
+    simulator.Initialize()
+    # The integrator starts at the measured joints.
+    np.testing.assert_allclose(
+        diagram.get_output_port(0).Eval(context), UR3_HOME_Q, atol=1e-12
+    )
+    simulator.AdvanceTo(0.1)
+    np.testing.assert_allclose(
+        diagram.get_output_port(0).Eval(context), UR3_HOME_Q, atol=1e-9
+    )
+
+
+def test_diff_ik_tracks_desired_pose():
+    X_start = _Fk(UR3_HOME_Q)
+    desired = RigidTransform(
+        RotationMatrix.MakeZRotation(0.1) @ X_start.rotation(),
+        X_start.translation() + [0.03, -0.02, 0.04],
+    )
+    diagram, simulator, _ = _IdealRobotDiagram(desired=desired, q0=UR3_HOME_Q)
+    simulator.AdvanceTo(0.5)
+    q = diagram.get_output_port(0).Eval(simulator.get_context())
+    dist, angle = _PoseError(_Fk(q), desired)
+    assert dist < 1e-6 and angle < 1e-6
+
+
+def test_diff_ik_respects_velocity_limits():
+    X_start = _Fk(UR3_HOME_Q)
+    # Far away: needs more than one step at the speed limits.
+    desired = RigidTransform(
+        RotationMatrix.MakeXRotation(1.0) @ X_start.rotation(),
+        X_start.translation() + [0.0, 0.0, 0.1],
+    )
+    dt = 0.01
+    diagram, simulator, _ = _IdealRobotDiagram(
+        desired=desired, q0=UR3_HOME_Q, time_step=dt
+    )
+    q_prev = UR3_HOME_Q.copy()
+    max_ratio = 0.0
+    for k in range(1, 80):
+        simulator.AdvanceTo(k * dt)
+        q = diagram.get_output_port(0).Eval(simulator.get_context()).copy()
+        ratio = np.max(np.abs(q - q_prev) / (UR3_JOINT_VELOCITY_LIMITS * dt))
+        max_ratio = max(max_ratio, ratio)
+        q_prev = q
+    assert max_ratio <= 1.0 + 1e-6
+    assert max_ratio > 0.99  # The limit was active, so the test bites.
+    dist, angle = _PoseError(_Fk(q_prev), desired)
+    assert dist < 1e-4 and angle < 1e-4
+
+
+def test_diff_ik_respects_joint_position_limits():
+    X_start = _Fk(UR3_HOME_Q)
+    # A yaw of the whole arm about the base z axis: a pure joint-1 motion of
+    # +0.3 rad, but joint 1 may only move 0.05 rad.
+    desired = RigidTransform(RotationMatrix.MakeZRotation(0.3)) @ X_start
+    lower, upper = (a.copy() for a in UR3_JOINT_POSITION_LIMITS)
+    upper[0] = UR3_HOME_Q[0] + 0.05
+    dt = 0.01
+    diagram, simulator, _ = _IdealRobotDiagram(
+        desired=desired,
+        q0=UR3_HOME_Q,
+        time_step=dt,
+        joint_position_limits=(lower, upper),
+    )
+    q_max = -np.inf
+    for k in range(1, 60):
+        simulator.AdvanceTo(k * dt)
+        q = diagram.get_output_port(0).Eval(simulator.get_context())
+        q_max = max(q_max, q[0])
+        assert np.all(q <= upper + 1e-9) and np.all(q >= lower - 1e-9)
+    assert q_max == pytest.approx(upper[0], abs=1e-3)  # Saturated there.
+    dist, _ = _PoseError(_Fk(q), desired)
+    assert dist > 0.01  # The unreachable target was not reached.
+
+
+def test_integrator_and_diff_ik_follow_constant_velocity():
+    # The whole chain with an ideal robot: V -> X_WE_desired -> q -> X_WE.
+    builder = DiagramBuilder()
+    dt = 0.01
+    integrator = builder.AddNamedSystem(
+        "pose_integrator", PoseIntegrator(period=dt)
+    )
+    fk = builder.AddNamedSystem(
+        "fk", GripperPoseFromJoints(controller_plant=_PLANT)
+    )
+    ports = AddGripperPoseController(
+        builder, controller_plant=_PLANT, time_step=dt
+    )
+    builder.Connect(ports.position_commanded, ports.position_measured)
+    builder.Connect(
+        ports.position_commanded, fk.get_position_measured_input_port()
+    )
+    builder.Connect(
+        fk.get_X_WE_output_port(), integrator.get_X_WE_measured_input_port()
+    )
+    builder.Connect(
+        integrator.get_X_WE_desired_output_port(), ports.X_WE_desired
+    )
+    builder.ExportInput(integrator.get_V_WE_commanded_input_port(), "V")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    V = np.array([0.0, 0.0, 0.2, 0.02, 0.0, -0.01])
+    diagram.get_input_port(0).FixValue(context, V)
+    ports.diff_ik.SetPositions(
+        ports.diff_ik.GetMyMutableContextFromRoot(context), UR3_HOME_Q
+    )
+    simulator.Initialize()
+    X0 = _Fk(UR3_HOME_Q)
+    simulator.AdvanceTo(0.5)
+    fk_context = fk.GetMyContextFromRoot(context)
+    X = fk.get_X_WE_output_port().Eval(fk_context)
+    X_desired = integrator.get_X_WE_desired_output_port().Eval(
+        integrator.GetMyContextFromRoot(context)
+    )
+    # The desired pose integrates V exactly, and the robot lags it by about
+    # one DiffIK step (both update at the same instants; DiffIK is a
+    # one-step linearisation).
+    steps = round(
+        np.linalg.norm(X_desired.translation() - X0.translation())
+        / (np.linalg.norm(V[3:]) * dt)
+    )
+    expected = IntegratePose(X0, V, steps * dt)
+    dist, angle = _PoseError(X_desired, expected)
+    assert dist < 1e-12 and angle < 1e-12
+    assert steps >= 45
+    dist, angle = _PoseError(X, X_desired)
+    assert dist <= 1.1 * np.linalg.norm(V[3:]) * dt
+    assert angle <= 1.1 * 0.2 * dt
