@@ -19,7 +19,9 @@ The pipeline (RodCloudExtractor.Extract), cheapest cuts first:
 3. **3-D crop** to the box in W.
 4. **Exclusions**: a sphere around the clamped end F (the fixture body) and
    a cylinder along the grasp frame's z axis, from ``gripper_length``
-   behind G (the flange side, -z) to ``gripper_front`` ahead of it.
+   behind G (the palm and flange side, +z: the grasp frame's z continues
+   the rod's tangent into the gripper) to ``gripper_front`` ahead of it
+   (the finger tips, -z).
 5. Optional **voxel downsampling** (centroid per voxel).
 6. **Deterministic subsampling** to at most ``max_points`` (seeded; the
    same input gives the same output).
@@ -32,8 +34,6 @@ Frames: C is Drake's camera frame (+z optical axis, +x right, +y down), W
 the world, G the grasp frame (origin at the grasped rod end). All lengths
 in metres.
 """
-
-from __future__ import annotations
 
 import dataclasses
 
@@ -60,15 +60,19 @@ class CloudFilterParams:
             (the fixture that clamps F) [m]; 0 disables.
         gripper_radius: radius of the gripper's exclusion cylinder about the
             grasp frame's z axis [m]; 0 disables the gripper exclusion.
-        gripper_length: the cylinder reaches this far behind G, along -z of
+        gripper_length: the cylinder reaches this far behind G, along +z of
             the grasp frame (to the tool flange) [m].
-        gripper_front: and this far ahead of G, along +z (finger tips) [m].
+        gripper_front: and this far ahead of G, along -z (finger tips) [m].
         outlier_method: "statistical", "radius" or "none".
         outlier_neighbors: statistical: k nearest neighbours averaged;
             radius: minimum number of other points within outlier_radius.
         outlier_std_ratio: statistical: a point whose mean neighbour
             distance exceeds mean + ratio * std (over the cloud) is dropped.
         outlier_radius: radius method's search radius [m].
+        pixel_stride: deproject only every pixel_stride-th row and column
+            (a fixed image grid: 2 keeps a quarter of the pixels). Unlike a
+            random subsample it keeps the same pixels every frame, so it
+            adds no frame-to-frame jitter to the fit.
         voxel_size: voxel edge for centroid downsampling [m]; 0 = off.
         max_points: at most this many points are kept (seeded uniform
             subsample without replacement); 0 = no limit.
@@ -85,8 +89,9 @@ class CloudFilterParams:
     outlier_neighbors: int = 6
     outlier_std_ratio: float = 2.5
     outlier_radius: float = 0.01
+    pixel_stride: int = 2
     voxel_size: float = 0.0
-    max_points: int = 1000
+    max_points: int = 3000
     seed: int = 0
 
     def Validate(self) -> None:
@@ -125,6 +130,11 @@ class CloudFilterParams:
         need(self.outlier_std_ratio > 0, "outlier_std_ratio", "must be > 0.")
         need(self.outlier_radius > 0, "outlier_radius", "must be > 0 [m].")
         need(self.max_points >= 0, "max_points", "must be >= 0 (0 = all).")
+        need(
+            isinstance(self.pixel_stride, int) and self.pixel_stride >= 1,
+            "pixel_stride",
+            "must be an integer >= 1 (1 = every pixel).",
+        )
         need(self.seed >= 0, "seed", "must be >= 0.")
 
 
@@ -144,7 +154,7 @@ class PinholeIntrinsics:
     cy: float
 
     @staticmethod
-    def FromCameraInfo(camera_info) -> PinholeIntrinsics:
+    def FromCameraInfo(camera_info) -> "PinholeIntrinsics":
         """From a pydrake.systems.sensors.CameraInfo."""
         return PinholeIntrinsics(
             width=camera_info.width(),
@@ -234,6 +244,7 @@ def DeprojectPixels(
     *,
     roi: tuple[int, int, int, int] | None = None,
     z_range: tuple[float, float] = (0.0, np.inf),
+    stride: int = 1,
 ) -> np.ndarray:
     """Deprojects the valid pixels of (a window of) a depth image.
 
@@ -245,6 +256,9 @@ def DeprojectPixels(
         z_range: ``(lo, hi)`` [m]; pixels with ``lo <= z <= hi`` and
             ``z > 0`` are used; NaN never is, +inf only if hi is +inf (pass
             a finite hi to drop Drake's "too far").
+        stride: use only pixels whose row and column are multiples of
+            stride (a fixed grid in image coordinates, so the same pixels
+            are kept frame after frame whatever the window or dropouts).
 
     Returns:
         (N, 3) points in W [m], row-major pixel order.
@@ -261,7 +275,10 @@ def DeprojectPixels(
             "build the processor from this camera's CameraInfo."
         )
     v0, v1, u0, u1 = roi or (0, intrinsics.height, 0, intrinsics.width)
-    window = depth[v0:v1, u0:u1]
+    # Snap the window's start onto the stride grid.
+    v0 = -(-v0 // stride) * stride
+    u0 = -(-u0 // stride) * stride
+    window = depth[v0:v1:stride, u0:u1:stride]
     lo, hi = max(float(z_range[0]), 0.0), float(z_range[1])
     mask = window >= lo
     mask &= window <= hi
@@ -269,6 +286,8 @@ def DeprojectPixels(
         mask &= window > 0.0
     vv, uu = np.nonzero(mask)
     z = window[vv, uu].astype(np.float64)
+    if stride != 1:
+        vv, uu = vv * stride, uu * stride
     x = (uu + (u0 - intrinsics.cx)) * (z / intrinsics.fx)
     y = (vv + (v0 - intrinsics.cy)) * (z / intrinsics.fy)
     R = X_WC.rotation().matrix()
@@ -300,14 +319,16 @@ def OutsideGripper(
 ) -> np.ndarray:
     """Mask (N,) of points outside the gripper's exclusion cylinder.
 
-    The cylinder's axis is the grasp frame G's z axis; it spans
-    ``-length <= z_G <= front`` with the given radius [m].
+    The cylinder's axis is the grasp frame G's z axis, which points from
+    the finger tips into the palm (the rod's tangent continued into the
+    gripper); it spans ``-front <= z_G <= length`` with the given radius
+    [m].
     """
     X_GW = X_WG.inverse()
     p_G = points_W @ X_GW.rotation().matrix().T + X_GW.translation()
     inside = (
-        (p_G[:, 2] >= -length)
-        & (p_G[:, 2] <= front)
+        (p_G[:, 2] >= -front)
+        & (p_G[:, 2] <= length)
         & (p_G[:, 0] ** 2 + p_G[:, 1] ** 2 <= radius * radius)
     )
     return ~inside
@@ -454,6 +475,7 @@ class RodCloudExtractor:
             self._intrinsics,
             X_WC,
             roi=(v0, v1, u0, u1),
+            stride=self._params.pixel_stride,
             z_range=(
                 max(self._params.z_near, z_lo),
                 min(self._params.z_far, z_hi),

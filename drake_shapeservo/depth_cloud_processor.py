@@ -60,7 +60,7 @@ class DepthCloudProcessor(LeafSystem):
             Drake too-close), +inf (Drake too-far) and NaN are dropped.
         X_WC: RigidTransform, pose of the camera frame C in W.
         X_WG: RigidTransform, pose of the grasp frame G in W (origin at
-            the grasped rod end, gripper along -z). Must be connected or
+            the grasped rod end, gripper along +z). Must be connected or
             fixed unless the gripper exclusion is disabled
             (``params.gripper_radius == 0``).
 

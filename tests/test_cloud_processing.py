@@ -106,6 +106,28 @@ def test_deproject_roi_matches_full_frame_subset():
     np.testing.assert_allclose(dut, full[10:30, 40:100].reshape(-1, 3))
 
 
+@pytest.mark.parametrize("stride", [2, 3])
+def test_deproject_stride_keeps_a_fixed_pixel_grid(stride):
+    rng = np.random.default_rng(5)
+    depth = (0.5 + rng.random((120, 160))).astype(np.float32)
+    X_WC = RigidTransform([0.0, 0.0, 1.0])
+    full = DeprojectPixels(depth, INTRINSICS, X_WC).reshape(120, 160, 3)
+    on_grid = full[::stride, ::stride]
+    # Whatever the window, the kept pixels are those on the global grid.
+    for roi in [(0, 120, 0, 160), (11, 53, 7, 101), (1, 2, 1, 2)]:
+        v0, v1, u0, u1 = roi
+        dut = DeprojectPixels(depth, INTRINSICS, X_WC, roi=roi, stride=stride)
+        rows = [v for v in range(v0, v1) if v % stride == 0]
+        cols = [u for u in range(u0, u1) if u % stride == 0]
+        expected = full[np.ix_(rows, cols)].reshape(-1, 3)
+        np.testing.assert_allclose(dut, expected)
+    # Dropped pixels do not shift the grid.
+    depth[::7, ::5] = 0.0
+    dropped = DeprojectPixels(depth, INTRINSICS, X_WC, stride=stride)
+    keep = depth[::stride, ::stride] > 0
+    np.testing.assert_allclose(dropped, on_grid[keep])
+
+
 def test_deproject_wrong_size_raises():
     with pytest.raises(CloudProcessingError, match="intrinsics"):
         DeprojectPixels(np.ones((10, 10)), INTRINSICS, RigidTransform())
@@ -155,8 +177,9 @@ def test_outlier_filters_remove_isolated_points():
 
 
 def test_outside_gripper_cylinder():
-    X_WG = RigidTransform(RollPitchYaw(0.0, np.pi / 2, 0.0), [1.0, 0.0, 0.0])
-    # G's z axis is W's +x here, so the gripper occupies x in [0.88, 1.01].
+    X_WG = RigidTransform(RollPitchYaw(0.0, -np.pi / 2, 0.0), [1.0, 0.0, 0.0])
+    # G's z axis (into the palm) is W's -x here, so the gripper occupies
+    # x in [0.88, 1.01].
     p = np.array(
         [
             [0.90, 0.0, 0.0],  # inside
@@ -173,6 +196,8 @@ def test_outside_gripper_cylinder():
 def test_params_validation_names_field():
     with pytest.raises(CloudProcessingError, match="outlier_method"):
         CloudFilterParams(outlier_method="median").Validate()
+    with pytest.raises(CloudProcessingError, match="pixel_stride"):
+        CloudFilterParams(pixel_stride=0).Validate()
     with pytest.raises(CloudProcessingError, match="gripper_radius"):
         CloudFilterParams(gripper_radius=-1).Validate()
     with pytest.raises(CloudProcessingError, match="empty"):

@@ -65,7 +65,7 @@ def _Image(depth):
 
 
 def _MakeDut(**params):
-    defaults = dict(outlier_method="none", max_points=0)
+    defaults = dict(outlier_method="none", max_points=0, pixel_stride=1)
     defaults.update(params)
     return DepthCloudProcessor(
         INFO,
@@ -130,7 +130,10 @@ def test_agrees_with_drake_depth_image_to_point_cloud(box):
         p_W_box_max=box[1],
         p_WF=[9.0, 9.0, 9.0],
         params=CloudFilterParams(
-            outlier_method="none", max_points=0, gripper_radius=0.0
+            outlier_method="none",
+            max_points=0,
+            gripper_radius=0.0,
+            pixel_stride=1,
         ),
     )
     points = _Eval(dut, depth)
@@ -180,7 +183,9 @@ def test_crop_box():
         p_W_box_min=BOX[0],
         p_W_box_max=[0.4, 0.05, 0.35],
         p_WF=[9, 9, 9],
-        params=CloudFilterParams(outlier_method="none", max_points=0),
+        params=CloudFilterParams(
+            outlier_method="none", max_points=0, pixel_stride=1
+        ),
     )
     left = _Eval(half, _Frame())
     assert np.all(left[:, 0] <= 0.4)
@@ -202,12 +207,12 @@ def test_gripper_and_fixture_exclusion():
     all_points = _Eval(
         _MakeDut(fixture_radius=0.0, gripper_radius=0.0), _Frame()
     )
-    # G at the phi = PHI[1] end, z_G along the tangent into the rod, so the
-    # gripper body (-z_G) lies beyond the rod's end.
+    # G at the phi = PHI[1] end, z_G along the tangent continued out of the
+    # rod, so the gripper body (+z_G, palm side) lies beyond the rod's end.
     p_G, d = _ArcPoint(np.array([PHI[1]]))
     p_G, d = p_G[0], d[0]
     tangent_into_rod = -np.cross(N_ARC, d)
-    z = tangent_into_rod
+    z = -tangent_into_rod
     x = d
     R_WG = RotationMatrix(np.column_stack([x, np.cross(z, x), z]))
     X_WG = RigidTransform(R_WG, p_G)
@@ -218,16 +223,16 @@ def test_gripper_and_fixture_exclusion():
     assert np.linalg.norm(dut - p_F, axis=1).min() > 0.03
     p_in_G = (dut - p_G) @ R_WG.matrix()
     in_gripper = (
-        (p_in_G[:, 2] >= -0.12)
-        & (p_in_G[:, 2] <= 0.01)
+        (p_in_G[:, 2] >= -0.01)
+        & (p_in_G[:, 2] <= 0.12)
         & (np.hypot(p_in_G[:, 0], p_in_G[:, 1]) <= 0.03)
     )
     assert not in_gripper.any()
     # What was removed is exactly what lies in the two volumes.
     q = (all_points - p_G) @ R_WG.matrix()
     removed = (np.linalg.norm(all_points - p_F, axis=1) <= 0.03) | (
-        (q[:, 2] >= -0.12)
-        & (q[:, 2] <= 0.01)
+        (q[:, 2] >= -0.01)
+        & (q[:, 2] <= 0.12)
         & (np.hypot(q[:, 0], q[:, 1]) <= 0.03)
     )
     assert removed.sum() > 100
