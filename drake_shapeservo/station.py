@@ -65,7 +65,8 @@ from drake_shapeservo.ur3 import (
 # Distance from the shoulder axis within which the UR3 (CB3) can place its
 # grasp frame: 0.5 m flange reach plus the gripper, m.
 _UR3_GRASP_REACH = 0.5 + 0.11
-_FIXTURE_SIZE = (0.04, 0.04, 0.06)
+# Small enough to lie inside the default fixture exclusion sphere (0.04 m).
+_FIXTURE_SIZE = (0.024, 0.024, 0.03)
 # Share of the rod's centreline nodes the camera must see at the start.
 _MIN_VISIBLE_FRACTION = 0.9
 

@@ -26,10 +26,13 @@ paper_bend: &paper_bend
     youngs_modulus: 1.0e8
     num_segments: 20
   # F = (-0.368, 0.30, 0.00); the rod leaves the clamp downwards (+z of F is
-  # -z of W).
+  # -z of W). F's x axis is -x of W so that the rod's material frame,
+  # carried round the U without twist, arrives at G parallel to the grasp
+  # frame: the rod is clamped untwisted (a half turn of twist would buckle
+  # the U out of its plane).
   X_WF:
     translation: [-0.368, 0.30, 0.0]
-    rotation: !Rpy { deg: [180.0, 0.0, 0.0] }
+    rotation: !Rpy { deg: [0.0, 180.0, 0.0] }
   camera:
     config:
       width: 848
@@ -39,9 +42,13 @@ paper_bend: &paper_bend
     look_from: [-0.21, 0.95, 0.05]
     look_at: [-0.21, 0.30, -0.08]
   perception:
-    box_min: [-0.60, 0.02, -0.40]
-    box_max: [0.20, 0.58, 0.06]
+    # The rod's workspace: kept clear of the robot's base (y < 0.1) and of
+    # the wrist above the gripper (z > 0.04).
+    box_min: [-0.60, 0.12, -0.40]
+    box_max: [0.20, 0.50, 0.04]
     normal_hint: [0.0, 1.0, 0.0]
+    filters:
+      fixture_radius: 0.04
   controller:
     gains: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
     max_linear_speed: 0.05
@@ -70,7 +77,7 @@ soft_short:
     num_segments: 20
   X_WF:
     translation: [-0.318, 0.30, 0.0]
-    rotation: !Rpy { deg: [180.0, 0.0, 0.0] }
+    rotation: !Rpy { deg: [0.0, 180.0, 0.0] }
   camera:
     config:
       noise_enabled: true
@@ -91,7 +98,7 @@ stiff_long:
     num_segments: 20
   X_WF:
     translation: [-0.40, 0.30, 0.0]
-    rotation: !Rpy { deg: [180.0, 0.0, 0.0] }
+    rotation: !Rpy { deg: [0.0, 180.0, 0.0] }
   camera:
     config:
       noise_enabled: true
