@@ -17,7 +17,11 @@ On identical seeded clouds in one run it measures
   RMS error / sqrt(CRB) (1.0 is efficient);
 * the same ratio with 20 % uniform outliers (``ransac=True``);
 * the centre bias of a 1 cm radius rod seen from one side (surface points on
-  the camera-facing half only), with and without the tube correction.
+  the camera-facing half only): plain fit, tube fit, and tube fit with
+  ``noise_correction`` (the second-order noise bias, ~0.64 sigma^2 / rho,
+  see the arc module's docstring), with standard errors.
+
+``--quick`` takes well under a minute, the full run a few minutes.
 """
 
 from __future__ import annotations
@@ -35,6 +39,9 @@ from drake_shapeservo.features.arc import FitArc
 
 RADIUS = 0.2
 SIGMA = 0.002
+# Direction towards the (orthographic) camera in the arc frame, oblique to
+# the arc plane.
+_CAM = np.array([0.3, 0.2, 1.0]) / math.sqrt(1.13)
 
 
 def _Pose(rng):
@@ -219,41 +226,58 @@ def Main():
 
     print(
         "\nTube: rod radius 1 cm, r = 0.2 m, surface points on the camera-"
-        "facing half, N = 2000, noise 0.5 mm and 2 mm:"
+        "facing half, N = 2000. Centre bias (mean error, arc frame): |plain| "
+        "(no tube), along the camera direction +- standard error for the "
+        "tube fit and the noise-corrected tube fit, predicted (4 / pi) "
+        "sigma^2 / (2 rho):"
     )
     hdr = (
-        f"{'sweep':>5} {'sigma mm':>8} {'trials':>6} | "
-        f"{'plain bias mm':>13} {'tube bias mm':>12} {'tube C RMS mm':>13}"
+        f"{'sweep':>5} {'sigma mm':>8} {'trials':>6} | {'|plain| mm':>10} "
+        f"{'tube mm':>15} {'|tube|':>6} {'corrected mm':>15} {'|corr|':>6} "
+        f"{'pred mm':>7} | {'tube C RMS':>10}"
     )
     print(hdr)
     print("-" * len(hdr))
     rho = 0.01
-    for sweep in (60, 180):
+    for sweep in (60, 120, 180):
         for sigma in (0.0005, 0.002):
-            trials = max(200 // q, 20)
-            bias_plain, bias_tube = [], []
+            trials = 100 if args.quick else 1000
+            errs = {m: [] for m in ("plain", "tube", "corrected")}
             for _ in range(trials):
                 R, C = _Pose(rng)
                 P = _TubeSurface(rng, 2000, sweep, R, C, rho, sigma)
                 # Arc frame: the bias direction is fixed there.
-                bias_plain.append(R.T @ (FitArc(P).center - C))
-                bias_tube.append(R.T @ (FitArc(P, tube_radius=rho).center - C))
-            bias_plain = np.array(bias_plain)
-            bias_tube = np.array(bias_tube)
-            row = dict(
-                sweep_deg=sweep,
-                sigma_mm=1e3 * sigma,
-                trials=trials,
-                plain_bias_mm=1e3 * float(np.linalg.norm(bias_plain.mean(0))),
-                tube_bias_mm=1e3 * float(np.linalg.norm(bias_tube.mean(0))),
-                tube_c_rms_mm=1e3
-                * math.sqrt(float(np.mean(np.sum(bias_tube**2, 1)))),
+                for mode, kw in (
+                    ("plain", {}),
+                    ("tube", dict(tube_radius=rho)),
+                    ("corrected", dict(tube_radius=rho, noise_correction=True)),
+                ):
+                    errs[mode].append(R.T @ (FitArc(P, **kw).center - C))
+            e = {m: 1e3 * np.array(v) for m, v in errs.items()}
+            row = dict(sweep_deg=sweep, sigma_mm=1e3 * sigma, trials=trials)
+            for m in e:
+                along = e[m] @ _CAM
+                row[f"{m}_bias_mm"] = float(np.linalg.norm(e[m].mean(0)))
+                row[f"{m}_bias_cam_mm"] = float(along.mean())
+                row[f"{m}_bias_cam_se_mm"] = float(
+                    along.std() / math.sqrt(trials)
+                )
+            row["predicted_bias_mm"] = 1e3 * 4 / math.pi * sigma**2 / (2 * rho)
+            row["tube_c_rms_mm"] = math.sqrt(
+                float(np.mean(np.sum(e["tube"] ** 2, 1)))
             )
             results["tube"].append(row)
             print(
                 f"{sweep:>5} {1e3 * sigma:>8.1f} {trials:>6} | "
-                f"{row['plain_bias_mm']:>13.3f} {row['tube_bias_mm']:>12.3f} "
-                f"{row['tube_c_rms_mm']:>13.3f}"
+                f"{row['plain_bias_mm']:>10.3f} "
+                f"{row['tube_bias_cam_mm']:>7.3f} +- "
+                f"{row['tube_bias_cam_se_mm']:<5.3f}"
+                f"{row['tube_bias_mm']:>6.3f} "
+                f"{row['corrected_bias_cam_mm']:>7.3f} +- "
+                f"{row['corrected_bias_cam_se_mm']:<5.3f}"
+                f"{row['corrected_bias_mm']:>6.3f} "
+                f"{row['predicted_bias_mm']:>7.3f} | "
+                f"{row['tube_c_rms_mm']:>10.3f}"
             )
     if args.json:
         with open(args.json, "w") as f:
@@ -267,8 +291,7 @@ def _TubeSurface(rng, n, sweep_deg, R, C, rho, sigma):
     to the arc plane: points whose outward surface normal faces it are kept
     (orthographic visibility, the camera-facing half of the tube).
     """
-    cam = np.array([0.3, 0.2, 1.0])
-    cam /= np.linalg.norm(cam)
+    cam = _CAM
     out = []
     count = 0
     while count < n:

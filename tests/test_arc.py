@@ -134,8 +134,11 @@ def test_errors():
         FitArc(P[:5], tube_radius=0.01)
     with pytest.raises(ArcFitError, match="loss"):
         FitArc(P, loss="l1")
-    # A tube fatter than the arc: either no convergence or a radius check.
-    with pytest.raises(ArcFitError, match="tube radius|did not converge"):
+    # A tube fatter than the arc: a radius check, no convergence, or a
+    # degenerate optimum (points on the inner equator of a wider torus).
+    with pytest.raises(
+        ArcFitError, match="tube radius|did not converge|degenerate"
+    ):
         FitArc(P, tube_radius=0.5)
 
 
@@ -196,6 +199,29 @@ def test_tube_correction_removes_bias(cam):
     dut0 = FitArc(P0, tube_radius=0.01)
     np.testing.assert_allclose(dut0.center, 0.0, atol=1e-9)
     assert dut0.radius == pytest.approx(0.2, abs=1e-9)
+
+
+def test_tube_noise_correction():
+    # One side of a 1 cm rod with 2 mm noise: the plain tube fit is biased
+    # towards the camera by ~(4 / pi) sigma^2 / (2 rho) = 0.25 mm.
+    rho, sigma = 0.01, 0.002
+    cam = np.array([0.0, 0.0, 1.0])
+    rng = np.random.default_rng(3)
+    plain, dut = [], []
+    for _ in range(40):
+        P = _TubeSurface(rng, 2000, 180, rho, sigma, cam)
+        plain.append(FitArc(P, tube_radius=rho).center)
+        dut.append(FitArc(P, tube_radius=rho, noise_correction=True).center)
+    plain, dut = np.array(plain), np.array(dut)
+    se = np.std(plain @ cam) / math.sqrt(40)  # ~0.025 mm
+    expected = 4 / math.pi * sigma**2 / (2 * rho)
+    assert plain.mean(0) @ cam == pytest.approx(expected, abs=4 * se)
+    assert abs(dut.mean(0) @ cam) < 3 * se
+    # Without a tube the option does nothing.
+    P, _ = _Arc(100, 90, sigma=0.001)
+    np.testing.assert_array_equal(
+        FitArc(P, noise_correction=True).center, FitArc(P).center
+    )
 
 
 def _WithOutliers(seed, frac=0.2, n=1000):

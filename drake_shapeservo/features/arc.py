@@ -36,6 +36,25 @@ the observed arc be resolved above the noise: for an arc of chord length L
 and N points, sigma_k ~ 27 s / (L^2 sqrt(N)), and the sagitta is k L^2 / 8.
 With exactly three points (no redundancy) there is no noise estimate, and
 only the exact-collinearity test applies.
+
+Noise bias of the tube fit. Orthogonal-distance fits are not consistent
+under noise (the position of each point on the surface is a nuisance
+parameter): a surface point at distance rho from the centreline plus
+isotropic noise sigma per coordinate lies, on average, at
+``E[dist] = rho + sigma^2 / (2 rho) ~ sqrt(rho^2 + sigma^2)`` from it (the
+noise component tangent to the cross-section adds in quadrature). With the
+whole tube visible this only offsets the residuals; with one side visible
+the fit moves the centreline towards the camera to shorten the distances,
+by ``delta = (sigma^2 / (2 rho)) E[cos phi] / E[cos^2 phi] = (4 / pi)
+sigma^2 / (2 rho) ~ 0.64 sigma^2 / rho`` for a visible half (phi: angle of
+the surface normal from the viewing direction), independent of N. For
+rho = 1 cm and sigma = 2 mm that is 0.25 mm (measured: 0.27 +- 0.01 mm),
+for sigma = 0.5 mm 0.016 mm. ``noise_correction=True`` refits with the tube
+radius ``sqrt(rho^2 + s^2)`` (s from the residuals), which removes the bias
+to second order (measured: 0.02 +- 0.01 mm at sigma = 2 mm; at sigma / rho
+= 0.4 a third of the bias remains). The same effect on the plain fit of
+centreline points, ~ sigma^2 / (2 r) on the radius, is negligible for
+r >> sigma.
 """
 
 from __future__ import annotations
@@ -61,8 +80,15 @@ _CAUCHY_C = 2.3849
 # the line below 1e-6 of the length (eigh's round-off is ~1e-8 here).
 _COLLINEAR_TOL = 1e-6
 _NUM_PARAMS = 6
+_E_K = np.eye(_NUM_PARAMS)[5]  # Selects the curvature increment.
 # Step-norm ratio above which linear convergence is assumed (see _Lm).
 _ACCEL_RATIO = 0.25
+# Relative predicted cost decrease of a Gauss-Newton step below which it is
+# the last one (see _Lm): such a step moves the parameters by at most
+# ~sqrt(_PRED_TOL N) of their standard errors, and the error left after it
+# is smaller still (measured: < 1e-3 sigma on 30 deg arcs, < 1e-6 sigma on
+# 180 deg ones; the reference-solver test checks 1e-8 m).
+_PRED_TOL = 1e-10
 
 
 class ArcFitError(ValueError):
@@ -175,9 +201,10 @@ def _Residuals(state, PT, tube, want_jac):
     if not want_jac:
         return res, None
     inv_u = 1.0 / u
-    e_a = k * a * inv_u
-    e_b = (k * b - 1.0) * inv_u
-    e_k = 0.5 * (s2 - e * e) * inv_u
+    # (e_a, e_b) = (k a, k b - 1) / u, e_k = (s2 - e^2) / (2 u).
+    e_a, e_b = loc[:2] * (k * inv_u)
+    e_b -= inv_u
+    e_k = (s2 - e * e) * (0.5 * inv_u)
     # Chain rule through d(a, b, z)/dtheta (see _Apply for the increments):
     # a: (0, 0, 0, -z, b, 0), b: (-1, 0, z, 0, -a, 0), z: (0, -1, -b, a, 0, 0).
     if tube > 0.0:
@@ -194,12 +221,14 @@ def _Residuals(state, PT, tube, want_jac):
         return res, J
     J = np.zeros((6, 2, n))
     J[1, 0] = -1.0
-    J[2, 0] = -b
+    np.negative(b, out=J[2, 0])
     J[3, 0] = a
-    J[0, 1] = -e_b
-    J[2, 1] = e_b * z
-    J[3, 1] = -e_a * z
-    J[4, 1] = e_a * b - e_b * a
+    np.negative(e_b, out=J[0, 1])
+    np.multiply(e_b, z, out=J[2, 1])
+    np.multiply(e_a, z, out=J[3, 1])
+    J[3, 1] *= -1.0
+    np.multiply(e_a, b, out=J[4, 1])
+    J[4, 1] -= e_b * a
     J[5, 1] = e_k
     return res, J.reshape(6, 2 * n)
 
@@ -216,16 +245,22 @@ def _Cross(u, v):
 
 
 def _Rodrigues(w):
+    """Rotation matrix of the rotation vector w (exact, closed form)."""
     wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
     th2 = wx * wx + wy * wy + wz * wz
-    K = np.array(((0.0, -wz, wy), (wz, 0.0, -wx), (-wy, wx, 0.0)))
     if th2 < 1e-24:
-        return np.eye(3) + K
-    th = math.sqrt(th2)
-    return (
-        np.eye(3)
-        + (math.sin(th) / th) * K
-        + ((1.0 - math.cos(th)) / th2) * (K @ K)
+        sa, cb = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        sa, cb = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    # I + sa K + cb K^2 with K = [w]x and K^2 = w w^T - th2 I.
+    c = 1.0 - cb * th2
+    return np.array(
+        (
+            (c + cb * wx * wx, cb * wx * wy - sa * wz, cb * wx * wz + sa * wy),
+            (cb * wx * wy + sa * wz, c + cb * wy * wy, cb * wy * wz - sa * wx),
+            (cb * wx * wz - sa * wy, cb * wy * wz + sa * wx, c + cb * wz * wz),
+        )
     )
 
 
@@ -234,9 +269,10 @@ def _Apply(state, delta):
     turns by the small rotation (w_t, w_m, w_n) about its own axes; the
     rotation is exact (Rodrigues), so R stays orthonormal to round-off."""
     R = state.R
-    p0 = state.p0 + delta[0] * R[:, 1] + delta[1] * R[:, 2]
     return _State(
-        p0=p0, R=_Rodrigues(R @ delta[2:5]) @ R, k=state.k + float(delta[5])
+        p0=state.p0 + R[:, 1:] @ delta[:2],
+        R=_Rodrigues(R @ delta[2:5]) @ R,
+        k=state.k + float(delta[5]),
     )
 
 
@@ -265,21 +301,30 @@ def _RobustScale(res):
 
 
 def _Cost(res, w):
-    r2 = (res * res).sum(axis=0)
-    return float(r2.sum() if w is None else w @ r2)
+    rf = res.ravel()
+    if w is None:
+        return float(rf @ rf)
+    return float(w @ (res * res).sum(axis=0))
 
 
 def _Normal(J, res, w):
     rf = res.ravel()
     if w is None:
         return J @ J.T, J @ rf
-    Jw = J * np.tile(w, res.shape[0])
+    Jw = J * (w if res.shape[0] == 1 else np.tile(w, res.shape[0]))
     return Jw @ J.T, Jw @ rf
 
 
 def _Lm(state, PT, tube, loss, length_scale, max_iterations):
     """Gauss-Newton with Levenberg-Marquardt fallback (IRLS for robust
-    losses). Returns state, iterations, H = J^T W J, weights, residuals."""
+    losses). Returns state, iterations, H = J^T W J, weights, residuals.
+
+    Convergence: before a Gauss-Newton step is applied, its predicted cost
+    decrease ``-grad . delta = delta^T H delta`` is compared with the cost;
+    below ``_PRED_TOL`` (relative) the step is the last one: it is taken
+    without re-evaluating the residuals (it changes them by less than
+    ``_PRED_TOL`` relative), saving one evaluation per fit.
+    """
     res, J = _Residuals(state, PT, tube, True)
     scale = _RobustScale(res) if loss != "linear" else 1.0
     w = _Weights(res, loss, scale)
@@ -287,21 +332,36 @@ def _Lm(state, PT, tube, loss, length_scale, max_iterations):
     step_scale = np.array([1.0 / length_scale] * 2 + [1.0] * 3 + [length_scale])
     lam = 0.0
     prev_step = math.inf
+    w_change = 0.0
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007
         H, grad = _Normal(J, res, w)
         cost = _Cost(res, w)
-        diag = H.diagonal()
-        diag = np.maximum(diag, 1e-15 * max(float(diag.max()), 1e-300))
+        diag = None
         accepted = False
         for _ in range(40):
             try:
-                A = H if lam == 0.0 else H + np.diag(lam * diag)
-                delta = -np.linalg.solve(A, grad)
+                if lam == 0.0:
+                    delta = -np.linalg.solve(H, grad)
+                else:
+                    if diag is None:
+                        diag = H.diagonal()
+                        diag = np.maximum(
+                            diag, 1e-15 * max(float(diag.max()), 1e-300)
+                        )
+                    delta = -np.linalg.solve(H + np.diag(lam * diag), grad)
             except np.linalg.LinAlgError:
                 lam = max(10.0 * lam, 1e-6)
                 continue
+            step_norm = math.sqrt(float(np.square(delta * step_scale).sum()))
+            if lam == 0.0 and w_change < 1e-6:
+                pred = -float(grad @ delta)
+                if pred <= _PRED_TOL * cost or step_norm < 1e-12:
+                    # Converged. Take the step (its effect on the residuals
+                    # is below _PRED_TOL; they are not re-evaluated).
+                    state = _Apply(state, delta)
+                    break
             trial = _Apply(state, delta)
             res_t, J_t = _Residuals(trial, PT, tube, True)
             cost_t = _Cost(res_t, w)
@@ -310,10 +370,10 @@ def _Lm(state, PT, tube, loss, length_scale, max_iterations):
                 break
             lam = max(4.0 * lam, 1e-4)
         if not accepted:
-            # No decrease possible: at the minimum to round-off.
+            # Tiny predicted decrease, or no decrease possible: at the
+            # minimum to round-off.
             converged = True
             break
-        step_norm = float(np.linalg.norm(delta * step_scale))
         if lam == 0.0 and step_norm > _ACCEL_RATIO * prev_step:
             # Gauss-Newton converges only linearly when the residual's
             # second-order term is not negligible (short, noisy arcs: the
@@ -330,23 +390,22 @@ def _Lm(state, PT, tube, loss, length_scale, max_iterations):
                 alpha *= 2.0
                 trial, cost_t = trial2, cost2
                 extrapolated = True
-            delta = alpha * delta
             if extrapolated:
                 res_t, J_t = _Residuals(trial, PT, tube, True)
         prev_step = step_norm
         state = trial
         lam = 0.0 if lam < 1e-6 else lam / 10.0
-        small_step = step_norm < 1e-8
-        small_gain = cost - cost_t <= 1e-10 * cost
         res, J = res_t, J_t
-        w_change = 0.0
         if loss != "linear":
             scale = _RobustScale(res)
             w_new = _Weights(res, loss, scale)
-            w_change = float(np.max(np.abs(w_new - w)))
+            w_change = float(np.abs(w_new - w).max())
             w = w_new
-        if (small_step or small_gain) and w_change < 1e-6:
-            converged = True
+        if w_change < 1e-6 and (
+            step_norm < 1e-12 or cost - cost_t <= _PRED_TOL * cost
+        ):
+            converged = True  # Fallback when the prediction is off.
+            H, _ = _Normal(J, res, w)
             break
     if not converged:
         raise ArcFitError(
@@ -354,7 +413,6 @@ def _Lm(state, PT, tube, loss, length_scale, max_iterations):
             f"{max_iterations} iterations; the points may not lie on an arc. "
             "Check the cloud, or pass a robust loss / ransac=True."
         )
-    H, _ = _Normal(J, res, w)
     return state, it, H, w, res
 
 
@@ -362,12 +420,10 @@ def _Lm(state, PT, tube, loss, length_scale, max_iterations):
 # Starts.
 
 
-def _ClosedFormStart(P):
-    """Plane by scatter-matrix eigenvectors, Taubin circle in the plane."""
-    centroid = P.mean(axis=0)
-    Q = P - centroid
-    evals, evecs = np.linalg.eigh(Q.T @ Q)
-    lam3, lam2, lam1 = evals
+def _PlaneChecks(evals):
+    """The coincidence and collinearity checks on the ascending eigenvalues
+    of the centred points' 3x3 scatter matrix."""
+    lam2, lam1 = evals[1], evals[2]
     if lam1 <= 0.0:
         raise ArcFitError(
             "FitArc: all points coincide; an arc needs points spread along "
@@ -378,40 +434,51 @@ def _ClosedFormStart(P):
             "FitArc: the points lie on a straight line; a straight rod has no "
             "arc (radius unobservable). Treat the rod as straight upstream."
         )
-    e1 = evecs[:, 2]
-    e2 = evecs[:, 1]
-    n = evecs[:, 0]
-    X = Q @ e1
-    Y = Q @ e2
-    Z = X * X + Y * Y
-    zmean = float(Z.mean())
-    z0 = (Z - zmean) / (2.0 * math.sqrt(zmean))
-    M = np.stack((z0, X, Y), axis=1)
-    _, v = np.linalg.eigh(M.T @ M)
-    A0 = v[0, 0] / (2.0 * math.sqrt(zmean))
-    A1, A2 = v[1, 0], v[2, 0]
+
+
+def _ClosedFormStart(PT, evals, evecs):
+    """Plane by scatter-matrix eigenvectors, Taubin circle in the plane.
+
+    PT: centred points as columns (3, N); evals, evecs: eigh of PT PT^T.
+    """
+    _PlaneChecks(evals)
+    # In-plane basis e1, e2 (largest spread first), normal e1 x e2.
+    B = evecs[:, ::-1].copy()
+    XY = B[:, :2].T @ PT
+    B[:, 2] = _Cross(B[:, 0], B[:, 1])
+    Z = (XY * XY).sum(axis=0)
+    zmean = float(Z.sum()) / Z.size
+    z0 = (Z - zmean) * (0.5 / math.sqrt(zmean))
+    # M^T M for M = [z0, X, Y]; X, Y are uncorrelated with variances
+    # (sums of squares) lam1, lam2 since e1, e2 are scatter eigenvectors.
+    zx, zy = XY @ z0
+    MtM = np.array(
+        ((z0 @ z0, zx, zy), (zx, evals[2], 0.0), (zy, 0.0, evals[1]))
+    )
+    A0, A1, A2 = np.linalg.eigh(MtM)[1][:, 0].tolist()
+    A0 *= 0.5 / math.sqrt(zmean)
     D = -zmean * A0
     bc = math.hypot(A1, A2)
     q = math.sqrt(max(bc * bc - 4.0 * A0 * D, 0.0))
     if q == 0.0:
         raise ArcFitError("FitArc: degenerate algebraic circle fit.")
     k = 2.0 * A0 / q
-    ghat = np.array([A1, A2]) / bc if bc > 0.0 else np.array([1.0, 0.0])
+    g1, g2 = (A1 / bc, A2 / bc) if bc > 0.0 else (1.0, 0.0)
     s = -2.0 * D / (bc + q)
-    g3 = ghat[0] * e1 + ghat[1] * e2
-    p0 = centroid + s * g3
-    m = -g3
-    t = _Cross(m, n)
-    return _State(p0=p0, R=np.stack((t, m, n), axis=1), k=k)
+    # In-plane direction g = (g1, g2) from the centroid to the circle's
+    # nearest point P0 = s g; the frame at P0 is m = -g, t = m x n.
+    R = B @ np.array(((-g2, -g1, 0.0), (g1, -g2, 0.0), (0.0, 0.0, 1.0)))
+    return _State(p0=-s * R[:, 1], R=R, k=k)
 
 
-def _StartFromCircle(P, center, radius, normal):
+def _StartFromCircle(PT, center, radius, normal):
+    """State of a given circle; PT: centred points as columns (3, N)."""
     n = normal / np.linalg.norm(normal)
-    centroid = P.mean(axis=0)
-    v = centroid - center
+    # P0: the circle point nearest the centroid (the origin), in the plane.
+    v = -center
     v = v - (v @ n) * n
     if np.linalg.norm(v) < 1e-12 * radius:
-        v = P[0] - center
+        v = PT[:, 0] - center
         v = v - (v @ n) * n
     if np.linalg.norm(v) == 0.0:
         v = _Cross(n, [1.0, 0.0, 0.0])
@@ -493,6 +560,7 @@ def FitArc(
     seed: int | None = None,
     min_curvature_snr: float = 5.0,
     max_iterations: int = 100,
+    noise_correction: bool = False,
 ) -> ArcFit:
     """Fits a spatial arc (3-D circle) to rod points.
 
@@ -526,6 +594,13 @@ def FitArc(
         min_curvature_snr: The straightness test's threshold: the fit is
             rejected when ``|1/r| < min_curvature_snr * curvature_std``.
         max_iterations: Levenberg-Marquardt iteration limit per stage.
+        noise_correction: With ``tube_radius > 0``, remove the second-order
+            noise bias of the surface fit (module docstring, "Noise bias"):
+            after the fit, estimate the noise sigma from the residuals and
+            refit with the tube radius ``sqrt(tube_radius^2 + sigma^2)``,
+            the expected distance of a noisy surface point from the
+            centreline. One more (warm-started) stage; ``rms_distance`` is
+            then about that corrected surface. Ignored without a tube.
 
     Returns:
         The ArcFit.
@@ -541,9 +616,8 @@ def FitArc(
         raise ArcFitError(
             f"FitArc: points must have shape (N, 3), got {P.shape}."
         )
-    finite = np.isfinite(P).all(axis=1)
-    n_bad = int(P.shape[0] - np.count_nonzero(finite))
-    if n_bad:
+    if not np.isfinite(P).all():
+        n_bad = int(np.count_nonzero(~np.isfinite(P).all(axis=1)))
         raise ArcFitError(
             f"FitArc: {n_bad} of {P.shape[0]} points have non-finite "
             "coordinates (NaN/inf); drop them first, e.g. "
@@ -580,28 +654,29 @@ def FitArc(
         hint = None
 
     # Shift to the centroid for conditioning; shift back at the end.
-    origin = P.mean(axis=0)
-    Pc = P - origin
-    PT = np.ascontiguousarray(Pc.T)
-    length_scale = math.sqrt(float(np.einsum("ij,ij->", PT, PT)) / n_pts)
+    PT = P.T.copy()
+    origin = PT.sum(axis=1) / n_pts
+    PT -= origin[:, None]
+    evals, evecs = np.linalg.eigh(PT @ PT.T)
+    length_scale = math.sqrt(float(evals.sum()) / n_pts)
 
     if initial is not None:
+        _PlaneChecks(evals)
         state = _StartFromCircle(
-            Pc,
+            PT,
             np.asarray(initial.center, dtype=float) - origin,
             float(initial.radius),
             np.asarray(initial.normal, dtype=float),
         )
-        _ClosedFormChecks(Pc)
     else:
-        state = _ClosedFormStart(Pc)
+        state = _ClosedFormStart(PT, evals, evecs)
 
     total_iters = 0
     inliers = np.ones(n_pts, dtype=bool)
     if ransac:
         rng = np.random.default_rng(seed)
-        c, r, nrm = _Ransac(Pc, rng, ransac_iterations, tube)
-        state = _StartFromCircle(Pc, c, r, nrm)
+        c, r, nrm = _Ransac(PT.T, rng, ransac_iterations, tube)
+        state = _StartFromCircle(PT, c, r, nrm)
         cut = _CUT_1D if tube > 0.0 else _CUT_2D
         for _ in range(5):
             res_all, _ = _Residuals(state, PT, tube, False)
@@ -633,26 +708,50 @@ def FitArc(
             state, PT, tube, loss, length_scale, max_iterations
         )
         total_iters += it
-        if loss != "linear":
-            cut = _CUT_1D if tube > 0.0 else _CUT_2D
-            inliers = _Dist(res) <= cut * _RobustScale(res)
+
+    fit_tube = tube
+    if tube > 0.0 and noise_correction:
+        # E[dist] = sqrt(tube^2 + sigma^2) to second order (see the module
+        # docstring); refit with that radius, sigma^2 from the residuals.
+        n_used = res.shape[1] if w is None else float(w.sum())
+        if n_used > _NUM_PARAMS:
+            sigma2 = _Cost(res, w) / (n_used - _NUM_PARAMS)
+            fit_tube = math.sqrt(tube * tube + sigma2)
+            state, it, H, w, res = _Lm(
+                state,
+                PT[:, inliers] if ransac else PT,
+                fit_tube,
+                loss,
+                length_scale,
+                max_iterations,
+            )
+            total_iters += it
+    if loss != "linear" and not ransac:
+        cut = _CUT_1D if tube > 0.0 else _CUT_2D
+        inliers = _Dist(res) <= cut * _RobustScale(res)
 
     # Curvature uncertainty and the straightness test.
     k = state.k
-    dof = res.size - _NUM_PARAMS
-    r2 = (res * res).sum(axis=0)
+    ssr = _Cost(res, w)
     if w is None:
-        ssr = float(r2.sum())
+        dof = res.size - _NUM_PARAMS
     else:
-        ssr = float(w @ r2)
         dof = float(w.sum()) * res.shape[0] - _NUM_PARAMS
     if dof > 0:
         try:
-            cov_kk = np.linalg.solve(H, np.eye(_NUM_PARAMS)[:, 5])[5]
+            cov_kk = float(np.linalg.solve(H, _E_K)[5])
         except np.linalg.LinAlgError:
             cov_kk = math.inf
+        # cov_kk H_kk = 1 / (1 - R^2), R the curvature's correlation with
+        # the other parameters: huge when the normal matrix is singular.
+        if not (0.0 < cov_kk * H[5, 5] < 1e14):
+            raise ArcFitError(
+                "FitArc: the fit is degenerate (singular normal matrix): "
+                "the points do not determine a unique arc. Check "
+                "tube_radius (units) and that the points lie along one rod."
+            )
         sigma_k = math.sqrt(max(ssr / dof * cov_kk, 0.0))
-        if not np.isfinite(sigma_k) or abs(k) < min_curvature_snr * sigma_k:
+        if not math.isfinite(sigma_k) or abs(k) < min_curvature_snr * sigma_k:
             raise ArcFitError(
                 f"FitArc: the rod is too straight for its radius to be "
                 f"determined: curvature {k:.4g} +- {sigma_k:.3g} 1/m (1 "
@@ -677,10 +776,9 @@ def FitArc(
         )
     if hint is not None:
         if normal @ hint < 0.0:
-            normal = -normal
-    else:
-        if normal[np.argmax(np.abs(normal))] < 0.0:
-            normal = -normal
+            normal *= -1.0
+    elif normal[np.argmax(np.abs(normal))] < 0.0:
+        normal *= -1.0
 
     # Report statistics on the inliers, in the original coordinates.
     all_in = bool(inliers.all())
@@ -688,45 +786,31 @@ def FitArc(
     f1 = normal @ ST
     f2 = (ST * ST).sum(axis=0) - radius**2
     e_paper = f1 * f1 + f2 * f2
+    e_mean = float(e_paper.sum()) / e_paper.size
+    e_paper -= e_mean
+    e_var = float(e_paper @ e_paper) / e_paper.size
     # After RANSAC the last refinement ran on exactly the inliers.
     res_in = res if (ransac or all_in) else res[:, inliers]
-    rms = math.sqrt(float(np.mean((res_in * res_in).sum(axis=0))))
+    rms = math.sqrt(_Cost(res_in, None) / res_in.shape[1])
     swept = _SweptAngle(ST, normal)
 
-    def _Frozen(x):
-        x = np.array(x)
+    center += origin
+    for x in (center, normal, inliers):
         x.setflags(write=False)
-        return x
-
     return ArcFit(
         radius=float(radius),
-        center=_Frozen(center + origin),
-        normal=_Frozen(normal),
-        residual_mean=float(e_paper.mean()),
-        residual_variance=float(e_paper.var()),
+        center=center,
+        normal=normal,
+        residual_mean=e_mean,
+        residual_variance=e_var,
         rms_distance=rms,
-        inliers=_Frozen(inliers),
+        inliers=inliers,
         iterations=int(total_iters),
         num_points=int(n_pts),
         swept_angle=swept,
         curvature_std=float(sigma_k),
         tube_radius=tube,
     )
-
-
-def _ClosedFormChecks(Pc):
-    """The collinearity checks of the closed form, for warm starts."""
-    evals = np.linalg.eigvalsh(Pc.T @ Pc)
-    if evals[2] <= 0.0:
-        raise ArcFitError(
-            "FitArc: all points coincide; an arc needs points spread along "
-            "the rod."
-        )
-    if math.sqrt(max(evals[1], 0.0) / evals[2]) < _COLLINEAR_TOL:
-        raise ArcFitError(
-            "FitArc: the points lie on a straight line; a straight rod has no "
-            "arc (radius unobservable). Treat the rod as straight upstream."
-        )
 
 
 def _SweptAngle(ST, normal):
