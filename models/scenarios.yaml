@@ -50,7 +50,7 @@ paper_bend: &paper_bend
     filters:
       fixture_radius: 0.04
   controller:
-    gains: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    gains: [2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0]
     max_linear_speed: 0.05
     max_angular_speed: 0.5
   target:
