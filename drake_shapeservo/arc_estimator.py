@@ -137,6 +137,7 @@ class ArcEstimator(LeafSystem):
         max_jump: float | None = None,
         ransac: bool = False,
         seed: int = 0,
+        offset: float = 0.0,
     ) -> None:
         """Constructs the estimator.
 
@@ -154,6 +155,11 @@ class ArcEstimator(LeafSystem):
             ransac: start each fit from FitArc's RANSAC (for cluttered
                 clouds); otherwise warm start / closed-form start.
             seed: RANSAC seed.
+            offset: time of the first update [s], in [0, period). Updates
+                that coincide with the camera's capture see the previous
+                frame (Drake evaluates simultaneous updates on the old
+                state); a small offset after the capture (a processing
+                latency) fits the frame just taken.
 
         Raises:
             ArcEstimatorError: naming the invalid argument.
@@ -161,6 +167,10 @@ class ArcEstimator(LeafSystem):
         super().__init__()
         if not (math.isfinite(period) and period > 0):
             raise ArcEstimatorError(f"period must be > 0 [s], got {period}.")
+        if not (math.isfinite(offset) and 0.0 <= offset < period):
+            raise ArcEstimatorError(
+                f"offset must lie in [0, period) [s], got {offset}."
+            )
         if not (math.isfinite(tube_radius) and tube_radius >= 0):
             raise ArcEstimatorError(
                 f"tube_radius must be finite and >= 0 [m], got {tube_radius}."
@@ -219,7 +229,7 @@ class ArcEstimator(LeafSystem):
             prerequisites_of_calc=ticket,
         )
         self.DeclarePeriodicUnrestrictedUpdateEvent(
-            self._period, 0.0, self._Update
+            self._period, float(offset), self._Update
         )
         # The same update on demand (CalcForcedUnrestrictedUpdate), for
         # tests and for callers that step the estimator by hand.

@@ -25,6 +25,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -242,6 +243,135 @@ def _RunFit(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- scenario-based subcommands ----------------------------------------------
+
+
+def _AddScenarioArguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--scenario",
+        metavar="NAME",
+        help="a scenario of the project's models/scenarios.yaml (default "
+        "paper_bend)",
+    )
+    group.add_argument(
+        "--scenario-file",
+        metavar="FILE",
+        help="a YAML file of named scenarios; with --name to pick one",
+    )
+    parser.add_argument(
+        "--name",
+        metavar="NAME",
+        help="the scenario to use from --scenario-file",
+    )
+
+
+def _LoadScenarioArg(args: argparse.Namespace):
+    # Imported here: Drake's import cost is not paid by `fit`.
+    from drake_shapeservo.scenario import LoadScenario, ScenarioError
+
+    try:
+        if args.scenario_file:
+            return LoadScenario(args.name, filename=args.scenario_file)
+        return LoadScenario(args.scenario)
+    except ScenarioError as e:
+        raise _CliError(str(e)) from e
+
+
+def _PositiveSeconds(text: str) -> float:
+    value = _FiniteFloat(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}")
+    return value
+
+
+def _AddSimulateArguments(parser: argparse.ArgumentParser) -> None:
+    _AddScenarioArguments(parser)
+    parser.add_argument(
+        "--duration",
+        type=_PositiveSeconds,
+        metavar="S",
+        help="simulated time in seconds (default: the scenario's)",
+    )
+    parser.add_argument(
+        "--output",
+        metavar="DIR",
+        help="where metrics.json, plots and log.npz go (default "
+        "output/SCENARIO)",
+    )
+    parser.add_argument(
+        "--meshcat",
+        action="store_true",
+        help="show the scene in Meshcat and save DIR/replay.html",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument(
+        "--json", action="store_true", help="print metrics.json to stdout"
+    )
+
+
+def _RunSimulate(args: argparse.Namespace) -> int:
+    from drake_shapeservo.closed_loop import RunClosedLoop
+    from drake_shapeservo.station import StationBuildError
+    from drake_shapeservo.targets import TargetError
+
+    scenario = _LoadScenarioArg(args)
+    output = Path(args.output or Path("output") / scenario.name)
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+    try:
+        result = RunClosedLoop(
+            scenario,
+            duration=args.duration,
+            output_dir=output,
+            meshcat=meshcat,
+            progress=not args.quiet,
+        )
+    except (StationBuildError, TargetError) as e:
+        raise _CliError(str(e)) from e
+    metrics = result.metrics
+    if args.json:
+        from drake_shapeservo.analysis import MetricsToJson
+
+        print(MetricsToJson(metrics, indent=None))
+        return 0
+    final = metrics["final_error"]
+    conv = metrics["convergence_time_s"]
+    print(f"scenario          {scenario.name}")
+    print(
+        "final error       "
+        f"radius {_Mm(final['radius_m'])}, centre {_Mm(final['center_m'])}, "
+        f"normal {_Deg(final['normal_deg'])}"
+    )
+    print(
+        "convergence time  "
+        + ("never (within the run)" if conv is None else f"{conv:.2f} s")
+    )
+    print(f"valid fraction    {metrics['valid_fraction']:.3f}")
+    print(f"real-time factor  {metrics['real_time_factor']:.2f}")
+    print(f"outputs           {output}/")
+    return 0
+
+
+def _Mm(metres) -> str:
+    return (
+        "n/a"
+        if metres is None or not math.isfinite(metres)
+        else (f"{metres * 1e3:.2f} mm")
+    )
+
+
+def _Deg(degrees) -> str:
+    return (
+        "n/a"
+        if degrees is None or not math.isfinite(degrees)
+        else (f"{degrees:.2f} deg")
+    )
+
+
 # ---- registration -----------------------------------------------------------
 
 _SUBCOMMANDS = (
@@ -251,6 +381,13 @@ _SUBCOMMANDS = (
         "feature y = [r, p_C, n]",
         add_arguments=_AddFitArguments,
         run=_RunFit,
+    ),
+    _Subcommand(
+        name="simulate",
+        help="simulate the closed loop from the initial shape to the target "
+        "and write metrics, plots and logs",
+        add_arguments=_AddSimulateArguments,
+        run=_RunSimulate,
     ),
 )
 

@@ -1,0 +1,212 @@
+"""The closed loop in one Diagram: station + perception + controller.
+
+.. code-block:: text
+
+    station ─ camera0.depth_image ─> DepthCloudProcessor ─> ArcEstimator ─>
+      ShapeServoController ─> PoseIntegrator ─> DiffIK ─> station ur3.position
+    station ─ ur3.position_measured ─> GripperPoseFromJoints (X_WE) ─> ...
+
+The controller side reads only the station's controller-facing ports
+(``ur3.position_measured``, ``camera0.depth_image``, ``camera0.X_WC``), so
+the same graph runs against the simulated station and against hardware.
+Kinematics use their own arm-only controller plant.
+"""
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from drake_shapeservo.arc_estimator import ArcEstimator
+from drake_shapeservo.camera import CameraIntrinsicsFromConfig
+from drake_shapeservo.control import ServoGains, ServoLimits
+from drake_shapeservo.depth_cloud_processor import DepthCloudProcessor
+from drake_shapeservo.kinematics import GripperPoseFromJoints
+from drake_shapeservo.pose_integrator import (
+    AddGripperPoseController,
+    PoseIntegrator,
+)
+from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.shape_servo_controller import ShapeServoController
+from drake_shapeservo.station import MakeShapeServoStation
+from drake_shapeservo.ur3 import MakeUr3ControllerPlant
+
+
+@dc.dataclass(frozen=True)
+class ShapeServoSystems:
+    """Handles to the loop's systems inside the Diagram.
+
+    Attributes:
+      station: the station (simulated or hardware).
+      processor: the DepthCloudProcessor.
+      estimator: the ArcEstimator.
+      controller: the ShapeServoController.
+      integrator: the PoseIntegrator.
+      gripper_pose: GripperPoseFromJoints (X_WE from measured joints).
+      controller_plant: the arm-only plant used for kinematics.
+    """
+
+    station: Diagram
+    processor: DepthCloudProcessor
+    estimator: ArcEstimator
+    controller: ShapeServoController
+    integrator: PoseIntegrator
+    gripper_pose: GripperPoseFromJoints
+    controller_plant: object
+
+
+def BuildShapeServoDiagram(
+    scenario: Scenario,
+    y_desired: np.ndarray,
+    *,
+    hardware: bool = False,
+    meshcat: Meshcat | None = None,
+    station: Diagram | None = None,
+) -> tuple[Diagram, ShapeServoSystems]:
+    """Wires the closed loop for a scenario.
+
+    Args:
+      scenario: the set-up.
+      y_desired: the desired feature y_d (7,) in W (see targets.py).
+      hardware: build the LCM hardware station instead of the simulation.
+      meshcat: Meshcat for the simulated scene.
+      station: a prebuilt station to use instead (same ports).
+
+    Returns:
+      The Diagram (named ``shape_servo``) and handles to its systems.
+    """
+    y_desired = np.asarray(y_desired, dtype=float)
+    if y_desired.shape != (7,) or not np.all(np.isfinite(y_desired)):
+        raise ValueError(
+            f"y_desired must be 7 finite numbers [r, p_C, n]; got {y_desired}."
+        )
+    builder = DiagramBuilder()
+    if station is None:
+        station = MakeShapeServoStation(
+            scenario, hardware=hardware, meshcat=meshcat
+        )
+    builder.AddNamedSystem("station", station)
+
+    X_WBase = scenario.robot.X_WBase.GetDeterministicValue()
+    controller_plant = MakeUr3ControllerPlant(X_WBase=X_WBase)
+    gripper_pose = builder.AddNamedSystem(
+        "gripper_pose", GripperPoseFromJoints(controller_plant=controller_plant)
+    )
+    builder.Connect(
+        station.GetOutputPort("ur3.position_measured"),
+        gripper_pose.get_input_port(),
+    )
+    X_WE_port = gripper_pose.get_output_port()
+
+    perception = scenario.perception
+    p_WF = scenario.X_WF.GetDeterministicValue().translation()
+    processor = builder.AddNamedSystem(
+        "depth_cloud_processor",
+        DepthCloudProcessor(
+            CameraIntrinsicsFromConfig(scenario.camera.config),
+            p_W_box_min=np.asarray(perception.box_min, dtype=float),
+            p_W_box_max=np.asarray(perception.box_max, dtype=float),
+            p_WF=p_WF,
+            params=perception.filters,
+        ),
+    )
+    builder.Connect(
+        station.GetOutputPort("camera0.depth_image"),
+        processor.GetInputPort("depth_image"),
+    )
+    builder.Connect(
+        station.GetOutputPort("camera0.X_WC"), processor.GetInputPort("X_WC")
+    )
+    builder.Connect(X_WE_port, processor.GetInputPort("X_WG"))
+
+    frame_period = 1.0 / scenario.camera.config.fps
+    estimator = builder.AddNamedSystem(
+        "arc_estimator",
+        ArcEstimator(
+            tube_radius=scenario.rod.radius,
+            period=frame_period,
+            loss=perception.loss,
+            min_points=perception.min_points,
+            normal_hint=np.asarray(perception.normal_hint, dtype=float),
+            max_jump=perception.max_jump,
+            ransac=perception.ransac,
+            seed=scenario.seed,
+            # Fit each frame 1 ms after it is captured (processing latency).
+            offset=scenario.camera.config.capture_offset + 1e-3,
+        ),
+    )
+    builder.Connect(
+        processor.GetOutputPort("rod_points"),
+        estimator.GetInputPort("rod_points"),
+    )
+
+    c = scenario.controller
+    controller = builder.AddNamedSystem(
+        "shape_servo_controller",
+        ShapeServoController(
+            period=c.period,
+            p_WF=p_WF,
+            gains=ServoGains(K=np.asarray(c.gains, dtype=float)),
+            limits=ServoLimits(
+                max_linear_speed=c.max_linear_speed,
+                max_angular_speed=c.max_angular_speed,
+            ),
+            parametrization=c.parametrization,
+            coupling=c.coupling,
+            damping=c.damping,
+            project_admissible=c.project_admissible,
+            stale_timeout=c.stale_timeout,
+        ),
+    )
+    y_d_source = builder.AddNamedSystem(
+        "shape_feature_desired", ConstantVectorSource(y_desired)
+    )
+    ydot_d_source = builder.AddNamedSystem(
+        "shape_feature_rate_desired", ConstantVectorSource(np.zeros(7))
+    )
+    for name, port in [
+        ("shape_feature", estimator.GetOutputPort("shape_feature")),
+        ("fit_status", estimator.GetOutputPort("fit_status")),
+        ("rod_points", processor.GetOutputPort("rod_points")),
+        ("shape_feature_desired", y_d_source.get_output_port()),
+        ("shape_feature_rate_desired", ydot_d_source.get_output_port()),
+        ("X_WE_measured", X_WE_port),
+    ]:
+        builder.Connect(port, controller.GetInputPort(name))
+
+    integrator = builder.AddNamedSystem(
+        "pose_integrator", PoseIntegrator(period=c.period)
+    )
+    builder.Connect(
+        controller.GetOutputPort("V_WE_commanded"),
+        integrator.GetInputPort("V_WE_commanded"),
+    )
+    builder.Connect(X_WE_port, integrator.GetInputPort("X_WE_measured"))
+
+    diff_ik = AddGripperPoseController(
+        builder, controller_plant=controller_plant, time_step=c.period
+    )
+    builder.Connect(
+        integrator.GetOutputPort("X_WE_desired"), diff_ik.X_WE_desired
+    )
+    builder.Connect(
+        station.GetOutputPort("ur3.position_measured"),
+        diff_ik.position_measured,
+    )
+    builder.Connect(
+        diff_ik.position_commanded, station.GetInputPort("ur3.position")
+    )
+
+    diagram = builder.Build()
+    diagram.set_name("shape_servo")
+    return diagram, ShapeServoSystems(
+        station=station,
+        processor=processor,
+        estimator=estimator,
+        controller=controller,
+        integrator=integrator,
+        gripper_pose=gripper_pose,
+        controller_plant=controller_plant,
+    )
