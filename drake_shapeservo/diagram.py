@@ -186,7 +186,10 @@ def BuildShapeServoDiagram(
     builder.Connect(X_WE_port, integrator.GetInputPort("X_WE_measured"))
 
     diff_ik = AddGripperPoseController(
-        builder, controller_plant=controller_plant, time_step=c.period
+        builder,
+        controller_plant=controller_plant,
+        time_step=c.period,
+        joint_position_limits=scenario.robot.JointLimits(),
     )
     builder.Connect(
         integrator.GetOutputPort("X_WE_desired"), diff_ik.X_WE_desired

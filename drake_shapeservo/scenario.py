@@ -33,7 +33,12 @@ from drake_shapeservo.camera import CameraPoseLookingAt, DepthCameraConfig
 from drake_shapeservo.cloud_processing import CloudFilterParams
 from drake_shapeservo.models import ModelsDir
 from drake_shapeservo.rod import RodConfig
-from drake_shapeservo.ur3 import UR3_HOME_Q, UR3_POSITION_KD, UR3_POSITION_KP
+from drake_shapeservo.ur3 import (
+    UR3_HOME_Q,
+    UR3_JOINT_POSITION_LIMITS,
+    UR3_POSITION_KD,
+    UR3_POSITION_KP,
+)
 
 DEFAULT_SCENARIO_NAME = "paper_bend"
 
@@ -58,12 +63,27 @@ class RobotConfig:
       q0: initial joint positions (6,), rad.
       kp: proportional gain of the joint PD servo per joint, N m/rad.
       kd: derivative gain of the joint PD servo per joint, N m s/rad.
+      q_lower: software joint limits (6,) the differential IK respects,
+        rad; empty means the UR3's own (+-2 pi). Set tighter ones to keep
+        the arm in a known safe region.
+      q_upper: the upper software joint limits (6,), rad.
     """
 
     X_WBase: Transform = dc.field(default_factory=Transform)
     q0: list[float] = dc.field(default_factory=lambda: list(UR3_HOME_Q))
     kp: list[float] = dc.field(default_factory=lambda: list(UR3_POSITION_KP))
     kd: list[float] = dc.field(default_factory=lambda: list(UR3_POSITION_KD))
+    q_lower: list[float] = dc.field(default_factory=list)
+    q_upper: list[float] = dc.field(default_factory=list)
+
+    def JointLimits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) joint limits for the differential IK, rad."""
+        lo, hi = (np.array(v, dtype=float) for v in UR3_JOINT_POSITION_LIMITS)
+        if self.q_lower:
+            lo = np.maximum(lo, self.q_lower)
+        if self.q_upper:
+            hi = np.minimum(hi, self.q_upper)
+        return lo, hi
 
 
 @dc.dataclass
@@ -332,6 +352,26 @@ def ValidateScenario(scenario: Scenario) -> None:
     need(len(scenario.robot.q0) == 6, "robot.q0", "needs 6 joint angles.")
     need(len(scenario.robot.kp) == 6, "robot.kp", "needs 6 gains.")
     need(len(scenario.robot.kd) == 6, "robot.kd", "needs 6 gains.")
+    for field in ("q_lower", "q_upper"):
+        need(
+            len(getattr(scenario.robot, field)) in (0, 6),
+            f"robot.{field}",
+            "needs 6 joint angles (or none for the UR3's own limits).",
+        )
+    lo, hi = scenario.robot.JointLimits()
+    need(
+        bool(np.all(lo < hi)),
+        "robot.q_lower",
+        "every lower limit must be below the upper one.",
+    )
+    need(
+        bool(
+            np.all(np.asarray(scenario.robot.q0) >= lo)
+            and np.all(np.asarray(scenario.robot.q0) <= hi)
+        ),
+        "robot.q0",
+        f"lies outside the joint limits [{lo.round(3)}, {hi.round(3)}].",
+    )
     need(scenario.duration > 0, "duration", "must be > 0 s.")
     c = scenario.controller
     need(len(c.gains) == 7, "controller.gains", "needs 7 gains.")

@@ -270,3 +270,14 @@ def test_warm_start_and_normal_sign():
     assert dut.radius == pytest.approx(cold.radius, rel=1e-9)
     np.testing.assert_allclose(dut.center, cold.center, atol=1e-9)
     assert dut.iterations <= cold.iterations + 1
+
+
+def test_tube_fit_of_a_straight_rod_is_refused():
+    # A straight tube admits a spurious huge circle running beside it at
+    # distance rho; the sagitta test must reject it.
+    rng = np.random.default_rng(0)
+    s = np.linspace(0, 0.5, 400)[:, None]
+    line = np.array([-0.4, 0.3, 0.0]) + s * [1.0, 0.0, 0.0]
+    line = line + 1e-3 * rng.standard_normal(line.shape)
+    with pytest.raises(ArcFitError, match="too straight"):
+        FitArc(line, tube_radius=0.01)

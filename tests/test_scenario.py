@@ -81,6 +81,12 @@ def test_unknown_keys_and_wrong_types_name_the_key(body, key):
         ("perception: {loss: l1}", "perception.loss"),
         ("camera: {look_at: [0, 0, 0]}", "camera.look_at"),
         ("rod: {num_segments: 1}", "rod"),
+        ("robot: {q0: [7.0, 0, 0, 0, 0, 0]}", "robot.q0"),
+        ("robot: {q_lower: [0, 0]}", "robot.q_lower"),
+        (
+            "robot: {q0: [0, 0, 0, 0, 0, 0], q_lower: [0.1, 0, 0, 0, 0, 0]}",
+            "robot.q0",
+        ),
     ],
 )
 def test_invalid_values_name_the_field(body, field):
@@ -120,3 +126,14 @@ def test_camera_look_at_points_the_optical_axis_at_the_target():
     np.testing.assert_allclose(
         X_WC.rotation().matrix()[:, 2], [0, -1, 0], atol=1e-12
     )
+
+
+def test_software_joint_limits_tighten_the_ur3s():
+    dut = LoadScenarioFromString(
+        "s: {robot: {q0: [0, 0, 0, 0, 0, 0],"
+        " q_lower: [-0.5, -7, -7, -7, -7, -7], q_upper: [0.5, 7, 7, 7, 7, 7]}}",
+        "s",
+    )
+    lo, hi = dut.robot.JointLimits()
+    np.testing.assert_allclose(lo, [-0.5] + [-2 * np.pi] * 5)
+    np.testing.assert_allclose(hi, [0.5] + [2 * np.pi] * 5)

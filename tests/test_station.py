@@ -137,10 +137,6 @@ base: &base
             "camera: {look_from: [-0.21, 0.95, 0.05], look_at: [2, 0.95, 0]}",
             "camera sees only",
         ),
-        (
-            "robot: {q0: [7.0, -2.45, -1.26, -4.14, -1.57, 3.69]}",
-            "outside the joint limits",
-        ),
     ],
 )
 def test_bad_scenarios_fail_at_build_time(override, match):

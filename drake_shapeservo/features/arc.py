@@ -35,7 +35,11 @@ the curvature contains zero (then the radius' relative uncertainty exceeds
 the observed arc be resolved above the noise: for an arc of chord length L
 and N points, sigma_k ~ 27 s / (L^2 sqrt(N)), and the sagitta is k L^2 / 8.
 With exactly three points (no redundancy) there is no noise estimate, and
-only the exact-collinearity test applies.
+only the exact-collinearity test applies. A tube fit (``tube_radius > 0``)
+is also rejected when the fitted arc's sagitta over the observed points is
+below the tube radius: a straight tube admits a spurious large circle that
+runs beside it at distance rho, whose sagitta enters the residuals only at
+second order and which the covariance does not flag.
 
 Noise bias of the tube fit. Orthogonal-distance fits are not consistent
 under noise (the position of each point on the surface is a nuisance
@@ -793,6 +797,23 @@ def FitArc(
     res_in = res if (ransac or all_in) else res[:, inliers]
     rms = math.sqrt(_Cost(res_in, None) / res_in.shape[1])
     swept = _SweptAngle(ST, normal)
+    if tube > 0.0:
+        # A tube fit has a spurious solution for a straight rod: a huge
+        # circle passing beside the points at distance rho, where the
+        # circle's sagitta only enters the residual at second order
+        # (sagitta^2 / 2 rho) and hides in the noise; its covariance does
+        # not flag it. A rod is only seen as bent if the centreline arc over
+        # the observed points bulges by more than the rod's radius.
+        sagitta = radius * (1.0 - math.cos(min(swept, math.pi) / 2.0))
+        if sagitta < tube:
+            raise ArcFitError(
+                f"FitArc: the rod is too straight for its radius to be "
+                f"determined: over the observed points the fitted arc "
+                f"(radius {radius:.4g} m) bulges only {sagitta * 1e3:.3g} mm, "
+                f"less than the rod radius {tube * 1e3:.3g} mm, so the tube "
+                "fit cannot tell it from a straight rod. Treat the rod as "
+                "straight, or observe more of its length."
+            )
 
     center += origin
     for x in (center, normal, inliers):
