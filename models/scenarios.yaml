@@ -87,7 +87,11 @@ soft_short:
     kind: taught
     q_taught: [2.36636, -2.59468, -1.03370, -4.47993, -1.32908, 3.96820]
 
-# A stiffer, longer rod; camera from the other side; a twisting target.
+# A stiffer, longer rod; camera from the other side; an explicit target
+# (seven numbers, as a user would give them; these were measured once with
+# the robot at q = [1.95, -2.40, -1.30, -3.90, -1.70, 3.55]). F lies 5 mm
+# off that arc's plane (the clamped rod is not exactly an arc), hence the
+# 1 cm feasibility tolerance.
 stiff_long:
   <<: *paper_bend
   seed: 13
@@ -105,5 +109,6 @@ stiff_long:
     look_from: [-0.45, 0.90, -0.05]
     look_at: [-0.22, 0.30, -0.09]
   target:
-    kind: taught
-    q_taught: [1.89469, -2.43722, -1.33523, -3.82872, -1.75826, 3.51242]
+    kind: explicit
+    y_desired: [0.1731, -0.2276, 0.3195, -0.006, -0.1383, 0.9868, 0.0843]
+    feasibility_tolerance: 0.01
