@@ -57,6 +57,89 @@ class ShapeServoSystems:
     controller_plant: object
 
 
+@dc.dataclass(frozen=True)
+class PerceptionSystems:
+    """The measuring half of the loop, as added by AddPerception.
+
+    Attributes:
+      gripper_pose: X_WE from the measured joints (controller plant).
+      processor: depth image -> rod points in W.
+      estimator: rod points -> shape feature and fit status.
+      controller_plant: the arm-only plant the kinematics use.
+    """
+
+    gripper_pose: GripperPoseFromJoints
+    processor: DepthCloudProcessor
+    estimator: ArcEstimator
+    controller_plant: object
+
+
+def AddPerception(
+    builder: DiagramBuilder, scenario: Scenario, station: Diagram
+) -> PerceptionSystems:
+    """Adds FK, the DepthCloudProcessor and the ArcEstimator for a station.
+
+    Reads only the station's controller-facing outputs
+    (``ur3.position_measured``, ``camera0.depth_image``, ``camera0.X_WC``).
+    """
+    X_WBase = scenario.robot.X_WBase.GetDeterministicValue()
+    controller_plant = MakeUr3ControllerPlant(X_WBase=X_WBase)
+    gripper_pose = builder.AddNamedSystem(
+        "gripper_pose", GripperPoseFromJoints(controller_plant=controller_plant)
+    )
+    builder.Connect(
+        station.GetOutputPort("ur3.position_measured"),
+        gripper_pose.get_input_port(),
+    )
+    perception = scenario.perception
+    processor = builder.AddNamedSystem(
+        "depth_cloud_processor",
+        DepthCloudProcessor(
+            CameraIntrinsicsFromConfig(scenario.camera.config),
+            p_W_box_min=np.asarray(perception.box_min, dtype=float),
+            p_W_box_max=np.asarray(perception.box_max, dtype=float),
+            p_WF=scenario.X_WF.GetDeterministicValue().translation(),
+            params=perception.filters,
+        ),
+    )
+    builder.Connect(
+        station.GetOutputPort("camera0.depth_image"),
+        processor.GetInputPort("depth_image"),
+    )
+    builder.Connect(
+        station.GetOutputPort("camera0.X_WC"), processor.GetInputPort("X_WC")
+    )
+    builder.Connect(
+        gripper_pose.get_output_port(), processor.GetInputPort("X_WG")
+    )
+    camera = scenario.camera.config
+    estimator = builder.AddNamedSystem(
+        "arc_estimator",
+        ArcEstimator(
+            tube_radius=scenario.rod.radius,
+            period=1.0 / camera.fps,
+            loss=perception.loss,
+            min_points=perception.min_points,
+            normal_hint=np.asarray(perception.normal_hint, dtype=float),
+            max_jump=perception.max_jump,
+            ransac=perception.ransac,
+            seed=scenario.seed,
+            # Fit each frame 1 ms after it is captured (processing latency).
+            offset=camera.capture_offset + 1e-3,
+        ),
+    )
+    builder.Connect(
+        processor.GetOutputPort("rod_points"),
+        estimator.GetInputPort("rod_points"),
+    )
+    return PerceptionSystems(
+        gripper_pose=gripper_pose,
+        processor=processor,
+        estimator=estimator,
+        controller_plant=controller_plant,
+    )
+
+
 def BuildShapeServoDiagram(
     scenario: Scenario,
     y_desired: np.ndarray,
@@ -89,58 +172,13 @@ def BuildShapeServoDiagram(
         )
     builder.AddNamedSystem("station", station)
 
-    X_WBase = scenario.robot.X_WBase.GetDeterministicValue()
-    controller_plant = MakeUr3ControllerPlant(X_WBase=X_WBase)
-    gripper_pose = builder.AddNamedSystem(
-        "gripper_pose", GripperPoseFromJoints(controller_plant=controller_plant)
-    )
-    builder.Connect(
-        station.GetOutputPort("ur3.position_measured"),
-        gripper_pose.get_input_port(),
-    )
+    perception = AddPerception(builder, scenario, station)
+    gripper_pose = perception.gripper_pose
+    processor = perception.processor
+    estimator = perception.estimator
+    controller_plant = perception.controller_plant
     X_WE_port = gripper_pose.get_output_port()
-
-    perception = scenario.perception
     p_WF = scenario.X_WF.GetDeterministicValue().translation()
-    processor = builder.AddNamedSystem(
-        "depth_cloud_processor",
-        DepthCloudProcessor(
-            CameraIntrinsicsFromConfig(scenario.camera.config),
-            p_W_box_min=np.asarray(perception.box_min, dtype=float),
-            p_W_box_max=np.asarray(perception.box_max, dtype=float),
-            p_WF=p_WF,
-            params=perception.filters,
-        ),
-    )
-    builder.Connect(
-        station.GetOutputPort("camera0.depth_image"),
-        processor.GetInputPort("depth_image"),
-    )
-    builder.Connect(
-        station.GetOutputPort("camera0.X_WC"), processor.GetInputPort("X_WC")
-    )
-    builder.Connect(X_WE_port, processor.GetInputPort("X_WG"))
-
-    frame_period = 1.0 / scenario.camera.config.fps
-    estimator = builder.AddNamedSystem(
-        "arc_estimator",
-        ArcEstimator(
-            tube_radius=scenario.rod.radius,
-            period=frame_period,
-            loss=perception.loss,
-            min_points=perception.min_points,
-            normal_hint=np.asarray(perception.normal_hint, dtype=float),
-            max_jump=perception.max_jump,
-            ransac=perception.ransac,
-            seed=scenario.seed,
-            # Fit each frame 1 ms after it is captured (processing latency).
-            offset=scenario.camera.config.capture_offset + 1e-3,
-        ),
-    )
-    builder.Connect(
-        processor.GetOutputPort("rod_points"),
-        estimator.GetInputPort("rod_points"),
-    )
 
     c = scenario.controller
     controller = builder.AddNamedSystem(

@@ -30,7 +30,6 @@ leashed independently); steps that bring the target back are always taken.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis, Quaternion
@@ -52,6 +51,7 @@ from pydrake.systems.framework import (
 )
 from pydrake.systems.primitives import MatrixGain
 
+from drake_shapeservo.checks import CheckPositiveFinite
 from drake_shapeservo.kinematics import ResolveGripperFrame
 from drake_shapeservo.ur3 import (
     UR3_JOINT_POSITION_LIMITS,
@@ -395,14 +395,4 @@ def AddGripperPoseController(
 
 
 def _PositiveFinite(name: str, value: float) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError) as e:
-        raise PoseIntegratorError(
-            f"{name} must be a number, got {value!r}."
-        ) from e
-    if not (math.isfinite(value) and value > 0.0):
-        raise PoseIntegratorError(
-            f"{name} must be positive and finite, got {value!r}."
-        )
-    return value
+    return CheckPositiveFinite(name, value, PoseIntegratorError)

@@ -29,6 +29,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
 from drake_shapeservo.arc_estimator import FitStatus
+from drake_shapeservo.checks import CheckPositiveFinite
 from drake_shapeservo.control import (
     REASON_INVALID_ESTIMATE,
     REASON_NON_FINITE_INPUT,
@@ -516,17 +517,7 @@ class ShapeServoController(LeafSystem):
 
 
 def _PositiveFinite(name: str, value: float) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError) as e:
-        raise ShapeServoControllerError(
-            f"{name} must be a number, got {value!r}."
-        ) from e
-    if not (math.isfinite(value) and value > 0.0):
-        raise ShapeServoControllerError(
-            f"{name} must be positive and finite, got {value!r}."
-        )
-    return value
+    return CheckPositiveFinite(name, value, ShapeServoControllerError)
 
 
 __all__ = [

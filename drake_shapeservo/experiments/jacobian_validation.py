@@ -64,9 +64,7 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from drake_shapeservo.analysis import Correlation, MetricsToJson, SignAgreement
-from drake_shapeservo.arc_estimator import ArcEstimator
-from drake_shapeservo.camera import CameraIntrinsicsFromConfig
-from drake_shapeservo.depth_cloud_processor import DepthCloudProcessor
+from drake_shapeservo.diagram import AddPerception
 from drake_shapeservo.experiments.identify import JointsForGraspPose
 from drake_shapeservo.features.arc import FitArc
 from drake_shapeservo.jacobian import (
@@ -76,11 +74,9 @@ from drake_shapeservo.jacobian import (
     ShapeFeatureError,
     SingularBranchError,
 )
-from drake_shapeservo.kinematics import GripperPoseFromJoints
 from drake_shapeservo.plots import PlotJacobianValidation
 from drake_shapeservo.scenario import Scenario
 from drake_shapeservo.station import GraspPoseAt, MakeSimulatedStation
-from drake_shapeservo.ur3 import MakeUr3ControllerPlant
 
 #: Names of the 6 pose-increment axes, rotation first (world frame).
 AXES = ("rot_x", "rot_y", "rot_z", "x", "y", "z")
@@ -236,56 +232,10 @@ def _BuildDiagram(scenario, trajectory):
     builder.Connect(
         source.get_output_port(), station.GetInputPort("ur3.position")
     )
-    controller_plant = MakeUr3ControllerPlant(
-        X_WBase=scenario.robot.X_WBase.GetDeterministicValue()
-    )
-    gripper_pose = builder.AddNamedSystem(
-        "gripper_pose", GripperPoseFromJoints(controller_plant=controller_plant)
-    )
-    builder.Connect(
-        station.GetOutputPort("ur3.position_measured"),
-        gripper_pose.get_input_port(),
-    )
-    perception = scenario.perception
-    processor = builder.AddNamedSystem(
-        "depth_cloud_processor",
-        DepthCloudProcessor(
-            CameraIntrinsicsFromConfig(scenario.camera.config),
-            p_W_box_min=np.asarray(perception.box_min, dtype=float),
-            p_W_box_max=np.asarray(perception.box_max, dtype=float),
-            p_WF=scenario.X_WF.GetDeterministicValue().translation(),
-            params=perception.filters,
-        ),
-    )
-    builder.Connect(
-        station.GetOutputPort("camera0.depth_image"),
-        processor.GetInputPort("depth_image"),
-    )
-    builder.Connect(
-        station.GetOutputPort("camera0.X_WC"), processor.GetInputPort("X_WC")
-    )
-    builder.Connect(
-        gripper_pose.get_output_port(), processor.GetInputPort("X_WG")
-    )
-    cfg = scenario.camera.config
-    estimator = builder.AddNamedSystem(
-        "arc_estimator",
-        ArcEstimator(
-            tube_radius=scenario.rod.radius,
-            period=1.0 / cfg.fps,
-            loss=perception.loss,
-            min_points=perception.min_points,
-            normal_hint=np.asarray(perception.normal_hint, dtype=float),
-            max_jump=perception.max_jump,
-            ransac=perception.ransac,
-            seed=scenario.seed,
-            offset=cfg.capture_offset + 1e-3,
-        ),
-    )
-    builder.Connect(
-        processor.GetOutputPort("rod_points"),
-        estimator.GetInputPort("rod_points"),
-    )
+    perception = AddPerception(builder, scenario, station)
+    gripper_pose = perception.gripper_pose
+    processor = perception.processor
+    estimator = perception.estimator
     diagram = builder.Build()
     diagram.set_name("jacobian_validation")
     return diagram, station, parts, gripper_pose, processor, estimator
