@@ -145,11 +145,14 @@ def ApplyDepthNoise(
         baseline=baseline,
         dropout_probability=dropout_probability,
     )
-    clean = MapInvalidDepthToZero(depth).astype(np.float32, copy=False)
+    depth = depth.astype(np.float32, copy=False)
     # Only pixels with a return get noise: a typical frame has few of them,
     # and drawing per valid pixel keeps the cost proportional to the scene.
-    valid_index = np.flatnonzero(clean > 0.0)
-    z = clean.ravel()[valid_index]
+    # Valid = finite and > 0 (NaN fails both comparisons); gathering them
+    # straight from the input skips a full-image copy (MapInvalidDepthToZero
+    # gives the same pixels, at about twice the cost per frame).
+    valid_index = np.flatnonzero((depth > 0.0) & (depth < np.inf))
+    z = depth.ravel()[valid_index]
     sigma = DepthNoiseSigma(
         z, focal_px=focal_px, subpixel=subpixel, baseline=baseline
     ).astype(np.float32)
@@ -159,9 +162,9 @@ def ApplyDepthNoise(
         keep &= rng.random(z.shape, dtype=np.float32) >= np.float32(
             dropout_probability
         )
-    out = np.zeros(clean.size, dtype=np.float32)
+    out = np.zeros(depth.size, dtype=np.float32)
     out[valid_index[keep]] = noisy[keep]
-    return out.reshape(clean.shape)
+    return out.reshape(depth.shape)
 
 
 def _CheckParameters(

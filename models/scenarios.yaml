@@ -17,6 +17,15 @@ paper_bend: &paper_bend
   seed: 7
   duration: 15.0
   gravity: true
+  plant_config:
+    # Time step and SAP stay at the schema's defaults (2 ms). Live output
+    # ports: nothing in the loop reads the plant's sampled-only outputs
+    # (contact results, reaction forces, accelerations), which a sampled
+    # plant computes and stores every step anyway. The state, and so every
+    # trajectory, is bit-identical; a step costs ~15% less (measured with
+    # benchmarks/station_benchmark.py). Reading those ports in live mode
+    # would redo the step's contact solve on each evaluation.
+    use_sampled_output_ports: false
   robot:
     # Grasp frame at G = (-0.05, 0.30, 0.00), tool pointing down.
     q0: [2.11409, -2.45355, -1.25603, -4.14431, -1.57112, 3.68500]
