@@ -308,20 +308,102 @@ def _AddSimulateArguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--json", action="store_true", help="print metrics.json to stdout"
     )
+    hardware = parser.add_argument_group(
+        "hardware",
+        "Run the controller against drake-ur-driver and a depth camera over "
+        "LCM (or against `drake-shapeservo sim-driver`), in real time. The "
+        "initial shape and the target come from the camera: targets "
+        "'initial' and 'explicit' work as they are; for a 'taught' target "
+        "measure y_d with the robot standing at q_taught and pass it with "
+        "--y-desired.",
+    )
+    hardware.add_argument(
+        "--hardware",
+        action="store_true",
+        help="use the LCM hardware station (the scenario's hardware section)",
+    )
+    hardware.add_argument(
+        "--y-desired",
+        nargs=7,
+        type=_FiniteFloat,
+        metavar=("R", "X", "Y", "Z", "NX", "NY", "NZ"),
+        help="the target feature [r, p_C, n] in W (m), overriding the "
+        "scenario's target (required over hardware for a taught target)",
+    )
+    hardware.add_argument(
+        "--lcm-url",
+        metavar="URL",
+        help="LCM URL (default: the scenario's hardware.lcm)",
+    )
+    hardware.add_argument(
+        "--link-timeout",
+        type=_PositiveSeconds,
+        default=None,
+        metavar="S",
+        help="end the run (exit code 3) when the robot status is older "
+        "than S seconds (default 0.3; the station holds from "
+        "hardware.status_timeout on)",
+    )
+
+
+#: Exit code when the robot or camera link fails (no driver, link lost).
+EXIT_HARDWARE_ERROR = 3
+
+
+def _HardwareFailure(args: argparse.Namespace, error: Exception) -> int:
+    message = " ".join(str(error).split())
+    print(f"{PROG} {args.command}: error: {message}", file=sys.stderr)
+    return EXIT_HARDWARE_ERROR
+
+
+def _WithLcmUrl(scenario, url: str | None):
+    if url is None:
+        return scenario
+    from pydrake.lcm import DrakeLcmParams
+
+    params = scenario.hardware.lcm
+    hardware = dataclasses.replace(
+        scenario.hardware,
+        lcm=DrakeLcmParams(
+            lcm_url=url,
+            channel_suffix=params.channel_suffix,
+            defer_initialization=params.defer_initialization,
+        ),
+    )
+    return dataclasses.replace(scenario, hardware=hardware)
 
 
 def _RunSimulate(args: argparse.Namespace) -> int:
-    from drake_shapeservo.closed_loop import RunClosedLoop
+    from drake_shapeservo.closed_loop import (
+        DEFAULT_LINK_LOST_TIMEOUT,
+        HardwareLinkLostError,
+        RunClosedLoop,
+    )
     from drake_shapeservo.station import StationBuildError
     from drake_shapeservo.targets import TargetError
+    from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
 
     scenario = _LoadScenarioArg(args)
+    if not args.hardware:
+        for flag in ("lcm_url", "link_timeout"):
+            if getattr(args, flag) is not None:
+                raise _CliError(f"--{flag.replace('_', '-')} needs --hardware.")
+    if args.hardware and args.meshcat:
+        raise _CliError("--meshcat shows a simulation; not with --hardware.")
+    scenario = _WithLcmUrl(scenario, args.lcm_url)
     output = Path(args.output or Path("output") / scenario.name)
     meshcat = None
     if args.meshcat:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
+    if args.hardware:
+        import logging
+
+        # The station's hold/resume and rejected-message lines are warnings.
+        logging.basicConfig(
+            level=logging.INFO, format="%(name)s: %(levelname)s: %(message)s"
+        )
     try:
         result = RunClosedLoop(
             scenario,
@@ -329,9 +411,20 @@ def _RunSimulate(args: argparse.Namespace) -> int:
             output_dir=output,
             meshcat=meshcat,
             progress=not args.quiet,
+            y_desired=(
+                None if args.y_desired is None else np.array(args.y_desired)
+            ),
+            hardware=args.hardware,
+            link_lost_timeout=(
+                DEFAULT_LINK_LOST_TIMEOUT
+                if args.link_timeout is None
+                else args.link_timeout
+            ),
         )
-    except (StationBuildError, TargetError) as e:
+    except (StationBuildError, TargetError, ValueError) as e:
         raise _CliError(str(e)) from e
+    except (HardwareTimeoutError, HardwareLinkLostError) as e:
+        return _HardwareFailure(args, e)
     metrics = result.metrics
     if args.json:
         from drake_shapeservo.analysis import MetricsToJson
@@ -372,6 +465,313 @@ def _Deg(degrees) -> str:
     )
 
 
+# ---- identify ---------------------------------------------------------------
+
+
+def _AddIdentifyArguments(parser: argparse.ArgumentParser) -> None:
+    _AddScenarioArguments(parser)
+    parser.add_argument(
+        "--output",
+        metavar="DIR",
+        default=str(Path("output") / "identify"),
+        help="where identification.png, table1.md and table1.json go "
+        "(default output/identify)",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print table1.json to stdout"
+    )
+
+
+def _RunIdentify(args: argparse.Namespace) -> int:
+    from drake_shapeservo.analysis import MetricsToJson
+    from drake_shapeservo.experiments.identify import (
+        FormatTable1,
+        IdentificationError,
+        RunIdentification,
+    )
+    from drake_shapeservo.station import StationBuildError
+
+    scenario = _LoadScenarioArg(args)
+    try:
+        result = RunIdentification(scenario, output_dir=args.output)
+    except (StationBuildError, IdentificationError) as e:
+        raise _CliError(str(e)) from e
+    if args.json:
+        print(MetricsToJson(result, indent=None))
+        return 0
+    print(f"Table 1: arc fits, scenario {scenario.name}")
+    print(FormatTable1(result["cases"], markdown=False))
+    print(
+        "(residual mean/variance: of f1^2 + f2^2, f1 in m, f2 in m^2; "
+        "truth: fit of the true centreline)"
+    )
+    print(f"outputs           {args.output}/")
+    return 0
+
+
+# ---- validate-jacobian ------------------------------------------------------
+
+
+def _PositiveInt(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer, got {text!r}"
+        ) from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected >= 1, got {text!r}")
+    return value
+
+
+def _AddValidateJacobianArguments(parser: argparse.ArgumentParser) -> None:
+    _AddScenarioArguments(parser)
+    parser.add_argument(
+        "--duration",
+        type=_PositiveSeconds,
+        default=6.0,
+        metavar="S",
+        help="simulated time of the open-loop motion in seconds (default 6)",
+    )
+    parser.add_argument(
+        "--step",
+        type=_PositiveInt,
+        default=3,
+        metavar="N",
+        help="camera frames per pose increment (default 3)",
+    )
+    parser.add_argument(
+        "--output",
+        metavar="DIR",
+        default=str(Path("output") / "validate_jacobian"),
+        help="where jacobian_validation.png and .json go (default "
+        "output/validate_jacobian)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print jacobian_validation.json to stdout",
+    )
+
+
+def _RunValidateJacobian(args: argparse.Namespace) -> int:
+    from drake_shapeservo.analysis import FormatTable, MetricsToJson
+    from drake_shapeservo.experiments.identify import IdentificationError
+    from drake_shapeservo.experiments.jacobian_validation import (
+        AXES,
+        JacobianValidationError,
+        RunJacobianValidation,
+    )
+    from drake_shapeservo.station import StationBuildError
+
+    scenario = _LoadScenarioArg(args)
+    try:
+        result = RunJacobianValidation(
+            scenario,
+            duration=args.duration,
+            step=args.step,
+            output_dir=args.output,
+        )
+    except (
+        StationBuildError,
+        IdentificationError,
+        JacobianValidationError,
+    ) as e:
+        raise _CliError(str(e)) from e
+    if args.json:
+        print(MetricsToJson(result, indent=None))
+        return 0
+    excited = set(result["excited_axes"])
+    rows = [
+        [
+            axis + (" *" if axis in excited else ""),
+            result["exact"]["sign_agreement"][axis],
+            result["paper"]["sign_agreement"][axis],
+            result["exact"]["correlation"][axis],
+            result["paper"]["correlation"][axis],
+        ]
+        for axis in AXES
+    ]
+    rows.append(
+        [
+            "mean *",
+            result["exact"]["mean_sign_agreement_excited"],
+            result["paper"]["mean_sign_agreement_excited"],
+            result["exact"]["mean_correlation_excited"],
+            result["paper"]["mean_correlation_excited"],
+        ]
+    )
+    print(
+        f"Jacobian validation, scenario {scenario.name}: "
+        f"{result['num_increments']} increments over "
+        f"{result['step_frames']} frames ({1e3 * result['step_s']:.0f} ms)"
+    )
+    print(
+        FormatTable(
+            rows,
+            headers=(
+                "axis",
+                "sign exact",
+                "sign paper",
+                "corr exact",
+                "corr paper",
+            ),
+            markdown=False,
+            float_format=".2f",
+        )
+    )
+    print("(* excited axes the arc observes)")
+    print(f"outputs           {args.output}/")
+    return 0
+
+
+# ---- sim-driver -------------------------------------------------------------
+
+
+def _AddSimDriverArguments(parser: argparse.ArgumentParser) -> None:
+    _AddScenarioArguments(parser)
+    parser.add_argument(
+        "--duration",
+        type=_PositiveSeconds,
+        metavar="S",
+        help="stop after S simulated seconds (default: run until SIGINT or "
+        "SIGTERM)",
+    )
+    parser.add_argument(
+        "--lcm-url",
+        metavar="URL",
+        help="LCM URL (default: the scenario's hardware.lcm)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print how the run ended as one JSON object on stdout",
+    )
+
+
+def _RunSimDriver(args: argparse.Namespace) -> int:
+    import logging
+
+    from drake_shapeservo.sim_driver import RunSimDriver
+    from drake_shapeservo.station import StationBuildError
+
+    logging.basicConfig(
+        level=logging.INFO, format="%(name)s: %(levelname)s: %(message)s"
+    )
+    scenario = _LoadScenarioArg(args)
+    try:
+        result = RunSimDriver(
+            scenario, duration=args.duration, lcm_url=args.lcm_url
+        )
+    except StationBuildError as e:
+        raise _CliError(str(e)) from e
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "scenario": scenario.name,
+                    "sim_time": result.sim_time,
+                    "wall_time": result.wall_time,
+                    "real_time_factor": result.real_time_factor,
+                    "stop_reason": result.stop_reason,
+                    "counts": result.counts,
+                    "q_final": result.q_final.tolist(),
+                }
+            ),
+            flush=True,
+        )
+    return 0
+
+
+# ---- realsense-publisher ----------------------------------------------------
+
+
+def _AddRealsensePublisherArguments(parser: argparse.ArgumentParser) -> None:
+    from drake_shapeservo.realsense import (
+        DEFAULT_IMAGE_CHANNEL,
+        DEFAULT_LCM_URL,
+    )
+
+    parser.epilog = (
+        "Needs a RealSense camera and the [realsense] extra (pip install "
+        '"drake_shapeservo[realsense]"). The device part is untested on the '
+        "project's CI (no camera); the message conversion is tested."
+    )
+    parser.add_argument(
+        "--lcm-url",
+        default=DEFAULT_LCM_URL,
+        metavar="URL",
+        help=f"LCM URL (default {DEFAULT_LCM_URL})",
+    )
+    parser.add_argument(
+        "--channel",
+        default=DEFAULT_IMAGE_CHANNEL,
+        metavar="NAME",
+        help="image channel, the scenario's hardware.image_channel "
+        f"(default {DEFAULT_IMAGE_CHANNEL})",
+    )
+    parser.add_argument(
+        "--width",
+        type=_PositiveInt,
+        default=848,
+        help="depth stream width in pixels (default 848)",
+    )
+    parser.add_argument(
+        "--height",
+        type=_PositiveInt,
+        default=480,
+        help="depth stream height in pixels (default 480)",
+    )
+    parser.add_argument(
+        "--fps",
+        type=_PositiveInt,
+        default=30,
+        help="depth stream rate in Hz (default 30)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=_PositiveSeconds,
+        metavar="S",
+        help="stop after S wall-clock seconds (default: run until Ctrl-C)",
+    )
+
+
+def _RunRealsensePublisher(args: argparse.Namespace) -> int:
+    from drake_shapeservo.realsense import (
+        CameraConfigYaml,
+        RealsenseDeviceError,
+        RealsenseUnavailableError,
+        RunRealsensePublisher,
+    )
+
+    def on_start(camera_config: dict, depth_scale: float) -> None:
+        print(f"depth scale {depth_scale:g} m per unit")
+        print("# the intrinsics, to paste into the scenario:")
+        print(CameraConfigYaml(camera_config), end="")
+        print(f"publishing on {args.channel} ({args.lcm_url}); Ctrl-C stops")
+        sys.stdout.flush()
+
+    try:
+        result = RunRealsensePublisher(
+            lcm_url=args.lcm_url,
+            channel=args.channel,
+            width=args.width,
+            height=args.height,
+            fps=args.fps,
+            duration=args.duration,
+            on_start=on_start,
+        )
+    except RealsenseUnavailableError as e:
+        raise _CliError(str(e)) from e
+    except RealsenseDeviceError as e:
+        return _HardwareFailure(args, e)
+    except KeyboardInterrupt:
+        print("stopped")
+        return 0
+    print(f"published {result.frames} frames")
+    return 0
+
+
 # ---- registration -----------------------------------------------------------
 
 _SUBCOMMANDS = (
@@ -388,6 +788,37 @@ _SUBCOMMANDS = (
         "and write metrics, plots and logs",
         add_arguments=_AddSimulateArguments,
         run=_RunSimulate,
+    ),
+    _Subcommand(
+        name="sim-driver",
+        help="serve the simulated station on LCM in real time the way "
+        "drake-ur-driver serves a UR arm (status, position commands, depth "
+        "images)",
+        add_arguments=_AddSimDriverArguments,
+        run=_RunSimDriver,
+    ),
+    _Subcommand(
+        name="identify",
+        help="fit arcs to the rod in four configurations: the paper's "
+        "Table 1 and a figure of the fitted circles",
+        add_arguments=_AddIdentifyArguments,
+        run=_RunIdentify,
+    ),
+    _Subcommand(
+        name="validate-jacobian",
+        help="move the robot open loop and compare the pose increments "
+        "computed by the exact and the paper's Jacobian with the measured "
+        "ones",
+        add_arguments=_AddValidateJacobianArguments,
+        run=_RunValidateJacobian,
+    ),
+    _Subcommand(
+        name="realsense-publisher",
+        help="publish a RealSense D4xx depth stream on LCM as the "
+        "lcmt_image_array the hardware station reads (needs the [realsense] "
+        "extra and a camera)",
+        add_arguments=_AddRealsensePublisherArguments,
+        run=_RunRealsensePublisher,
     ),
 )
 

@@ -14,26 +14,78 @@ logs every camera frame, and writes to ``output_dir``:
 - ``log.npz``: the logged arrays (t, y, y_d, valid, p_WE, R_WE, V_WE, q,
   held, saturated, rod centrelines);
 - ``replay.html`` when a Meshcat is given: a standalone Meshcat replay.
+
+With ``hardware=True`` the same Diagram runs against the LCM hardware
+station (MakeHardwareStation) in real time, and writes the same outputs
+(without the rod centrelines, which only a simulation knows). Nothing is
+simulated on the controller side then: the initial shape comes from the
+camera over LCM (MeasureShapeOverLcm), with the arm standing still, and so
+does the target:
+
+- ``target.kind: initial``: the measured initial shape (regulation);
+- ``target.kind: explicit``: ``target.y_desired``, checked for feasibility
+  against the arc model identified from the measured initial shape;
+- ``target.kind: taught``: ``q_taught`` cannot be visited without moving
+  the robot, so the caller must pass ``y_desired`` (measured beforehand
+  with the robot standing at ``q_taught``, e.g. by MeasureShapeOverLcm);
+  it is used as given, as in simulation. A taught target without
+  ``y_desired`` is a TargetError.
+
+The controller builds its arc model from the first valid frame of the run.
+A robot status older than ``hardware.status_timeout`` makes the station
+hold (it publishes no command); one older than ``link_lost_timeout`` ends
+the run with HardwareLinkLostError (the driver died or stalled).
 """
 
 import dataclasses as dc
+import logging
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from drake import lcmt_image_array
 from pydrake.geometry import Meshcat
+from pydrake.lcm import DrakeLcm, DrakeLcmInterface
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+from pydrake.systems.lcm import _Serializer_
+from pydrake.systems.sensors import LcmImageArrayToImages
 
 from drake_shapeservo.analysis import MetricsToJson, RunMetrics, ShapeErrors
 from drake_shapeservo.diagram import BuildShapeServoDiagram
+from drake_shapeservo.features.arc import ArcFitError, FitArc
+from drake_shapeservo.lcm_messages import (
+    DecodeUrStatus,
+    UrMessageError,
+    WallClockMicroseconds,
+)
 from drake_shapeservo.plots import (
     PlotGripperTrajectory,
     PlotShapeErrors,
     PlotShapeFeatures,
 )
 from drake_shapeservo.scenario import Scenario
-from drake_shapeservo.targets import MeasureShape, ResolveTarget
+from drake_shapeservo.targets import (
+    MakeRodCloudExtractor,
+    MeasuredShape,
+    MeasureShape,
+    ResolveTarget,
+    TargetError,
+)
+from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
+
+_logger = logging.getLogger(__name__)
+
+DEFAULT_LINK_LOST_TIMEOUT = 0.3
+"""Age of the latest robot status, s, at which a hardware run gives up
+(the station already holds from hardware.status_timeout on). With the
+monitor checking every simulator step (at most 8 ms apart) the run ends
+well within 0.5 s of the driver's last status."""
+
+
+class HardwareLinkLostError(RuntimeError):
+    """The robot status stopped arriving during a hardware run."""
 
 
 @dc.dataclass
@@ -126,6 +178,226 @@ class _Progress:
             self._stream.flush()
 
 
+class _LatestBytes:
+    """The latest raw bytes an LCM callback delivered, and a count."""
+
+    __slots__ = ("data", "count")
+
+    def __init__(self) -> None:
+        self.data = b""
+        self.count = 0
+
+    def __call__(self, data: bytes) -> None:
+        self.data = bytes(data)
+        self.count += 1
+
+
+def MeasureShapeOverLcm(
+    scenario: Scenario,
+    *,
+    lcm: DrakeLcmInterface | None = None,
+    num_frames: int = 5,
+    timeout: float | None = None,
+) -> MeasuredShape:
+    """Measures the rod's arc from the camera over LCM, commanding nothing.
+
+    Listens on ``scenario.hardware``'s status and image channels: the grasp
+    pose X_WE comes from the latest robot status (forward kinematics of
+    ``joint_position``), the points from each new depth image (the loop's
+    own rod-cloud pipeline), and y is the mean of ``num_frames`` arc fits.
+    Use it with the arm standing still: at the start of a hardware run (the
+    initial shape) or, for a taught target, with the robot held at
+    ``q_taught`` by its own means (teach pendant).
+
+    Args:
+        scenario: The set-up (hardware section, camera, perception).
+        lcm: The LCM to listen on; default a DrakeLcm from
+            ``scenario.hardware.lcm``.
+        num_frames: Frames averaged (>= 1).
+        timeout: Wall-clock limit, s, for the status and for each frame;
+            default ``hardware.startup_timeout``.
+
+    Returns:
+        The shape; ``q`` the measured joint positions, ``centerline`` empty
+        (0, 3) (no ground truth on hardware).
+
+    Raises:
+        HardwareTimeoutError: no robot status or no depth image in time.
+        TargetError: a frame cannot be fitted.
+    """
+    # Imported here: the simulated path does not need the hardware station.
+    from drake_shapeservo.station import GraspPoseAt
+
+    if num_frames < 1:
+        raise ValueError(f"num_frames must be >= 1; got {num_frames}.")
+    hardware = scenario.hardware
+    timeout = hardware.startup_timeout if timeout is None else float(timeout)
+    if lcm is None:
+        lcm = DrakeLcm(hardware.lcm)
+    status_bytes, image_bytes = _LatestBytes(), _LatestBytes()
+    lcm.Subscribe(channel=hardware.status_channel, handler=status_bytes)
+    lcm.Subscribe(channel=hardware.image_channel, handler=image_bytes)
+    # Decode with Drake's own image decoder (the C++ message type).
+    serializer = _Serializer_[lcmt_image_array]()
+    message = serializer.CreateDefaultValue()
+    to_images = LcmImageArrayToImages()
+    to_images_context = to_images.CreateDefaultContext()
+    extractor = MakeRodCloudExtractor(scenario)
+    X_WC = scenario.camera.CalcX_WC()
+    config = scenario.camera.config
+    rejected = {"status": 0, "image": 0}
+    seen = {"status": 0, "image": image_bytes.count}
+    status = None
+    fits, points, X_WE = [], None, None
+
+    def WaitFor(what: str, channel: str, deadline: float) -> None:
+        source = status_bytes if what == "status" else image_bytes
+        while source.count == seen[what]:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise HardwareTimeoutError(
+                    f"no {what} message on channel '{channel}' (LCM URL "
+                    f"'{lcm.get_lcm_url()}') within {timeout} s "
+                    f"({rejected[what]} messages of another type ignored); "
+                    "start drake-ur-driver and the camera publisher (or "
+                    "`drake-shapeservo sim-driver`) with the scenario's "
+                    "hardware channels and LCM URL, or raise "
+                    "hardware.startup_timeout."
+                )
+            lcm.HandleSubscriptions(
+                timeout_millis=max(1, min(50, int(remaining * 1000)))
+            )
+        seen[what] = source.count
+
+    # One deadline for the first valid status, however many messages of
+    # another type arrive on its channel meanwhile.
+    deadline = time.monotonic() + timeout
+    while status is None:
+        WaitFor("status", hardware.status_channel, deadline)
+        try:
+            status = DecodeUrStatus(status_bytes.data)
+        except UrMessageError as e:
+            rejected["status"] += 1
+            _logger.warning("ignoring a message: %s", e)
+    while len(fits) < num_frames:
+        WaitFor("image", hardware.image_channel, time.monotonic() + timeout)
+        try:
+            serializer.Deserialize(image_bytes.data, message)
+        except Exception as e:  # noqa: BLE001 (decoder errors vary)
+            rejected["image"] += 1
+            _logger.warning(
+                "ignoring a message on %s that is not an lcmt_image_array: %s",
+                hardware.image_channel,
+                e,
+            )
+            continue
+        to_images.image_array_t_input_port().FixValue(
+            to_images_context, message
+        )
+        image = to_images.depth_image_output_port().Eval(to_images_context)
+        if (image.width(), image.height()) != (config.width, config.height):
+            raise TargetError(
+                f"scenario '{scenario.name}': the depth image on "
+                f"'{hardware.image_channel}' is {image.width()}x"
+                f"{image.height()} but camera.config says {config.width}x"
+                f"{config.height}; fix the scenario's camera intrinsics."
+            )
+        # The newest status: the arm should not move, but take it anyway.
+        try:
+            status = DecodeUrStatus(status_bytes.data)
+        except UrMessageError:
+            pass
+        X_WE = GraspPoseAt(scenario, status.joint_position)
+        depth = np.array(image.data).squeeze()
+        points = extractor.Extract(depth, X_WC, X_WE)
+        try:
+            fit = FitArc(
+                points,
+                tube_radius=scenario.rod.radius,
+                normal_hint=np.asarray(scenario.perception.normal_hint),
+                loss=scenario.perception.loss,
+            )
+        except ArcFitError as e:
+            raise TargetError(
+                f"scenario '{scenario.name}': the camera image on "
+                f"'{hardware.image_channel}' cannot be fitted (robot at q = "
+                f"{np.round(status.joint_position, 4)}): {e}"
+            ) from e
+        fits.append(fit.y)
+    fits = np.array(fits)
+    return MeasuredShape(
+        q=np.array(status.joint_position),
+        y=fits.mean(axis=0),
+        y_std=fits.std(axis=0),
+        points=points,
+        X_WE=X_WE,
+        centerline=np.zeros((0, 3)),
+    )
+
+
+def _ReceiveOne(lcm: DrakeLcmInterface, channel: str, *, timeout: float):
+    """Pumps ``lcm`` until a message arrives on ``channel``."""
+    received = _LatestBytes()
+    lcm.Subscribe(channel=channel, handler=received)
+    deadline = time.monotonic() + timeout
+    while received.count == 0:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise HardwareTimeoutError(
+                f"no message on channel '{channel}' (LCM URL "
+                f"'{lcm.get_lcm_url()}') within {timeout} s; is the camera "
+                "publisher still running?"
+            )
+        lcm.HandleSubscriptions(
+            timeout_millis=max(1, min(50, int(remaining * 1000)))
+        )
+
+
+def _ResolveHardwareTarget(
+    scenario: Scenario, initial: MeasuredShape, y_desired
+) -> np.ndarray:
+    """The target over hardware: never by moving the robot (see module)."""
+    target = scenario.target
+    if y_desired is None and target.kind == "taught":
+        raise TargetError(
+            f"scenario '{scenario.name}': target.kind is 'taught', but over "
+            "hardware the robot cannot be sent to q_taught to measure it. "
+            "Measure y_d beforehand with the robot standing at q_taught "
+            "(MeasureShapeOverLcm) and pass it (--y-desired R X Y Z NX NY "
+            "NZ), or use target.kind 'explicit' or 'initial'."
+        )
+    if y_desired is not None:
+        # As in simulation: a given target is used as it is (a taught shape
+        # measured on the rod is reachable even where the arc model's
+        # feasibility check, which assumes an arc, would reject it).
+        y_desired = np.asarray(y_desired, dtype=float)
+        if y_desired.shape != (7,) or not np.all(np.isfinite(y_desired)):
+            raise TargetError(
+                f"y_desired needs 7 finite numbers [r, p_C, n]; got "
+                f"{y_desired.tolist()}."
+            )
+        return y_desired
+    return ResolveTarget(scenario, initial=initial)
+
+
+def _LinkMonitor(station, link_lost_timeout: float, lost: dict):
+    """A Simulator monitor that ends the run when the status stops."""
+    status_port = station.GetOutputPort("ur3.status")
+
+    def Monitor(root_context):
+        link = status_port.Eval(station.GetMyContextFromRoot(root_context))
+        age = link.AgeAt(WallClockMicroseconds())
+        if link.has_status and age > link_lost_timeout:
+            lost["age"] = age
+            lost["sim_time"] = root_context.get_time()
+            return EventStatus.ReachedTermination(
+                None, f"no robot status for {age:.3f} s"
+            )
+        return EventStatus.DidNothing()
+
+    return Monitor
+
+
 def RunClosedLoop(
     scenario: Scenario,
     *,
@@ -135,8 +407,10 @@ def RunClosedLoop(
     progress: bool = True,
     progress_stream=None,
     y_desired: np.ndarray | None = None,
+    hardware: bool = False,
+    link_lost_timeout: float = DEFAULT_LINK_LOST_TIMEOUT,
 ) -> ClosedLoopResult:
-    """Simulates the closed loop from y0 to y_d.
+    """Runs the closed loop from y0 to y_d, simulated or over LCM.
 
     Args:
       scenario: the set-up.
@@ -146,23 +420,68 @@ def RunClosedLoop(
       meshcat: draw the scene there and save a replay.
       progress: print a progress line.
       progress_stream: where progress goes (default stderr).
-      y_desired: override the scenario's target.
+      y_desired: override the scenario's target (over hardware: required
+        for a taught target).
+      hardware: run against the LCM hardware station (drake-ur-driver or
+        ``drake-shapeservo sim-driver``) in real time; see the module
+        docstring for how the initial shape and the target are measured.
+      link_lost_timeout: over hardware, end the run when the robot status
+        is older than this, s (> hardware.status_timeout).
 
     Returns:
       The metrics, log and target.
+
+    Raises:
+      HardwareTimeoutError: over hardware, no status or image at the start.
+      HardwareLinkLostError: over hardware, the status stopped mid-run
+        (the station held from ``hardware.status_timeout`` on).
+      TargetError: the target cannot be measured or is infeasible.
     """
     duration = scenario.duration if duration is None else float(duration)
     if not duration > 0:
         raise ValueError(f"duration must be > 0 s; got {duration}.")
-    initial = MeasureShape(scenario, np.asarray(scenario.robot.q0))
-    if y_desired is None:
-        y_desired = ResolveTarget(scenario, initial=initial)
+    lost = {}
+    if hardware:
+        if not link_lost_timeout > scenario.hardware.status_timeout:
+            raise ValueError(
+                f"link_lost_timeout ({link_lost_timeout} s) must exceed "
+                f"hardware.status_timeout ({scenario.hardware.status_timeout}"
+                " s), or the run would end before the station holds."
+            )
+        # Imported here: the simulated path does not need LCM systems.
+        from drake_shapeservo.hardware_station import MakeHardwareStation
+
+        lcm = DrakeLcm(scenario.hardware.lcm)
+        initial = MeasureShapeOverLcm(scenario, lcm=lcm)
+        y_desired = _ResolveHardwareTarget(scenario, initial, y_desired)
+        station = MakeHardwareStation(scenario, lcm=lcm)
+        # The station's image subscriber copies an already-received image
+        # into the Context at initialization; without one the first frames
+        # would be the station's empty 0x0 placeholder, which the cloud
+        # processor rejects. Its subscription exists now: receive one.
+        _ReceiveOne(
+            lcm,
+            scenario.hardware.image_channel,
+            timeout=scenario.hardware.startup_timeout,
+        )
+        diagram, systems = BuildShapeServoDiagram(
+            scenario, y_desired, station=station
+        )
+    else:
+        initial = MeasureShape(scenario, np.asarray(scenario.robot.q0))
+        if y_desired is None:
+            y_desired = ResolveTarget(scenario, initial=initial)
+        diagram, systems = BuildShapeServoDiagram(
+            scenario, np.asarray(y_desired, dtype=float), meshcat=meshcat
+        )
     y_desired = np.asarray(y_desired, dtype=float)
-    diagram, systems = BuildShapeServoDiagram(
-        scenario, y_desired, meshcat=meshcat
-    )
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
+    if hardware:
+        simulator.set_target_realtime_rate(1.0)
+        simulator.set_monitor(
+            _LinkMonitor(systems.station, link_lost_timeout, lost)
+        )
     if meshcat is not None:
         meshcat.StartRecording()
     simulator.Initialize()
@@ -187,6 +506,8 @@ def RunClosedLoop(
     for k in range(1, num_frames + 1):
         t = k * frame_period
         simulator.AdvanceTo(t)
+        if lost:
+            break
         y = np.array(y_port.Eval(est_context))
         status = status_port.Eval(est_context)
         ctl = ctl_port.Eval(ctl_context)
@@ -213,6 +534,16 @@ def RunClosedLoop(
         bar.Update(t, time.perf_counter() - wall_start, error)
     wall = time.perf_counter() - wall_start
     bar.Close()
+    if lost:
+        raise HardwareLinkLostError(
+            f"no robot status on '{scenario.hardware.status_channel}' for "
+            f"{lost['age']:.3f} s (limit {link_lost_timeout} s) at t = "
+            f"{lost['sim_time']:.2f} s: the driver stopped or died. The "
+            "station held (published no command) from "
+            f"{scenario.hardware.status_timeout} s without status on; "
+            "stopped the run. Check the driver and the network, then start "
+            "again."
+        )
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
@@ -233,6 +564,14 @@ def RunClosedLoop(
     )
     metrics["y_desired"] = y_desired.tolist()
     metrics["y_initial"] = initial.y.tolist()
+    if hardware:
+        metrics["hardware"] = {
+            "lcm_url": scenario.hardware.lcm.lcm_url,
+            "status_channel": scenario.hardware.status_channel,
+            "command_channel": scenario.hardware.command_channel,
+            "image_channel": scenario.hardware.image_channel,
+            "q_initial": initial.q.tolist(),
+        }
     metrics["controller"] = {
         "parametrization": scenario.controller.parametrization,
         "coupling": scenario.controller.coupling,
