@@ -244,6 +244,37 @@ def _AsErrorSeries(t, e) -> tuple[np.ndarray, np.ndarray]:
     return t, e
 
 
+def TrailingMedian(t, e, *, window_s: float) -> np.ndarray:
+    """Median of the valid samples of e over the trailing window.
+
+    Sample k becomes the median of the finite e[j] with
+    ``t[k] - window_s < t[j] <= t[k]`` (NaN if there is none); a window of
+    0 returns e unchanged. A single noisy frame then cannot make a
+    converged run look unconverged, while a real relapse lasting longer
+    than half the window still shows.
+
+    Args:
+      t: (K,) non-decreasing times, s.
+      e: (K,) samples (NaN = invalid).
+      window_s: window length, s, >= 0.
+    """
+    t, e = _AsErrorSeries(t, e)
+    if not (np.isfinite(window_s) and window_s >= 0):
+        raise AnalysisInputError(
+            f"window_s must be finite and >= 0, got {window_s!r}."
+        )
+    if window_s == 0:
+        return e.copy()
+    start = np.searchsorted(t, t - window_s, side="right")
+    out = np.full(e.shape, np.nan)
+    for k in range(e.size):
+        window = e[start[k] : k + 1]
+        window = window[np.isfinite(window)]
+        if window.size:
+            out[k] = np.median(window)
+    return out
+
+
 def ConvergenceTime(
     t, e, *, fraction: float = 0.05, min_hold_s: float = 0.0
 ) -> float | None:
@@ -404,6 +435,7 @@ def RunMetrics(
     scales: ErrorScales | None = None,
     final_window_s: float = 1.0,
     fraction: float = 0.05,
+    smoothing_s: float = 0.2,
 ) -> dict:
     """Summary metrics of one closed-loop run, as read by the other tools.
 
@@ -427,8 +459,12 @@ def RunMetrics(
     default; the whole run if it is shorter). NaN if no valid frame falls in
     the window.
 
-    Convergence: :func:`ConvergenceTime` of the normalised error with
-    ``fraction``. ``convergence_time_s`` is measured from ``t[0]``.
+    Convergence: :func:`ConvergenceTime` of the normalised error, after a
+    trailing median over ``smoothing_s`` (:func:`TrailingMedian`: measurement
+    noise of single frames near the end of a run with a small initial error
+    would otherwise decide it; the median lags a decay by about half the
+    window), with ``fraction``. ``convergence_time_s`` is
+    measured from ``t[0]``.
 
     Decay rate: fitted on valid frames up to the convergence time (or the
     end), above ``fraction`` of the initial error, and, when ``held`` /
@@ -492,7 +528,9 @@ def RunMetrics(
         y_d_first = y_d[min(first, y_d.shape[0] - 1)]
         scales = ErrorScales.FromInitialError(y[first], y_d_first)
     e = NormalisedError(y, y_d, scales=scales, valid=valid)
-    t_conv = ConvergenceTime(t, e, fraction=fraction)
+    t_conv = ConvergenceTime(
+        t, TrailingMedian(t, e, window_s=smoothing_s), fraction=fraction
+    )
 
     final = t >= t[-1] - final_window_s
     metrics = {
@@ -510,6 +548,7 @@ def RunMetrics(
             "final": _NanMean(e[final]),
         },
         "convergence_fraction": float(fraction),
+        "convergence_smoothing_s": float(smoothing_s),
         "convergence_time_s": (
             None if t_conv is None else float(t_conv - t[0])
         ),

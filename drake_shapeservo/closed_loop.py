@@ -52,7 +52,12 @@ from pydrake.systems.framework import EventStatus
 from pydrake.systems.lcm import _Serializer_
 from pydrake.systems.sensors import LcmImageArrayToImages
 
-from drake_shapeservo.analysis import MetricsToJson, RunMetrics, ShapeErrors
+from drake_shapeservo.analysis import (
+    ErrorScales,
+    MetricsToJson,
+    RunMetrics,
+    ShapeErrors,
+)
 from drake_shapeservo.diagram import BuildShapeServoDiagram
 from drake_shapeservo.features.arc import ArcFitError, FitArc
 from drake_shapeservo.lcm_messages import (
@@ -561,6 +566,11 @@ def RunClosedLoop(
         held=arrays["held"],
         saturated=arrays["saturated"],
         gains=np.asarray(scenario.controller.gains, dtype=float),
+        # One length scale for radius and centre (the rod length L) and the
+        # angle in radians (an angle error of 1 cm / L rad counts like a
+        # 1 cm error): components that start near their target are not
+        # inflated to dominate the convergence test with their noise.
+        scales=ErrorScales.Uniform(scenario.rod.length),
     )
     metrics["y_desired"] = y_desired.tolist()
     metrics["y_initial"] = initial.y.tolist()

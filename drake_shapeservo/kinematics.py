@@ -113,6 +113,7 @@ class GripperPoseFromJoints(LeafSystem):
         self._plant = controller_plant
         self._frame_E = ResolveGripperFrame(controller_plant, frame_E)
         self._nq = controller_plant.num_positions()
+        self._scratch = controller_plant.CreateDefaultContext()
         self._q_port = self.DeclareVectorInputPort(
             "ur3.position_measured", self._nq
         )
@@ -151,10 +152,12 @@ class GripperPoseFromJoints(LeafSystem):
                 f"ur3.position_measured is not finite: {q}. Check the robot "
                 "status stream (a dropped LCM message decodes as NaN?)."
             )
-        # A fresh plant context per evaluation (about 70 us) keeps this system
-        # free of Python-side scratch state; Drake caches the output until
-        # the input changes.
-        plant_context = self._plant.CreateDefaultContext()
+        # A scratch plant context: not state (the output is a pure function
+        # of q, recomputed whenever q changes), but it saves allocating a
+        # context per evaluation (0.3 ms in the loop, at 130 Hz). Like
+        # Drake's own scratch, it makes one system instance unsafe to
+        # evaluate from two threads at once.
+        plant_context = self._scratch
         self._plant.SetPositions(plant_context, q)
         return self._frame_E.CalcPoseInWorld(plant_context)
 

@@ -168,7 +168,9 @@ class ControllerConfig:
         the least-squares J_S on the full error reaches the taught shape.
       stale_timeout: an estimate older than this (s) makes the controller
         hold.
-      period: controller update period, s.
+      period: update period of the controller, the pose integrator and the
+        differential IK, s (50 Hz: the estimate changes at the camera's
+        30 Hz, so faster updates only cost time).
     """
 
     gains: list[float] = dc.field(
@@ -181,7 +183,7 @@ class ControllerConfig:
     coupling: str = "full"
     project_admissible: bool = False
     stale_timeout: float = 0.2
-    period: float = 0.01
+    period: float = 0.02
 
 
 @dc.dataclass

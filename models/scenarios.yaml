@@ -56,6 +56,10 @@ paper_bend: &paper_bend
     box_min: [-0.60, 0.12, -0.40]
     box_max: [0.20, 0.50, 0.04]
     normal_hint: [0.0, 1.0, 0.0]
+    # The crop, exclusions and outlier filter leave a clean cloud, so the
+    # plain least-squares fit suffices here: 1 ms a frame warm-started
+    # against 7 ms for Huber's reweighting (same final errors).
+    loss: linear
     filters:
       fixture_radius: 0.04
   controller:

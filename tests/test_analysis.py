@@ -444,3 +444,48 @@ def test_residual_statistics_and_table():
     assert plain.splitlines() == ["a  b", "-  ---", "1  2.5"]
     with pytest.raises(AnalysisInputError):
         FormatTable([[1]], headers=["a", "b"])
+
+
+def test_trailing_median_ignores_single_frame_spikes_and_nan():
+    from drake_shapeservo.analysis import TrailingMedian
+
+    t = np.arange(20) * 0.1
+    e = np.ones(20)
+    e[7] = 50.0  # one spike
+    e[12] = np.nan
+    dut = TrailingMedian(t, e, window_s=0.35)
+    np.testing.assert_allclose(dut, np.ones(20))
+    # A relapse longer than half the window shows.
+    e[14:18] = 5.0
+    dut = TrailingMedian(t, e, window_s=0.35)
+    assert dut[17] == 5.0
+    # Zero window: unchanged.
+    np.testing.assert_array_equal(TrailingMedian(t, e, window_s=0.0), e)
+
+
+def test_convergence_is_not_undone_by_one_noisy_frame():
+    t = np.arange(300) / 30.0
+    y_d = np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    y = np.tile(y_d, (300, 1))
+    y[:, 0] += 0.01 * np.exp(-2.0 * t)
+    y[250, 0] += 0.002  # a single noisy frame late in the run
+    smooth = RunMetrics(
+        t=t,
+        y=y,
+        y_d=y_d,
+        valid=np.ones(300, bool),
+        scenario="s",
+        real_time_factor=1.0,
+    )
+    raw = RunMetrics(
+        t=t,
+        y=y,
+        y_d=y_d,
+        valid=np.ones(300, bool),
+        scenario="s",
+        real_time_factor=1.0,
+        smoothing_s=0.0,
+    )
+    # ln(20) / 2 = 1.50 s to fall to 5%, plus half the 0.2 s median window.
+    assert smooth["convergence_time_s"] == pytest.approx(1.6, abs=0.05)
+    assert raw["convergence_time_s"] > 8.0
