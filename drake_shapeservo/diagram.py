@@ -17,7 +17,7 @@ import dataclasses as dc
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from drake_shapeservo.arc_estimator import ArcEstimator
 from drake_shapeservo.camera import CameraIntrinsicsFromConfig
@@ -142,7 +142,7 @@ def AddPerception(
 
 def BuildShapeServoDiagram(
     scenario: Scenario,
-    y_desired: np.ndarray,
+    y_desired: np.ndarray | None = None,
     *,
     hardware: bool = False,
     meshcat: Meshcat | None = None,
@@ -150,9 +150,15 @@ def BuildShapeServoDiagram(
 ) -> tuple[Diagram, ShapeServoSystems]:
     """Wires the closed loop for a scenario.
 
+    Besides the loop, the Diagram holds VectorLogSinks at the camera rate
+    (``shape_feature_log``, ``V_WE_commanded_log``,
+    ``position_measured_log``) for analysis.
+
     Args:
       scenario: the set-up.
-      y_desired: the desired feature y_d (7,) in W (see targets.py).
+      y_desired: the desired feature y_d (7,) in W; None resolves the
+        scenario's target in simulation (targets.ResolveTarget). Over
+        hardware pass it (closed_loop.RunClosedLoop measures it over LCM).
       hardware: build the LCM hardware station instead of the simulation.
       meshcat: Meshcat for the simulated scene.
       station: a prebuilt station to use instead (same ports).
@@ -160,6 +166,17 @@ def BuildShapeServoDiagram(
     Returns:
       The Diagram (named ``shape_servo``) and handles to its systems.
     """
+    if y_desired is None:
+        if hardware:
+            raise ValueError(
+                "BuildShapeServoDiagram(hardware=True) needs y_desired: the "
+                "target cannot be measured in simulation for a real rod; "
+                "use closed_loop.RunClosedLoop(hardware=True), which measures "
+                "it over LCM, or pass y_desired."
+            )
+        from drake_shapeservo.targets import ResolveTarget
+
+        y_desired = ResolveTarget(scenario)
     y_desired = np.asarray(y_desired, dtype=float)
     if y_desired.shape != (7,) or not np.all(np.isfinite(y_desired)):
         raise ValueError(
@@ -239,6 +256,17 @@ def BuildShapeServoDiagram(
     builder.Connect(
         diff_ik.position_commanded, station.GetInputPort("ur3.position")
     )
+
+    log_period = 1.0 / scenario.camera.config.fps
+    for name, port in [
+        ("shape_feature_log", estimator.GetOutputPort("shape_feature")),
+        ("V_WE_commanded_log", controller.GetOutputPort("V_WE_commanded")),
+        (
+            "position_measured_log",
+            station.GetOutputPort("ur3.position_measured"),
+        ),
+    ]:
+        LogVectorOutput(port, builder, log_period).set_name(name)
 
     diagram = builder.Build()
     diagram.set_name("shape_servo")

@@ -241,3 +241,22 @@ def test_straight_rod_gives_an_invalid_estimate_and_a_hold(shapes):
     ctx.SetAbstractState(0, state.get_abstract_state(0).get_value())
     ctl_status = controller.GetOutputPort("controller_status").Eval(ctx)
     assert ctl_status.held and ctl_status.reason == "invalid_estimate"
+
+
+def test_diagram_resolves_the_target_and_logs(scenario, shapes):
+    diagram, systems = BuildShapeServoDiagram(scenario)
+    y_d = diagram.GetSubsystemByName("shape_feature_desired")
+    context = diagram.CreateDefaultContext()
+    np.testing.assert_allclose(
+        y_d.get_output_port().Eval(y_d.GetMyContextFromRoot(context)),
+        shapes[1],
+        atol=2e-3,
+    )
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(0.2)
+    log = diagram.GetSubsystemByName("shape_feature_log")
+    data = log.FindLog(simulator.get_context()).data()
+    assert data.shape[0] == 7
+    assert data.shape[1] >= 6
+    with pytest.raises(ValueError, match="needs y_desired"):
+        BuildShapeServoDiagram(scenario, hardware=True)
