@@ -341,7 +341,8 @@ def _AddSimulateArguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="S",
         help="end the run (exit code 3) when the robot status is older "
-        "than S seconds (default 0.3; the station holds from "
+        "than S seconds (default: the scenario's "
+        "hardware.link_lost_timeout; the station holds from "
         "hardware.status_timeout on)",
     )
 
@@ -375,7 +376,6 @@ def _WithLcmUrl(scenario, url: str | None):
 
 def _RunSimulate(args: argparse.Namespace) -> int:
     from drake_shapeservo.closed_loop import (
-        DEFAULT_LINK_LOST_TIMEOUT,
         HardwareLinkLostError,
         RunClosedLoop,
     )
@@ -415,11 +415,8 @@ def _RunSimulate(args: argparse.Namespace) -> int:
                 None if args.y_desired is None else np.array(args.y_desired)
             ),
             hardware=args.hardware,
-            link_lost_timeout=(
-                DEFAULT_LINK_LOST_TIMEOUT
-                if args.link_timeout is None
-                else args.link_timeout
-            ),
+            # None: the scenario's hardware.link_lost_timeout.
+            link_lost_timeout=args.link_timeout,
         )
     except (StationBuildError, TargetError, ValueError) as e:
         raise _CliError(str(e)) from e

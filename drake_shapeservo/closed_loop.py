@@ -33,8 +33,11 @@ does the target:
 
 The controller builds its arc model from the first valid frame of the run.
 A robot status older than ``hardware.status_timeout`` makes the station
-hold (it publishes no command); one older than ``link_lost_timeout`` ends
-the run with HardwareLinkLostError (the driver died or stalled).
+hold (it publishes no command); one older than
+``hardware.link_lost_timeout`` ends the run with HardwareLinkLostError (the
+driver died or stalled). No depth image for ``hardware.image_timeout``
+makes the station's image no data: the estimator goes invalid and the
+controller holds until images resume (the run goes on).
 """
 
 import dataclasses as dc
@@ -70,7 +73,7 @@ from drake_shapeservo.plots import (
     PlotShapeErrors,
     PlotShapeFeatures,
 )
-from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.scenario import HardwareConfig, Scenario
 from drake_shapeservo.targets import (
     MakeRodCloudExtractor,
     MeasuredShape,
@@ -82,11 +85,12 @@ from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
 
 _logger = logging.getLogger(__name__)
 
-DEFAULT_LINK_LOST_TIMEOUT = 0.3
-"""Age of the latest robot status, s, at which a hardware run gives up
-(the station already holds from hardware.status_timeout on). With the
-monitor checking every simulator step (at most 8 ms apart) the run ends
-well within 0.5 s of the driver's last status."""
+DEFAULT_LINK_LOST_TIMEOUT = HardwareConfig.link_lost_timeout
+"""The default of ``hardware.link_lost_timeout``: age of the latest robot
+status, s, at which a hardware run gives up (the station already holds from
+hardware.status_timeout on). With the monitor checking every simulator step
+(at most 8 ms apart) the run ends well within 0.5 s of the driver's last
+status."""
 
 
 class HardwareLinkLostError(RuntimeError):
@@ -340,24 +344,6 @@ def MeasureShapeOverLcm(
     )
 
 
-def _ReceiveOne(lcm: DrakeLcmInterface, channel: str, *, timeout: float):
-    """Pumps ``lcm`` until a message arrives on ``channel``."""
-    received = _LatestBytes()
-    lcm.Subscribe(channel=channel, handler=received)
-    deadline = time.monotonic() + timeout
-    while received.count == 0:
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            raise HardwareTimeoutError(
-                f"no message on channel '{channel}' (LCM URL "
-                f"'{lcm.get_lcm_url()}') within {timeout} s; is the camera "
-                "publisher still running?"
-            )
-        lcm.HandleSubscriptions(
-            timeout_millis=max(1, min(50, int(remaining * 1000)))
-        )
-
-
 def _ResolveHardwareTarget(
     scenario: Scenario, initial: MeasuredShape, y_desired
 ) -> np.ndarray:
@@ -413,7 +399,7 @@ def RunClosedLoop(
     progress_stream=None,
     y_desired: np.ndarray | None = None,
     hardware: bool = False,
-    link_lost_timeout: float = DEFAULT_LINK_LOST_TIMEOUT,
+    link_lost_timeout: float | None = None,
 ) -> ClosedLoopResult:
     """Runs the closed loop from y0 to y_d, simulated or over LCM.
 
@@ -431,7 +417,8 @@ def RunClosedLoop(
         ``drake-shapeservo sim-driver``) in real time; see the module
         docstring for how the initial shape and the target are measured.
       link_lost_timeout: over hardware, end the run when the robot status
-        is older than this, s (> hardware.status_timeout).
+        is older than this, s (> hardware.status_timeout); default
+        ``hardware.link_lost_timeout`` (this overrides it).
 
     Returns:
       The metrics, log and target.
@@ -447,9 +434,12 @@ def RunClosedLoop(
         raise ValueError(f"duration must be > 0 s; got {duration}.")
     lost = {}
     if hardware:
+        if link_lost_timeout is None:
+            link_lost_timeout = scenario.hardware.link_lost_timeout
         if not link_lost_timeout > scenario.hardware.status_timeout:
             raise ValueError(
-                f"link_lost_timeout ({link_lost_timeout} s) must exceed "
+                f"link_lost_timeout ({link_lost_timeout} s; "
+                "hardware.link_lost_timeout or --link-timeout) must exceed "
                 f"hardware.status_timeout ({scenario.hardware.status_timeout}"
                 " s), or the run would end before the station holds."
             )
@@ -459,16 +449,11 @@ def RunClosedLoop(
         lcm = DrakeLcm(scenario.hardware.lcm)
         initial = MeasureShapeOverLcm(scenario, lcm=lcm)
         y_desired = _ResolveHardwareTarget(scenario, initial, y_desired)
+        # Until the station's first image (or once images stop) its depth
+        # image is no data: the estimator reports TOO_FEW_POINTS and the
+        # controller holds. No image at all was reported above, by
+        # MeasureShapeOverLcm, naming the channel.
         station = MakeHardwareStation(scenario, lcm=lcm)
-        # The station's image subscriber copies an already-received image
-        # into the Context at initialization; without one the first frames
-        # would be the station's empty 0x0 placeholder, which the cloud
-        # processor rejects. Its subscription exists now: receive one.
-        _ReceiveOne(
-            lcm,
-            scenario.hardware.image_channel,
-            timeout=scenario.hardware.startup_timeout,
-        )
         diagram, systems = BuildShapeServoDiagram(
             scenario, y_desired, station=station
         )

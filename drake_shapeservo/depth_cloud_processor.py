@@ -57,7 +57,11 @@ class DepthCloudProcessor(LeafSystem):
 
     Inputs:
         depth_image: ImageDepth32F z-depth [m]; 0 (RealSense no-data and
-            Drake too-close), +inf (Drake too-far) and NaN are dropped.
+            Drake too-close), +inf (Drake too-far) and NaN are dropped. An
+            empty (0x0) image is no data too: zero points. (It is what
+            Drake's LcmImageArrayToImages outputs before its first message,
+            and so what a hardware station can hold at start-up.) Any other
+            size than camera_info's raises CloudProcessingError.
         X_WC: RigidTransform, pose of the camera frame C in W.
         X_WG: RigidTransform, pose of the grasp frame G in W (origin at
             the grasped rod end, gripper along +z). Must be connected or
@@ -150,6 +154,9 @@ class DepthCloudProcessor(LeafSystem):
 
     def _CalcRodPoints(self, context: Context, output: AbstractValue) -> None:
         image = self._depth_port.Eval(context)
+        if image.width() == 0 or image.height() == 0:
+            output.set_value(np.zeros((0, 3)))
+            return
         X_WC = self._X_WC_port.Eval(context)
         X_WG = self._X_WG_port.Eval(context) if self._use_gripper else None
         output.set_value(self._extractor.Extract(image.data, X_WC, X_WG))

@@ -209,7 +209,25 @@ class TargetConfig:
 
 @dc.dataclass
 class HardwareConfig:
-    """LCM channels and URL of the hardware interface (drake-ur-driver)."""
+    """LCM channels and URL of the hardware interface (drake-ur-driver).
+
+    Attributes:
+      lcm: the LCM URL (and suffix) shared by the driver and the camera.
+      command_channel, status_channel: drake-ur-driver's channels.
+      image_channel: the depth camera's ``lcmt_image_array`` channel.
+      status_timeout: a robot status older than this (wall clock) makes the
+        station hold (publish no command), s.
+      startup_timeout: how long to wait for the first status (and, when
+        measuring the initial shape, for each image), s.
+      max_joint_step: largest commanded |q - q_measured| per joint, rad.
+      image_timeout: no new depth image for longer than this (wall clock)
+        makes the station's ``camera0.depth_image`` an all-zero (no data)
+        image, so the estimator goes invalid and the controller holds, s
+        (> the camera's frame period; the default is 3 periods at 15 Hz).
+      link_lost_timeout: a robot status older than this ends a hardware run
+        (HardwareLinkLostError), s (> 0; RunClosedLoop also needs it above
+        status_timeout, checked there since ``--link-timeout`` overrides it).
+    """
 
     lcm: DrakeLcmParams = dc.field(
         default_factory=lambda: DrakeLcmParams(
@@ -222,6 +240,8 @@ class HardwareConfig:
     status_timeout: float = 0.1
     startup_timeout: float = 5.0
     max_joint_step: float = 0.05
+    image_timeout: float = 0.2
+    link_lost_timeout: float = 0.3
 
 
 @dc.dataclass
@@ -448,6 +468,19 @@ def ValidateScenario(scenario: Scenario) -> None:
         pc.loss in ("linear", "huber", "cauchy"),
         "perception.loss",
         f"'{pc.loss}' is not 'linear', 'huber' or 'cauchy'.",
+    )
+    hw = scenario.hardware
+    need(hw.image_timeout > 0, "hardware.image_timeout", "must be > 0 s.")
+    frame_period = 1.0 / cam.config.fps if cam.config.fps > 0 else 0.0
+    need(
+        hw.image_timeout > frame_period,
+        "hardware.image_timeout",
+        f"{hw.image_timeout} s must exceed the camera's frame period "
+        f"({frame_period:.4f} s at camera.config.fps {cam.config.fps}), or "
+        "every frame would read as stale.",
+    )
+    need(
+        hw.link_lost_timeout > 0, "hardware.link_lost_timeout", "must be > 0 s."
     )
     try:
         pc.filters.Validate()

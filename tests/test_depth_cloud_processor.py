@@ -5,8 +5,11 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.perception import BaseField, DepthImageToPointCloud
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F
 
+from drake_shapeservo.arc_estimator import ArcEstimator, FitStatusCode
 from drake_shapeservo.camera import CameraPoseLookingAt
 from drake_shapeservo.cloud_processing import (
     CloudFilterParams,
@@ -288,3 +291,51 @@ def test_wrong_image_size_raises():
     dut.get_X_WG_input_port().FixValue(context, RigidTransform())
     with pytest.raises(CloudProcessingError, match="CameraInfo"):
         dut.get_rod_points_output_port().Eval(context)
+
+
+def test_empty_image_is_no_data():
+    # Drake's LcmImageArrayToImages outputs a 0x0 image before its first
+    # message; downstream it must read as "no data", not raise.
+    builder = DiagramBuilder()
+    processor = builder.AddSystem(_MakeDut())
+    estimator = builder.AddSystem(
+        ArcEstimator(tube_radius=RHO, period=0.1, min_points=20)
+    )
+    builder.Connect(
+        processor.get_rod_points_output_port(),
+        estimator.get_rod_points_input_port(),
+    )
+    builder.ExportInput(processor.get_depth_image_input_port(), "depth_image")
+    builder.ExportInput(processor.get_X_WC_input_port(), "X_WC")
+    builder.ExportInput(processor.get_X_WG_input_port(), "X_WG")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.GetInputPort("X_WC").FixValue(context, X_WC)
+    diagram.GetInputPort("X_WG").FixValue(context, _FAR_AWAY)
+    image_port = diagram.GetInputPort("depth_image")
+    dut_context = processor.GetMyContextFromRoot(context)
+
+    image_port.FixValue(context, AbstractValue.Make(ImageDepth32F()))
+    assert processor.get_rod_points_output_port().Eval(dut_context).shape == (
+        0,
+        3,
+    )
+    assert processor.get_num_points_output_port().Eval(dut_context)[0] == 0
+    simulator.AdvanceTo(0.05)
+    status = estimator.get_fit_status_output_port().Eval(
+        estimator.GetMyContextFromRoot(context)
+    )
+    assert not status.valid
+    assert status.code == FitStatusCode.TOO_FEW_POINTS
+    assert status.num_points == 0
+
+    # The same chain fits once a frame comes (so the check above could
+    # fail): the estimator turns valid.
+    image_port.FixValue(context, _Image(_Frame()))
+    assert processor.get_num_points_output_port().Eval(dut_context)[0] > 100
+    simulator.AdvanceTo(0.15)
+    status = estimator.get_fit_status_output_port().Eval(
+        estimator.GetMyContextFromRoot(context)
+    )
+    assert status.valid and status.code == FitStatusCode.OK

@@ -27,6 +27,7 @@ import pytest
 from pydrake.common.yaml import yaml_dump_typed
 from pydrake.lcm import DrakeLcm
 
+from drake_shapeservo.closed_loop import RunClosedLoop
 from drake_shapeservo.lcm_messages import MakeUrCommand, WallClockMicroseconds
 from drake_shapeservo.lcmtypes.drake_ur_driver import (
     lcmt_ur_command,
@@ -34,6 +35,7 @@ from drake_shapeservo.lcmtypes.drake_ur_driver import (
 )
 from drake_shapeservo.scenario import LoadScenario, Scenario
 from drake_shapeservo.targets import MeasureShape
+from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
 
 URL = "udpm://239.255.76.67:7667?ttl=0"
 NAME = "hw_loop"
@@ -350,6 +352,22 @@ def test_no_driver_at_start(tmp_path):
     assert rc == 3
     assert "(0 messages of another type ignored)" in controller.stderr
     assert "start drake-ur-driver" in controller.stderr
+
+
+def test_link_lost_timeout_from_the_scenario_and_its_override():
+    # In process, over memq:// and with nobody publishing: the check of the
+    # timeout comes before any LCM traffic, the override after it.
+    scenario = _Scenario(_Prefix(), startup_timeout=0.2)
+    scenario.hardware.lcm.lcm_url = "memq://"
+    scenario.hardware.link_lost_timeout = 0.05  # below status_timeout 0.1
+    with pytest.raises(ValueError, match=r"hardware\.link_lost_timeout"):
+        RunClosedLoop(scenario, hardware=True, progress=False)
+    # The argument (the CLI's --link-timeout) overrides the scenario: the
+    # run gets as far as waiting for the robot.
+    with pytest.raises(HardwareTimeoutError, match="no status message"):
+        RunClosedLoop(
+            scenario, hardware=True, progress=False, link_lost_timeout=0.5
+        )
 
 
 if __name__ == "__main__":

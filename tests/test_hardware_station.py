@@ -21,7 +21,10 @@ from pydrake.systems.sensors import (
     PixelType,
 )
 
-from drake_shapeservo.hardware_station import MakeHardwareStation
+from drake_shapeservo.hardware_station import (
+    ImageFreshnessGuard,
+    MakeHardwareStation,
+)
 from drake_shapeservo.lcm_messages import (
     MakeUrCommand,
     WallClockMicroseconds,
@@ -37,6 +40,7 @@ _SCENARIO = """
 test:
   target: {{kind: taught, q_taught: [0, -1.57, 1.57, -1.57, -1.57, 0]}}
   camera:
+    config: {{width: 32, height: 24}}
     X_WC:
       translation: [0.4, -0.1, 0.6]
       rotation: !Rpy {{deg: [-120, 5, 30]}}
@@ -48,17 +52,24 @@ test:
     status_timeout: {status_timeout}
     startup_timeout: {startup_timeout}
     max_joint_step: 0.05
+    image_timeout: {image_timeout}
 """
 
 
 def _Scenario(
-    *, url="memq://", prefix="T", status_timeout=1.0, startup_timeout=0.3
+    *,
+    url="memq://",
+    prefix="T",
+    status_timeout=1.0,
+    startup_timeout=0.3,
+    image_timeout=0.2,
 ):
     text = _SCENARIO.format(
         url=url,
         prefix=prefix,
         status_timeout=status_timeout,
         startup_timeout=startup_timeout,
+        image_timeout=image_timeout,
     )
     return LoadScenarioFromString(text, "test")
 
@@ -125,6 +136,26 @@ class _Rig:
 
     def Eval(self, name):
         return self.dut.GetOutputPort(name).Eval(self.context)
+
+    def ImageLink(self):
+        guard = self.dut.GetSubsystemByName("camera0.freshness_guard")
+        return guard.get_status_output_port().Eval(
+            guard.GetMyContextFromRoot(self.context)
+        )
+
+    def KeepStatusComingFor(self, seconds):
+        """Publishes a status every cycle (the robot is fine) meanwhile."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.PublishStatus(np.zeros(6))
+            self.Advance()
+            time.sleep(0.008)
+
+
+def _AssertNoData(image):
+    # All-zero (RealSense no-data) at the configured 32x24.
+    assert (image.width(), image.height()) == (32, 24)
+    np.testing.assert_array_equal(image.data, np.zeros((24, 32, 1)))
 
 
 def test_ports():
@@ -341,4 +372,89 @@ def test_udpm_between_processes():
         assert abs(command["now"] - command["utime"]) < 5_000_000
         np.testing.assert_allclose(
             command["q"], np.array(q0) + 0.05, rtol=0, atol=1e-15
+        )
+
+
+def _RandomDepth(seed):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0.2, 1.5, size=(24, 32)).astype(np.float32)
+
+
+def test_frozen_camera_reads_as_no_data_then_resumes(caplog):
+    rig = _Rig(image_timeout=0.3)
+    rig.dut.GetInputPort("ur3.position").FixValue(rig.context, np.zeros(6))
+    rig.PublishStatus(np.zeros(6))
+    first = _RandomDepth(1)
+    _PublishDepth(rig.lcm, "T_IMAGES", first)
+    rig.simulator.Initialize()
+    rig.Advance(2)
+    assert rig.ImageLink().flag == "ok"
+    np.testing.assert_array_equal(
+        rig.Eval("camera0.depth_image").data[:, :, 0], first
+    )
+    # The camera freezes while the robot status keeps coming.
+    with caplog.at_level(logging.INFO):
+        rig.KeepStatusComingFor(0.45)
+        assert rig.Eval("ur3.status").flag == "ok"
+        link = rig.ImageLink()
+        assert link.flag == "stale" and link.message_count == 1
+        _AssertNoData(rig.Eval("camera0.depth_image"))
+        assert "no depth image on T_IMAGES" in caplog.text
+        assert "holds" in caplog.text
+        # A new frame: the port follows the camera again.
+        second = _RandomDepth(2)
+        _PublishDepth(rig.lcm, "T_IMAGES", second)
+        rig.Advance(2)
+    assert rig.ImageLink().flag == "ok"
+    np.testing.assert_array_equal(
+        rig.Eval("camera0.depth_image").data[:, :, 0], second
+    )
+    assert "fresh again" in caplog.text
+
+
+def test_no_image_yet_is_no_data_of_the_configured_size(caplog):
+    rig = _Rig(image_timeout=0.1)
+    rig.dut.GetInputPort("ur3.position").FixValue(rig.context, np.zeros(6))
+    # Before initialization (and before any image): no data, never 0x0.
+    _AssertNoData(rig.Eval("camera0.depth_image"))
+    rig.PublishStatus(np.zeros(6))
+    rig.simulator.Initialize()
+    rig.Advance()
+    _AssertNoData(rig.Eval("camera0.depth_image"))
+    with caplog.at_level(logging.WARNING):
+        rig.KeepStatusComingFor(0.2)
+    assert rig.ImageLink().flag == "missing"
+    _AssertNoData(rig.Eval("camera0.depth_image"))
+    assert "no depth image on T_IMAGES within 0.100 s of start" in (caplog.text)
+    depth = _RandomDepth(3)
+    _PublishDepth(rig.lcm, "T_IMAGES", depth)
+    rig.Advance(2)
+    np.testing.assert_array_equal(
+        rig.Eval("camera0.depth_image").data[:, :, 0], depth
+    )
+
+
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ("image_timeout: 0", "hardware.image_timeout"),
+        # Below the frame period (30 fps): every frame would be stale.
+        ("image_timeout: 0.02", "hardware.image_timeout"),
+        ("link_lost_timeout: -1", "hardware.link_lost_timeout"),
+    ],
+)
+def test_invalid_hardware_timeouts_name_the_field(body, field):
+    with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
+        LoadScenarioFromString(f"s: {{hardware: {{{body}}}}}", "s")
+
+
+def test_guard_arguments_checked():
+    lcm = DrakeLcm("memq://")
+    with pytest.raises(ValueError, match="image_timeout"):
+        ImageFreshnessGuard(
+            lcm, channel="X", width=32, height=24, image_timeout=0.0
+        )
+    with pytest.raises(ValueError, match="0x24"):
+        ImageFreshnessGuard(
+            lcm, channel="X", width=0, height=24, image_timeout=0.1
         )
