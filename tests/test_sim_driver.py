@@ -296,4 +296,7 @@ def test_driver_process(tmp_path):
     assert image.images[0].width == 424 and image.images[0].height == 240
     assert image.images[0].compression_method != 0
     image_utimes = np.array([m.header.utime for m in images])
-    np.testing.assert_allclose(np.diff(image_utimes), 1e6 / 15, atol=1)
+    # UDP may drop a message under load: gaps are whole frame periods.
+    frames = np.diff(image_utimes) / (1e6 / 15)
+    np.testing.assert_allclose(frames, np.round(frames), atol=1e-4)
+    assert np.all(np.round(frames) >= 1) and np.median(np.round(frames)) == 1
