@@ -174,13 +174,20 @@ class ArcShapeModel(ImplicitShapeModel):
         p_WF: np.ndarray,
         *,
         min_fraction: float = 0.75,
-        tol: float = 0.01,
+        tol: float = 0.03,
     ) -> ArcShapeModel:
         """Builds the model from the first fitted arc and gripper pose.
 
         Detects s from the observed points, sets ``L = r0 sweep0`` (sweep0
         in (0, 2 pi), from F to G in direction s) and
         ``R_BE = R_WB0^T R_WE0``.
+
+        The model's F is the clamp point projected onto the fitted circle. A
+        clamped rod is an elastica, not an arc: the clamp's moment bends its
+        first centimetres differently, so the measured F lies off the arc
+        that fits the rod best (1.5 cm on a rod bent 20 degrees less than a
+        half circle). The arc model needs F on its circle; projecting it
+        keeps the model consistent with the shape it will be fed.
 
         Args:
             points_W: Observed rod centreline points (N, 3) in W, metres.
@@ -197,6 +204,7 @@ class ArcShapeModel(ImplicitShapeModel):
         """
         y0 = _CheckY(y0)
         p_WG0 = X_WE0.translation()
+        p_WF = np.asarray(p_WF, dtype=float)
         for name, p in (("F", p_WF), ("G", p_WG0)):
             dist = _DistanceToCircle(y0, np.asarray(p, dtype=float))
             if dist > tol:
@@ -204,6 +212,7 @@ class ArcShapeModel(ImplicitShapeModel):
                     f"{name} is {dist:.4f} m from the fitted circle (tol "
                     f"{tol} m): the initial fit does not match the rod ends."
                 )
+        p_WF = _ClosestPointOnCircle(y0, p_WF)
         s = DetectDirection(
             points_W, y0, p_WF=p_WF, p_WG=p_WG0, min_fraction=min_fraction
         )
@@ -489,6 +498,15 @@ class ArcShapeModel(ImplicitShapeModel):
                 f"circle of radius {y_d[0]:.4f} m (L/r = {sweep:.3f} >= 2 pi): "
                 f"use r > {self._L / (2.0 * np.pi):.4f} m."
             )
+
+
+def _ClosestPointOnCircle(y: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The point of the circle y nearest to p (p not on the axis)."""
+    r, p_C = y[0], y[1:4]
+    n = y[4:7] / np.linalg.norm(y[4:7])
+    v = p - p_C
+    in_plane = v - (v @ n) * n
+    return p_C + r * in_plane / np.linalg.norm(in_plane)
 
 
 def _DistanceToCircle(y: np.ndarray, p: np.ndarray) -> float:
