@@ -145,3 +145,24 @@ def test_bad_scenarios_fail_at_build_time(override, match):
     )
     with pytest.raises(StationBuildError, match=match):
         MakeSimulatedStation(scenario)
+
+
+def test_meshcat_recording_saves_a_standalone_html(scenario, tmp_path):
+    from pydrake.geometry import Meshcat
+
+    meshcat = Meshcat()
+    empty = len(meshcat.StaticHtml())
+    dut, _ = MakeSimulatedStation(scenario, meshcat=meshcat)
+    simulator = Simulator(dut)
+    context = simulator.get_mutable_context()
+    dut.GetInputPort("ur3.position").FixValue(context, scenario.robot.q0)
+    meshcat.StartRecording()
+    simulator.AdvanceTo(0.1)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    html = meshcat.StaticHtml()
+    path = tmp_path / "replay.html"
+    path.write_text(html)
+    # The scene's geometry and the recorded animation are embedded.
+    assert path.stat().st_size > empty + 100_000
+    assert "animation" in html
