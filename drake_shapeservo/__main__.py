@@ -1,6 +1,6 @@
 """Allows ``python -m drake_shapeservo`` as an alias of ``drake-shapeservo``."""
 
-from drake_shapeservo.cli import main
+from drake_shapeservo.cli import ConsoleMain
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    ConsoleMain()

@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -872,3 +873,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = " ".join(str(e).split())  # always one line
         print(f"{PROG} {args.command}: error: {message}", file=sys.stderr)
         return EXIT_INPUT_ERROR
+
+
+def ConsoleMain() -> None:
+    """Entry point of the ``drake-shapeservo`` script and ``python -m``.
+
+    Like ``sys.exit(main())``, except after a hardware link failure (exit
+    code 3): then the process ends at once, skipping the interpreter's
+    teardown of pydrake (about 0.25 s here), so a controller whose driver
+    died is gone within half a second of the last status.
+    """
+    code = main()
+    if code == EXIT_HARDWARE_ERROR:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
