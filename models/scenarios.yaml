@@ -125,3 +125,17 @@ stiff_long:
     kind: explicit
     y_desired: [0.1731, -0.2276, 0.3195, -0.006, -0.1383, 0.9868, 0.0843]
     feasibility_tolerance: 0.01
+
+# Exact vs the paper's Jacobian from a start that is not a half circle (the
+# paper's arccos branch is singular at one, so paper_bend_paper_jacobian
+# holds from the first frame): G moved 4 cm away from F and tilted 20 deg,
+# same taught target as paper_bend.
+off_half: &off_half
+  <<: *paper_bend
+  robot:
+    q0: [1.76431, -2.46994, -1.25383, -4.06036, -1.91341, 3.34730]
+
+off_half_paper_jacobian:
+  <<: *off_half
+  controller:
+    coupling: paper
