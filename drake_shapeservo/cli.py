@@ -2,19 +2,28 @@
 
 Usage::
 
+    drake-shapeservo simulate [--scenario NAME | --scenario-file F [--name N]]
+                              [--duration S] [--output DIR] [--meshcat]
+                              [--hardware [--y-desired R X Y Z NX NY NZ]
+                               [--lcm-url URL] [--link-timeout S]]
+                              [--quiet] [--json]
+    drake-shapeservo identify [scenario options] [--output DIR] [--json]
+    drake-shapeservo validate-jacobian [scenario options] [--duration S]
+    drake-shapeservo sim-driver [scenario options] [--duration S]
+    drake-shapeservo realsense-publisher [--lcm-url URL] [--channel C]
     drake-shapeservo fit FILE [--tube-radius M] [--loss linear|huber|cauchy]
                               [--ransac [--seed N] [--inlier-threshold M]]
                               [--normal-hint X Y Z] [--json]
 
 Each subcommand is one ``_Add<Name>Arguments(parser)`` function that declares
 its options and one ``_Run<Name>(args) -> int`` function that does the work;
-both are listed in the ``_SUBCOMMANDS`` table. To add a subcommand
-(``simulate``, ``identify``, ``validate-jacobian``, ``sim-driver``, ...),
-write those two functions and append a ``_Subcommand`` row.
+both are listed in the ``_SUBCOMMANDS`` table. To add a subcommand, write
+those two functions and append a ``_Subcommand`` row.
 
 Exit codes: 0 on success, 2 on a usage error or when the input cannot be
-processed (a bad file, an unfittable cloud); the error is one line on stderr
-naming the file and the problem.
+processed (a bad file or scenario, an unfittable cloud, an infeasible
+target); the error is one line on stderr naming the file and the problem.
+3 when the robot or camera link fails (no driver, link lost).
 """
 
 from __future__ import annotations
