@@ -250,6 +250,9 @@ class Scenario:
 
     Attributes:
       name: the scenario's name (set from the YAML key when loaded by name).
+      scene: model directives (.dmd.yaml, a path or package:// URL) that
+        say what is in the scene: models named ur3, rod_clamp and
+        camera0_mount; the poses below say where they are.
       seed: seeds every random process (camera noise).
       duration: default simulated time of a closed-loop run, s.
       plant_config: Drake's MultibodyPlantConfig (discrete SAP required).
@@ -266,6 +269,7 @@ class Scenario:
     """
 
     name: str = ""
+    scene: str = "package://drake_shapeservo/scene/shape_servo.dmd.yaml"
     seed: int = 0
     duration: float = 15.0
     plant_config: MultibodyPlantConfig = dc.field(

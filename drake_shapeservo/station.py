@@ -30,8 +30,12 @@ clamp pose X_WF and the grasp pose X_WE(q0), so simulations start quiet.
 import dataclasses as dc
 
 import numpy as np
-from pydrake.geometry import Box, Meshcat, MeshcatVisualizer
+from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import (
+    LoadModelDirectives,
+    ProcessModelDirectives,
+)
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.systems.framework import (
     BasicVector,
@@ -45,6 +49,7 @@ from drake_shapeservo.camera import (
     AddDepthCamera,
     CameraIntrinsicsFromConfig,
 )
+from drake_shapeservo.models import MakeParser
 from drake_shapeservo.rod import (
     AddRod,
     AddRodGraspWeld,
@@ -54,10 +59,10 @@ from drake_shapeservo.rod import (
 )
 from drake_shapeservo.scenario import Scenario
 from drake_shapeservo.ur3 import (
+    BASE_FRAME_NAME,
     GRASP_FRAME_NAME,
     UR3_JOINT_POSITION_LIMITS,
     UR3_NUM_JOINTS,
-    AddUr3,
     MakeUr3ControllerPlant,
     SetUr3PositionControlGains,
 )
@@ -65,8 +70,6 @@ from drake_shapeservo.ur3 import (
 # Distance from the shoulder axis within which the UR3 (CB3) can place its
 # grasp frame: 0.5 m flange reach plus the gripper, m.
 _UR3_GRASP_REACH = 0.5 + 0.11
-# Small enough to lie inside the default fixture exclusion sphere (0.04 m).
-_FIXTURE_SIZE = (0.024, 0.024, 0.03)
 # Share of the rod's centreline nodes the camera must see at the start.
 _MIN_VISIBLE_FRACTION = 0.9
 
@@ -281,15 +284,14 @@ def MakeSimulatedStation(
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     plant.set_name("plant")
-    X_WBase = scenario.robot.X_WBase.GetDeterministicValue()
-    ur3 = AddUr3(plant, X_WBase=X_WBase)
+    ur3, frame_F = _AddScene(plant, scenario)
     SetUr3PositionControlGains(
         plant, ur3, kp=scenario.robot.kp, kd=scenario.robot.kd
     )
-    X_WF = scenario.X_WF.GetDeterministicValue()
-    rod = AddRod(plant, scenario.rod, X_PF=X_WF)
+    rod = AddRod(
+        plant, scenario.rod, X_PF=RigidTransform(), parent_frame=frame_F
+    )
     AddRodGraspWeld(plant, rod, plant.GetFrameByName(GRASP_FRAME_NAME, ur3))
-    _AddFixture(plant, X_WF)
     if not scenario.gravity:
         plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
     plant.Finalize()
@@ -353,17 +355,51 @@ def MakeSimulatedStation(
     return station, parts
 
 
-def _AddFixture(plant: MultibodyPlant, X_WF: RigidTransform):
-    """A block clamping the rod at F (visual and perception only)."""
-    sx, sy, sz = _FIXTURE_SIZE
-    world = plant.world_body()
-    grey = np.array([0.35, 0.35, 0.38, 1.0])
-    # The clamp block surrounds the first few centimetres of the rod, behind
-    # F (along -z of F), so the rod leaves it at F.
-    plant.RegisterVisualGeometry(
-        world,
-        X_WF.multiply(RigidTransform([0.0, 0.0, -0.5 * sz])),
-        Box(sx, sy, sz),
-        "fixture_clamp",
-        grey,
-    )
+def _AddScene(plant: MultibodyPlant, scenario: Scenario):
+    """Adds the scene's models (scenario.scene) and welds them in place.
+
+    The directives say what is in the scene (the UR3 with its gripper, the
+    rod clamp, the camera housing); the scenario says where: ur3::base_link
+    at robot.X_WBase, rod_clamp::F at X_WF, camera0_mount::C at the camera
+    pose.
+
+    Returns:
+      (the UR3's model instance, the clamp frame F).
+
+    Raises:
+      StationBuildError: the directives lack one of the three models.
+    """
+    parser = MakeParser(plant)
+    try:
+        directives = LoadModelDirectives(
+            parser.package_map().ResolveUrl(scenario.scene)
+            if scenario.scene.startswith("package://")
+            else scenario.scene
+        )
+        ProcessModelDirectives(directives, plant, parser)
+    except RuntimeError as e:
+        raise StationBuildError(
+            f"scenario '{scenario.name}': scene '{scenario.scene}': {e}"
+        ) from e
+    placements = [
+        (
+            "ur3",
+            BASE_FRAME_NAME,
+            scenario.robot.X_WBase.GetDeterministicValue(),
+        ),
+        ("rod_clamp", "F", scenario.X_WF.GetDeterministicValue()),
+        ("camera0_mount", "C", scenario.camera.CalcX_WC()),
+    ]
+    frames = {}
+    for model, frame, X_WP in placements:
+        if not plant.HasModelInstanceNamed(model):
+            raise StationBuildError(
+                f"scenario '{scenario.name}': scene '{scenario.scene}' has no "
+                f"model named '{model}'; the station needs 'ur3', "
+                "'rod_clamp' and 'camera0_mount' (see "
+                "models/scene/shape_servo.dmd.yaml)."
+            )
+        instance = plant.GetModelInstanceByName(model)
+        frames[model] = plant.GetFrameByName(frame, instance)
+        plant.WeldFrames(plant.world_frame(), frames[model], X_WP)
+    return plant.GetModelInstanceByName("ur3"), frames["rod_clamp"]

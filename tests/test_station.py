@@ -166,3 +166,23 @@ def test_meshcat_recording_saves_a_standalone_html(scenario, tmp_path):
     # The scene's geometry and the recorded animation are embedded.
     assert path.stat().st_size > empty + 100_000
     assert "animation" in html
+
+
+def test_scene_directives_must_hold_the_three_models(tmp_path):
+    scene = tmp_path / "scene.dmd.yaml"
+    scene.write_text(
+        "directives:\n"
+        "- add_model:\n"
+        "    name: ur3\n"
+        "    file: package://drake_shapeservo/ur3/ur3_with_gripper.sdf\n"
+    )
+    scenario = LoadScenarioFromString(
+        BASE + f"s:\n  <<: *base\n  scene: {scene}\n", "s"
+    )
+    with pytest.raises(StationBuildError, match="no model named 'rod_clamp'"):
+        MakeSimulatedStation(scenario)
+    missing = LoadScenarioFromString(
+        BASE + f"s:\n  <<: *base\n  scene: {tmp_path / 'nope.dmd.yaml'}\n", "s"
+    )
+    with pytest.raises(StationBuildError, match="nope.dmd.yaml"):
+        MakeSimulatedStation(missing)
