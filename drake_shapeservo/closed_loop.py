@@ -62,7 +62,6 @@ from drake_shapeservo.analysis import (
     ShapeErrors,
 )
 from drake_shapeservo.diagram import BuildShapeServoDiagram
-from drake_shapeservo.features.arc import ArcFitError, FitArc
 from drake_shapeservo.lcm_messages import (
     DecodeUrStatus,
     UrMessageError,
@@ -75,6 +74,7 @@ from drake_shapeservo.plots import (
 )
 from drake_shapeservo.scenario import HardwareConfig, Scenario
 from drake_shapeservo.targets import (
+    FitRodFrame,
     MakeRodCloudExtractor,
     MeasuredShape,
     MeasureShape,
@@ -317,21 +317,15 @@ def MeasureShapeOverLcm(
         except UrMessageError:
             pass
         X_WE = GraspPoseAt(scenario, status.joint_position)
-        depth = np.array(image.data).squeeze()
-        points = extractor.Extract(depth, X_WC, X_WE)
-        try:
-            fit = FitArc(
-                points,
-                tube_radius=scenario.rod.radius,
-                normal_hint=np.asarray(scenario.perception.normal_hint),
-                loss=scenario.perception.loss,
-            )
-        except ArcFitError as e:
-            raise TargetError(
-                f"scenario '{scenario.name}': the camera image on "
-                f"'{hardware.image_channel}' cannot be fitted (robot at q = "
-                f"{np.round(status.joint_position, 4)}): {e}"
-            ) from e
+        fit, points = FitRodFrame(
+            scenario,
+            extractor,
+            np.array(image.data).squeeze(),
+            X_WC,
+            X_WE,
+            where=f"the image on '{hardware.image_channel}' (robot at q = "
+            f"{np.round(status.joint_position, 4)})",
+        )
         fits.append(fit.y)
     fits = np.array(fits)
     return MeasuredShape(

@@ -61,6 +61,39 @@ def MakeRodCloudExtractor(scenario: Scenario) -> RodCloudExtractor:
     )
 
 
+def FitRodFrame(
+    scenario: Scenario,
+    extractor: RodCloudExtractor,
+    depth: np.ndarray,
+    X_WC: RigidTransform,
+    X_WE: RigidTransform,
+    *,
+    where: str,
+):
+    """Fits one depth frame the way the loop does; returns (ArcFit, points).
+
+    Args:
+      where: what to say about the frame if it cannot be fitted (which
+        robot configuration, which channel).
+
+    Raises:
+      TargetError: the frame's rod points cannot be fitted.
+    """
+    points = extractor.Extract(depth, X_WC, X_WE)
+    try:
+        fit = FitArc(
+            points,
+            tube_radius=scenario.rod.radius,
+            normal_hint=np.asarray(scenario.perception.normal_hint),
+            loss=scenario.perception.loss,
+        )
+    except ArcFitError as e:
+        raise TargetError(
+            f"scenario '{scenario.name}': cannot fit the rod in {where}: {e}"
+        ) from e
+    return fit, points
+
+
 def MeasureShape(
     scenario: Scenario, q: np.ndarray, *, num_frames: int = 5
 ) -> MeasuredShape:
@@ -89,20 +122,14 @@ def MeasureShape(
         image = noise.get_output_port().Eval(
             noise.GetMyContextFromRoot(context)
         )
-        depth = np.asarray(image.data).squeeze()
-        points = extractor.Extract(depth, X_WC, parts.X_WE0)
-        try:
-            fit = FitArc(
-                points,
-                tube_radius=scenario.rod.radius,
-                normal_hint=np.asarray(scenario.perception.normal_hint),
-                loss=scenario.perception.loss,
-            )
-        except ArcFitError as e:
-            raise TargetError(
-                f"scenario '{scenario.name}': the camera cannot fit the rod "
-                f"with the robot at q = {np.round(q, 4)}: {e}"
-            ) from e
+        fit, points = FitRodFrame(
+            scenario,
+            extractor,
+            np.asarray(image.data).squeeze(),
+            X_WC,
+            parts.X_WE0,
+            where=f"the simulated camera's frame at q = {np.round(q, 4)}",
+        )
         fits.append(fit.y)
     fits = np.array(fits)
     nodes = station.GetOutputPort("rod.centerline").Eval(context)
