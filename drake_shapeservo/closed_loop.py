@@ -56,12 +56,14 @@ from pydrake.systems.lcm import _Serializer_
 from pydrake.systems.sensors import LcmImageArrayToImages
 
 from drake_shapeservo.analysis import (
+    AchievableShapeSubspace,
     ErrorScales,
     MetricsToJson,
     RunMetrics,
     ShapeErrors,
 )
 from drake_shapeservo.diagram import BuildShapeServoDiagram
+from drake_shapeservo.jacobian import ArcShapeModel
 from drake_shapeservo.lcm_messages import (
     DecodeUrStatus,
     UrMessageError,
@@ -551,6 +553,9 @@ def RunClosedLoop(
         # inflated to dominate the convergence test with their noise.
         scales=ErrorScales.Uniform(scenario.rod.length),
     )
+    metrics["shape_subspace_at_start"] = _ShapeSubspaceSummary(
+        scenario, initial, y_desired
+    )
     metrics["y_desired"] = y_desired.tolist()
     metrics["y_initial"] = initial.y.tolist()
     if hardware:
@@ -629,3 +634,31 @@ def _WriteOutputs(out, *, scenario, metrics, arrays, y_desired, meshcat):
         path.write_text(meshcat.StaticHtml())
         files.append(path)
     return files
+
+
+def _ShapeSubspaceSummary(scenario, initial, y_desired) -> dict:
+    """What the arc model says the robot can do at the start (analysis).
+
+    The paper's stability argument assumes J_S^+ J_S = I; this records how
+    many of the 7 feature directions are admissible (|n| = 1, F on the arc)
+    and how many of those move the gripper, and which share of the initial
+    error lies in them (unweighted y-space metric).
+    """
+    p_WF = scenario.X_WF.GetDeterministicValue().translation()
+    try:
+        model = ArcShapeModel.FromInitialState(
+            initial.points, initial.y, initial.X_WE, p_WF
+        )
+        subspace = AchievableShapeSubspace(
+            model.PoseShapeJacobian(initial.y, initial.X_WE),
+            model.AdmissibleProjector(initial.y),
+            shape_error=initial.y - y_desired,
+        )
+    except ValueError as e:
+        return {"error": str(e)}
+    return {
+        "admissible_dim": subspace.admissible_dim,
+        "achievable_dim": subspace.achievable_dim,
+        "singular_values": subspace.singular_values.tolist(),
+        "initial_error_fraction": subspace.error_fraction,
+    }

@@ -49,6 +49,12 @@ def test_closed_loop_cuts_the_shape_error(scenario, tmp_path):
     assert set(metrics["final_error"]) >= {"radius_m", "center_m", "normal_deg"}
     assert metrics["scenario"] == "paper_bend"
     assert metrics["valid_fraction"] == 1.0
+    # At most 4 admissible shape directions (7 features - |n| = 1 - F on
+    # the arc), all of which move the gripper here.
+    subspace = metrics["shape_subspace_at_start"]
+    assert subspace["admissible_dim"] == 4
+    assert subspace["achievable_dim"] == 4
+    assert 0.0 < subspace["initial_error_fraction"] <= 1.0
     # In 3 s (K = 2/s) the normalised shape error falls at least 4-fold.
     normalised = metrics["normalised_error"]
     assert normalised["final"] < 0.25 * normalised["initial"]
