@@ -105,6 +105,7 @@ def main():
         "default": CloudFilterParams(),
         "no outlier removal": CloudFilterParams(outlier_method="none"),
         "radius outliers": CloudFilterParams(outlier_method="radius"),
+        "with cluster pruning": CloudFilterParams(cluster_radius=0.012),
         "voxel 3 mm, no cap": CloudFilterParams(voxel_size=0.003, max_points=0),
         "paper-like 200 pts": CloudFilterParams(max_points=200),
     }

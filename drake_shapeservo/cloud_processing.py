@@ -27,8 +27,14 @@ The pipeline (RodCloudExtractor.Extract), cheapest cuts first:
    same input gives the same output).
 7. **Outlier removal** (statistical: mean distance to the k nearest
    neighbours; or radius: minimum neighbour count), with
-   scipy.spatial.cKDTree. It runs last so that its cost is bounded by
+   scipy.spatial.cKDTree. It runs late so that its cost is bounded by
    ``max_points``.
+8. Optional **cluster pruning**: points are linked when closer than
+   ``cluster_radius``; connected clusters holding less than
+   ``min_cluster_fraction`` of the points are dropped. The rod is one long
+   connected cluster; stray clutter (a piece of the arm dipping into the
+   crop box) is a separate small one, which the statistical filter keeps
+   because it is dense.
 
 Frames: C is Drake's camera frame (+z optical axis, +x right, +y down), W
 the world, G the grasp frame (origin at the grasped rod end). All lengths
@@ -39,6 +45,8 @@ import dataclasses
 
 import numpy as np
 from pydrake.math import RigidTransform
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 OUTLIER_METHODS = ("none", "statistical", "radius")
@@ -77,6 +85,10 @@ class CloudFilterParams:
         max_points: at most this many points are kept (seeded uniform
             subsample without replacement); 0 = no limit.
         seed: seed of the subsampling.
+        cluster_radius: link distance of the cluster pruning [m]; 0 = off.
+            A few pixel spacings at the rod's depth (e.g. 0.01).
+        min_cluster_fraction: clusters with fewer than this share of the
+            points are dropped.
     """
 
     z_near: float = 0.16
@@ -93,6 +105,8 @@ class CloudFilterParams:
     voxel_size: float = 0.0
     max_points: int = 3000
     seed: int = 0
+    cluster_radius: float = 0.0
+    min_cluster_fraction: float = 0.1
 
     def Validate(self) -> None:
         """Raises CloudProcessingError naming the first invalid field."""
@@ -130,6 +144,16 @@ class CloudFilterParams:
         need(self.outlier_std_ratio > 0, "outlier_std_ratio", "must be > 0.")
         need(self.outlier_radius > 0, "outlier_radius", "must be > 0 [m].")
         need(self.max_points >= 0, "max_points", "must be >= 0 (0 = all).")
+        need(
+            np.isfinite(self.cluster_radius) and self.cluster_radius >= 0,
+            "cluster_radius",
+            "must be >= 0 [m] (0 = no cluster pruning).",
+        )
+        need(
+            0.0 <= self.min_cluster_fraction < 1.0,
+            "min_cluster_fraction",
+            "must lie in [0, 1).",
+        )
         need(
             isinstance(self.pixel_stride, int) and self.pixel_stride >= 1,
             "pixel_stride",
@@ -371,20 +395,39 @@ def SubsampleDeterministic(
     return points[keep]
 
 
+def NearestNeighbours(
+    points: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(distances, indices), each (N, min(k, N - 1) + 1): every point's
+    nearest points, itself first. One query serves both the statistical
+    filter and the cluster pruning."""
+    n = len(points)
+    return cKDTree(points).query(points, k=min(k, max(n - 1, 0)) + 1)
+
+
 def StatisticalInliers(
-    points: np.ndarray, *, k: int, std_ratio: float
+    points: np.ndarray,
+    *,
+    k: int,
+    std_ratio: float,
+    neighbours: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Mask (N,) of the statistical-outlier filter's inliers.
 
     For each point, the mean distance to its k nearest other points; a
     point is an outlier if that exceeds mean + std_ratio * std over the
     cloud (PCL's StatisticalOutlierRemoval).
+
+    Args:
+        neighbours: a NearestNeighbours(points, >= k) table to reuse.
     """
     n = len(points)
     if n <= k:
         return np.ones(n, dtype=bool)
-    d, _ = cKDTree(points).query(points, k=k + 1)
-    mean_d = d[:, 1:].mean(axis=1)
+    d, _ = (
+        neighbours if neighbours is not None else NearestNeighbours(points, k)
+    )
+    mean_d = d[:, 1 : k + 1].mean(axis=1)
     return mean_d <= mean_d.mean() + std_ratio * mean_d.std()
 
 
@@ -398,6 +441,41 @@ def RadiusInliers(
         points, radius, return_length=True
     )
     return counts - 1 >= min_neighbors
+
+
+def LargeClusters(
+    points: np.ndarray,
+    *,
+    radius: float,
+    min_fraction: float,
+    neighbours: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Mask (N,) of points in clusters holding >= min_fraction of them.
+
+    Each point is linked to its nearest neighbours (up to 6) that are
+    closer than radius [m]; clusters are the connected components of that
+    graph. (Nearest neighbours rather than all pairs within the radius: on
+    a dense cloud the latter is ~50 links a point and 4x the cost.)
+
+    Args:
+        neighbours: a NearestNeighbours(points, k) table to reuse; its k
+            (default 6) sets how many links a point gets.
+    """
+    n = len(points)
+    if n <= 1:
+        return np.ones(n, dtype=bool)
+    distances, indices = (
+        neighbours if neighbours is not None else NearestNeighbours(points, 6)
+    )
+    linked = distances[:, 1:] < radius
+    rows = np.repeat(np.arange(n), distances.shape[1] - 1)[linked.ravel()]
+    cols = indices[:, 1:][linked]
+    graph = coo_matrix(
+        (np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n)
+    )
+    _, labels = connected_components(graph, directed=False)
+    sizes = np.bincount(labels)
+    return sizes[labels] >= min_fraction * len(points)
 
 
 class RodCloudExtractor:
@@ -517,23 +595,33 @@ class RodCloudExtractor:
             ]
         points = VoxelDownsample(points, prm.voxel_size)
         points = SubsampleDeterministic(points, prm.max_points, seed=prm.seed)
+        keep = np.ones(len(points), dtype=bool)
+        neighbours = None
+        if prm.outlier_method == "statistical" or prm.cluster_radius > 0:
+            neighbours = NearestNeighbours(
+                points, max(prm.outlier_neighbors, 6)
+            )
         if prm.outlier_method == "statistical":
-            points = points[
-                StatisticalInliers(
-                    points,
-                    k=prm.outlier_neighbors,
-                    std_ratio=prm.outlier_std_ratio,
-                )
-            ]
+            keep &= StatisticalInliers(
+                points,
+                k=prm.outlier_neighbors,
+                std_ratio=prm.outlier_std_ratio,
+                neighbours=neighbours,
+            )
         elif prm.outlier_method == "radius":
-            points = points[
-                RadiusInliers(
-                    points,
-                    radius=prm.outlier_radius,
-                    min_neighbors=prm.outlier_neighbors,
-                )
-            ]
-        return points
+            keep &= RadiusInliers(
+                points,
+                radius=prm.outlier_radius,
+                min_neighbors=prm.outlier_neighbors,
+            )
+        if prm.cluster_radius > 0:
+            keep &= LargeClusters(
+                points,
+                radius=prm.cluster_radius,
+                min_fraction=prm.min_cluster_fraction,
+                neighbours=neighbours,
+            )
+        return points[keep]
 
 
 def SplatPointsToDepth(

@@ -62,6 +62,9 @@ paper_bend: &paper_bend
     loss: linear
     filters:
       fixture_radius: 0.04
+      # Drop detached clutter (the wrist dipping into the crop box when the
+      # gripper moves down): the rod is one connected cluster.
+      cluster_radius: 0.012
   controller:
     gains: [2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0]
     max_linear_speed: 0.05

@@ -216,3 +216,23 @@ def test_splat_nearest_wins():
     dut = SplatPointsToDepth(np.vstack([far, near]), INTRINSICS, X_WC)
     assert dut[60, 80] == pytest.approx(1.0)  # rint(79.5) = 80 (even)
     assert np.count_nonzero(dut) == 1
+
+
+def test_large_clusters_drop_small_detached_clutter():
+    from drake_shapeservo.cloud_processing import LargeClusters
+
+    rng = np.random.default_rng(7)
+    s = np.linspace(0.0, np.pi, 600)
+    rod = np.column_stack([0.2 * np.cos(s), np.zeros_like(s), -0.2 * np.sin(s)])
+    rod += 0.001 * rng.standard_normal(rod.shape)
+    clutter = np.array([0.3, 0.0, 0.1]) + 0.005 * rng.standard_normal((40, 3))
+    points = np.vstack([rod, clutter])
+    dut = LargeClusters(points, radius=0.01, min_fraction=0.1)
+    assert dut[:600].all()
+    assert not dut[600:].any()
+    # A rod cut in two by an occluder keeps both halves.
+    halves = np.vstack([rod[:250], rod[350:]])
+    assert LargeClusters(halves, radius=0.01, min_fraction=0.1).all()
+    assert (
+        LargeClusters(np.zeros((0, 3)), radius=0.01, min_fraction=0.1).size == 0
+    )
