@@ -138,9 +138,9 @@ class _Rig:
         return self.dut.GetOutputPort(name).Eval(self.context)
 
     def ImageLink(self):
-        guard = self.dut.GetSubsystemByName("camera0.freshness_guard")
-        return guard.get_status_output_port().Eval(
-            guard.GetMyContextFromRoot(self.context)
+        camera = self.dut.GetSubsystemByName("camera0.image_receiver")
+        return camera.get_status_output_port().Eval(
+            camera.GetMyContextFromRoot(self.context)
         )
 
     def KeepStatusComingFor(self, seconds):
@@ -458,3 +458,90 @@ def test_guard_arguments_checked():
         ImageFreshnessGuard(
             lcm, channel="X", width=0, height=24, image_timeout=0.1
         )
+
+
+# Runs the station in a child process: Drake's C++ image subscriber (which
+# the station used to have) ends the process on such bytes, which would
+# take the test run down with it.
+_BAD_IMAGES = r"""
+import json, sys, zlib
+import numpy as np
+from drake import lcmt_image, lcmt_image_array
+from pydrake.lcm import DrakeLcm
+from pydrake.systems.analysis import Simulator
+from drake_shapeservo.hardware_station import MakeHardwareStation
+from drake_shapeservo.lcm_messages import MakeUrCommand, WallClockMicroseconds
+from drake_shapeservo.lcmtypes.drake_ur_driver import lcmt_ur_status
+from drake_shapeservo.scenario import LoadScenarioFromString
+lcm = DrakeLcm("memq://")
+dut = MakeHardwareStation(LoadScenarioFromString(sys.argv[1], "test"), lcm=lcm)
+simulator = Simulator(dut)
+context = simulator.get_mutable_context()
+dut.GetInputPort("ur3.position").FixValue(context, np.zeros(6))
+
+def Status():
+    status = lcmt_ur_status()
+    status.utime = WallClockMicroseconds()
+    lcm.Publish(channel="T_STATUS", buffer=status.encode())
+
+depth = np.arange(24 * 32, dtype=np.float32).reshape(24, 32) * 1e-3 + 0.2
+image = lcmt_image()
+image.width, image.height, image.row_stride = 32, 24, 128
+image.pixel_format = lcmt_image.PIXEL_FORMAT_DEPTH
+image.channel_type = lcmt_image.CHANNEL_TYPE_FLOAT32
+image.data = depth.astype("<f4").tobytes()  # Uncompressed.
+image.size = len(image.data)
+message = lcmt_image_array()
+message.num_images, message.images = 1, [image]
+good = message.encode()
+wrong = MakeUrCommand(q=np.ones(6), utime=1).encode()
+Status()
+simulator.Initialize()
+results = []
+for data in (wrong, good[:-7], good[:9], good):
+    lcm.Publish(channel="T_IMAGES", buffer=data)
+    Status()
+    simulator.AdvanceTo(context.get_time() + 0.02)
+    camera = dut.GetSubsystemByName("camera0.image_receiver")
+    link = camera.get_status_output_port().Eval(
+        camera.GetMyContextFromRoot(context))
+    pixels = dut.GetOutputPort("camera0.depth_image").Eval(context).data
+    results.append(dict(
+        flag=link.flag, images=link.message_count,
+        rejected=link.rejected_count, reason=link.last_rejection,
+        exact=bool(np.array_equal(pixels[:, :, 0], depth)),
+        zero=bool(not pixels.any())))
+print(json.dumps(results))
+"""
+
+
+def test_bad_bytes_on_the_image_channel_are_survived():
+    text = _SCENARIO.format(
+        url="memq://",
+        prefix="T",
+        status_timeout=1.0,
+        startup_timeout=1.0,
+        image_timeout=0.5,
+    )
+    child = subprocess.run(
+        [sys.executable, "-c", _BAD_IMAGES, text],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert child.returncode == 0, child.stderr
+    results = json.loads(child.stdout)
+    # Wrong type, truncated at the end, truncated in the header: ignored,
+    # counted and logged; the port stays no data.
+    for count, step in enumerate(results[:3], start=1):
+        assert step["rejected"] == count and step["images"] == 0
+        assert step["zero"] and step["flag"] == "waiting"
+    assert "not an lcmt_image_array" in results[0]["reason"]
+    assert "truncated" in results[1]["reason"]
+    assert "truncated" in results[2]["reason"]
+    assert "ignoring a message on T_IMAGES (1 so far)" in child.stderr
+    assert "ignoring a message on T_IMAGES (3 so far)" in child.stderr
+    # Then an uncompressed float32 image (which Drake 1.51.1's decoder
+    # would corrupt) comes through pixel for pixel.
+    last = results[-1]
+    assert last["flag"] == "ok" and last["images"] == 1 and last["exact"]
