@@ -66,6 +66,7 @@ from drake_shapeservo.diagram import BuildShapeServoDiagram
 from drake_shapeservo.jacobian import ArcShapeModel
 from drake_shapeservo.lcm_messages import (
     DecodeUrStatus,
+    LatestLcmBytes,
     UrMessageError,
     WallClockMicroseconds,
 )
@@ -189,20 +190,6 @@ class _Progress:
             self._stream.flush()
 
 
-class _LatestBytes:
-    """The latest raw bytes an LCM callback delivered, and a count."""
-
-    __slots__ = ("data", "count")
-
-    def __init__(self) -> None:
-        self.data = b""
-        self.count = 0
-
-    def __call__(self, data: bytes) -> None:
-        self.data = bytes(data)
-        self.count += 1
-
-
 def MeasureShapeOverLcm(
     scenario: Scenario,
     *,
@@ -245,7 +232,7 @@ def MeasureShapeOverLcm(
     timeout = hardware.startup_timeout if timeout is None else float(timeout)
     if lcm is None:
         lcm = DrakeLcm(hardware.lcm)
-    status_bytes, image_bytes = _LatestBytes(), _LatestBytes()
+    status_bytes, image_bytes = LatestLcmBytes(), LatestLcmBytes()
     lcm.Subscribe(channel=hardware.status_channel, handler=status_bytes)
     lcm.Subscribe(channel=hardware.image_channel, handler=image_bytes)
     # Decode with Drake's own image decoder (the C++ message type).
@@ -257,13 +244,13 @@ def MeasureShapeOverLcm(
     X_WC = scenario.camera.CalcX_WC()
     config = scenario.camera.config
     rejected = {"status": 0, "image": 0}
-    seen = {"status": 0, "image": image_bytes.count}
+    seen = {"status": 0, "image": image_bytes.sequence}
     status = None
     fits, points, X_WE = [], None, None
 
     def WaitFor(what: str, channel: str, deadline: float) -> None:
         source = status_bytes if what == "status" else image_bytes
-        while source.count == seen[what]:
+        while source.sequence == seen[what]:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise HardwareTimeoutError(
@@ -278,7 +265,7 @@ def MeasureShapeOverLcm(
             lcm.HandleSubscriptions(
                 timeout_millis=max(1, min(50, int(remaining * 1000)))
             )
-        seen[what] = source.count
+        seen[what] = source.sequence
 
     # One deadline for the first valid status, however many messages of
     # another type arrive on its channel meanwhile.

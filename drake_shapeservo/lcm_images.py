@@ -47,7 +47,7 @@ from pydrake.systems.sensors import (
     ImageDepth32F,
 )
 
-from drake_shapeservo.lcm_messages import WallClockMicroseconds
+from drake_shapeservo.lcm_messages import LatestLcmBytes, WallClockMicroseconds
 from drake_shapeservo.ur_lcm_interface import UR_STATUS_PERIOD
 
 _logger = logging.getLogger(__name__)
@@ -350,23 +350,6 @@ def _CheckSize(owner: str, width: int, height: int) -> None:
         )
 
 
-class _LatestBytes:
-    """The only Python-side state: the latest raw bytes from the callback,
-    their receive wall time and a sequence number."""
-
-    __slots__ = ("data", "receive_utime", "sequence")
-
-    def __init__(self) -> None:
-        self.data = b""
-        self.receive_utime = 0
-        self.sequence = 0
-
-    def __call__(self, data: bytes) -> None:
-        self.data = bytes(data)
-        self.receive_utime = WallClockMicroseconds()
-        self.sequence += 1
-
-
 class LcmDepthImageReceiver(LeafSystem):
     """Receives depth images as ``lcmt_image_array`` bytes on LCM.
 
@@ -432,7 +415,7 @@ class LcmDepthImageReceiver(LeafSystem):
         self._width, self._height = int(width), int(height)
         self._image_timeout = float(image_timeout)
         self._no_data = ImageDepth32F(self._width, self._height, 0.0)
-        self._latest = _LatestBytes()
+        self._latest = LatestLcmBytes()
         lcm.Subscribe(channel=channel, handler=self._latest)
 
         self._link_index = self.DeclareAbstractState(

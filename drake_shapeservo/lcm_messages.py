@@ -260,3 +260,30 @@ def MakeUrStatus(status: UrStatus) -> lcmt_ur_status:
             )
         setattr(message, name, array.tolist())
     return message
+
+
+class LatestLcmBytes:
+    """An LCM subscription handler that keeps only the newest message.
+
+    The one piece of Python-side state the LCM-facing systems have: a
+    callback has to put received bytes somewhere. Systems copy it into their
+    Context in a periodic update (as Drake's own LcmSubscriberSystem does)
+    and read only the Context afterwards.
+
+    Attributes:
+      data: the latest message's raw bytes (b"" before any).
+      receive_utime: wall-clock microseconds when it arrived (0 before).
+      sequence: how many messages arrived.
+    """
+
+    __slots__ = ("data", "receive_utime", "sequence")
+
+    def __init__(self) -> None:
+        self.data = b""
+        self.receive_utime = 0
+        self.sequence = 0
+
+    def __call__(self, data: bytes) -> None:
+        self.data = bytes(data)
+        self.receive_utime = WallClockMicroseconds()
+        self.sequence += 1

@@ -62,6 +62,7 @@ from pydrake.systems.sensors import ImageToLcmImageArrayT, PixelType
 from drake_shapeservo.lcm_messages import (
     UR_COMMAND_EXPIRY_MICROSECONDS,
     UR_NUM_JOINTS,
+    LatestLcmBytes,
     WallClockMicroseconds,
 )
 from drake_shapeservo.lcmtypes.drake_ur_driver import (
@@ -195,20 +196,6 @@ def UpdateSimUrDriverState(
     return replace(state, missed_cycles=missed), reason
 
 
-class _LatestBytes:
-    """The only Python-side state: the latest raw bytes from the callback."""
-
-    __slots__ = ("data", "sequence")
-
-    def __init__(self) -> None:
-        self.data = b""
-        self.sequence = 0
-
-    def __call__(self, data: bytes) -> None:
-        self.data = bytes(data)
-        self.sequence += 1
-
-
 class SimUrDriverCommand(LeafSystem):
     """The simulated driver's command side: latest command -> servo target.
 
@@ -252,7 +239,7 @@ class SimUrDriverCommand(LeafSystem):
             )
         self._lcm = lcm
         self._channel = channel
-        self._latest = _LatestBytes()
+        self._latest = LatestLcmBytes()
         lcm.Subscribe(channel=channel, handler=self._latest)
         self._position_measured_port = self.DeclareVectorInputPort(
             "position_measured", UR_NUM_JOINTS

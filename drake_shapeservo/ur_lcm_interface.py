@@ -49,6 +49,7 @@ from pydrake.systems.framework import (
 from drake_shapeservo.lcm_messages import (
     UR_NUM_JOINTS,
     DecodeUrStatus,
+    LatestLcmBytes,
     MakeUrCommand,
     UrMessageError,
     UrStatus,
@@ -131,22 +132,6 @@ class UrLinkStatus:
         return "ok" if self.is_fresh else "stale"
 
 
-class _LatestMessage:
-    """The only Python-side state: the latest raw bytes from the callback."""
-
-    __slots__ = ("data", "receive_utime", "sequence")
-
-    def __init__(self) -> None:
-        self.data = b""
-        self.receive_utime = 0
-        self.sequence = 0
-
-    def __call__(self, data: bytes) -> None:
-        self.data = bytes(data)
-        self.receive_utime = WallClockMicroseconds()
-        self.sequence += 1
-
-
 class UrStatusReceiver(LeafSystem):
     """Receives ``lcmt_ur_status`` messages from drake-ur-driver.
 
@@ -204,7 +189,7 @@ class UrStatusReceiver(LeafSystem):
         self._channel = channel
         self._status_timeout = float(status_timeout)
         self._startup_timeout = float(startup_timeout)
-        self._latest = _LatestMessage()
+        self._latest = LatestLcmBytes()
         lcm.Subscribe(channel=channel, handler=self._latest)
 
         self._state_index = self.DeclareAbstractState(
