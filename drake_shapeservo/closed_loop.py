@@ -19,8 +19,8 @@ With ``hardware=True`` the same Diagram runs against the LCM hardware
 station (MakeHardwareStation) in real time, and writes the same outputs
 (without the rod centrelines, which only a simulation knows). Nothing is
 simulated on the controller side then: the initial shape comes from the
-camera over LCM (MeasureShapeOverLcm), with the arm standing still, and so
-does the target:
+camera over LCM (hardware_targets.MeasureShapeOverLcm), with the arm
+standing still, and so does the target:
 
 - ``target.kind: initial``: the measured initial shape (regulation);
 - ``target.kind: explicit``: ``target.y_desired``, checked for feasibility
@@ -47,13 +47,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from drake import lcmt_image_array
 from pydrake.geometry import Meshcat
-from pydrake.lcm import DrakeLcm, DrakeLcmInterface
+from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
-from pydrake.systems.lcm import _Serializer_
-from pydrake.systems.sensors import LcmImageArrayToImages
 
 from drake_shapeservo.analysis import (
     AchievableShapeSubspace,
@@ -63,11 +60,12 @@ from drake_shapeservo.analysis import (
     ShapeErrors,
 )
 from drake_shapeservo.diagram import BuildShapeServoDiagram
+from drake_shapeservo.hardware_targets import (
+    MeasureShapeOverLcm,
+    ResolveHardwareTarget,
+)
 from drake_shapeservo.jacobian import ArcShapeModel
 from drake_shapeservo.lcm_messages import (
-    DecodeUrStatus,
-    LatestLcmBytes,
-    UrMessageError,
     WallClockMicroseconds,
 )
 from drake_shapeservo.plots import (
@@ -77,14 +75,9 @@ from drake_shapeservo.plots import (
 )
 from drake_shapeservo.scenario import HardwareConfig, Scenario
 from drake_shapeservo.targets import (
-    FitRodFrame,
-    MakeRodCloudExtractor,
-    MeasuredShape,
     MeasureShape,
     ResolveTarget,
-    TargetError,
 )
-from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
 
 _logger = logging.getLogger(__name__)
 
@@ -190,170 +183,6 @@ class _Progress:
             self._stream.flush()
 
 
-def MeasureShapeOverLcm(
-    scenario: Scenario,
-    *,
-    lcm: DrakeLcmInterface | None = None,
-    num_frames: int = 5,
-    timeout: float | None = None,
-) -> MeasuredShape:
-    """Measures the rod's arc from the camera over LCM, commanding nothing.
-
-    Listens on ``scenario.hardware``'s status and image channels: the grasp
-    pose X_WE comes from the latest robot status (forward kinematics of
-    ``joint_position``), the points from each new depth image (the loop's
-    own rod-cloud pipeline), and y is the mean of ``num_frames`` arc fits.
-    Use it with the arm standing still: at the start of a hardware run (the
-    initial shape) or, for a taught target, with the robot held at
-    ``q_taught`` by its own means (teach pendant).
-
-    Args:
-        scenario: The set-up (hardware section, camera, perception).
-        lcm: The LCM to listen on; default a DrakeLcm from
-            ``scenario.hardware.lcm``.
-        num_frames: Frames averaged (>= 1).
-        timeout: Wall-clock limit, s, for the status and for each frame;
-            default ``hardware.startup_timeout``.
-
-    Returns:
-        The shape; ``q`` the measured joint positions, ``centerline`` empty
-        (0, 3) (no ground truth on hardware).
-
-    Raises:
-        HardwareTimeoutError: no robot status or no depth image in time.
-        TargetError: a frame cannot be fitted.
-    """
-    # Imported here: the simulated path does not need the hardware station.
-    from drake_shapeservo.station import GraspPoseAt
-
-    if num_frames < 1:
-        raise ValueError(f"num_frames must be >= 1; got {num_frames}.")
-    hardware = scenario.hardware
-    timeout = hardware.startup_timeout if timeout is None else float(timeout)
-    if lcm is None:
-        lcm = DrakeLcm(hardware.lcm)
-    status_bytes, image_bytes = LatestLcmBytes(), LatestLcmBytes()
-    lcm.Subscribe(channel=hardware.status_channel, handler=status_bytes)
-    lcm.Subscribe(channel=hardware.image_channel, handler=image_bytes)
-    # Decode with Drake's own image decoder (the C++ message type).
-    serializer = _Serializer_[lcmt_image_array]()
-    message = serializer.CreateDefaultValue()
-    to_images = LcmImageArrayToImages()
-    to_images_context = to_images.CreateDefaultContext()
-    extractor = MakeRodCloudExtractor(scenario)
-    X_WC = scenario.camera.CalcX_WC()
-    config = scenario.camera.config
-    rejected = {"status": 0, "image": 0}
-    seen = {"status": 0, "image": image_bytes.sequence}
-    status = None
-    fits, points, X_WE = [], None, None
-
-    def WaitFor(what: str, channel: str, deadline: float) -> None:
-        source = status_bytes if what == "status" else image_bytes
-        while source.sequence == seen[what]:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise HardwareTimeoutError(
-                    f"no {what} message on channel '{channel}' (LCM URL "
-                    f"'{lcm.get_lcm_url()}') within {timeout} s "
-                    f"({rejected[what]} messages of another type ignored); "
-                    "start drake-ur-driver and the camera publisher (or "
-                    "`drake-shapeservo sim-driver`) with the scenario's "
-                    "hardware channels and LCM URL, or raise "
-                    "hardware.startup_timeout."
-                )
-            lcm.HandleSubscriptions(
-                timeout_millis=max(1, min(50, int(remaining * 1000)))
-            )
-        seen[what] = source.sequence
-
-    # One deadline for the first valid status, however many messages of
-    # another type arrive on its channel meanwhile.
-    deadline = time.monotonic() + timeout
-    while status is None:
-        WaitFor("status", hardware.status_channel, deadline)
-        try:
-            status = DecodeUrStatus(status_bytes.data)
-        except UrMessageError as e:
-            rejected["status"] += 1
-            _logger.warning("ignoring a message: %s", e)
-    while len(fits) < num_frames:
-        WaitFor("image", hardware.image_channel, time.monotonic() + timeout)
-        try:
-            serializer.Deserialize(image_bytes.data, message)
-        except Exception as e:  # noqa: BLE001 (decoder errors vary)
-            rejected["image"] += 1
-            _logger.warning(
-                "ignoring a message on %s that is not an lcmt_image_array: %s",
-                hardware.image_channel,
-                e,
-            )
-            continue
-        to_images.image_array_t_input_port().FixValue(
-            to_images_context, message
-        )
-        image = to_images.depth_image_output_port().Eval(to_images_context)
-        if (image.width(), image.height()) != (config.width, config.height):
-            raise TargetError(
-                f"scenario '{scenario.name}': the depth image on "
-                f"'{hardware.image_channel}' is {image.width()}x"
-                f"{image.height()} but camera.config says {config.width}x"
-                f"{config.height}; fix the scenario's camera intrinsics."
-            )
-        # The newest status: the arm should not move, but take it anyway.
-        try:
-            status = DecodeUrStatus(status_bytes.data)
-        except UrMessageError:
-            pass
-        X_WE = GraspPoseAt(scenario, status.joint_position)
-        fit, points = FitRodFrame(
-            scenario,
-            extractor,
-            np.array(image.data).squeeze(),
-            X_WC,
-            X_WE,
-            where=f"the image on '{hardware.image_channel}' (robot at q = "
-            f"{np.round(status.joint_position, 4)})",
-        )
-        fits.append(fit.y)
-    fits = np.array(fits)
-    return MeasuredShape(
-        q=np.array(status.joint_position),
-        y=fits.mean(axis=0),
-        y_std=fits.std(axis=0),
-        points=points,
-        X_WE=X_WE,
-        centerline=np.zeros((0, 3)),
-    )
-
-
-def _ResolveHardwareTarget(
-    scenario: Scenario, initial: MeasuredShape, y_desired
-) -> np.ndarray:
-    """The target over hardware: never by moving the robot (see module)."""
-    target = scenario.target
-    if y_desired is None and target.kind == "taught":
-        raise TargetError(
-            f"scenario '{scenario.name}': target.kind is 'taught', but over "
-            "hardware the robot cannot be sent to q_taught to measure it. "
-            "Measure y_d beforehand with the robot standing at q_taught "
-            "(MeasureShapeOverLcm) and pass it (--y-desired R X Y Z NX NY "
-            "NZ), or use target.kind 'explicit' or 'initial'."
-        )
-    if y_desired is not None:
-        # As in simulation: a given target is used as it is (a taught shape
-        # measured on the rod is reachable even where the arc model's
-        # feasibility check, which assumes an arc, would reject it).
-        y_desired = np.asarray(y_desired, dtype=float)
-        if y_desired.shape != (7,) or not np.all(np.isfinite(y_desired)):
-            raise TargetError(
-                f"y_desired needs 7 finite numbers [r, p_C, n]; got "
-                f"{y_desired.tolist()}."
-            )
-        return y_desired
-    return ResolveTarget(scenario, initial=initial)
-
-
 def _LinkMonitor(station, link_lost_timeout: float, lost: dict):
     """A Simulator monitor that ends the run when the status stops."""
     status_port = station.GetOutputPort("ur3.status")
@@ -431,7 +260,7 @@ def RunClosedLoop(
 
         lcm = DrakeLcm(scenario.hardware.lcm)
         initial = MeasureShapeOverLcm(scenario, lcm=lcm)
-        y_desired = _ResolveHardwareTarget(scenario, initial, y_desired)
+        y_desired = ResolveHardwareTarget(scenario, initial, y_desired)
         # Until the station's first image (or once images stop) its depth
         # image is no data: the estimator reports TOO_FEW_POINTS and the
         # controller holds. No image at all was reported above, by
