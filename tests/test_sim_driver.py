@@ -261,7 +261,9 @@ def test_driver_process(tmp_path):
             last.joint_position_desired, last.joint_position, atol=0.01
         )
         driver.send_signal(signal.SIGTERM)
-        out, _ = driver.communicate(timeout=30)
+        # stderr belongs to the reader thread; communicate() would race it.
+        driver.wait(timeout=30)
+        out = driver.stdout.read()
     finally:
         if driver.poll() is None:
             driver.kill()
