@@ -16,7 +16,6 @@ from pydrake.systems.lcm import LcmInterfaceSystem
 from pydrake.systems.primitives import ConstantValueSource
 
 from drake_shapeservo.lcm_images import (  # noqa: F401 (re-exported)
-    ImageFreshnessGuard,
     ImageLinkStatus,
     LcmDepthImageReceiver,
 )

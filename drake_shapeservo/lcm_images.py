@@ -19,10 +19,9 @@ converted as Drake's ConvertDepth16UTo32F does: 0 stays 0, 65535 is +inf),
 ``row_stride`` of at least a row's bytes, either byte order
 (``bigendian``).
 
-Freshness (also ImageFreshnessGuard's, for images decoded elsewhere): a
-depth image older than ``image_timeout`` (wall clock) reads as an all-zero
-no-data image, so a DepthCloudProcessor gives no points, the ArcEstimator
-reports TOO_FEW_POINTS and the controller holds.
+Freshness: a depth image older than ``image_timeout`` (wall clock) reads
+as an all-zero no-data image, so a DepthCloudProcessor gives no points, the
+ArcEstimator reports TOO_FEW_POINTS and the controller holds.
 """
 
 import dataclasses
@@ -36,7 +35,6 @@ from pydrake.lcm import DrakeLcmInterface
 from pydrake.systems.framework import (
     Context,
     EventStatus,
-    InputPort,
     LeafSystem,
     OutputPort,
     State,
@@ -260,8 +258,7 @@ def DepthImageFromLcmImageArray(
 
 @dataclasses.dataclass(frozen=True)
 class ImageLinkStatus:
-    """What an image receiver (or ImageFreshnessGuard) knows about the
-    image stream.
+    """What the image receiver knows about the image stream.
 
     Attributes:
         flag: ``"waiting"`` (no image yet, started at most image_timeout
@@ -273,18 +270,14 @@ class ImageLinkStatus:
             first).
         start_utime: Wall-clock time [µs] of initialization (0 if the
             context was not initialized).
-        message_count: Image messages received (for LcmDepthImageReceiver:
-            usable depth images) so far.
-        rejected_count: Messages on the image channel ignored so far: not
-            an ``lcmt_image_array`` (ImageFreshnessGuard), or not a usable
-            depth image (LcmDepthImageReceiver: wrong type, truncated, no
-            or unsupported depth image, wrong size).
+        message_count: Usable depth images received so far.
+        rejected_count: Messages on the image channel ignored so far (wrong
+            type, truncated, no or unsupported depth image, wrong size).
         last_rejection: Why the latest ignored message was ignored (""
-            if none was; LcmDepthImageReceiver only).
+            if none was).
         image_utime: ``header.utime`` of the latest usable image (the
-            publisher's clock, µs; LcmDepthImageReceiver only).
-        sequence: Callback count at the last look at the receive buffer
-            (LcmDepthImageReceiver only).
+            publisher's clock, µs).
+        sequence: Callback count at the last look at the receive buffer.
     """
 
     flag: str = "waiting"
@@ -521,154 +514,4 @@ class LcmDepthImageReceiver(LeafSystem):
         if new == link:
             return EventStatus.DidNothing()
         self._Store(state, new, image)
-        return EventStatus.Succeeded()
-
-
-class _Arrivals:
-    """The guard's only Python-side state: when the latest image arrived,
-    and counts (the bytes themselves go to whoever decodes them)."""
-
-    __slots__ = ("image_count", "other_count", "receive_utime")
-
-    def __init__(self) -> None:
-        self.image_count = 0
-        self.other_count = 0
-        self.receive_utime = 0
-
-    def __call__(self, data: bytes) -> None:
-        if bytes(data[:8]) == _IMAGE_ARRAY_FINGERPRINT:
-            self.receive_utime = WallClockMicroseconds()
-            self.image_count += 1
-        else:
-            self.other_count += 1
-
-
-class ImageFreshnessGuard(LeafSystem):
-    """Replaces a depth image that stopped arriving by a no-data image.
-
-    .. pydrake_system::
-        name: ImageFreshnessGuard
-        input_ports:
-        - depth_image
-        output_ports:
-        - depth_image
-        - status
-
-    For a depth image decoded by another system (e.g. Drake's
-    LcmImageArrayToImages); the hardware station uses
-    LcmDepthImageReceiver, which judges freshness the same way but only
-    from usable images. The output ``depth_image`` is the input
-    ImageDepth32F [m] while the latest ``lcmt_image_array`` message on
-    ``channel`` is at most ``image_timeout`` old (wall clock); otherwise
-    (before the first message, or once the camera stopped) it is an
-    all-zero ``width`` x ``height`` image: no data. ``status`` is an
-    ImageLinkStatus.
-
-    State: one abstract ImageLinkStatus, updated every ``update_period``
-    from the arrival times an LCM callback records (messages with the
-    ``lcmt_image_array`` fingerprint; the system that decodes the images
-    has its own subscription on the same LCM), and at initialization.
-    Transitions to "stale" / "missing" are logged as warnings, back to
-    "ok" as info. The guard does not pump the LCM.
-    """
-
-    def __init__(
-        self,
-        lcm: DrakeLcmInterface,
-        *,
-        channel: str,
-        width: int,
-        height: int,
-        image_timeout: float,
-        update_period: float = UR_STATUS_PERIOD,
-    ) -> None:
-        """
-        Args:
-            lcm: The LCM the images arrive on.
-            channel: The image channel.
-            width, height: Size of the no-data image [pixels] (the
-                camera's configured size).
-            image_timeout: An image older than this is stale, s (> 0).
-            update_period: Period of the freshness check, s (> 0).
-
-        Raises:
-            ValueError: for a non-positive timeout, period or size.
-        """
-        super().__init__()
-        owner = "ImageFreshnessGuard"
-        _CheckPositive(
-            owner, image_timeout=image_timeout, update_period=update_period
-        )
-        _CheckSize(owner, width, height)
-        self._channel = channel
-        self._image_timeout = float(image_timeout)
-        self._no_data = ImageDepth32F(int(width), int(height), 0.0)
-        self._arrivals = _Arrivals()
-        lcm.Subscribe(channel=channel, handler=self._arrivals)
-
-        self._image_input_port = self.DeclareAbstractInputPort(
-            "depth_image", AbstractValue.Make(ImageDepth32F())
-        )
-        self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make(ImageLinkStatus())
-        )
-        self._image_output_port = self.DeclareAbstractOutputPort(
-            "depth_image",
-            alloc=lambda: AbstractValue.Make(ImageDepth32F()),
-            calc=self._CalcImage,
-        )
-        self._status_port = self.DeclareStateOutputPort(
-            "status", self._state_index
-        )
-        self.DeclareInitializationUnrestrictedUpdateEvent(self._Initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(
-            update_period, 0.0, self._Update
-        )
-
-    def get_depth_image_input_port(self) -> InputPort:
-        return self._image_input_port
-
-    def get_depth_image_output_port(self) -> OutputPort:
-        return self._image_output_port
-
-    def get_status_output_port(self) -> OutputPort:
-        return self._status_port
-
-    def _CalcImage(self, context: Context, output: AbstractValue) -> None:
-        link = context.get_abstract_state(self._state_index).get_value()
-        if link.flag == "ok":
-            output.set_value(self._image_input_port.Eval(context))
-        else:
-            output.set_value(self._no_data)
-
-    def _Absorb(self, link: ImageLinkStatus, now: int) -> ImageLinkStatus:
-        """Returns ``link`` updated with the latest arrival, as of ``now``."""
-        arrivals = self._arrivals
-        link = dataclasses.replace(
-            link,
-            receive_utime=(
-                arrivals.receive_utime
-                if arrivals.image_count != link.message_count
-                else link.receive_utime
-            ),
-            message_count=arrivals.image_count,
-            rejected_count=arrivals.other_count,
-        )
-        return _WithFlag(
-            link, now, channel=self._channel, image_timeout=self._image_timeout
-        )
-
-    def _Initialize(self, context: Context, state: State) -> EventStatus:
-        now = WallClockMicroseconds()
-        link = context.get_abstract_state(self._state_index).get_value()
-        link = self._Absorb(dataclasses.replace(link, start_utime=now), now)
-        state.get_mutable_abstract_state(self._state_index).set_value(link)
-        return EventStatus.Succeeded()
-
-    def _Update(self, context: Context, state: State) -> EventStatus:
-        link = context.get_abstract_state(self._state_index).get_value()
-        new = self._Absorb(link, WallClockMicroseconds())
-        if new == link:
-            return EventStatus.DidNothing()
-        state.get_mutable_abstract_state(self._state_index).set_value(new)
         return EventStatus.Succeeded()

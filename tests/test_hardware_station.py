@@ -22,7 +22,6 @@ from pydrake.systems.sensors import (
 )
 
 from drake_shapeservo.hardware_station import (
-    ImageFreshnessGuard,
     MakeHardwareStation,
 )
 from drake_shapeservo.lcm_messages import (
@@ -446,18 +445,6 @@ def test_no_image_yet_is_no_data_of_the_configured_size(caplog):
 def test_invalid_hardware_timeouts_name_the_field(body, field):
     with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
         LoadScenarioFromString(f"s: {{hardware: {{{body}}}}}", "s")
-
-
-def test_guard_arguments_checked():
-    lcm = DrakeLcm("memq://")
-    with pytest.raises(ValueError, match="image_timeout"):
-        ImageFreshnessGuard(
-            lcm, channel="X", width=32, height=24, image_timeout=0.0
-        )
-    with pytest.raises(ValueError, match="0x24"):
-        ImageFreshnessGuard(
-            lcm, channel="X", width=0, height=24, image_timeout=0.1
-        )
 
 
 # Runs the station in a child process: Drake's C++ image subscriber (which

@@ -39,7 +39,6 @@ from drake_shapeservo.lcm_images import (
     DecodeLcmImageArray,
     DepthImageFromLcmImage,
     DepthImageFromLcmImageArray,
-    ImageFreshnessGuard,
     LcmDepthImageReceiver,
     LcmImageError,
 )
@@ -565,42 +564,3 @@ def test_receiver_arguments_checked():
         LcmDepthImageReceiver(
             lcm, channel="X", width=32, height=0, image_timeout=0.1
         )
-
-
-def test_guard_passes_fresh_images_only():
-    lcm = DrakeLcm("memq://")
-    builder = DiagramBuilder()
-    builder.AddSystem(LcmInterfaceSystem(lcm))
-    dut = builder.AddSystem(
-        ImageFreshnessGuard(
-            lcm, channel=_CHANNEL, width=_W, height=_H, image_timeout=0.05
-        )
-    )
-    builder.ExportInput(dut.get_depth_image_input_port(), "depth_image")
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    root = simulator.get_mutable_context()
-    context = dut.GetMyContextFromRoot(root)
-    image = ImageDepth32F(_W, _H)
-    image.mutable_data[:, :, 0] = _Depth32(20)
-    diagram.get_input_port().FixValue(root, image)
-    simulator.Initialize()
-
-    def Step():
-        lcm.HandleSubscriptions(timeout_millis=0)
-        simulator.AdvanceTo(root.get_time() + 0.016)
-        link = dut.get_status_output_port().Eval(context)
-        return link, dut.get_depth_image_output_port().Eval(context)
-
-    lcm.Publish(channel=_CHANNEL, buffer=lcmt_ur_status().encode())
-    link, out = Step()
-    assert (link.flag, link.rejected_count) == ("waiting", 1)
-    _AssertNoData(out)
-    lcm.Publish(channel=_CHANNEL, buffer=_Array().encode())
-    link, out = Step()
-    assert (link.flag, link.message_count) == ("ok", 1)
-    np.testing.assert_array_equal(out.data, image.data)
-    time.sleep(0.1)
-    link, out = Step()
-    assert link.flag == "stale"
-    _AssertNoData(out)
