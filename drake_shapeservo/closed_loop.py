@@ -104,6 +104,7 @@ class ClosedLoopLog:
       p_WE, R_WE: (K, 3), (K, 3, 3) measured grasp pose.
       V_WE: (K, 6) commanded spatial velocity [w; v].
       q: (K, 6) measured joint positions, rad.
+      q_commanded: (K, 6) joint positions commanded to the station, rad.
       fit_code: (K,) the estimator's FitStatusCode of the frame.
       held, saturated: (K,) controller flags.
       centerline: (K, N+1, 3) true rod centreline (simulation only).
@@ -117,6 +118,7 @@ class ClosedLoopLog:
     R_WE: list
     V_WE: list
     q: list
+    q_commanded: list
     held: list
     saturated: list
     centerline: list
@@ -298,6 +300,7 @@ def RunClosedLoop(
     V_port = systems.controller.GetOutputPort("V_WE_commanded")
     X_port = systems.gripper_pose.get_output_port()
     q_port = systems.station.GetOutputPort("ur3.position_measured")
+    q_cmd_port = systems.station.GetInputPort("ur3.position")
     has_truth = systems.station.HasOutputPort("rod.centerline")
 
     log = ClosedLoopLog.Empty()
@@ -322,6 +325,7 @@ def RunClosedLoop(
         log.R_WE.append(X_WE.rotation().matrix().copy())
         log.V_WE.append(np.array(V_port.Eval(ctl_context)))
         log.q.append(np.array(q_port.Eval(st_context)))
+        log.q_commanded.append(np.array(q_cmd_port.Eval(st_context)))
         log.held.append(bool(ctl.held))
         log.saturated.append(bool(ctl.saturated))
         if has_truth:
@@ -382,6 +386,9 @@ def RunClosedLoop(
             "image_channel": scenario.hardware.image_channel,
             "q_initial": initial.q.tolist(),
         }
+    metrics["joint_limit_fraction"] = JointLimitFraction(
+        arrays["q_commanded"], *scenario.robot.JointLimits()
+    )
     metrics["controller"] = {
         "parametrization": scenario.controller.parametrization,
         "coupling": scenario.controller.coupling,
@@ -478,3 +485,23 @@ def _ShapeSubspaceSummary(scenario, initial, y_desired) -> dict:
         "singular_values": subspace.singular_values.tolist(),
         "initial_error_fraction": subspace.error_fraction,
     }
+
+
+def JointLimitFraction(
+    q_commanded: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> float:
+    """Share of frames in which some commanded joint sits at its limit.
+
+    The differential IK clamps the command to the (software) joint limits,
+    so a target that needs more shows up as frames pinned at a limit.
+
+    Args:
+      q_commanded: (K, 6) commanded joint positions, rad.
+      lower, upper: (6,) joint limits, rad.
+    """
+    q = np.asarray(q_commanded, dtype=float)
+    if q.size == 0:
+        return float("nan")
+    tol = 1e-6
+    at_limit = np.any((q <= lower + tol) | (q >= upper - tol), axis=1)
+    return float(np.mean(at_limit))

@@ -49,6 +49,7 @@ def test_closed_loop_cuts_the_shape_error(scenario, tmp_path):
     assert set(metrics["final_error"]) >= {"radius_m", "center_m", "normal_deg"}
     assert metrics["scenario"] == "paper_bend"
     assert metrics["valid_fraction"] == 1.0
+    assert metrics["joint_limit_fraction"] == 0.0
     # At most 4 admissible shape directions (7 features - |n| = 1 - F on
     # the arc), all of which move the gripper here.
     subspace = metrics["shape_subspace_at_start"]
@@ -185,6 +186,11 @@ def test_joint_limits_saturate_and_are_never_exceeded(scenario, shapes):
     assert np.isclose(q_cmd[-1, 0], lo[0], atol=1e-6) or np.isclose(
         q_cmd[-1, 0], hi[0], atol=1e-6
     )
+    # And the run's metrics say so.
+    metrics = RunClosedLoop(
+        limited, duration=1.5, progress=False, y_desired=shapes[1]
+    ).metrics
+    assert metrics["joint_limit_fraction"] > 0.5
 
 
 def test_unreachable_explicit_target_is_refused(scenario, shapes):
@@ -266,3 +272,14 @@ def test_diagram_resolves_the_target_and_logs(scenario, shapes):
     assert data.shape[1] >= 6
     with pytest.raises(ValueError, match="needs y_desired"):
         BuildShapeServoDiagram(scenario, hardware=True)
+
+
+def test_joint_limit_fraction():
+    from drake_shapeservo.closed_loop import JointLimitFraction
+
+    lower, upper = np.full(6, -1.0), np.full(6, 1.0)
+    q = np.zeros((4, 6))
+    q[1, 2] = 1.0
+    q[3, 0] = -1.0
+    assert JointLimitFraction(q, lower, upper) == 0.5
+    assert np.isnan(JointLimitFraction(np.zeros((0, 6)), lower, upper))
