@@ -38,6 +38,7 @@ not noise is enabled, so simulation and hardware images mean the same.
 """
 
 import dataclasses
+import os
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -381,6 +382,7 @@ def AddDepthCamera(
         DepthNoiseError: if the seed or noise parameters are invalid.
     """
     _ValidateConfig(config)
+    _PreferInlineSoftwareRasterizer()
     if not scene_graph.HasRenderer(config.renderer_name):
         scene_graph.AddRenderer(
             config.renderer_name, MakeRenderEngineVtk(RenderEngineVtkParams())
@@ -422,6 +424,21 @@ def AddDepthCamera(
         camera_info=CameraIntrinsicsFromConfig(config),
         sensor=sensor,
     )
+
+
+def _PreferInlineSoftwareRasterizer() -> None:
+    """Asks Mesa's llvmpipe (software GL, used when there is no GPU) to
+    rasterize in the rendering thread instead of handing each frame to
+    worker threads.
+
+    On this project's 2-core machines the workers contend with the
+    simulation for the cores: measured, the station with the camera ran
+    10-15 % faster with inline rasterization (2.3-2.6x against 2.0-2.4x real
+    time). A value the user set is kept, and GPU drivers ignore the
+    variable. It must be set before the first GL context exists, hence
+    here, before the render engine is made.
+    """
+    os.environ.setdefault("LP_NUM_THREADS", "0")
 
 
 def CameraPoseLookingAt(
