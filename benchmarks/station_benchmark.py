@@ -5,7 +5,9 @@ and without the 848x480 camera at 30 Hz, this measures the real-time factor
 (simulated s / wall s) of the station
 
 - holding still: ``ur3.position`` fixed at q0, and
-- moving slowly: q0 + a 3 degree, 0.5 Hz sinusoid on every joint command,
+- moving slowly: q0 + a 0.5 Hz sinusoid on every joint command whose
+  amplitude (about 1.1 degrees) makes the gripper's peak speed the closed
+  loop's own tool speed cap (0.05 m/s),
 
 and, after the hold, the weld-constraint gap at the grasp (distance and
 angle between the rod end body's frame G and the gripper's ``grasp`` frame E,
@@ -42,6 +44,7 @@ import time
 
 import numpy as np
 from pydrake.multibody.plant import AddMultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Sine
@@ -53,11 +56,38 @@ from drake_shapeservo.station import MakeSimulatedStation
 from drake_shapeservo.ur3 import (
     GRASP_FRAME_NAME,
     AddUr3,
+    MakeUr3ControllerPlant,
     SetUr3PositionControlGains,
 )
 
-_AMPLITUDE = np.radians(3.0)  # rad, on every joint command.
 _FREQUENCY = 2 * np.pi * 0.5  # rad/s.
+
+
+def _SlowAmplitude(scenario) -> tuple[float, float]:
+    """Joint amplitude (rad) of "moving slowly", and its peak tool speed.
+
+    All six joint commands follow the same sine; its amplitude is chosen so
+    that the grasp frame's peak speed equals the closed loop's own tool
+    speed cap (controller.max_linear_speed, 0.05 m/s by default): the
+    station moves as fast as the loop ever moves it. (A 3 degree wiggle on
+    every joint would move the tool at 0.135 m/s, 2.7x the cap.)
+    """
+    plant = MakeUr3ControllerPlant()
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, np.asarray(scenario.robot.q0))
+    J = plant.CalcJacobianSpatialVelocity(
+        context,
+        JacobianWrtVariable.kV,
+        plant.GetFrameByName(GRASP_FRAME_NAME),
+        np.zeros(3),
+        plant.world_frame(),
+        plant.world_frame(),
+    )
+    speed_per_rad = np.linalg.norm(J[3:] @ np.full(6, _FREQUENCY))
+    cap = scenario.controller.max_linear_speed
+    return cap / speed_per_rad, cap
+
+
 _SETTLE = 0.2  # s simulated before timing (initialization, first frame).
 
 
@@ -71,7 +101,7 @@ def _Scenario(num_segments: int, camera: bool):
     return scenario
 
 
-def _WithCommand(station, q0: np.ndarray, moving: bool):
+def _WithCommand(station, q0: np.ndarray, moving: bool, amplitude: float):
     builder = DiagramBuilder()
     builder.AddNamedSystem("station", station)
     q0_source = builder.AddNamedSystem("q0", ConstantVectorSource(q0))
@@ -79,7 +109,7 @@ def _WithCommand(station, q0: np.ndarray, moving: bool):
         sine = builder.AddNamedSystem(
             "wiggle",
             Sine(
-                amplitudes=np.full(6, _AMPLITUDE),
+                amplitudes=np.full(6, amplitude),
                 frequencies=np.full(6, _FREQUENCY),
                 phases=np.zeros(6),
             ),
@@ -205,6 +235,7 @@ def main(argv=None) -> int:
     base_scenario = LoadScenario("paper_bend")
     h = base_scenario.plant_config.time_step
     q0 = np.asarray(base_scenario.robot.q0)
+    amplitude, tool_speed = _SlowAmplitude(base_scenario)
     configs = [
         (N, camera, moving)
         for N in args.segments
@@ -216,7 +247,7 @@ def main(argv=None) -> int:
     for key in configs:
         N, camera, moving = key
         station, parts[key] = MakeSimulatedStation(_Scenario(N, camera))
-        runs[key] = (_WithCommand(station, q0, moving), station)
+        runs[key] = (_WithCommand(station, q0, moving, amplitude), station)
     simulators = {}
     for key, diagram in runs.items():
         simulators[key] = Simulator(diagram[0])
@@ -273,7 +304,9 @@ def main(argv=None) -> int:
     print(
         f"station benchmark: {args.duration} s simulated per row, h = "
         f"{1e3 * h:g} ms; baseline (arm-only plant, hold) RTF "
-        f"{baseline:.2f}"
+        f"{baseline:.2f}; sine: {np.degrees(amplitude):.2f} deg at "
+        f"{_FREQUENCY / (2 * np.pi):g} Hz on every joint, peak tool speed "
+        f"{tool_speed:g} m/s (the loop's cap)"
     )
     print(
         f"{'N':>3} {'camera':>6} {'motion':>6} {'RTF':>6} {'/base':>6} "
