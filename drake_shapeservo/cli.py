@@ -10,6 +10,7 @@ Usage::
     drake-shapeservo identify [scenario options] [--output DIR] [--json]
     drake-shapeservo validate-jacobian [scenario options] [--duration S]
     drake-shapeservo sim-driver [scenario options] [--duration S]
+    drake-shapeservo measure [scenario options] [--lcm-url URL] [--frames N]
     drake-shapeservo realsense-publisher [--lcm-url URL] [--channel C]
     drake-shapeservo fit FILE [--tube-radius M] [--loss linear|huber|cauchy]
                               [--ransac [--seed N] [--inlier-threshold M]]
@@ -779,6 +780,68 @@ def _RunRealsensePublisher(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- measure (hardware) ----------------------------------------------------
+
+
+def _AddMeasureArguments(parser: argparse.ArgumentParser) -> None:
+    _AddScenarioArguments(parser)
+    parser.add_argument(
+        "--lcm-url",
+        metavar="URL",
+        help="LCM URL (default: the scenario's hardware.lcm)",
+    )
+    parser.add_argument(
+        "--frames",
+        type=_PositiveInt,
+        default=10,
+        metavar="N",
+        help="camera frames averaged (default 10)",
+    )
+    parser.add_argument(
+        "--output",
+        metavar="FILE",
+        help="also write the result as JSON to FILE",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print the result as JSON"
+    )
+
+
+def _RunMeasure(args: argparse.Namespace) -> int:
+    from drake_shapeservo.hardware_targets import MeasureShapeOverLcm
+    from drake_shapeservo.targets import TargetError
+    from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
+
+    scenario = _WithLcmUrl(_LoadScenarioArg(args), args.lcm_url)
+    try:
+        shape = MeasureShapeOverLcm(scenario, num_frames=args.frames)
+    except HardwareTimeoutError as e:
+        return _HardwareFailure(args, e)
+    except TargetError as e:
+        raise _CliError(str(e)) from e
+    result = {
+        "scenario": scenario.name,
+        "frames": args.frames,
+        "q": shape.q.tolist(),
+        "y": shape.y.tolist(),
+        "y_std": shape.y_std.tolist(),
+        "num_points": int(len(shape.points)),
+    }
+    if args.output:
+        Path(args.output).write_text(json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    y = " ".join(f"{v:.5f}" for v in shape.y)
+    print(f"scenario     {scenario.name}")
+    print(f"robot at q   {_Vector(shape.q)} rad")
+    print(f"y            {y}")
+    print(f"y std        {_Vector(shape.y_std)}")
+    print(f"rod points   {len(shape.points)} (last frame)")
+    print(f"as a target  --y-desired {y}")
+    return 0
+
+
 # ---- registration -----------------------------------------------------------
 
 _SUBCOMMANDS = (
@@ -795,6 +858,13 @@ _SUBCOMMANDS = (
         "and write metrics, plots and logs",
         add_arguments=_AddSimulateArguments,
         run=_RunSimulate,
+    ),
+    _Subcommand(
+        name="measure",
+        help="measure the rod's arc over LCM with the robot standing still "
+        "(e.g. a taught target for simulate --hardware)",
+        add_arguments=_AddMeasureArguments,
+        run=_RunMeasure,
     ),
     _Subcommand(
         name="sim-driver",

@@ -372,3 +372,49 @@ def test_link_lost_timeout_from_the_scenario_and_its_override():
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-v", "-s"]))
+
+
+def test_measure_a_shape_from_the_driver(tmp_path):
+    # The taught-target workflow over hardware: the robot stands still (at
+    # q0 here) and `measure` fits the rod the camera sees over LCM.
+    prefix = _Prefix()
+    scenario = _Scenario(prefix)
+    path = _WriteScenario(tmp_path, scenario)
+    driver = _Driver(path)
+    out = tmp_path / "measured.json"
+    measure = _Process(
+        [
+            "measure",
+            "--scenario-file",
+            str(path),
+            "--frames",
+            "3",
+            "--output",
+            str(out),
+        ]
+    )
+    try:
+        rc = measure.Wait(timeout=60)
+        printed = measure.popen.stdout.read()
+    finally:
+        measure.Stop()
+        driver.Stop()
+    assert rc == 0, measure.stderr
+    assert "--y-desired" in printed
+    result = json.loads(out.read_text())
+    np.testing.assert_allclose(result["q"], scenario.robot.q0, atol=0.02)
+    # The hanging U of paper_bend: r ~ L / pi, normal along +y.
+    assert result["y"][0] == pytest.approx(0.5 / np.pi, rel=0.05)
+    assert result["y"][5] > 0.99
+
+
+def test_measure_without_a_driver_exits_3(tmp_path):
+    scenario = _Scenario(_Prefix(), startup_timeout=0.5)
+    path = _WriteScenario(tmp_path, scenario)
+    measure = _Process(["measure", "--scenario-file", str(path)])
+    try:
+        rc = measure.Wait(timeout=30)
+    finally:
+        measure.Stop()
+    assert rc == 3
+    assert "no status message" in measure.stderr
