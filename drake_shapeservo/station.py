@@ -30,6 +30,7 @@ clamp pose X_WF and the grasp pose X_WE(q0), so simulations start quiet.
 import dataclasses as dc
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import (
@@ -115,7 +116,7 @@ class RodCenterlineOutput(LeafSystem):
         super().__init__()
         self._indices = [int(b.index()) for b in (*rod.segments, rod.end_body)]
         self._body_poses_port = self.DeclareAbstractInputPort(
-            "body_poses", _BodyPosesModelValue()
+            "body_poses", AbstractValue.Make([RigidTransform()])
         )
         self.DeclareVectorOutputPort(
             "centerline", 3 * len(self._indices), self._CalcCenterline
@@ -129,12 +130,6 @@ class RodCenterlineOutput(LeafSystem):
         output.SetFromVector(
             np.concatenate([poses[i].translation() for i in self._indices])
         )
-
-
-def _BodyPosesModelValue():
-    from pydrake.common.value import AbstractValue
-
-    return AbstractValue.Make([RigidTransform()])
 
 
 def GraspPoseAt(scenario: Scenario, q: np.ndarray) -> RigidTransform:
@@ -207,7 +202,8 @@ def CheckCameraSeesRod(scenario: Scenario, centerline_W: np.ndarray) -> float:
       centerline_W: rod node positions (K, 3) in W.
 
     Returns:
-      The fraction of nodes inside the image and the depth range.
+      The fraction of nodes inside the image and the depth range [z_near,
+      z_far].
 
     Raises:
       StationBuildError: fewer than 90% of the nodes are visible.
