@@ -7,18 +7,12 @@ import uuid
 
 import numpy as np
 import pytest
-from drake import lcmt_image_array
-from pydrake.common.value import AbstractValue
+from drake_image_encoding import DrakeEncodedDepth
 from pydrake.lcm import DrakeLcm
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.lcm import LcmPublisherSystem
-from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import (
     ImageDepth32F,
-    ImageToLcmImageArrayT,
-    PixelType,
 )
 
 from drake_shapeservo.hardware_station import (
@@ -88,24 +82,9 @@ def _PublishDepth(lcm, channel, depth):
     height, width = depth.shape
     image = ImageDepth32F(width, height)
     image.mutable_data[:, :, 0] = depth
-    builder = DiagramBuilder()
-    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(image)))
-    to_lcm = builder.AddSystem(ImageToLcmImageArrayT(do_compress=True))
-    port = to_lcm.DeclareImageInputPort[PixelType.kDepth32F]("camera0")
-    builder.Connect(source.get_output_port(), port)
-    publisher = builder.AddSystem(
-        LcmPublisherSystem.Make(
-            channel=channel,
-            lcm_type=lcmt_image_array,
-            lcm=lcm,
-            use_cpp_serializer=True,
-        )
+    lcm.Publish(
+        channel=channel, buffer=DrakeEncodedDepth(image, do_compress=True)
     )
-    builder.Connect(
-        to_lcm.image_array_t_msg_output_port(), publisher.get_input_port()
-    )
-    sender = builder.Build()
-    sender.ForcedPublish(sender.CreateDefaultContext())
 
 
 class _Rig:

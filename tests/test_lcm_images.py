@@ -15,22 +15,19 @@ import zlib
 import numpy as np
 import pytest
 from drake import lcmt_image, lcmt_image_array
+from drake_image_encoding import DrakeEncodedDepth
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from pydrake.common.value import AbstractValue
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.lcm import (
     LcmInterfaceSystem,
-    LcmPublisherSystem,
     LcmSubscriberSystem,
 )
-from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import (
     ImageDepth16U,
     ImageDepth32F,
-    ImageToLcmImageArrayT,
     LcmImageArrayToImages,
     PixelType,
 )
@@ -127,36 +124,8 @@ def _Metres(depth_mm):
 
 
 def _DrakeEncode(image, *, do_compress):
-    """Encodes an ImageDepth32F or ImageDepth16U with Drake's own
-    ImageToLcmImageArrayT and returns the bytes sent over LCM."""
-    pixel_type = (
-        PixelType.kDepth32F
-        if isinstance(image, ImageDepth32F)
-        else PixelType.kDepth16U
-    )
-    lcm = DrakeLcm("memq://")
-    raw = []
-    lcm.Subscribe(channel=_CHANNEL, handler=raw.append)
-    builder = DiagramBuilder()
-    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(image)))
-    to_lcm = builder.AddSystem(ImageToLcmImageArrayT(do_compress=do_compress))
-    port = to_lcm.DeclareImageInputPort[pixel_type]("camera0")
-    builder.Connect(source.get_output_port(), port)
-    publisher = builder.AddSystem(
-        LcmPublisherSystem.Make(
-            channel=_CHANNEL,
-            lcm_type=lcmt_image_array,
-            lcm=lcm,
-            use_cpp_serializer=True,
-        )
-    )
-    builder.Connect(
-        to_lcm.image_array_t_msg_output_port(), publisher.get_input_port()
-    )
-    sender = builder.Build()
-    sender.ForcedPublish(sender.CreateDefaultContext())
-    assert lcm.HandleSubscriptions(timeout_millis=0) == 1
-    return raw[0]
+    """The bytes Drake's own ImageToLcmImageArrayT sends for image."""
+    return DrakeEncodedDepth(image, do_compress=do_compress)
 
 
 def _DrakeDecode(data):
