@@ -1,6 +1,6 @@
 """Depth-cloud processing speed on a realistic 848x480 frame.
 
-A D415-like camera (drake_shapeservo.camera defaults) 0.6 m from a rod arc
+A D415-like camera (drake_shapeservo.sim.camera defaults) 0.6 m from a rod arc
 (r = 0.15 m, rod radius 5 mm, 140 degrees) over a table, the rod rendered
 analytically (dense surface samples z-buffered into the image), the table
 ray-cast exactly, plus 1 % dropped pixels and a few flying pixels.
@@ -21,18 +21,18 @@ from pydrake.math import RigidTransform
 from pydrake.perception import BaseField, DepthImageToPointCloud
 from pydrake.systems.sensors import ImageDepth32F
 
-from drake_shapeservo.camera import (
-    CameraIntrinsicsFromConfig,
-    CameraPoseLookingAt,
-    DepthCameraConfig,
-)
-from drake_shapeservo.cloud_processing import (
-    CloudFilterParams,
+from drake_shapeservo.perception.arc_fit import FitArc
+from drake_shapeservo.perception.cloud_processing import (
     PinholeIntrinsics,
     RodCloudExtractor,
     SplatPointsToDepth,
 )
-from drake_shapeservo.features.arc import FitArc
+from drake_shapeservo.scenario.camera import (
+    CameraPoseLookingAt,
+    DepthCameraConfig,
+)
+from drake_shapeservo.scenario.perception import CloudFilterParams
+from drake_shapeservo.sim.camera import CameraIntrinsicsFromConfig
 
 R, RHO = 0.15, 0.005
 P_C = np.array([0.4, 0.0, 0.3])

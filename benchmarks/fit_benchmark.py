@@ -35,7 +35,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from drake_shapeservo.features.arc import FitArc
+from drake_shapeservo.perception.arc_fit import FitArc
 
 RADIUS = 0.2
 SIGMA = 0.002

@@ -45,18 +45,20 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-import drake_shapeservo.arc_estimator as arc_estimator_module
-from drake_shapeservo.arc_estimator import ArcEstimator
-from drake_shapeservo.camera import DepthNoise
-from drake_shapeservo.depth_cloud_processor import DepthCloudProcessor
+import drake_shapeservo.perception.arc_estimator as arc_estimator_module
+from drake_shapeservo.control.controller import ShapeServoController
+from drake_shapeservo.control.jacobian.arc_model import ArcShapeModel
+from drake_shapeservo.control.kinematics import GripperPoseFromJoints
+from drake_shapeservo.control.pose_integrator import PoseIntegrator
 from drake_shapeservo.diagram import BuildShapeServoDiagram
-from drake_shapeservo.jacobian.arc_model import ArcShapeModel
-from drake_shapeservo.kinematics import GripperPoseFromJoints
-from drake_shapeservo.pose_integrator import PoseIntegrator
+from drake_shapeservo.perception.arc_estimator import ArcEstimator
+from drake_shapeservo.perception.depth_cloud_processor import (
+    DepthCloudProcessor,
+)
 from drake_shapeservo.scenario import LoadScenario
-from drake_shapeservo.shape_servo_controller import ShapeServoController
-from drake_shapeservo.station import MakeSimulatedStation
-from drake_shapeservo.targets import ResolveTarget
+from drake_shapeservo.sim.camera import DepthNoise
+from drake_shapeservo.sim.station import MakeSimulatedStation
+from drake_shapeservo.targets.shapes import ResolveTarget
 
 _WARMUP = 0.2  # s simulated before timing.
 

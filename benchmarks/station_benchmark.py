@@ -49,16 +49,16 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Sine
 
-from drake_shapeservo.camera import FrameIndex
-from drake_shapeservo.depth_noise import ApplyDepthNoise, FrameRng
-from drake_shapeservo.scenario import LoadScenario
-from drake_shapeservo.station import MakeSimulatedStation
-from drake_shapeservo.ur3 import (
+from drake_shapeservo.robot.ur3 import (
     GRASP_FRAME_NAME,
     AddUr3,
     MakeUr3ControllerPlant,
     SetUr3PositionControlGains,
 )
+from drake_shapeservo.scenario import LoadScenario
+from drake_shapeservo.sim.camera import FrameIndex
+from drake_shapeservo.sim.depth_noise import ApplyDepthNoise, FrameRng
+from drake_shapeservo.sim.station import MakeSimulatedStation
 
 _FREQUENCY = 2 * np.pi * 0.5  # rad/s.
 

@@ -6,33 +6,22 @@ arc ``y = [r, p_C, n]`` (radius, centre, unit plane normal, world frame W),
 and an exact pose-shape Jacobian turns the shape error into a gripper
 velocity.
 
-The math (no Drake systems):
-  features.arc        FitArc: the arc fit, tube-corrected, robust.
-  jacobian            Implicit shape models, ArcShapeModel, the branch.
-  control             The control law with speed caps and holds.
-  elastica            Planar Kirchhoff rod (reference for the rod model).
-  cloud_processing    Depth image -> rod points, as pure functions.
-  analysis, plots     Metrics and figures of runs.
+The subpackages follow the loop's data flow (docs/design.md 1), lowest
+layer last; pyproject.toml's import-linter contract enforces the order:
 
-The systems (one LeafSystem per concept):
-  depth_cloud_processor, arc_estimator, shape_servo_controller,
-  pose_integrator, kinematics, camera (depth camera + noise), faults.
-
-The plant and its stand-in:
-  ur3, rod, models     The UR3 model, the discretized rod, models/.
-  station              MakeShapeServoStation(scenario, hardware=False).
-  hardware_station     The same ports over LCM (ur_lcm_interface,
-                       lcm_images, lcm_messages, lcmtypes).
-  sim_driver           The simulated station served like drake-ur-driver.
-  realsense            D4xx depth frames to LCM ([realsense] extra).
-
-Putting it together:
-  scenario             Scenario dataclasses, loaded with yaml_load_typed.
-  targets, hardware_targets   Desired shapes, measured or explicit.
-  diagram              BuildShapeServoDiagram: station + loop in one Diagram.
-  closed_loop          RunClosedLoop: runs, logs, metrics, plots.
-  experiments          The paper's identification and Jacobian validation.
-  cli                  The drake-shapeservo command.
+  cli            the drake-shapeservo command, one module per subcommand
+  experiments    the paper's identification and Jacobian validation
+  closed_loop    RunClosedLoop: build, run, measure, write
+  diagram        BuildShapeServoDiagram: station + loop in one Diagram
+  targets        desired shapes: explicit, taught, measured over LCM
+  hardware       the station's ports over LCM (the only layer with LCM)
+  sim            the simulated station: UR3, rod, depth camera, faults
+  control        Jacobian, control law, controller, pose integrator, IK
+  perception     depth image -> rod points -> arc (independent of control)
+  analysis       metrics, statistics, tables, plots (independent of both)
+  scenario       the scenario dataclasses: every default, once
+  robot          the UR3 model and its constants
+  common         errors, checks, the models package, the estimate status
 """
 
 __version__ = "0.1.0"

@@ -41,7 +41,10 @@ from pathlib import Path
 import numpy as np
 
 import drake_shapeservo
-from drake_shapeservo.cloud_io import LoadPointCloud, PointCloudFileError
+from drake_shapeservo.perception.cloud_io import (
+    LoadPointCloud,
+    PointCloudFileError,
+)
 
 PROG = "drake-shapeservo"
 
@@ -227,7 +230,7 @@ def _FormatFit(result: dict) -> str:
 def _RunFit(args: argparse.Namespace) -> int:
     # Imported here so that the other subcommands and --help do not pay for
     # (or depend on) the fitting module.
-    from drake_shapeservo.features.arc import ArcFitError, FitArc
+    from drake_shapeservo.perception.arc_fit import ArcFitError, FitArc
 
     try:
         points = LoadPointCloud(args.file)
@@ -371,17 +374,8 @@ def _HardwareFailure(args: argparse.Namespace, error: Exception) -> int:
 def _WithLcmUrl(scenario, url: str | None):
     if url is None:
         return scenario
-    from pydrake.lcm import DrakeLcmParams
-
-    params = scenario.hardware.lcm
-    hardware = dataclasses.replace(
-        scenario.hardware,
-        lcm=DrakeLcmParams(
-            lcm_url=url,
-            channel_suffix=params.channel_suffix,
-            defer_initialization=params.defer_initialization,
-        ),
-    )
+    lcm = dataclasses.replace(scenario.hardware.lcm, lcm_url=url)
+    hardware = dataclasses.replace(scenario.hardware, lcm=lcm)
     return dataclasses.replace(scenario, hardware=hardware)
 
 
@@ -390,9 +384,9 @@ def _RunSimulate(args: argparse.Namespace) -> int:
         HardwareLinkLostError,
         RunClosedLoop,
     )
-    from drake_shapeservo.station import StationBuildError
-    from drake_shapeservo.targets import TargetError
-    from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
+    from drake_shapeservo.hardware.ur_interface import HardwareTimeoutError
+    from drake_shapeservo.sim.station import StationBuildError
+    from drake_shapeservo.targets.shapes import TargetError
 
     scenario = _LoadScenarioArg(args)
     if not args.hardware:
@@ -435,7 +429,7 @@ def _RunSimulate(args: argparse.Namespace) -> int:
         return _HardwareFailure(args, e)
     metrics = result.metrics
     if args.json:
-        from drake_shapeservo.analysis import MetricsToJson
+        from drake_shapeservo.analysis.metrics import MetricsToJson
 
         print(MetricsToJson(metrics, indent=None))
         return 0
@@ -491,13 +485,13 @@ def _AddIdentifyArguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _RunIdentify(args: argparse.Namespace) -> int:
-    from drake_shapeservo.analysis import MetricsToJson
+    from drake_shapeservo.analysis.metrics import MetricsToJson
     from drake_shapeservo.experiments.identify import (
         FormatTable1,
         IdentificationError,
         RunIdentification,
     )
-    from drake_shapeservo.station import StationBuildError
+    from drake_shapeservo.sim.station import StationBuildError
 
     scenario = _LoadScenarioArg(args)
     try:
@@ -563,14 +557,14 @@ def _AddValidateJacobianArguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _RunValidateJacobian(args: argparse.Namespace) -> int:
-    from drake_shapeservo.analysis import FormatTable, MetricsToJson
+    from drake_shapeservo.analysis.metrics import FormatTable, MetricsToJson
     from drake_shapeservo.experiments.identify import IdentificationError
     from drake_shapeservo.experiments.jacobian_validation import (
         AXES,
         JacobianValidationError,
         RunJacobianValidation,
     )
-    from drake_shapeservo.station import StationBuildError
+    from drake_shapeservo.sim.station import StationBuildError
 
     scenario = _LoadScenarioArg(args)
     try:
@@ -660,8 +654,8 @@ def _AddSimDriverArguments(parser: argparse.ArgumentParser) -> None:
 def _RunSimDriver(args: argparse.Namespace) -> int:
     import logging
 
-    from drake_shapeservo.sim_driver import RunSimDriver
-    from drake_shapeservo.station import StationBuildError
+    from drake_shapeservo.hardware.sim_driver import RunSimDriver
+    from drake_shapeservo.sim.station import StationBuildError
 
     logging.basicConfig(
         level=logging.INFO, format="%(name)s: %(levelname)s: %(message)s"
@@ -695,7 +689,7 @@ def _RunSimDriver(args: argparse.Namespace) -> int:
 
 
 def _AddRealsensePublisherArguments(parser: argparse.ArgumentParser) -> None:
-    from drake_shapeservo.realsense import (
+    from drake_shapeservo.hardware.realsense import (
         DEFAULT_IMAGE_CHANNEL,
         DEFAULT_LCM_URL,
     )
@@ -745,7 +739,7 @@ def _AddRealsensePublisherArguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _RunRealsensePublisher(args: argparse.Namespace) -> int:
-    from drake_shapeservo.realsense import (
+    from drake_shapeservo.hardware.realsense import (
         CameraConfigYaml,
         RealsenseDeviceError,
         RealsenseUnavailableError,
@@ -808,9 +802,9 @@ def _AddMeasureArguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _RunMeasure(args: argparse.Namespace) -> int:
-    from drake_shapeservo.hardware_targets import MeasureShapeOverLcm
-    from drake_shapeservo.targets import TargetError
-    from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
+    from drake_shapeservo.hardware.ur_interface import HardwareTimeoutError
+    from drake_shapeservo.targets.hardware import MeasureShapeOverLcm
+    from drake_shapeservo.targets.shapes import TargetError
 
     scenario = _WithLcmUrl(_LoadScenarioArg(args), args.lcm_url)
     try:

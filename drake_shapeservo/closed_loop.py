@@ -48,33 +48,34 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Meshcat
-from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from drake_shapeservo.analysis import (
+from drake_shapeservo.analysis.metrics import (
     AchievableShapeSubspace,
     ErrorScales,
     MetricsToJson,
     RunMetrics,
     ShapeErrors,
 )
-from drake_shapeservo.diagram import BuildShapeServoDiagram
-from drake_shapeservo.hardware_targets import (
-    MeasureShapeOverLcm,
-    ResolveHardwareTarget,
-)
-from drake_shapeservo.jacobian import ArcShapeModel
-from drake_shapeservo.lcm_messages import (
-    WallClockMicroseconds,
-)
-from drake_shapeservo.plots import (
+from drake_shapeservo.analysis.plots import (
     PlotGripperTrajectory,
     PlotShapeErrors,
     PlotShapeFeatures,
 )
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.control.jacobian import ArcShapeModel
+from drake_shapeservo.diagram import BuildShapeServoDiagram
+from drake_shapeservo.hardware.lcm_connection import MakeDrakeLcm
+from drake_shapeservo.hardware.ur_messages import (
+    WallClockMicroseconds,
+)
 from drake_shapeservo.scenario import HardwareConfig, Scenario
-from drake_shapeservo.targets import (
+from drake_shapeservo.targets.hardware import (
+    MeasureShapeOverLcm,
+    ResolveHardwareTarget,
+)
+from drake_shapeservo.targets.shapes import (
     MeasureShape,
     ResolveTarget,
 )
@@ -89,7 +90,7 @@ hardware.status_timeout on). With the monitor checking every simulator step
 status."""
 
 
-class HardwareLinkLostError(RuntimeError):
+class HardwareLinkLostError(ShapeServoError, RuntimeError):
     """The robot status stopped arriving during a hardware run."""
 
 
@@ -258,9 +259,9 @@ def RunClosedLoop(
                 " s), or the run would end before the station holds."
             )
         # Imported here: the simulated path does not need LCM systems.
-        from drake_shapeservo.hardware_station import MakeHardwareStation
+        from drake_shapeservo.hardware.station import MakeHardwareStation
 
-        lcm = DrakeLcm(scenario.hardware.lcm)
+        lcm = MakeDrakeLcm(scenario.hardware.lcm)
         initial = MeasureShapeOverLcm(scenario, lcm=lcm)
         y_desired = ResolveHardwareTarget(scenario, initial, y_desired)
         # Until the station's first image (or once images stop) its depth

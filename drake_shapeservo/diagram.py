@@ -19,19 +19,22 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from drake_shapeservo.arc_estimator import ArcEstimator
-from drake_shapeservo.camera import CameraIntrinsicsFromConfig
-from drake_shapeservo.control import ServoGains, ServoLimits
-from drake_shapeservo.depth_cloud_processor import DepthCloudProcessor
-from drake_shapeservo.kinematics import GripperPoseFromJoints
-from drake_shapeservo.pose_integrator import (
+from drake_shapeservo.control.controller import ShapeServoController
+from drake_shapeservo.control.kinematics import GripperPoseFromJoints
+from drake_shapeservo.control.law import ServoGains, ServoLimits
+from drake_shapeservo.control.pose_integrator import (
     AddGripperPoseController,
     PoseIntegrator,
 )
+from drake_shapeservo.hardware.station import MakeHardwareStation
+from drake_shapeservo.perception.arc_estimator import ArcEstimator
+from drake_shapeservo.perception.depth_cloud_processor import (
+    DepthCloudProcessor,
+)
+from drake_shapeservo.robot.ur3 import MakeUr3ControllerPlant
 from drake_shapeservo.scenario import Scenario
-from drake_shapeservo.shape_servo_controller import ShapeServoController
-from drake_shapeservo.station import MakeShapeServoStation
-from drake_shapeservo.ur3 import MakeUr3ControllerPlant
+from drake_shapeservo.sim.camera import CameraIntrinsicsFromConfig
+from drake_shapeservo.sim.station import MakeSimulatedStation
 
 
 @dc.dataclass(frozen=True)
@@ -72,6 +75,32 @@ class PerceptionSystems:
     processor: DepthCloudProcessor
     estimator: ArcEstimator
     controller_plant: object
+
+
+def MakeShapeServoStation(
+    scenario: Scenario,
+    *,
+    hardware: bool = False,
+    meshcat: Meshcat | None = None,
+) -> Diagram:
+    """Builds the station Diagram for a scenario.
+
+    Args:
+      scenario: the set-up (validated).
+      hardware: False for the simulated station, True for the LCM interface
+        to a real UR3 and depth camera (same controller-facing ports).
+      meshcat: if given (simulation), the scene is drawn there.
+
+    Returns:
+      The Diagram named ``station``.
+
+    Raises:
+      StationBuildError: the scenario cannot work (reach, grasp, camera).
+    """
+    if hardware:
+        return MakeHardwareStation(scenario)
+    station, _ = MakeSimulatedStation(scenario, meshcat=meshcat)
+    return station
 
 
 def AddPerception(
@@ -174,7 +203,7 @@ def BuildShapeServoDiagram(
                 "use closed_loop.RunClosedLoop(hardware=True), which measures "
                 "it over LCM, or pass y_desired."
             )
-        from drake_shapeservo.targets import ResolveTarget
+        from drake_shapeservo.targets.shapes import ResolveTarget
 
         y_desired = ResolveTarget(scenario)
     y_desired = np.asarray(y_desired, dtype=float)

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drake_shapeservo.analysis import (
+from drake_shapeservo.analysis.metrics import (
     ERROR_KEYS,
     AchievableShapeSubspace,
     AnalysisInputError,
@@ -24,7 +24,7 @@ from drake_shapeservo.analysis import (
     SignAgreement,
 )
 
-# The paper's experiment (DESIGN.md 5).
+# The paper's experiment (docs/design.md 5).
 Y0 = np.array([0.159, -0.207, 0.444, -0.178, 0.067, 0.998, -0.012])
 YD = np.array([0.209, -0.246, 0.359, -0.179, -0.207, 0.935, 0.289])
 
@@ -363,7 +363,7 @@ def test_achievable_subspace_known_structure():
 def test_achievable_subspace_with_arc_model():
     """On the real arc model all 4 admissible directions move the gripper,
     and a constraint-violating error is not achievable at all."""
-    from drake_shapeservo.jacobian.arc_model import ArcShapeModel
+    from drake_shapeservo.control.jacobian.arc_model import ArcShapeModel
 
     # A quarter circle about +z: F at angle 0, G at 90 degrees (CCW).
     r = 0.2
@@ -447,7 +447,7 @@ def test_residual_statistics_and_table():
 
 
 def test_trailing_median_ignores_single_frame_spikes_and_nan():
-    from drake_shapeservo.analysis import TrailingMedian
+    from drake_shapeservo.analysis.metrics import TrailingMedian
 
     t = np.arange(20) * 0.1
     e = np.ones(20)

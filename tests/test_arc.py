@@ -1,4 +1,4 @@
-"""Tests of drake_shapeservo.features.arc."""
+"""Tests of drake_shapeservo.perception.arc_fit."""
 
 import dataclasses
 import math
@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from drake_shapeservo.features.arc import ArcFit, ArcFitError, FitArc
+from drake_shapeservo.perception.arc_fit import ArcFit, ArcFitError, FitArc
 
 
 def _Arc(n, sweep_deg, *, radius=0.2, R=None, C=None, sigma=0.0, seed=0):

@@ -1,4 +1,4 @@
-"""Tests of drake_shapeservo.arc_estimator.ArcEstimator."""
+"""Tests of drake_shapeservo.perception.arc_estimator.ArcEstimator."""
 
 import math
 
@@ -7,13 +7,13 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_shapeservo.arc_estimator import (
+from drake_shapeservo.perception.arc_estimator import (
     ArcEstimator,
     ArcEstimatorError,
     FitStatus,
     FitStatusCode,
 )
-from drake_shapeservo.features.arc import FitArc
+from drake_shapeservo.perception.arc_fit import FitArc
 
 RHO = 0.005
 PERIOD = 1.0 / 30.0

@@ -1,4 +1,4 @@
-"""Tests for drake_shapeservo.jacobian.arc_model."""
+"""Tests for drake_shapeservo.control.jacobian.arc_model."""
 
 import numpy as np
 import pytest
@@ -7,15 +7,18 @@ from hypothesis import strategies as st
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_shapeservo.jacobian.arc_model import (
+from drake_shapeservo.control.jacobian.arc_model import (
     ArcShapeModel,
     BodyRotation,
     InfeasibleShapeError,
     ShapeFeatureError,
     SingularBranchError,
 )
-from drake_shapeservo.jacobian.branch import BranchDetectionError, WrapToPi
-from drake_shapeservo.jacobian.implicit import (
+from drake_shapeservo.control.jacobian.branch import (
+    BranchDetectionError,
+    WrapToPi,
+)
+from drake_shapeservo.control.jacobian.implicit import (
     EulerSingularityError,
     EvalWithGradients,
     ImplicitModelError,
@@ -110,7 +113,7 @@ def test_zyz_singular_for_downward_gripper():
 
 
 def test_paper_coupling_differs_as_design_states():
-    """DESIGN 2.3: paper orientation rows ~100% off, position rows exact."""
+    """docs/design.md 2.3: paper orientation rows ~100% off, position exact."""
     rng = np.random.default_rng(11)
     orient_err, sign_agree, pos_err = [], [], []
     while len(orient_err) < 200:

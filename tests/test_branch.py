@@ -1,4 +1,4 @@
-"""Tests for drake_shapeservo.jacobian.branch."""
+"""Tests for drake_shapeservo.control.jacobian.branch."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pydrake.autodiffutils import AutoDiffXd, InitializeAutoDiff
 
-from drake_shapeservo.jacobian.branch import (
+from drake_shapeservo.control.jacobian.branch import (
     BranchDetectionError,
     DetectDirection,
     PaperBranchCase,
@@ -64,7 +64,7 @@ def test_wrap_to_pi():
 def test_signed_angle_direction_sweep(seed, sweep, s):
     y, p_F, p_G, points = _Arc(seed, sweep, s, noise=1e-4)
     theta = SignedSweptAngle(y, p_G, p_WF=p_F)
-    # The one smooth constraint of DESIGN 2.2 holds.
+    # The one smooth constraint of docs/design.md 2.2 holds.
     assert abs(WrapToPi(theta - s * sweep)) < 1e-9
     assert DetectDirection(points, y, p_WF=p_F, p_WG=p_G) == s
     np.testing.assert_allclose(

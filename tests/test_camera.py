@@ -1,4 +1,4 @@
-"""Tests for drake_shapeservo.camera (real headless VTK rendering)."""
+"""Tests for drake_shapeservo.sim.camera (real headless VTK rendering)."""
 
 import dataclasses
 
@@ -21,18 +21,20 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import ImageDepth32F
 
-from drake_shapeservo.camera import (
-    AddDepthCamera,
-    CameraIntrinsicsFromConfig,
+from drake_shapeservo.scenario.camera import (
     CameraPoseLookingAt,
-    DeprojectDepthImage,
     DepthCameraConfig,
     DepthCameraConfigError,
+)
+from drake_shapeservo.sim.camera import (
+    AddDepthCamera,
+    CameraIntrinsicsFromConfig,
+    DeprojectDepthImage,
     DepthNoise,
     FrameIndex,
     MakeDepthRenderCamera,
 )
-from drake_shapeservo.depth_noise import DepthNoiseError
+from drake_shapeservo.sim.depth_noise import DepthNoiseError
 
 
 def _BuildScene(*, config, X_WC, X_WB, box_size, seed=7):

@@ -10,8 +10,8 @@ import pytest
 
 import drake_shapeservo
 from drake_shapeservo.cli import main
-from drake_shapeservo.cloud_io import LoadPointCloud, SavePointCloud
-from drake_shapeservo.features.arc import FitArc
+from drake_shapeservo.perception.arc_fit import FitArc
+from drake_shapeservo.perception.cloud_io import LoadPointCloud, SavePointCloud
 
 _REPO = Path(__file__).resolve().parents[1]
 _SAMPLE = _REPO / "examples" / "data" / "arc_cloud.npy"

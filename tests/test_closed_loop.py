@@ -7,19 +7,23 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_shapeservo.arc_estimator import (
+from drake_shapeservo.closed_loop import RunClosedLoop
+from drake_shapeservo.control.controller import ShapeServoController
+from drake_shapeservo.control.law import ServoGains, ServoLimits
+from drake_shapeservo.diagram import BuildShapeServoDiagram
+from drake_shapeservo.perception.arc_estimator import (
     ArcEstimator,
     FitStatus,
     FitStatusCode,
 )
-from drake_shapeservo.closed_loop import RunClosedLoop
-from drake_shapeservo.control import ServoGains, ServoLimits
-from drake_shapeservo.diagram import BuildShapeServoDiagram
-from drake_shapeservo.faults import DepthFault, WithDepthFault
 from drake_shapeservo.scenario import LoadScenario
-from drake_shapeservo.shape_servo_controller import ShapeServoController
-from drake_shapeservo.station import MakeSimulatedStation
-from drake_shapeservo.targets import MeasureShape, ResolveTarget, TargetError
+from drake_shapeservo.sim.faults import DepthFault, WithDepthFault
+from drake_shapeservo.sim.station import MakeSimulatedStation
+from drake_shapeservo.targets.shapes import (
+    MeasureShape,
+    ResolveTarget,
+    TargetError,
+)
 
 
 @pytest.fixture(scope="module")

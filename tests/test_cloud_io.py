@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from drake_shapeservo.cloud_io import (
+from drake_shapeservo.perception.cloud_io import (
     SUPPORTED_SUFFIXES,
     LoadPointCloud,
     PointCloudFileError,

@@ -1,4 +1,4 @@
-"""Tests of drake_shapeservo.cloud_processing (the pure math)."""
+"""Tests of drake_shapeservo.perception.cloud_processing (the pure math)."""
 
 import numpy as np
 import pytest
@@ -6,9 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_shapeservo.cloud_processing import (
-    CloudFilterParams,
-    CloudProcessingError,
+from drake_shapeservo.perception.cloud_processing import (
     DeprojectPixels,
     OutsideGripper,
     PinholeIntrinsics,
@@ -19,6 +17,10 @@ from drake_shapeservo.cloud_processing import (
     StatisticalInliers,
     SubsampleDeterministic,
     VoxelDownsample,
+)
+from drake_shapeservo.scenario.perception import (
+    CloudFilterParams,
+    CloudProcessingError,
 )
 
 INTRINSICS = PinholeIntrinsics(
@@ -219,7 +221,7 @@ def test_splat_nearest_wins():
 
 
 def test_large_clusters_drop_small_detached_clutter():
-    from drake_shapeservo.cloud_processing import LargeClusters
+    from drake_shapeservo.perception.cloud_processing import LargeClusters
 
     rng = np.random.default_rng(7)
     s = np.linspace(0.0, np.pi, 600)

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from drake_shapeservo.control import (
+from drake_shapeservo.control.law import (
     ComputeServoVelocity,
     ServoCommand,
     ServoGains,

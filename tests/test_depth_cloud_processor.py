@@ -1,4 +1,4 @@
-"""Tests of drake_shapeservo.depth_cloud_processor.DepthCloudProcessor."""
+"""Tests of the DepthCloudProcessor system (perception)."""
 
 import numpy as np
 import pytest
@@ -9,16 +9,23 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F
 
-from drake_shapeservo.arc_estimator import ArcEstimator, FitStatusCode
-from drake_shapeservo.camera import CameraPoseLookingAt
-from drake_shapeservo.cloud_processing import (
-    CloudFilterParams,
-    CloudProcessingError,
+from drake_shapeservo.perception.arc_estimator import (
+    ArcEstimator,
+    FitStatusCode,
+)
+from drake_shapeservo.perception.arc_fit import FitArc
+from drake_shapeservo.perception.cloud_processing import (
     PinholeIntrinsics,
     SplatPointsToDepth,
 )
-from drake_shapeservo.depth_cloud_processor import DepthCloudProcessor
-from drake_shapeservo.features.arc import FitArc
+from drake_shapeservo.perception.depth_cloud_processor import (
+    DepthCloudProcessor,
+)
+from drake_shapeservo.scenario.camera import CameraPoseLookingAt
+from drake_shapeservo.scenario.perception import (
+    CloudFilterParams,
+    CloudProcessingError,
+)
 
 # A rod arc in the plane y = 0 (normal +y), seen by a camera 0.6 m away
 # along -y; a table plane z = 0.05 behind/below it.

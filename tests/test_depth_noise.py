@@ -1,11 +1,11 @@
-"""Tests for drake_shapeservo.depth_noise."""
+"""Tests for drake_shapeservo.sim.depth_noise."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drake_shapeservo.depth_noise import (
+from drake_shapeservo.sim.depth_noise import (
     ApplyDepthNoise,
     DepthNoiseError,
     DepthNoiseSigma,

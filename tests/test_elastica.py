@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from drake_shapeservo.elastica import (
+from drake_shapeservo.sim.elastica import (
     ElasticaInputError,
     SolvePlanarElastica,
 )

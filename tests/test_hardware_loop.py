@@ -28,14 +28,17 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.lcm import DrakeLcm
 
 from drake_shapeservo.closed_loop import RunClosedLoop
-from drake_shapeservo.lcm_messages import MakeUrCommand, WallClockMicroseconds
-from drake_shapeservo.lcmtypes.drake_ur_driver import (
+from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
     lcmt_ur_command,
     lcmt_ur_status,
 )
+from drake_shapeservo.hardware.ur_interface import HardwareTimeoutError
+from drake_shapeservo.hardware.ur_messages import (
+    MakeUrCommand,
+    WallClockMicroseconds,
+)
 from drake_shapeservo.scenario import LoadScenario, Scenario
-from drake_shapeservo.targets import MeasureShape
-from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
+from drake_shapeservo.targets.shapes import MeasureShape
 
 URL = "udpm://239.255.76.67:7667?ttl=0"
 NAME = "hw_loop"

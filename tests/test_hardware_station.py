@@ -15,19 +15,19 @@ from pydrake.systems.sensors import (
     ImageDepth32F,
 )
 
-from drake_shapeservo.hardware_station import (
-    MakeHardwareStation,
-)
-from drake_shapeservo.lcm_messages import (
-    MakeUrCommand,
-    WallClockMicroseconds,
-)
-from drake_shapeservo.lcmtypes.drake_ur_driver import (
+from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
     lcmt_ur_command,
     lcmt_ur_status,
 )
+from drake_shapeservo.hardware.station import (
+    MakeHardwareStation,
+)
+from drake_shapeservo.hardware.ur_interface import HardwareTimeoutError
+from drake_shapeservo.hardware.ur_messages import (
+    MakeUrCommand,
+    WallClockMicroseconds,
+)
 from drake_shapeservo.scenario import LoadScenarioFromString, ScenarioError
-from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
 
 _SCENARIO = """
 test:
@@ -289,8 +289,8 @@ _DRIVER = r"""
 import json, sys, time
 import numpy as np
 from pydrake.lcm import DrakeLcm
-from drake_shapeservo.lcm_messages import WallClockMicroseconds
-from drake_shapeservo.lcmtypes.drake_ur_driver import (
+from drake_shapeservo.hardware.ur_messages import WallClockMicroseconds
+from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
     lcmt_ur_command, lcmt_ur_status)
 url, prefix, q = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 lcm = DrakeLcm(url)
@@ -435,9 +435,10 @@ import numpy as np
 from drake import lcmt_image, lcmt_image_array
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
-from drake_shapeservo.hardware_station import MakeHardwareStation
-from drake_shapeservo.lcm_messages import MakeUrCommand, WallClockMicroseconds
-from drake_shapeservo.lcmtypes.drake_ur_driver import lcmt_ur_status
+from drake_shapeservo.hardware.station import MakeHardwareStation
+from drake_shapeservo.hardware.ur_messages import MakeUrCommand
+from drake_shapeservo.hardware.ur_messages import WallClockMicroseconds
+from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import lcmt_ur_status
 from drake_shapeservo.scenario import LoadScenarioFromString
 lcm = DrakeLcm("memq://")
 dut = MakeHardwareStation(LoadScenarioFromString(sys.argv[1], "test"), lcm=lcm)

@@ -6,20 +6,20 @@ import numpy as np
 import pytest
 from pydrake.lcm import DrakeLcm
 
-from drake_shapeservo.hardware_targets import (
-    MeasureShapeOverLcm,
-    ResolveHardwareTarget,
-)
-from drake_shapeservo.lcm_messages import (
+from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import lcmt_ur_status
+from drake_shapeservo.hardware.realsense import DepthFrameToImageArray
+from drake_shapeservo.hardware.ur_interface import HardwareTimeoutError
+from drake_shapeservo.hardware.ur_messages import (
     MakeUrStatus,
     UrStatus,
     WallClockMicroseconds,
 )
-from drake_shapeservo.lcmtypes.drake_ur_driver import lcmt_ur_status
-from drake_shapeservo.realsense import DepthFrameToImageArray
 from drake_shapeservo.scenario import LoadScenario
-from drake_shapeservo.targets import MeasureShape, TargetError
-from drake_shapeservo.ur_lcm_interface import HardwareTimeoutError
+from drake_shapeservo.targets.hardware import (
+    MeasureShapeOverLcm,
+    ResolveHardwareTarget,
+)
+from drake_shapeservo.targets.shapes import MeasureShape, TargetError
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def _Status(q):
 
 def _RenderedDepthMm(scenario):
     """The simulated camera's frame at q0, as a RealSense z16 frame."""
-    from drake_shapeservo.station import MakeSimulatedStation
+    from drake_shapeservo.sim.station import MakeSimulatedStation
 
     station, _ = MakeSimulatedStation(scenario)
     context = station.CreateDefaultContext()

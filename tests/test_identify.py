@@ -12,10 +12,10 @@ from drake_shapeservo.experiments.identify import (
     MovedGraspPose,
     RunIdentification,
 )
-from drake_shapeservo.features.arc import FitArc
+from drake_shapeservo.perception.arc_fit import FitArc
+from drake_shapeservo.robot.ur3 import Ur3DhForwardKinematics, X_Tool0Grasp
 from drake_shapeservo.scenario import LoadScenario
-from drake_shapeservo.station import GraspPoseAt
-from drake_shapeservo.ur3 import Ur3DhForwardKinematics, X_Tool0Grasp
+from drake_shapeservo.sim.station import GraspPoseAt
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def test_residual_statistics_match_fitarc(scenario):
     # Table 1's columns are FitArc's statistics of the measured cloud.
     configs = DefaultConfigurations(scenario)[:1]
     dut = RunIdentification(scenario, configurations=configs)
-    from drake_shapeservo.targets import MeasureShape
+    from drake_shapeservo.targets.shapes import MeasureShape
 
     shape = MeasureShape(scenario, configs[0].q, num_frames=1)
     fit = FitArc(

@@ -1,4 +1,4 @@
-"""Tests for drake_shapeservo.jacobian.implicit."""
+"""Tests for drake_shapeservo.control.jacobian.implicit."""
 
 import warnings
 
@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_shapeservo.jacobian.implicit import (
+from drake_shapeservo.control.jacobian.implicit import (
     DampedPseudoInverse,
     EulerSingularityError,
     EulerSingularityWarning,

@@ -4,13 +4,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_shapeservo.kinematics import (
+from drake_shapeservo.control.kinematics import (
     GripperPoseFromJoints,
     KinematicsConfigurationError,
     NonFiniteJointPositionError,
     ResolveGripperFrame,
 )
-from drake_shapeservo.ur3 import (
+from drake_shapeservo.robot.ur3 import (
     UR3_HOME_Q,
     MakeUr3ControllerPlant,
     Ur3DhForwardKinematics,

@@ -1,4 +1,4 @@
-"""Tests for drake_shapeservo.lcm_images over real LCM (memq://).
+"""Tests for drake_shapeservo.hardware.image_decoding over real LCM (memq://).
 
 Messages come from three independent encoders: the Python
 ``lcmt_image_array`` built by hand here (numpy bytes, Python zlib), Drake's
@@ -32,15 +32,15 @@ from pydrake.systems.sensors import (
     PixelType,
 )
 
-from drake_shapeservo.lcm_images import (
+from drake_shapeservo.hardware.image_decoding import (
     DecodeLcmImageArray,
     DepthImageFromLcmImage,
     DepthImageFromLcmImageArray,
     LcmDepthImageReceiver,
     LcmImageError,
 )
-from drake_shapeservo.lcmtypes.drake_ur_driver import lcmt_ur_status
-from drake_shapeservo.realsense import DepthFrameToImageArray
+from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import lcmt_ur_status
+from drake_shapeservo.hardware.realsense import DepthFrameToImageArray
 
 _CHANNEL = "TEST_DEPTH"
 _W, _H = 32, 24

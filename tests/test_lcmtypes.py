@@ -1,4 +1,4 @@
-"""Tests for the drake_ur_driver LCM types and drake_shapeservo.lcm_messages.
+"""Tests for the drake_ur_driver LCM types and hardware.ur_messages.
 
 Fingerprints are checked against an independent implementation of the LCM
 type-hash algorithm (LCM type specification, "Fingerprint computation") run
@@ -31,19 +31,19 @@ from pydrake.systems.sensors import (
     PixelType,
 )
 
-from drake_shapeservo import lcm_messages
-from drake_shapeservo.lcm_messages import (
+from drake_shapeservo.hardware import ur_messages as lcm_messages
+from drake_shapeservo.hardware.lcmtypes import regenerate
+from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
+    lcmt_ur_command,
+    lcmt_ur_status,
+)
+from drake_shapeservo.hardware.ur_messages import (
     DecodeUrStatus,
     MakeUrCommand,
     MakeUrStatus,
     UrMessageError,
     UrStatus,
     WallClockMicroseconds,
-)
-from drake_shapeservo.lcmtypes import regenerate
-from drake_shapeservo.lcmtypes.drake_ur_driver import (
-    lcmt_ur_command,
-    lcmt_ur_status,
 )
 
 # Captured from lcm-gen 1.5.3; a change means the wire format changed and
@@ -195,7 +195,7 @@ def test_regenerated_bindings_are_identical():
     dut = regenerate.DiffGeneratedLcmTypes(lcm_gen=lcm_gen)
     assert dut == [], (
         "committed bindings differ from lcm-gen's output; run "
-        "python -m drake_shapeservo.lcmtypes.regenerate"
+        "python -m drake_shapeservo.hardware.lcmtypes.regenerate"
     )
 
 

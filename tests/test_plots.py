@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from drake_shapeservo.analysis import ShapeErrors
-from drake_shapeservo.plots import (
+from drake_shapeservo.analysis.metrics import ShapeErrors
+from drake_shapeservo.analysis.plots import (
     MakeArcFitsFigure,
     MakeGripperTrajectoryFigure,
     MakeJacobianValidationFigure,

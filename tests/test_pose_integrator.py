@@ -6,14 +6,14 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_shapeservo.kinematics import GripperPoseFromJoints
-from drake_shapeservo.pose_integrator import (
+from drake_shapeservo.control.kinematics import GripperPoseFromJoints
+from drake_shapeservo.control.pose_integrator import (
     AddGripperPoseController,
     IntegratePose,
     PoseIntegrator,
     PoseIntegratorError,
 )
-from drake_shapeservo.ur3 import (
+from drake_shapeservo.robot.ur3 import (
     UR3_HOME_Q,
     UR3_JOINT_POSITION_LIMITS,
     UR3_JOINT_VELOCITY_LIMITS,

@@ -1,4 +1,4 @@
-"""Tests for drake_shapeservo.realsense on synthetic frames.
+"""Tests for drake_shapeservo.hardware.realsense on synthetic frames.
 
 The device part (pyrealsense2's pipeline) needs a camera and is not tested
 here; the messages go through real LCM and Drake's own decoder.
@@ -22,11 +22,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
 from pydrake.systems.sensors import LcmImageArrayToImages
 
-from drake_shapeservo import realsense
-from drake_shapeservo.camera import CameraIntrinsicsFromConfig
 from drake_shapeservo.cli import main
-from drake_shapeservo.lcm_messages import WallClockMicroseconds
-from drake_shapeservo.realsense import (
+from drake_shapeservo.hardware import realsense
+from drake_shapeservo.hardware.realsense import (
     CameraConfigYaml,
     DepthFrameToImageArray,
     IntrinsicsToCameraConfig,
@@ -36,7 +34,9 @@ from drake_shapeservo.realsense import (
     RealsenseUnavailableError,
     RunRealsensePublisher,
 )
+from drake_shapeservo.hardware.ur_messages import WallClockMicroseconds
 from drake_shapeservo.scenario import CameraSection, HardwareConfig
+from drake_shapeservo.sim.camera import CameraIntrinsicsFromConfig
 
 _CHANNEL = "DEPTH_TEST"
 

@@ -18,12 +18,11 @@ from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_shapeservo.elastica import SolvePlanarElastica
-from drake_shapeservo.rod import (
+from drake_shapeservo.scenario.rod import RodConfig, RodConfigError
+from drake_shapeservo.sim.elastica import SolvePlanarElastica
+from drake_shapeservo.sim.rod import (
     AddRod,
     AddRodGraspWeld,
-    RodConfig,
-    RodConfigError,
     RodEquilibrium,
     RodEquilibriumError,
     RodJointDampings,

@@ -6,17 +6,8 @@ from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
-from drake_shapeservo.arc_estimator import FitStatus, FitStatusCode
-from drake_shapeservo.control import (
-    ComputeServoVelocity,
-    ServoGains,
-    ServoLimits,
-)
-from drake_shapeservo.jacobian import (
-    ArcShapeModel,
-    ZyzFromRotationMatrix,
-)
-from drake_shapeservo.shape_servo_controller import (
+from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
+from drake_shapeservo.control.controller import (
     REASON_JACOBIAN_FAILED,
     REASON_MODEL_INIT_FAILED,
     REASON_NOT_STARTED,
@@ -24,6 +15,15 @@ from drake_shapeservo.shape_servo_controller import (
     ShapeServoController,
     ShapeServoControllerError,
     ShapeServoControllerStatus,
+)
+from drake_shapeservo.control.jacobian import (
+    ArcShapeModel,
+    ZyzFromRotationMatrix,
+)
+from drake_shapeservo.control.law import (
+    ComputeServoVelocity,
+    ServoGains,
+    ServoLimits,
 )
 
 _GAINS = ServoGains(K=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1))

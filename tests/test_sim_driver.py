@@ -1,4 +1,4 @@
-"""Tests for drake_shapeservo.sim_driver: the driver's rules, its systems
+"""Tests for hardware.sim_driver: the driver's rules, its systems
 (memq:// LCM), and the sim-driver process over udpm:// LCM."""
 
 import json
@@ -17,19 +17,22 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_shapeservo.lcm_messages import MakeUrCommand, WallClockMicroseconds
-from drake_shapeservo.lcmtypes.drake_ur_driver import (
+from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
     lcmt_ur_command,
     lcmt_ur_status,
 )
-from drake_shapeservo.scenario import LoadScenario, Scenario
-from drake_shapeservo.sim_driver import (
+from drake_shapeservo.hardware.sim_driver import (
     SimUrDriverCommand,
     SimUrDriverState,
     SimUrStatusPublisher,
     UpdateSimUrDriverState,
 )
-from drake_shapeservo.ur3 import TOOL0_FRAME_NAME, MakeUr3ControllerPlant
+from drake_shapeservo.hardware.ur_messages import (
+    MakeUrCommand,
+    WallClockMicroseconds,
+)
+from drake_shapeservo.robot.ur3 import TOOL0_FRAME_NAME, MakeUr3ControllerPlant
+from drake_shapeservo.scenario import LoadScenario, Scenario
 
 URL = "udpm://239.255.76.67:7667?ttl=0"
 NOW = 1_700_000_000_000_000

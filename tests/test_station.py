@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_shapeservo.features.arc import FitArc
+from drake_shapeservo.diagram import MakeShapeServoStation
+from drake_shapeservo.perception.arc_fit import FitArc
 from drake_shapeservo.scenario import LoadScenario, LoadScenarioFromString
-from drake_shapeservo.station import (
+from drake_shapeservo.sim.station import (
     GraspPoseAt,
-    MakeShapeServoStation,
     MakeSimulatedStation,
     StationBuildError,
 )

@@ -1,4 +1,4 @@
-"""Tests for drake_shapeservo.ur3 (and the models package helpers)."""
+"""Tests for drake_shapeservo.robot.ur3 (and the models package helpers)."""
 
 import numpy as np
 import pytest
@@ -20,8 +20,8 @@ from pydrake.multibody.tree import (
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_shapeservo import models
-from drake_shapeservo.ur3 import (
+from drake_shapeservo.common import models
+from drake_shapeservo.robot.ur3 import (
     BASE_FRAME_NAME,
     GRASP_DEPTH,
     GRASP_FRAME_NAME,

@@ -10,22 +10,22 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.lcm import LcmInterfaceSystem
 
-from drake_shapeservo.lcm_messages import (
-    MakeUrCommand,
-    UrStatus,
-    WallClockMicroseconds,
-)
-from drake_shapeservo.lcmtypes.drake_ur_driver import (
+from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
     lcmt_ur_command,
     lcmt_ur_status,
 )
-from drake_shapeservo.ur_lcm_interface import (
+from drake_shapeservo.hardware.ur_interface import (
     ClampJointStep,
     DecideUrCommand,
     HardwareTimeoutError,
     UrCommandSender,
     UrLinkStatus,
     UrStatusReceiver,
+)
+from drake_shapeservo.hardware.ur_messages import (
+    MakeUrCommand,
+    UrStatus,
+    WallClockMicroseconds,
 )
 
 STATUS = "TEST_UR_STATUS"

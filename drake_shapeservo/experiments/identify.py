@@ -36,17 +36,22 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from drake_shapeservo.analysis import FormatTable, MetricsToJson, ShapeErrors
-from drake_shapeservo.features.arc import ArcFitError, FitArc
-from drake_shapeservo.plots import PlotArcFits
-from drake_shapeservo.scenario import Scenario
-from drake_shapeservo.station import GraspPoseAt
-from drake_shapeservo.targets import MeasureShape, TargetError
-from drake_shapeservo.ur3 import (
+from drake_shapeservo.analysis.metrics import (
+    FormatTable,
+    MetricsToJson,
+    ShapeErrors,
+)
+from drake_shapeservo.analysis.plots import PlotArcFits
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.perception.arc_fit import ArcFitError, FitArc
+from drake_shapeservo.robot.ur3 import (
     GRASP_FRAME_NAME,
     UR3_JOINT_POSITION_LIMITS,
     MakeUr3ControllerPlant,
 )
+from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.sim.station import GraspPoseAt
+from drake_shapeservo.targets.shapes import MeasureShape, TargetError
 
 #: Headers of the printed Table 1 (units in the header).
 TABLE1_HEADERS = (
@@ -67,7 +72,7 @@ TABLE1_HEADERS = (
 _TIMING_REPEATS = 5
 
 
-class IdentificationError(ValueError):
+class IdentificationError(ShapeServoError, ValueError):
     """An identification configuration is invalid or cannot be measured."""
 
 

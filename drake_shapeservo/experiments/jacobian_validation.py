@@ -63,20 +63,25 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from drake_shapeservo.analysis import Correlation, MetricsToJson, SignAgreement
-from drake_shapeservo.diagram import AddPerception
-from drake_shapeservo.experiments.identify import JointsForGraspPose
-from drake_shapeservo.features.arc import FitArc
-from drake_shapeservo.jacobian import (
+from drake_shapeservo.analysis.metrics import (
+    Correlation,
+    MetricsToJson,
+    SignAgreement,
+)
+from drake_shapeservo.analysis.plots import PlotJacobianValidation
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.control.jacobian import (
     ArcShapeModel,
     BranchDetectionError,
     InfeasibleShapeError,
     ShapeFeatureError,
     SingularBranchError,
 )
-from drake_shapeservo.plots import PlotJacobianValidation
+from drake_shapeservo.diagram import AddPerception
+from drake_shapeservo.experiments.identify import JointsForGraspPose
+from drake_shapeservo.perception.arc_fit import FitArc
 from drake_shapeservo.scenario import Scenario
-from drake_shapeservo.station import GraspPoseAt, MakeSimulatedStation
+from drake_shapeservo.sim.station import GraspPoseAt, MakeSimulatedStation
 
 #: Names of the 6 pose-increment axes, rotation first (world frame).
 AXES = ("rot_x", "rot_y", "rot_z", "x", "y", "z")
@@ -95,7 +100,7 @@ _END_TOLERANCE = 0.02
 _IK_SAMPLE_PERIOD = 0.02
 
 
-class JacobianValidationError(ValueError):
+class JacobianValidationError(ShapeServoError, ValueError):
     """The validation run is misconfigured or produced no usable frames."""
 
 

@@ -1,0 +1,534 @@
+"""The shape-servo controller as a Drake LeafSystem (docs/design.md 2.3, 2.4).
+
+:class:`ShapeServoController` samples the arc estimate, the desired shape
+and the measured gripper pose every ``period`` seconds and stores the
+commanded gripper spatial velocity
+
+    V_WE = J_S(y, X_WE) P(y) (ydot_d - K (y - y_d))      [w_WE; v_WE] in W
+
+in its discrete state (a zero-order hold: the output only reads the state).
+The math lives in :func:`drake_shapeservo.control.law.ComputeServoVelocity` and
+:class:`drake_shapeservo.control.jacobian.ArcShapeModel`; this module adds the
+timing, the model initialisation and the hold logic.
+
+The arc model (the rod length L, the direction s of travel about n, the
+gripper offset R_BE) is built in the Context on the first update that sees a
+valid estimate, by ``ArcShapeModel.FromInitialState(rod_points, y, X_WE,
+p_WF)``, and kept in abstract state; or it is passed in fixed at
+construction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Context, LeafSystem, State
+
+from drake_shapeservo.common.checks import CheckPositiveFinite
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.common.fit_status import FitStatus
+from drake_shapeservo.control.jacobian import (
+    COUPLINGS,
+    PARAMETRIZATIONS,
+    ArcShapeModel,
+    BranchDetectionError,
+    ImplicitModelError,
+    InfeasibleShapeError,
+    ShapeFeatureError,
+    SingularBranchError,
+    SingularJacobianError,
+    ZyzFromRotationMatrix,
+    ZyzRateMatrix,
+)
+from drake_shapeservo.control.law import (
+    REASON_INVALID_ESTIMATE,
+    REASON_NON_FINITE_INPUT,
+    ComputeServoVelocity,
+    ServoGains,
+    ServoLimits,
+)
+
+#: Status reason before the first periodic update.
+REASON_NOT_STARTED = "not_started"
+#: Status reason when the last valid estimate is older than stale_timeout.
+REASON_STALE_ESTIMATE = "stale_estimate"
+#: Status reason when no arc model exists yet and none could be built.
+REASON_MODEL_INIT_FAILED = "model_init_failed"
+#: Status reason when the pose-shape Jacobian could not be computed (Z-Y-Z
+#: singularity, rank-deficient dh/dx, the paper's arccos singularity, or a
+#: malformed y such as r <= 0).
+REASON_JACOBIAN_FAILED = "jacobian_failed"
+
+_NUM_FEATURES = 7
+_NUM_TWIST = 6
+
+# Exceptions of the jacobian module that a bad sample (not a bad wiring or
+# option) can raise: they make the controller hold, with the message kept.
+_MODEL_INIT_ERRORS = (
+    ShapeFeatureError,
+    InfeasibleShapeError,
+    BranchDetectionError,
+    ImplicitModelError,
+)
+_JACOBIAN_ERRORS = (
+    ShapeFeatureError,
+    ImplicitModelError,
+    SingularJacobianError,
+    SingularBranchError,
+)
+
+
+class ShapeServoControllerError(ShapeServoError, ValueError):
+    """Invalid construction arguments of ShapeServoController."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ShapeServoControllerStatus:
+    """The ``controller_status`` output: what the latest update did.
+
+    Attributes:
+        held: True if the command is an exact zero velocity (see ``reason``).
+        reason: ``"ok"``, ``"not_started"``, ``"invalid_estimate"``,
+            ``"stale_estimate"``, ``"non_finite_input"``,
+            ``"model_init_failed"``, ``"jacobian_failed"`` or
+            ``"non_finite_output"``.
+        message: detail for a hold (an exception's text), "" otherwise.
+        time: context time of the latest update, s (-inf before any).
+        saturated: True if a tool speed limit scaled the command down.
+        scale: speed-limit factor in (0, 1] (0 when held).
+        model_initialized: True once the arc model exists.
+        shape_error_norm: |y - y_d| over all 7 features (mixed units; NaN if
+            an input is not finite).
+        radius_error: |r - r_d|, m.
+        center_error: |p_C - p_Cd|, m.
+        normal_angle_error: angle between n and n_d, rad.
+        V_WE: the commanded [w_WE (rad/s); v_WE (m/s)] in W, as a tuple.
+    """
+
+    held: bool = True
+    reason: str = REASON_NOT_STARTED
+    message: str = ""
+    time: float = -math.inf
+    saturated: bool = False
+    scale: float = 0.0
+    model_initialized: bool = False
+    shape_error_norm: float = math.nan
+    radius_error: float = math.nan
+    center_error: float = math.nan
+    normal_angle_error: float = math.nan
+    V_WE: tuple[float, ...] = (0.0,) * _NUM_TWIST
+
+
+@dataclasses.dataclass(frozen=True)
+class _Memory:
+    # The abstract state: the arc model (None until initialised) and the
+    # status of the latest update.
+    model: ArcShapeModel | None
+    status: ShapeServoControllerStatus
+
+
+def ShapeErrors(y: np.ndarray, y_desired: np.ndarray) -> dict[str, float]:
+    """Returns the paper's error measures between two shape features.
+
+    Args:
+        y: (7,) shape feature ``[r, p_C, n]``, metres, frame W.
+        y_desired: (7,) desired shape feature.
+
+    Returns:
+        ``shape_error_norm`` (|y - y_d|), ``radius_error`` (m),
+        ``center_error`` (m) and ``normal_angle_error`` (rad, from the
+        normalised normals); NaN where an input is not finite or a normal is
+        zero.
+    """
+    y = np.asarray(y, dtype=float).reshape(-1)
+    y_d = np.asarray(y_desired, dtype=float).reshape(-1)
+    nan = {
+        "shape_error_norm": math.nan,
+        "radius_error": math.nan,
+        "center_error": math.nan,
+        "normal_angle_error": math.nan,
+    }
+    if y.shape != (7,) or y_d.shape != (7,):
+        return nan
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(y_d))):
+        return nan
+    n, n_d = y[4:7], y_d[4:7]
+    norms = np.linalg.norm(n) * np.linalg.norm(n_d)
+    angle = (
+        math.atan2(np.linalg.norm(np.cross(n, n_d)), float(n @ n_d))
+        if norms > 0.0
+        else math.nan
+    )
+    return {
+        "shape_error_norm": float(np.linalg.norm(y - y_d)),
+        "radius_error": float(abs(y[0] - y_d[0])),
+        "center_error": float(np.linalg.norm(y[1:4] - y_d[1:4])),
+        "normal_angle_error": angle,
+    }
+
+
+def SpatialJacobianFromZyz(J_zyz: np.ndarray, R_WE) -> np.ndarray:
+    """Converts a Z-Y-Z-rate pose-shape Jacobian to spatial-velocity rows.
+
+    ``w_WE = E(x) xdot_euler`` with x the Z-Y-Z angles of R_WE
+    (:func:`drake_shapeservo.control.jacobian.ZyzRateMatrix`); position rows are
+    unchanged. The Euler rates themselves blow up as 1/sin(x2) near the
+    singularity sin(x2) = 0 (tool z-axis parallel to world z, e.g. a gripper
+    pointing straight down); E(x) maps them back to a finite angular
+    velocity only while the Jacobian could be computed at all.
+
+    Args:
+        J_zyz: (6, k) Jacobian with rows [Z-Y-Z rates (3); v_WE (3)].
+        R_WE: orientation of E in W (RotationMatrix or 3x3).
+
+    Returns:
+        (6, k) Jacobian with rows [w_WE (3); v_WE (3)] in W.
+    """
+    J_zyz = np.asarray(J_zyz, dtype=float)
+    E = ZyzRateMatrix(ZyzFromRotationMatrix(R_WE))
+    return np.vstack([E @ J_zyz[:3], J_zyz[3:]])
+
+
+class ShapeServoController(LeafSystem):
+    """Shape error -> commanded gripper spatial velocity, sampled.
+
+    Every ``period`` (first update at t = 0) the controller evaluates its
+    inputs and stores ``V_WE_commanded`` in discrete state; between updates
+    the output holds. The command is an exact zero (``held``) when:
+
+    - ``fit_status.valid`` is False (``"invalid_estimate"``);
+    - ``t - fit_status.last_valid_time > stale_timeout``
+      (``"stale_estimate"``);
+    - y, y_d, ydot_d or X_WE_measured holds a NaN or an infinity
+      (``"non_finite_input"``);
+    - there is no arc model yet and ``FromInitialState`` fails on this frame
+      (``"model_init_failed"``; retried at the next update);
+    - the Jacobian cannot be computed (``"jacobian_failed"``).
+
+    With ``parametrization="zyz"`` the Jacobian's Euler-rate rows are
+    converted to ``w_WE = E(x) xdot`` before the speed limits and the output
+    (see :func:`SpatialJacobianFromZyz`); it fails (holds) within
+    ``ZYZ_SINGULAR_SIN`` of sin(x2) = 0, a tool z-axis parallel to the world
+    z-axis.
+
+    .. pydrake_system::
+        name: ShapeServoController
+        input_ports:
+        - shape_feature
+        - fit_status
+        - rod_points
+        - shape_feature_desired
+        - shape_feature_rate_desired
+        - X_WE_measured
+        output_ports:
+        - V_WE_commanded
+        - controller_status
+
+    Ports: ``shape_feature``, ``shape_feature_desired`` (7,) ``[r, p_C, n]``
+    in m, frame W; ``shape_feature_rate_desired`` (7,) per second;
+    ``fit_status`` an ArcEstimator FitStatus (any object with ``valid`` and
+    ``last_valid_time``); ``rod_points`` an (N, 3) array of rod points in W,
+    m, read only to initialise the model; ``X_WE_measured`` the
+    RigidTransform of the gripper frame E (origin at the grasped end G) in
+    W. ``V_WE_commanded`` (6,) ``[w_WE (rad/s); v_WE (m/s)]`` in W, v_WE the
+    velocity of E's origin; ``controller_status`` a
+    :class:`ShapeServoControllerStatus`.
+
+    State: discrete (6,) the held command; abstract: the arc model and the
+    latest status.
+
+    Args:
+        period: update period, s (> 0).
+        p_WF: clamped end F in W (3,), m; needed unless ``model`` is given.
+        gains: the diagonal gain K (default ServoGains()).
+        limits: tool speed caps (default ServoLimits()).
+        parametrization: "angular_velocity" (default) or "zyz".
+        coupling: "full" (default, exact) or "paper".
+        damping: damped-least-squares factor (>= 0) for J_S.
+        project_admissible: project the shape-velocity command onto the
+            admissible directions (default True, docs/design.md 2.3).
+        stale_timeout: largest accepted age of the last valid estimate, s.
+        model: a fixed ArcShapeModel; None builds one from the first valid
+            frame.
+
+    Raises:
+        ShapeServoControllerError: on invalid arguments.
+    """
+
+    def __init__(
+        self,
+        *,
+        period: float,
+        p_WF: np.ndarray | None = None,
+        gains: ServoGains | None = None,
+        limits: ServoLimits | None = None,
+        parametrization: str = "angular_velocity",
+        coupling: str = "full",
+        damping: float = 0.0,
+        project_admissible: bool = True,
+        stale_timeout: float = 0.5,
+        model: ArcShapeModel | None = None,
+    ) -> None:
+        super().__init__()
+        self._period = _PositiveFinite("period", period)
+        self._stale_timeout = _PositiveFinite("stale_timeout", stale_timeout)
+        if parametrization not in PARAMETRIZATIONS:
+            raise ShapeServoControllerError(
+                f"parametrization must be one of {PARAMETRIZATIONS}, got "
+                f"{parametrization!r}."
+            )
+        if coupling not in COUPLINGS:
+            raise ShapeServoControllerError(
+                f"coupling must be one of {COUPLINGS}, got {coupling!r}."
+            )
+        damping = float(damping)
+        if not (math.isfinite(damping) and damping >= 0.0):
+            raise ShapeServoControllerError(
+                f"damping must be finite and >= 0, got {damping!r}."
+            )
+        gains = ServoGains() if gains is None else gains
+        limits = ServoLimits() if limits is None else limits
+        if not isinstance(gains, ServoGains):
+            raise ShapeServoControllerError("gains must be a ServoGains.")
+        if not isinstance(limits, ServoLimits):
+            raise ShapeServoControllerError("limits must be a ServoLimits.")
+        if model is not None and not isinstance(model, ArcShapeModel):
+            raise ShapeServoControllerError(
+                f"model must be an ArcShapeModel, got {type(model).__name__}."
+            )
+        if p_WF is None:
+            if model is None:
+                raise ShapeServoControllerError(
+                    "Pass p_WF (the clamped end in W) so the arc model can be "
+                    "initialised, or a fixed model=."
+                )
+            p_WF = model.p_WF()
+        p_WF = np.asarray(p_WF, dtype=float).reshape(-1)
+        if p_WF.shape != (3,) or not np.all(np.isfinite(p_WF)):
+            raise ShapeServoControllerError(
+                f"p_WF must be a finite 3-vector, got {p_WF}."
+            )
+        if model is not None and not np.allclose(model.p_WF(), p_WF):
+            raise ShapeServoControllerError(
+                f"p_WF {p_WF} differs from the fixed model's {model.p_WF()}."
+            )
+        self._p_WF = p_WF
+        self._gains = gains
+        self._limits = limits
+        self._parametrization = parametrization
+        self._coupling = coupling
+        self._damping = damping
+        self._project = bool(project_admissible)
+
+        self._y_port = self.DeclareVectorInputPort(
+            "shape_feature", _NUM_FEATURES
+        )
+        self._status_in_port = self.DeclareAbstractInputPort(
+            "fit_status", AbstractValue.Make(FitStatus())
+        )
+        self._points_port = self.DeclareAbstractInputPort(
+            "rod_points", AbstractValue.Make(np.zeros((0, 3)))
+        )
+        self._y_d_port = self.DeclareVectorInputPort(
+            "shape_feature_desired", _NUM_FEATURES
+        )
+        self._ydot_d_port = self.DeclareVectorInputPort(
+            "shape_feature_rate_desired", _NUM_FEATURES
+        )
+        self._X_port = self.DeclareAbstractInputPort(
+            "X_WE_measured", AbstractValue.Make(RigidTransform())
+        )
+
+        self._command_index = self.DeclareDiscreteState(_NUM_TWIST)
+        self._memory_index = self.DeclareAbstractState(
+            AbstractValue.Make(
+                _Memory(
+                    model=model,
+                    status=ShapeServoControllerStatus(
+                        model_initialized=model is not None
+                    ),
+                )
+            )
+        )
+        self._V_port = self.DeclareStateOutputPort(
+            "V_WE_commanded", self._command_index
+        )
+        self._status_out_port = self.DeclareAbstractOutputPort(
+            "controller_status",
+            alloc=lambda: AbstractValue.Make(ShapeServoControllerStatus()),
+            calc=self._CalcStatus,
+            prerequisites_of_calc={
+                self.abstract_state_ticket(self._memory_index)
+            },
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            self._period, 0.0, self._Update
+        )
+        self.DeclareForcedUnrestrictedUpdateEvent(self._Update)
+
+    # --- Accessors -------------------------------------------------------
+
+    @property
+    def period(self) -> float:
+        """Update period, s."""
+        return self._period
+
+    def get_shape_feature_input_port(self):
+        return self._y_port
+
+    def get_fit_status_input_port(self):
+        return self._status_in_port
+
+    def get_rod_points_input_port(self):
+        return self._points_port
+
+    def get_shape_feature_desired_input_port(self):
+        return self._y_d_port
+
+    def get_shape_feature_rate_desired_input_port(self):
+        return self._ydot_d_port
+
+    def get_X_WE_measured_input_port(self):
+        return self._X_port
+
+    def get_V_WE_commanded_output_port(self):
+        return self._V_port
+
+    def get_controller_status_output_port(self):
+        return self._status_out_port
+
+    def GetModel(self, context: Context) -> ArcShapeModel | None:
+        """Returns the arc model held in ``context`` (None before init)."""
+        return self._GetMemory(context).model
+
+    def GetStatus(self, context: Context) -> ShapeServoControllerStatus:
+        """Returns the status of the latest update held in ``context``."""
+        return self._GetMemory(context).status
+
+    # --- Implementation --------------------------------------------------
+
+    def _GetMemory(self, context: Context) -> _Memory:
+        return context.get_abstract_state(self._memory_index).get_value()
+
+    def _CalcStatus(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self._GetMemory(context).status)
+
+    def _Update(self, context: Context, state: State) -> None:
+        memory = self._GetMemory(context)
+        t = context.get_time()
+        y = np.array(self._y_port.Eval(context), dtype=float)
+        y_d = np.array(self._y_d_port.Eval(context), dtype=float)
+        ydot_d = np.array(self._ydot_d_port.Eval(context), dtype=float)
+        fit_status = self._status_in_port.Eval(context)
+        X_WE = self._X_port.Eval(context)
+        errors = ShapeErrors(y, y_d)
+        model = memory.model
+
+        def Hold(reason: str, message: str = "") -> None:
+            self._Store(
+                state,
+                model=model,
+                status=ShapeServoControllerStatus(
+                    held=True,
+                    reason=reason,
+                    message=message,
+                    time=t,
+                    model_initialized=model is not None,
+                    **errors,
+                ),
+                V_WE=np.zeros(_NUM_TWIST),
+            )
+
+        if not bool(fit_status.valid):
+            return Hold(REASON_INVALID_ESTIMATE)
+        age = t - float(fit_status.last_valid_time)
+        if not age <= self._stale_timeout:  # Also catches NaN.
+            return Hold(
+                REASON_STALE_ESTIMATE,
+                f"last valid estimate is {age:.3f} s old (timeout "
+                f"{self._stale_timeout} s)",
+            )
+        if not (
+            np.all(np.isfinite(y))
+            and np.all(np.isfinite(y_d))
+            and np.all(np.isfinite(ydot_d))
+            and np.all(np.isfinite(X_WE.GetAsMatrix34()))
+        ):
+            return Hold(REASON_NON_FINITE_INPUT)
+
+        if model is None:
+            points = np.asarray(self._points_port.Eval(context), dtype=float)
+            try:
+                model = ArcShapeModel.FromInitialState(
+                    points, y, X_WE, self._p_WF
+                )
+            except _MODEL_INIT_ERRORS as e:
+                return Hold(REASON_MODEL_INIT_FAILED, str(e))
+
+        try:
+            J_S = model.PoseShapeJacobian(
+                y,
+                X_WE,
+                parametrization=self._parametrization,
+                coupling=self._coupling,
+                damping=self._damping,
+            )
+            projector = model.AdmissibleProjector(y) if self._project else None
+        except _JACOBIAN_ERRORS as e:
+            return Hold(REASON_JACOBIAN_FAILED, str(e))
+        if self._parametrization == "zyz":
+            J_S = SpatialJacobianFromZyz(J_S, X_WE.rotation())
+
+        command = ComputeServoVelocity(
+            y=y,
+            y_desired=y_d,
+            ydot_desired=ydot_d,
+            J_S=J_S,
+            projector=projector,
+            gains=self._gains,
+            limits=self._limits,
+        )
+        self._Store(
+            state,
+            model=model,
+            status=ShapeServoControllerStatus(
+                held=command.held,
+                reason=command.reason,
+                time=t,
+                saturated=command.saturated,
+                scale=command.scale,
+                model_initialized=True,
+                V_WE=tuple(float(v) for v in command.V_WE),
+                **errors,
+            ),
+            V_WE=command.V_WE,
+        )
+
+    def _Store(self, state, *, model, status, V_WE) -> None:
+        state.get_mutable_discrete_state().set_value(
+            self._command_index, np.asarray(V_WE, dtype=float)
+        )
+        state.get_mutable_abstract_state(self._memory_index).set_value(
+            _Memory(model=model, status=status)
+        )
+
+
+def _PositiveFinite(name: str, value: float) -> float:
+    return CheckPositiveFinite(name, value, ShapeServoControllerError)
+
+
+__all__ = [
+    "REASON_JACOBIAN_FAILED",
+    "REASON_MODEL_INIT_FAILED",
+    "REASON_NOT_STARTED",
+    "REASON_STALE_ESTIMATE",
+    "ShapeErrors",
+    "ShapeServoController",
+    "ShapeServoControllerError",
+    "ShapeServoControllerStatus",
+    "SpatialJacobianFromZyz",
+]

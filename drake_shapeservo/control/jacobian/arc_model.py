@@ -1,0 +1,519 @@
+"""The arc shape model and its exact pose-shape Jacobian.
+
+docs/design.md 2.2 and 2.3. The rod between the clamped end F and the
+grasped end G (the origin of the gripper frame E, p_WE = p_G) is a circular
+arc ``y = [r, p_C (3), n (3)]`` (radius in metres, centre and unit plane
+normal in the world frame W) of constant length L, travelled from F to G in
+direction s about n. The body frame B sits at G with
+``X_B = d_C / r`` (``d_C = p_G - p_C``), ``Z_B = n``, ``Y_B = Z_B x X_B``; the
+gripper is rigidly attached to the rod end, so ``R_WE = R_WB R_BE`` with a
+constant ``R_BE = R_WB0^T R_WE0``.
+
+The nine implicit equations
+
+    h_O = [X_B - R_WE R_BE^T e_x ;  Z_B - R_WE R_BE^T e_z]          (6)
+    h_P = [wrap(theta - s L / r) ;  n . d_C ;  d_C . d_C - r^2]     (3)
+
+are solved together: ``J_S = -pinv(dh/dx) dh/dy`` with dh/dy, dh/dx by
+automatic differentiation. On admissible shape velocities (|n| = 1 and F on
+the arc preserved; see :meth:`ArcShapeModel.AdmissibleProjector`) J_S equals
+the derivative of the explicit map :meth:`ArcShapeModel.PoseFromShape`.
+Project commanded shape velocities onto the admissible directions first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix, acos
+
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.control.jacobian.branch import (
+    DetectDirection,
+    PaperCaseFromDirection,
+    PaperTableTheta,
+    SignedSweptAngle,
+    SweepAngle,
+    WrapToPi,
+)
+from drake_shapeservo.control.jacobian.implicit import (
+    EvalWithGradients,
+    ImplicitModelError,
+    ImplicitShapeModel,
+    SolvePoseShapeJacobian,
+)
+
+COUPLINGS = ("full", "paper")
+
+# |eta| = |f . d_C| / r^2 above this makes the paper's arccos derivative
+# (1 / sqrt(1 - eta^2)) exceed ~7e3: treat it as the singularity it is.
+_PAPER_ETA_MAX = 1.0 - 1e-8
+
+
+class ShapeFeatureError(ShapeServoError, ValueError):
+    """A shape feature y is malformed (shape, NaN, r <= 0, n = 0)."""
+
+
+class InfeasibleShapeError(ShapeServoError, ValueError):
+    """A shape cannot be realised by the rod (F off the arc, L too long)."""
+
+
+class SingularBranchError(ShapeServoError, RuntimeError):
+    """The paper's arccos form is singular (theta = 0 or pi)."""
+
+
+def _CheckY(y) -> np.ndarray:
+    y = np.asarray(y, dtype=float).reshape(-1)
+    if y.shape != (7,):
+        raise ShapeFeatureError(
+            f"y must be [r, p_C (3), n (3)] with 7 entries, got {y.size}."
+        )
+    if not np.all(np.isfinite(y)):
+        raise ShapeFeatureError(f"y has non-finite entries: {y}.")
+    if y[0] <= 0.0:
+        raise ShapeFeatureError(f"The arc radius must be > 0, got {y[0]}.")
+    if np.linalg.norm(y[4:7]) < 1e-12:
+        raise ShapeFeatureError("The arc normal n is zero.")
+    return y
+
+
+def _AsRotationArray(R, name: str) -> np.ndarray:
+    R = np.asarray(R.matrix() if hasattr(R, "matrix") else R, dtype=float)
+    if R.shape != (3, 3) or not np.allclose(R.T @ R, np.eye(3), atol=1e-9):
+        raise ImplicitModelError(f"{name} must be a 3x3 rotation matrix.")
+    if np.linalg.det(R) < 0.0:
+        raise ImplicitModelError(f"{name} must be a proper rotation (det 1).")
+    return R
+
+
+def BodyRotation(y: np.ndarray, p_WG: np.ndarray) -> RotationMatrix:
+    """Returns R_WB: X_B along d_C (projected into the arc plane), Z_B = n.
+
+    Args:
+        y: Shape feature [r, p_C, n] in W (n normalised here).
+        p_WG: Grasped end G in W, metres.
+
+    Raises:
+        ShapeFeatureError: y malformed or G on the normal through C.
+    """
+    y = _CheckY(y)
+    n = y[4:7] / np.linalg.norm(y[4:7])
+    d_C = np.asarray(p_WG, dtype=float) - y[1:4]
+    d_perp = d_C - (d_C @ n) * n
+    norm = np.linalg.norm(d_perp)
+    if norm < 1e-12:
+        raise ShapeFeatureError("G lies on the arc axis: X_B is undefined.")
+    X_B = d_perp / norm
+    return RotationMatrix(np.column_stack([X_B, np.cross(n, X_B), n]))
+
+
+class ArcShapeModel(ImplicitShapeModel):
+    """Implicit model h(y, X_WE) = 0 of a rod bent along a circular arc.
+
+    Args:
+        p_WF: Clamped end F in W (3,), metres (rod centreline).
+        arc_length: L, the rod length from F to G along the arc, metres.
+        direction: s = +1 if the rod runs from F to G counter-clockwise
+            about n, -1 if clockwise.
+        R_BE: Constant orientation of the gripper frame E in the body
+            frame B (RotationMatrix or 3x3).
+        R_WB0: Optional initial body orientation; only used by
+            ``coupling="paper"`` to form the paper's left offset
+            ``R_WE0 R_WB0^T``. Without it, that offset is initialised at the
+            state being evaluated (the most favourable case for the paper).
+    """
+
+    def __init__(
+        self,
+        *,
+        p_WF: np.ndarray,
+        arc_length: float,
+        direction: int,
+        R_BE: RotationMatrix | np.ndarray,
+        R_WB0: RotationMatrix | np.ndarray | None = None,
+    ) -> None:
+        p_WF = np.asarray(p_WF, dtype=float).reshape(-1)
+        if p_WF.shape != (3,) or not np.all(np.isfinite(p_WF)):
+            raise ImplicitModelError(f"p_WF must be a finite 3-vector: {p_WF}")
+        if not (np.isfinite(arc_length) and arc_length > 0.0):
+            raise ImplicitModelError(f"arc_length must be > 0: {arc_length}")
+        if direction not in (1, -1):
+            raise ImplicitModelError(f"direction must be +1 or -1: {direction}")
+        self._p_WF = p_WF
+        self._L = float(arc_length)
+        self._s = int(direction)
+        self._R_BE = _AsRotationArray(R_BE, "R_BE")
+        self._R_WB0 = (
+            None if R_WB0 is None else _AsRotationArray(R_WB0, "R_WB0")
+        )
+
+    # --- Properties ------------------------------------------------------
+
+    def p_WF(self) -> np.ndarray:
+        """Clamped end F in W (3,), metres."""
+        return self._p_WF.copy()
+
+    def arc_length(self) -> float:
+        """Rod arc length L from F to G, metres."""
+        return self._L
+
+    def direction(self) -> int:
+        """s = +1 (counter-clockwise about n from F to G) or -1."""
+        return self._s
+
+    def R_BE(self) -> RotationMatrix:
+        """Constant orientation of E in the body frame B."""
+        return RotationMatrix(self._R_BE)
+
+    # --- Construction from an observed initial state --------------------
+
+    @classmethod
+    def FromInitialState(
+        cls,
+        points_W: np.ndarray,
+        y0: np.ndarray,
+        X_WE0: RigidTransform,
+        p_WF: np.ndarray,
+        *,
+        min_fraction: float = 0.75,
+        tol: float = 0.03,
+    ) -> ArcShapeModel:
+        """Builds the model from the first fitted arc and gripper pose.
+
+        Detects s from the observed points, sets ``L = r0 sweep0`` (sweep0
+        in (0, 2 pi), from F to G in direction s) and
+        ``R_BE = R_WB0^T R_WE0``.
+
+        The model's F is the clamp point projected onto the fitted circle. A
+        clamped rod is an elastica, not an arc: the clamp's moment bends its
+        first centimetres differently, so the measured F lies off the arc
+        that fits the rod best (1.5 cm on a rod bent 20 degrees less than a
+        half circle). The arc model needs F on its circle; projecting it
+        keeps the model consistent with the shape it will be fed.
+
+        Args:
+            points_W: Observed rod centreline points (N, 3) in W, metres.
+            y0: Fitted shape feature at start-up.
+            X_WE0: Gripper pose at start-up (its origin is G).
+            p_WF: Clamped end F in W, metres.
+            min_fraction: See :func:`DetectDirection`.
+            tol: Largest distance (metres) of F and G from the fitted circle.
+
+        Raises:
+            ShapeFeatureError: y0 malformed.
+            InfeasibleShapeError: F or G farther than tol from the circle.
+            BranchDetectionError: the direction is ambiguous.
+        """
+        y0 = _CheckY(y0)
+        p_WG0 = X_WE0.translation()
+        p_WF = np.asarray(p_WF, dtype=float)
+        for name, p in (("F", p_WF), ("G", p_WG0)):
+            dist = _DistanceToCircle(y0, np.asarray(p, dtype=float))
+            if dist > tol:
+                raise InfeasibleShapeError(
+                    f"{name} is {dist:.4f} m from the fitted circle (tol "
+                    f"{tol} m): the initial fit does not match the rod ends."
+                )
+        p_WF = _ClosestPointOnCircle(y0, p_WF)
+        s = DetectDirection(
+            points_W, y0, p_WF=p_WF, p_WG=p_WG0, min_fraction=min_fraction
+        )
+        sweep0 = SweepAngle(y0, p_WG0, p_WF=p_WF, direction=s)
+        R_WB0 = BodyRotation(y0, p_WG0)
+        R_BE = R_WB0.inverse() @ X_WE0.rotation()
+        return cls(
+            p_WF=p_WF,
+            arc_length=y0[0] * sweep0,
+            direction=s,
+            R_BE=R_BE,
+            R_WB0=R_WB0,
+        )
+
+    # --- Implicit equations ----------------------------------------------
+
+    def h_orientation(self, y, R_WE, p_WE) -> np.ndarray:
+        """h_O (6,): X_B - R_WE R_BE^T e_x and Z_B - R_WE R_BE^T e_z."""
+        R_WB = np.asarray(R_WE) @ self._R_BE.T
+        X_B = (np.asarray(p_WE) - np.asarray(y[1:4])) / y[0]
+        return np.concatenate(
+            [X_B - R_WB[:, 0], np.asarray(y[4:7]) - R_WB[:, 2]]
+        )
+
+    def h_position(self, y, R_WE, p_WE) -> np.ndarray:
+        """h_P (3,): wrap(theta - s L / r), n . d_C, d_C . d_C - r^2."""
+        r, p_C, n = y[0], np.asarray(y[1:4]), np.asarray(y[4:7])
+        d_C = np.asarray(p_WE) - p_C
+        theta = SignedSweptAngle(y, p_WE, p_WF=self._p_WF)
+        return np.array(
+            [
+                WrapToPi(theta - self._s * self._L / r),
+                np.dot(n, d_C),
+                np.dot(d_C, d_C) - r * r,
+            ]
+        )
+
+    def h(self, y, R_WE, p_WE) -> np.ndarray:
+        """All nine equations [h_O (6); h_P (3)]."""
+        return np.concatenate(
+            [self.h_orientation(y, R_WE, p_WE), self.h_position(y, R_WE, p_WE)]
+        )
+
+    def _PaperCase(self, r: float) -> int:
+        return PaperCaseFromDirection(self._s, self._L / r)
+
+    def _PaperOrientationResidual(self, R_left):
+        def h_O(y, R_WE, p_WE):
+            X_B = (np.asarray(p_WE) - np.asarray(y[1:4])) / y[0]
+            R = np.asarray(R_WE)
+            return np.concatenate(
+                [R_left @ X_B - R[:, 0], R_left @ np.asarray(y[4:7]) - R[:, 2]]
+            )
+
+        return h_O
+
+    def _PaperPositionResidual(self, case: int):
+        def h_P(y, R_WE, p_WE):
+            r, p_C, n = y[0], np.asarray(y[1:4]), np.asarray(y[4:7])
+            f = self._p_WF - p_C
+            d_C = np.asarray(p_WE) - p_C
+            eta = np.dot(f, d_C) / (r * r)
+            # The table's theta is s * arccos(eta); arccos >= 0 needs |theta|.
+            theta_abs = self._s * PaperTableTheta(case, arc_length=self._L, r=r)
+            return np.array(
+                [
+                    acos(eta) - theta_abs,
+                    np.dot(n, d_C),
+                    np.dot(d_C, d_C) - r * r,
+                ]
+            )
+
+        return h_P
+
+    # --- Jacobians -------------------------------------------------------
+
+    def PoseShapeJacobian(
+        self,
+        y: np.ndarray,
+        X_WE: RigidTransform,
+        *,
+        parametrization: str = "angular_velocity",
+        coupling: str = "full",
+        damping: float = 0.0,
+    ) -> np.ndarray:
+        """Returns J_S (6, 7), ``xdot = J_S ydot``.
+
+        Rows: orientation (w_WE in W for "angular_velocity", Z-Y-Z Euler
+        rates for "zyz", singular at sin(x2) = 0), then v_WE in W (m/s per
+        unit shape rate).
+
+        Args:
+            y: Shape feature [r, p_C, n] in W.
+            X_WE: Current gripper pose in W (origin at G).
+            parametrization: "angular_velocity" (default) or "zyz".
+            coupling: "full" (default): all nine equations solved together
+                (exact). "paper": the paper's decoupled form for comparison
+                only: left rotation offset ``R_WE0 R_WB0^T``, orientation
+                block differentiated with p_G held fixed, position block
+                from the arccos form of h_P (case from Table 2), each block
+                ``-pinv(J2_block) J1_block``, derivatives by autodiff.
+            damping: Damped-least-squares factor (>= 0) applied to J2.
+
+        Raises:
+            ShapeFeatureError: y malformed.
+            ImplicitModelError: unknown option.
+            EulerSingularityError: "zyz" at sin(x2) ~ 0.
+            SingularBranchError: "paper" at theta = 0 or pi (arccos).
+        """
+        y = _CheckY(y)
+        if coupling not in COUPLINGS:
+            raise ImplicitModelError(
+                f"Unknown coupling {coupling!r}; use one of {COUPLINGS}."
+            )
+        if coupling == "full":
+            _, J1, J2 = EvalWithGradients(
+                self.h, y, X_WE, parametrization=parametrization
+            )
+            return SolvePoseShapeJacobian(J1, J2, damping=damping)
+        return self._PaperPoseShapeJacobian(
+            y, X_WE, parametrization=parametrization, damping=damping
+        )
+
+    def _PaperPoseShapeJacobian(self, y, X_WE, *, parametrization, damping):
+        R_WE = X_WE.rotation().matrix()
+        p_WG = X_WE.translation()
+        if self._R_WB0 is not None:
+            R_left = self._R_WB0 @ self._R_BE @ self._R_WB0.T
+        else:
+            R_left = R_WE @ BodyRotation(y, p_WG).matrix().T
+        f = self._p_WF - y[1:4]
+        eta = f @ (p_WG - y[1:4]) / y[0] ** 2
+        if abs(eta) > _PAPER_ETA_MAX:
+            raise SingularBranchError(
+                f"The paper's arccos form is singular here (f.d_C/r^2 = "
+                f"{eta:.9f}, theta = 0 or pi, e.g. a half circle). Use "
+                "coupling='full'."
+            )
+        _, J1_O, J2_O = EvalWithGradients(
+            self._PaperOrientationResidual(R_left),
+            y,
+            X_WE,
+            parametrization=parametrization,
+        )
+        _, J1_P, J2_P = EvalWithGradients(
+            self._PaperPositionResidual(self._PaperCase(y[0])),
+            y,
+            X_WE,
+            parametrization=parametrization,
+        )
+        return np.vstack(
+            [
+                SolvePoseShapeJacobian(J1_O, J2_O[:, :3], damping=damping),
+                SolvePoseShapeJacobian(J1_P, J2_P[:, 3:], damping=damping),
+            ]
+        )
+
+    def CalcPositionJacobiansClosedForm(
+        self, y: np.ndarray, p_WG: np.ndarray, *, form: str = "signed"
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Hand-derived (J1 = dh_P/dy (3, 7), J2 = dh_P/dp_G (3, 3)).
+
+        A reference for testing the autodiff Jacobians. ``form="signed"``:
+        this model's h_P. ``form="paper"``: the paper's arccos form with the
+        1/r^2 factors its printed J1, J2 drop (and the sign of the L/r^2
+        term following from the case's theta).
+        """
+        y = _CheckY(y)
+        r, p_C, n = y[0], y[1:4], y[4:7]
+        f = self._p_WF - p_C
+        d = np.asarray(p_WG, dtype=float) - p_C
+        J1 = np.zeros((3, 7))
+        J2 = np.zeros((3, 3))
+        J1[1, 1:4], J1[1, 4:7], J2[1] = -n, d, n
+        J1[2, 0], J1[2, 1:4], J2[2] = -2.0 * r, -2.0 * d, 2.0 * d
+        if form == "signed":
+            a, b = np.cross(f, d) @ n, f @ d
+            q = a * a + b * b
+            J1[0, 0] = self._s * self._L / r**2
+            J1[0, 1:4] = (b * np.cross(n, d - f) + a * (f + d)) / q
+            J1[0, 4:7] = b * np.cross(f, d) / q
+            J2[0] = (b * np.cross(n, f) - a * f) / q
+        elif form == "paper":
+            eta = f @ d / r**2
+            gamma = -1.0 / np.sqrt(1.0 - eta**2)
+            minor = self._PaperCase(r) in (1, 3)
+            J1[0, 0] = (
+                -2.0 * r * gamma * eta + (1 if minor else -1) * self._L
+            ) / r**2
+            J1[0, 1:4] = -gamma * (f + d) / r**2
+            J2[0] = gamma * f / r**2
+        else:
+            raise ImplicitModelError(
+                f"form must be 'signed' or 'paper': {form}"
+            )
+        return J1, J2
+
+    # --- Explicit map and constraints ------------------------------------
+
+    def PoseFromShape(self, y: np.ndarray) -> RigidTransform:
+        """Returns X_WE for shape y (the explicit map y -> pose).
+
+        p_G is the point of the circle at signed angle s L / r from F about
+        n (F projected onto the circle, n normalised: on feasible shapes
+        these are F and n themselves); R_WE = R_WB R_BE.
+
+        Raises:
+            ShapeFeatureError: y malformed or F on the circle's axis.
+        """
+        y = _CheckY(y)
+        r, p_C = y[0], y[1:4]
+        n = y[4:7] / np.linalg.norm(y[4:7])
+        f = self._p_WF - p_C
+        f_perp = f - (f @ n) * n
+        norm = np.linalg.norm(f_perp)
+        if norm < 1e-12 * max(r, 1e-12):
+            raise ShapeFeatureError("F lies on the arc axis: no arc to follow.")
+        u = f_perp / norm
+        phi = self._s * self._L / r
+        X_B = np.cos(phi) * u + np.sin(phi) * np.cross(n, u)
+        R_WB = np.column_stack([X_B, np.cross(n, X_B), n])
+        return RigidTransform(RotationMatrix(R_WB @ self._R_BE), p_C + r * X_B)
+
+    def ShapeConstraintResidual(self, y: np.ndarray) -> np.ndarray:
+        """Returns [|n| - 1, n . f, |f| - r] (3,): zero on feasible shapes."""
+        y = _CheckY(y)
+        n, f = y[4:7], self._p_WF - y[1:4]
+        return np.array(
+            [np.linalg.norm(n) - 1.0, n @ f, np.linalg.norm(f) - y[0]]
+        )
+
+    def ShapeConstraintJacobian(self, y: np.ndarray) -> np.ndarray:
+        """d(ShapeConstraintResidual)/dy (3, 7)."""
+        y = _CheckY(y)
+        n, f = y[4:7], self._p_WF - y[1:4]
+        C = np.zeros((3, 7))
+        C[0, 4:7] = n / np.linalg.norm(n)
+        C[1, 1:4], C[1, 4:7] = -n, f
+        C[2, 0], C[2, 1:4] = -1.0, -f / np.linalg.norm(f)
+        return C
+
+    def AdmissibleProjector(self, y: np.ndarray) -> np.ndarray:
+        """Orthogonal projector (7, 7) onto admissible shape velocities.
+
+        The null space of :meth:`ShapeConstraintJacobian`: shape rates that
+        keep |n| = 1 and F on the arc (to first order).
+        """
+        C = self.ShapeConstraintJacobian(y)
+        return np.eye(7) - np.linalg.pinv(C) @ C
+
+    def CheckTargetFeasible(
+        self, y_d: np.ndarray, *, tol: float = 1e-3
+    ) -> None:
+        """Raises unless the rod can take the shape y_d.
+
+        Args:
+            y_d: Target shape feature [r, p_C, n] in W.
+            tol: Tolerance on ||n| - 1| (unitless) and on the distance of F
+                from the target circle (metres).
+
+        Raises:
+            ShapeFeatureError: y_d malformed.
+            InfeasibleShapeError: |n| != 1, F not on the arc, or the rod's
+                length L cannot lie on the circle (L / r >= 2 pi).
+        """
+        y_d = _CheckY(y_d)
+        norm_n = np.linalg.norm(y_d[4:7])
+        if abs(norm_n - 1.0) > tol:
+            raise InfeasibleShapeError(
+                f"Target normal has |n| = {norm_n:.6f}, not 1 (tol {tol}); "
+                "normalise n."
+            )
+        dist = _DistanceToCircle(y_d, self._p_WF)
+        if dist > tol:
+            raise InfeasibleShapeError(
+                f"The clamped end F is {dist:.4f} m from the target circle "
+                f"(tol {tol} m): choose a target arc through F."
+            )
+        sweep = self._L / y_d[0]
+        if sweep >= 2.0 * np.pi:
+            raise InfeasibleShapeError(
+                f"A rod of length L = {self._L:.4f} m does not fit on a "
+                f"circle of radius {y_d[0]:.4f} m (L/r = {sweep:.3f} >= 2 pi): "
+                f"use r > {self._L / (2.0 * np.pi):.4f} m."
+            )
+
+
+def _ClosestPointOnCircle(y: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The point of the circle y nearest to p (p not on the axis)."""
+    r, p_C = y[0], y[1:4]
+    n = y[4:7] / np.linalg.norm(y[4:7])
+    v = p - p_C
+    in_plane = v - (v @ n) * n
+    return p_C + r * in_plane / np.linalg.norm(in_plane)
+
+
+def _DistanceToCircle(y: np.ndarray, p: np.ndarray) -> float:
+    r, p_C = y[0], y[1:4]
+    n = y[4:7] / np.linalg.norm(y[4:7])
+    v = p - p_C
+    along = v @ n
+    radial = np.linalg.norm(v - along * n)
+    return float(np.hypot(along, radial - r))

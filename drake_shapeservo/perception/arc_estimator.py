@@ -1,0 +1,346 @@
+"""ArcEstimator: rod points -> shape feature y (docs/design.md 1, step 2).
+
+A LeafSystem around drake_shapeservo.perception.arc_fit.FitArc that runs at the
+camera rate, warm-starts every fit from the last valid one, keeps the
+normal's sign continuous, and reports why a frame gave no estimate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    InputPort,
+    LeafSystem,
+    OutputPort,
+    State,
+)
+
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
+from drake_shapeservo.perception.arc_fit import ArcFit, ArcFitError, FitArc
+
+
+class ArcEstimatorError(ShapeServoError, ValueError):
+    """Invalid ArcEstimator configuration or initial fit."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Memory:
+    # The whole abstract state: the last accepted fit (warm start, normal
+    # reference and jump reference), the y on the output and the status.
+    last_fit: ArcFit | None
+    y: np.ndarray
+    status: FitStatus
+
+
+class ArcEstimator(LeafSystem):
+    """Fits the arc feature y = [r, p_C, n] to the rod points periodically.
+
+    .. pydrake_system::
+        name: ArcEstimator
+        input_ports:
+        - rod_points
+        output_ports:
+        - shape_feature
+        - fit_status
+
+    Input ``rod_points``: numpy (N, 3) array of rod surface points in W [m]
+    (DepthCloudProcessor's output).
+
+    Outputs:
+        shape_feature: BasicVector (7,), ``[r, p_C (3), n (3)]`` in W [m],
+            the last valid fit; all NaN before the first valid fit.
+        fit_status: FitStatus (abstract) of the latest update.
+
+    State (one abstract state, nothing on the Python side): the last valid
+    ArcFit, the output y and the FitStatus. A periodic unrestricted update
+    every ``period`` seconds (offset 0) fits the current points, warm-started
+    from the last valid fit, with the normal hint ``n_prev`` (or the
+    constructor's ``normal_hint`` before the first fit) so that
+    ``n . n_prev >= 0`` frame to frame. The outputs depend on the state
+    only (no direct feedthrough). The same update is also declared as a
+    forced event (``CalcForcedUnrestrictedUpdate``).
+
+    Failed updates (too few points, ArcFitError, a jump) keep the last valid
+    y and ``last_valid_time`` and set ``valid = False`` with the code.
+
+    Jump guard: a fit is rejected (JUMP) when ``max |y - y_prev|`` (inf-norm
+    over the 7 entries: metres for r and p_C, unitless for n) exceeds
+    ``max_jump * k``, with ``k >= 1`` the number of periods since the last
+    valid fit (rounded up). The allowance so grows while the estimate is
+    stale, which bounds the feature's speed without locking the estimator
+    out for good after an occlusion during which the rod moved.
+    """
+
+    def __init__(
+        self,
+        *,
+        tube_radius: float,
+        period: float,
+        loss: str = "linear",
+        min_points: int = 20,
+        normal_hint: np.ndarray | None = None,
+        max_jump: float | None = None,
+        ransac: bool = False,
+        seed: int = 0,
+        offset: float = 0.0,
+    ) -> None:
+        """Constructs the estimator.
+
+        Args:
+            tube_radius: the rod's radius rho [m] (the points are surface
+                points; 0 fits the points themselves).
+            period: update period [s] (the camera's frame period).
+            loss: FitArc's loss: "linear", "huber" or "cauchy".
+            min_points: fewer points than this give TOO_FEW_POINTS (>= 6,
+                FitArc's minimum for a tube fit).
+            normal_hint: reference normal (3,) in W used until the first
+                valid fit; None lets FitArc choose the sign the first time.
+            max_jump: jump threshold per period (see the class docstring);
+                None disables the guard.
+            ransac: start each fit from FitArc's RANSAC (for cluttered
+                clouds); otherwise warm start / closed-form start.
+            seed: RANSAC seed.
+            offset: time of the first update [s], in [0, period). Updates
+                that coincide with the camera's capture see the previous
+                frame (Drake evaluates simultaneous updates on the old
+                state); a small offset after the capture (a processing
+                latency) fits the frame just taken.
+
+        Raises:
+            ArcEstimatorError: naming the invalid argument.
+        """
+        super().__init__()
+        if not (math.isfinite(period) and period > 0):
+            raise ArcEstimatorError(f"period must be > 0 [s], got {period}.")
+        if not (math.isfinite(offset) and 0.0 <= offset < period):
+            raise ArcEstimatorError(
+                f"offset must lie in [0, period) [s], got {offset}."
+            )
+        if not (math.isfinite(tube_radius) and tube_radius >= 0):
+            raise ArcEstimatorError(
+                f"tube_radius must be finite and >= 0 [m], got {tube_radius}."
+            )
+        if loss not in ("linear", "huber", "cauchy"):
+            raise ArcEstimatorError(
+                f"loss must be 'linear', 'huber' or 'cauchy', got {loss!r}."
+            )
+        if min_points < 6:
+            raise ArcEstimatorError(
+                f"min_points must be >= 6 (a tube fit needs 6), got "
+                f"{min_points}."
+            )
+        if max_jump is not None and not max_jump > 0:
+            raise ArcEstimatorError(
+                f"max_jump must be > 0 or None, got {max_jump}."
+            )
+        self._hint = None
+        if normal_hint is not None:
+            hint = np.asarray(normal_hint, dtype=float).reshape(-1)
+            if hint.shape != (3,) or not (
+                np.all(np.isfinite(hint)) and np.linalg.norm(hint) > 0
+            ):
+                raise ArcEstimatorError(
+                    "normal_hint must be a finite non-zero 3-vector, got "
+                    f"{normal_hint!r}."
+                )
+            self._hint = hint / np.linalg.norm(hint)
+        self._tube = float(tube_radius)
+        self._period = float(period)
+        self._loss = loss
+        self._min_points = int(min_points)
+        self._max_jump = None if max_jump is None else float(max_jump)
+        self._ransac = bool(ransac)
+        self._seed = int(seed)
+
+        self._points_port = self.DeclareAbstractInputPort(
+            "rod_points", AbstractValue.Make(np.zeros((0, 3)))
+        )
+        self._state_index = self.DeclareAbstractState(
+            AbstractValue.Make(
+                _Memory(last_fit=None, y=np.full(7, np.nan), status=FitStatus())
+            )
+        )
+        ticket = {self.abstract_state_ticket(self._state_index)}
+        self._feature_port = self.DeclareVectorOutputPort(
+            "shape_feature",
+            7,
+            self._CalcShapeFeature,
+            prerequisites_of_calc=ticket,
+        )
+        self._status_port = self.DeclareAbstractOutputPort(
+            "fit_status",
+            alloc=lambda: AbstractValue.Make(FitStatus()),
+            calc=self._CalcFitStatus,
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            self._period, float(offset), self._Update
+        )
+        # The same update on demand (CalcForcedUnrestrictedUpdate), for
+        # tests and for callers that step the estimator by hand.
+        self.DeclareForcedUnrestrictedUpdateEvent(self._Update)
+
+    @property
+    def period(self) -> float:
+        """Update period [s]."""
+        return self._period
+
+    def get_rod_points_input_port(self) -> InputPort:
+        return self._points_port
+
+    def get_shape_feature_output_port(self) -> OutputPort:
+        return self._feature_port
+
+    def get_fit_status_output_port(self) -> OutputPort:
+        return self._status_port
+
+    def SetInitialFit(
+        self, context: Context, arc_fit: ArcFit, *, time: float | None = None
+    ) -> None:
+        """Sets a known fit as the last valid one (e.g. a taught shape).
+
+        It becomes the output y (valid, code OK), the next warm start, the
+        normal reference and the jump reference.
+
+        Args:
+            context: this system's context.
+            arc_fit: the fit, in W; its normal is flipped if the
+                constructor's normal_hint says so.
+            time: its time stamp [s]; default the context's time.
+
+        Raises:
+            ArcEstimatorError: if the fit's y is not finite.
+        """
+        y = np.asarray(arc_fit.y, dtype=float)
+        if y.shape != (7,) or not np.all(np.isfinite(y)):
+            raise ArcEstimatorError(
+                f"SetInitialFit: the fit's y must be 7 finite numbers, got "
+                f"{y!r}."
+            )
+        if self._hint is not None and np.dot(arc_fit.normal, self._hint) < 0:
+            arc_fit = _Flipped(arc_fit)
+        t = context.get_time() if time is None else float(time)
+        status = FitStatus(
+            valid=True,
+            code=FitStatusCode.OK,
+            message="initial fit",
+            time=t,
+            last_valid_time=t,
+            num_points=arc_fit.num_points,
+            residual_mean=arc_fit.residual_mean,
+            residual_variance=arc_fit.residual_variance,
+            rms_distance=arc_fit.rms_distance,
+            iterations=arc_fit.iterations,
+        )
+        context.SetAbstractState(
+            self._state_index,
+            _Memory(last_fit=arc_fit, y=arc_fit.y, status=status),
+        )
+
+    def GetLastValidFit(self, context: Context) -> ArcFit | None:
+        """The last accepted ArcFit in ``context`` (None before any)."""
+        return self._Memory(context).last_fit
+
+    def _Memory(self, context: Context) -> _Memory:
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _CalcShapeFeature(self, context: Context, output: BasicVector):
+        output.SetFromVector(self._Memory(context).y)
+
+    def _CalcFitStatus(self, context: Context, output: AbstractValue):
+        output.set_value(self._Memory(context).status)
+
+    def _Update(self, context: Context, state: State) -> None:
+        memory = self._Memory(context)
+        new = _Step(
+            memory,
+            np.asarray(self._points_port.Eval(context), dtype=float),
+            t=context.get_time(),
+            estimator=self,
+        )
+        state.get_mutable_abstract_state(self._state_index).set_value(new)
+
+
+def _Flipped(fit: ArcFit) -> ArcFit:
+    return dataclasses.replace(fit, normal=-np.asarray(fit.normal))
+
+
+def _Step(
+    memory: _Memory, points: np.ndarray, *, t: float, estimator: ArcEstimator
+) -> _Memory:
+    """One update: the new memory from the old one and the points."""
+    e = estimator
+    last = memory.last_fit
+    last_valid_time = memory.status.last_valid_time
+    n = len(points) if points.ndim == 2 else 0
+
+    def Invalid(code, message, fit=None) -> _Memory:
+        status = FitStatus(
+            valid=False,
+            code=code,
+            message=message,
+            time=t,
+            last_valid_time=last_valid_time,
+            num_points=n,
+            residual_mean=fit.residual_mean if fit else math.nan,
+            residual_variance=fit.residual_variance if fit else math.nan,
+            rms_distance=fit.rms_distance if fit else math.nan,
+            iterations=fit.iterations if fit else 0,
+        )
+        return _Memory(last_fit=last, y=memory.y, status=status)
+
+    if n < e._min_points:
+        return Invalid(
+            FitStatusCode.TOO_FEW_POINTS,
+            f"{n} rod points, need at least {e._min_points} (occlusion or "
+            "empty crop?)",
+        )
+    hint = last.normal if last is not None else e._hint
+    try:
+        fit = FitArc(
+            points,
+            tube_radius=e._tube,
+            normal_hint=hint,
+            initial=None if e._ransac else last,
+            loss=e._loss,
+            ransac=e._ransac,
+            seed=e._seed,
+        )
+    except ArcFitError as error:
+        return Invalid(FitStatusCode.FIT_FAILED, str(error))
+    if hint is not None and np.dot(fit.normal, hint) < 0:
+        fit = _Flipped(fit)
+    y = fit.y
+    if not np.all(np.isfinite(y)):
+        return Invalid(FitStatusCode.FIT_FAILED, f"non-finite fit y={y}", fit)
+    if e._max_jump is not None and last is not None:
+        periods = max(1.0, math.ceil((t - last_valid_time) / e._period - 1e-9))
+        jump = float(np.max(np.abs(y - last.y)))
+        allowed = e._max_jump * periods
+        if jump > allowed:
+            return Invalid(
+                FitStatusCode.JUMP,
+                f"|y - y_prev|_inf = {jump:.4g} exceeds {allowed:.4g} "
+                f"(max_jump {e._max_jump:.4g} x {periods:.0f} periods)",
+                fit,
+            )
+    status = FitStatus(
+        valid=True,
+        code=FitStatusCode.OK,
+        message="",
+        time=t,
+        last_valid_time=t,
+        num_points=n,
+        residual_mean=fit.residual_mean,
+        residual_variance=fit.residual_variance,
+        rms_distance=fit.rms_distance,
+        iterations=fit.iterations,
+    )
+    return _Memory(last_fit=fit, y=y, status=status)

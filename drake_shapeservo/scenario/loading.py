@@ -1,0 +1,291 @@
+"""Loading and validating scenarios: named, from a file or from a string.
+
+A scenario is a tree of dataclasses loaded from YAML with Drake's
+``yaml_load_typed``. Files key scenarios by name; YAML anchors make
+variants::
+
+    paper_bend: &paper_bend
+      seed: 7
+      robot: {q0: [...]}
+    paper_bend_soft:
+      <<: *paper_bend
+      rod: {youngs_modulus: 2.0e7}
+
+Unknown keys and values of the wrong type are errors that name the key
+(``ScenarioError``). Frames: W is the world frame, which is the UR3 base frame
+unless ``robot.X_WBase`` says otherwise.
+"""
+
+import dataclasses as dc
+import typing
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
+
+from drake_shapeservo.common.models import ModelsDir
+from drake_shapeservo.scenario.schema import Scenario, ScenarioError
+
+DEFAULT_SCENARIO_NAME = "paper_bend"
+
+
+def DefaultScenariosFile() -> Path:
+    """The project's scenario file, ``models/scenarios.yaml``."""
+    return ModelsDir() / "scenarios.yaml"
+
+
+def ListScenarios(filename: str | Path | None = None) -> list[str]:
+    """Names of the scenarios in a file (default: the project's)."""
+    path = Path(filename) if filename else DefaultScenariosFile()
+    data = _LoadRaw(path)
+    return sorted(k for k, v in data.items() if isinstance(v, dict))
+
+
+def LoadScenario(
+    name: str | None = None, *, filename: str | Path | None = None
+) -> Scenario:
+    """Loads a scenario by name from a YAML file.
+
+    Args:
+      name: key of the scenario in the file; default ``paper_bend`` for the
+        project's file, or the only scenario of a user file that holds one.
+      filename: a YAML file; default the project's ``models/scenarios.yaml``.
+
+    Raises:
+      ScenarioError: the file is missing or malformed, the name is unknown,
+        or a key is unknown or has a value of the wrong type (the message
+        names the key).
+    """
+    path = Path(filename) if filename else DefaultScenariosFile()
+    data = _LoadRaw(path)
+    names = sorted(k for k, v in data.items() if isinstance(v, dict))
+    if name is None:
+        if filename is None or DEFAULT_SCENARIO_NAME in names:
+            name = DEFAULT_SCENARIO_NAME
+        elif len(names) == 1:
+            name = names[0]
+        else:
+            raise ScenarioError(
+                f"{path}: holds several scenarios ({', '.join(names)}); "
+                "name one."
+            )
+    if name not in names:
+        raise ScenarioError(
+            f"{path}: no scenario named '{name}'; available: "
+            f"{', '.join(names) or '(none)'}."
+        )
+    scenario = _LoadTyped(path, name, data[name])
+    scenario.name = name
+    ValidateScenario(scenario)
+    return scenario
+
+
+def LoadScenarioFromString(data: str, name: str) -> Scenario:
+    """Like LoadScenario, for inline YAML text (handy in tests)."""
+    try:
+        raw = yaml_load(data=data)
+    except Exception as e:  # noqa: BLE001 (yaml's own error types vary)
+        raise ScenarioError(f"inline scenario: not valid YAML: {e}") from e
+    if name not in raw:
+        raise ScenarioError(f"inline scenario: no scenario named '{name}'.")
+    scenario = _LoadTyped("inline scenario", name, raw[name], text=data)
+    scenario.name = name
+    ValidateScenario(scenario)
+    return scenario
+
+
+def ValidateScenario(scenario: Scenario) -> None:
+    """Checks what the schema cannot: sizes, ranges and choices.
+
+    Checks that need the models (reach, camera visibility) happen when the
+    station is built.
+
+    Raises:
+      ScenarioError: naming the field and what is wrong.
+    """
+
+    def need(cond: bool, field: str, msg: str) -> None:
+        if not cond:
+            raise ScenarioError(f"scenario '{scenario.name}': {field}: {msg}")
+
+    need(
+        scenario.plant_config.time_step > 0,
+        "plant_config.time_step",
+        "must be > 0 (the grasp's weld constraint needs a discrete plant).",
+    )
+    need(
+        scenario.plant_config.discrete_contact_approximation == "sap",
+        "plant_config.discrete_contact_approximation",
+        "must be 'sap' (weld constraints are only supported by SAP).",
+    )
+    need(len(scenario.robot.q0) == 6, "robot.q0", "needs 6 joint angles.")
+    need(len(scenario.robot.kp) == 6, "robot.kp", "needs 6 gains.")
+    need(len(scenario.robot.kd) == 6, "robot.kd", "needs 6 gains.")
+    for field in ("q_lower", "q_upper"):
+        need(
+            len(getattr(scenario.robot, field)) in (0, 6),
+            f"robot.{field}",
+            "needs 6 joint angles (or none for the UR3's own limits).",
+        )
+    lo, hi = scenario.robot.JointLimits()
+    need(
+        bool(np.all(lo < hi)),
+        "robot.q_lower",
+        "every lower limit must be below the upper one.",
+    )
+    need(
+        bool(
+            np.all(np.asarray(scenario.robot.q0) >= lo)
+            and np.all(np.asarray(scenario.robot.q0) <= hi)
+        ),
+        "robot.q0",
+        f"lies outside the joint limits [{lo.round(3)}, {hi.round(3)}].",
+    )
+    need(scenario.duration > 0, "duration", "must be > 0 s.")
+    c = scenario.controller
+    need(len(c.gains) == 7, "controller.gains", "needs 7 gains.")
+    need(
+        all(g > 0 for g in c.gains),
+        "controller.gains",
+        "must all be > 0 (K is positive definite).",
+    )
+    need(c.max_linear_speed > 0, "controller.max_linear_speed", "must be > 0.")
+    need(
+        c.max_angular_speed > 0, "controller.max_angular_speed", "must be > 0."
+    )
+    need(c.damping >= 0, "controller.damping", "must be >= 0.")
+    need(
+        c.parametrization in ("angular_velocity", "zyz"),
+        "controller.parametrization",
+        f"'{c.parametrization}' is not 'angular_velocity' or 'zyz'.",
+    )
+    need(
+        c.coupling in ("full", "paper"),
+        "controller.coupling",
+        f"'{c.coupling}' is not 'full' or 'paper'.",
+    )
+    need(c.stale_timeout > 0, "controller.stale_timeout", "must be > 0 s.")
+    need(c.period > 0, "controller.period", "must be > 0 s.")
+    t = scenario.target
+    need(
+        t.kind in ("initial", "explicit", "taught"),
+        "target.kind",
+        f"'{t.kind}' is not 'initial', 'explicit' or 'taught'.",
+    )
+    if t.kind == "explicit":
+        need(
+            len(t.y_desired) == 7,
+            "target.y_desired",
+            "an explicit target needs 7 numbers [r, p_C (3), n (3)].",
+        )
+    elif t.kind == "taught":
+        need(
+            len(t.q_taught) == 6,
+            "target.q_taught",
+            "a taught target needs 6 joint angles.",
+        )
+    cam = scenario.camera
+    if cam.look_at or cam.look_from:
+        need(
+            len(cam.look_at) == 3 and len(cam.look_from) == 3,
+            "camera.look_at",
+            "look_from and look_at need 3 numbers each.",
+        )
+        need(len(cam.up) == 3, "camera.up", "needs 3 numbers (a direction).")
+        try:
+            cam.CalcX_WC()
+        except ValueError as e:
+            raise ScenarioError(
+                f"scenario '{scenario.name}': camera: {e}"
+            ) from e
+    pc = scenario.perception
+    need(len(pc.box_min) == 3, "perception.box_min", "needs 3 numbers.")
+    need(len(pc.box_max) == 3, "perception.box_max", "needs 3 numbers.")
+    need(
+        all(lo < hi for lo, hi in zip(pc.box_min, pc.box_max, strict=True)),
+        "perception.box_min",
+        "every coordinate must be below box_max's.",
+    )
+    need(
+        len(pc.normal_hint) == 3 and any(v != 0 for v in pc.normal_hint),
+        "perception.normal_hint",
+        "needs 3 numbers, not all zero.",
+    )
+    need(
+        pc.loss in ("linear", "huber", "cauchy"),
+        "perception.loss",
+        f"'{pc.loss}' is not 'linear', 'huber' or 'cauchy'.",
+    )
+    hw = scenario.hardware
+    need(hw.image_timeout > 0, "hardware.image_timeout", "must be > 0 s.")
+    frame_period = 1.0 / cam.config.fps if cam.config.fps > 0 else 0.0
+    need(
+        hw.image_timeout > frame_period,
+        "hardware.image_timeout",
+        f"{hw.image_timeout} s must exceed the camera's frame period "
+        f"({frame_period:.4f} s at camera.config.fps {cam.config.fps}), or "
+        "every frame would read as stale.",
+    )
+    need(
+        hw.link_lost_timeout > 0, "hardware.link_lost_timeout", "must be > 0 s."
+    )
+    try:
+        pc.filters.Validate()
+    except ValueError as e:
+        raise ScenarioError(
+            f"scenario '{scenario.name}': perception.filters: {e}"
+        ) from e
+    try:
+        scenario.rod.Validate()
+    except ValueError as e:
+        raise ScenarioError(f"scenario '{scenario.name}': rod: {e}") from e
+
+
+def _LoadRaw(path: Path) -> dict:
+    if not path.is_file():
+        raise ScenarioError(f"{path}: no such scenario file.")
+    try:
+        data = yaml_load(filename=str(path))
+    except Exception as e:  # noqa: BLE001
+        raise ScenarioError(f"{path}: not valid YAML: {e}") from e
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{path}: expected a mapping of named scenarios.")
+    return data
+
+
+def _LoadTyped(where, name: str, raw: dict, *, text: str | None = None):
+    try:
+        if text is not None:
+            return yaml_load_typed(schema=Scenario, data=text, child_name=name)
+        return yaml_load_typed(
+            schema=Scenario, filename=str(where), child_name=name
+        )
+    except Exception as e:  # noqa: BLE001
+        key = _FindBadKey(Scenario, raw)
+        at = f" at key '{key}'" if key else ""
+        raise ScenarioError(
+            f"{where}: scenario '{name}'{at}: {e}".replace("\n", " ")
+        ) from e
+
+
+def _FindBadKey(schema, raw, prefix: str = "") -> str | None:
+    """The dotted key of the first sub-tree of ``raw`` that fails to load.
+
+    yaml_load_typed's own messages ("could not convert string to float")
+    do not say where; this loads one key at a time to find out.
+    """
+    if not isinstance(raw, dict) or not dc.is_dataclass(schema):
+        return None
+    hints = typing.get_type_hints(schema)
+    for key, value in raw.items():
+        path = f"{prefix}{key}"
+        if key not in hints:
+            return path
+        deeper = _FindBadKey(hints[key], value, path + ".")
+        if deeper:
+            return deeper
+        try:
+            yaml_load_typed(schema=schema, data=yaml_dump({key: value}))
+        except Exception:  # noqa: BLE001 (any failure pins the key)
+            return path
+    return None

@@ -1,0 +1,790 @@
+"""The elastic rod as a discretized beam in a MultibodyPlant.
+
+The rod of length L is N rigid cylinder segments of length l = L / N. Each
+of the N + 1 nodes (node 0 = the clamped end F, node N = the grasped end G)
+carries three revolute joints, in the order z (twist about the tangent),
+x, y (bending), each with a `RevoluteSpring` and joint damping. The z-x-y
+order keeps every joint far from gimbal lock near the straight rest shape
+(lock would need a 90 degree x bend at one node).
+
+Stiffness from the material (rho = rod radius): bending k_b = E I / l,
+twist k_t = G J / l, I = pi rho^4 / 4, J = pi rho^4 / 2, G = E / (2 (1 +
+nu)). The two end nodes represent half a segment of rod each, so their
+springs are twice as stiff (2 E I / l, 2 G J / l): with that the nodes of a
+rod bent by a pure moment lie exactly on a circle and the discretization
+error is second order in l (a single-sided first node would be first
+order).
+
+Damping is stiffness-proportional: every joint has damping d = tau k with
+the common time constant tau = joint_damping / k_b. Springs are explicit
+and joint damping is implicit in Drake's discrete solver; with proportional
+damping every mode of the chain is stable when tau > h / 2 (h the plant
+time step), whatever the (tiny) inertia of the mode. `AddRod` checks this.
+
+Bodies: for node i the parent is frame F (i = 0) or the end of segment
+i - 1; the z joint moves a massless body, the x joint another massless body,
+and the y joint moves segment i (i < N) or, at node N, the end body, whose
+frame is the rod end frame at G. Drake accepts the massless intermediate
+bodies (they have massive outboard bodies), but rejects a massless terminal
+body (its mass matrix block is singular), so the end body gets a tiny mass
+and inertia (1e-3 of a segment's mass, a sphere of the rod's radius).
+
+Frames: segment i's body frame has its origin at node i on the centreline
+and z along the segment (towards G). F: origin at the clamped end, z the
+tangent into the rod. G (`rod_end_frame`): origin at the free/grasped end,
+z the tangent continuing the direction F -> G.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import scipy.optimize
+from pydrake.geometry import Cylinder
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import (
+    DiscreteContactApproximation,
+    MultibodyPlant,
+)
+from pydrake.multibody.tree import (
+    FixedOffsetFrame,
+    Frame,
+    JacobianWrtVariable,
+    ModelInstanceIndex,
+    MultibodyConstraintId,
+    RevoluteJoint,
+    RevoluteSpring,
+    RigidBody,
+    SpatialInertia,
+)
+from pydrake.systems.framework import Context
+
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.scenario.rod import RodConfig, RodConfigError
+
+
+class RodModelError(ShapeServoError, RuntimeError):
+    """The rod model cannot be built or used as requested."""
+
+
+class RodEquilibriumError(ShapeServoError, RuntimeError):
+    """The static equilibrium solve did not reach a verified rest state."""
+
+
+_END_BODY_MASS_FRACTION = 1e-3
+
+
+def RodJointStiffnesses(config: RodConfig) -> np.ndarray:
+    """Spring stiffness of every rod joint [N m/rad], shape (3 (N+1),).
+
+    Ordered node by node (0 = F ... N = G), each node (z twist, x bend,
+    y bend). The end nodes are twice as stiff as interior nodes.
+    """
+    config.Validate()
+    node = np.array(
+        [
+            config.TwistStiffness(),
+            config.BendingStiffness(),
+            config.BendingStiffness(),
+        ]
+    )
+    k = np.tile(node, (config.num_segments + 1, 1))
+    k[0] *= 2.0
+    k[-1] *= 2.0
+    return k.reshape(-1)
+
+
+def RodJointDampings(config: RodConfig) -> np.ndarray:
+    """Damping of every rod joint [N m s/rad], ordered as the stiffnesses."""
+    return config.DampingTimeConstant() * RodJointStiffnesses(config)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RodModel:
+    """Handles to a rod added to a MultibodyPlant by `AddRod`.
+
+    Attributes:
+        config: The rod's configuration.
+        model_instance: The rod's model instance.
+        segments: The N segment bodies, F to G.
+        end_body: The (tiny-mass) body whose frame is the rod end frame G.
+        joints: The 3 (N+1) revolute joints, node by node (z, x, y).
+        springs: The matching RevoluteSpring force elements.
+        rod_start_frame: Frame F at the clamped end.
+        rod_end_frame: Frame G at the other end (end_body's body frame).
+    """
+
+    config: RodConfig
+    model_instance: ModelInstanceIndex
+    segments: tuple[RigidBody, ...]
+    end_body: RigidBody
+    joints: tuple[RevoluteJoint, ...]
+    springs: tuple[RevoluteSpring, ...]
+    rod_start_frame: Frame
+    rod_end_frame: Frame
+
+    def num_joint_positions(self) -> int:
+        """3 (N + 1)."""
+        return len(self.joints)
+
+    def _PositionIndices(self) -> np.ndarray:
+        return np.array([j.position_start() for j in self.joints])
+
+    def GetPositions(
+        self, plant: MultibodyPlant, context: Context
+    ) -> np.ndarray:
+        """Rod joint angles [rad] in the order of `joints`."""
+        return plant.GetPositions(context)[self._PositionIndices()]
+
+    def SetPositions(
+        self, plant: MultibodyPlant, context: Context, q: np.ndarray
+    ) -> None:
+        """Sets the rod joint angles [rad] (order of `joints`).
+
+        Raises:
+            RodModelError: q has the wrong size.
+        """
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.num_joint_positions(),):
+            raise RodModelError(
+                f"Expected {self.num_joint_positions()} rod joint angles; got "
+                f"shape {q.shape}."
+            )
+        q_all = plant.GetPositions(context)
+        q_all[self._PositionIndices()] = q
+        plant.SetPositions(context, q_all)
+
+    def SetVelocitiesToZero(
+        self, plant: MultibodyPlant, context: Context
+    ) -> None:
+        """Zeroes the rod joint rates."""
+        v_all = plant.GetVelocities(context)
+        v_all[np.array([j.velocity_start() for j in self.joints])] = 0.0
+        plant.SetVelocities(context, v_all)
+
+    def CalcCenterline(
+        self, plant: MultibodyPlant, context: Context
+    ) -> np.ndarray:
+        """Centreline node positions p_WNi [m], shape (N+1, 3), F to G."""
+        points = [
+            plant.EvalBodyPoseInWorld(context, body).translation()
+            for body in (*self.segments, self.end_body)
+        ]
+        return np.array(points)
+
+    def CalcEndPose(self, plant: MultibodyPlant, context: Context):
+        """X_WG, the pose of the rod end frame G in the world."""
+        return plant.EvalBodyPoseInWorld(context, self.end_body)
+
+
+def AddRod(
+    plant: MultibodyPlant,
+    config: RodConfig,
+    *,
+    X_PF: RigidTransform,
+    parent_frame: Frame | None = None,
+    name: str = "rod",
+) -> RodModel:
+    """Adds the discretized rod to an unfinalized plant.
+
+    The clamped end F is fixed to `parent_frame` at X_PF (F's origin on the
+    centreline at the clamped end, z the tangent into the rod); the rod lies
+    along F's +z axis at zero joint angles. Visual geometry (cylinders that
+    overlap at the joints) is registered when the plant has a
+    SceneGraph source; no collision geometry.
+
+    Args:
+        plant: The plant, not yet finalized.
+        config: Rod configuration (validated here).
+        X_PF: Pose of F in parent_frame P.
+        parent_frame: Frame the clamp is attached to (world if None).
+        name: Name of the new model instance; prefixes all element names.
+
+    Returns:
+        Handles to the rod's bodies, joints and frames.
+
+    Raises:
+        RodConfigError: Invalid config, or damping too small for the
+            plant's time step.
+        RodModelError: The plant is already finalized.
+    """
+    config.Validate()
+    if plant.is_finalized():
+        raise RodModelError("AddRod needs a plant that is not finalized yet.")
+    h = plant.time_step()
+    if h > 0.0 and config.DampingTimeConstant() <= 0.5 * h:
+        raise RodConfigError(
+            f"RodConfig.joint_damping = {config.joint_damping} N m s/rad gives "
+            f"a damping time constant {config.DampingTimeConstant():.3g} s, "
+            f"not above half the plant time step ({h} s): the discrete "
+            "simulation would diverge. Use joint_damping > "
+            f"{0.5 * h * config.BendingStiffness():.3g} N m s/rad (or a "
+            "smaller time step)."
+        )
+    if parent_frame is None:
+        parent_frame = plant.world_frame()
+    instance = plant.AddModelInstance(name)
+    N = config.num_segments
+    l_seg = config.SegmentLength()
+    rho = config.radius
+    stiffness = RodJointStiffnesses(config)
+    damping = RodJointDampings(config)
+
+    frame_F = plant.AddFrame(FixedOffsetFrame(f"{name}_F", parent_frame, X_PF))
+    M_segment = SpatialInertia.SolidCylinderWithDensityAboutEnd(
+        config.density, rho, l_seg, [0.0, 0.0, 1.0]
+    )
+    m_end = _END_BODY_MASS_FRACTION * M_segment.get_mass()
+    M_end = SpatialInertia.SolidSphereWithMass(m_end, rho)
+    segments = [
+        plant.AddRigidBody(f"{name}_segment{i}", instance, M_segment)
+        for i in range(N)
+    ]
+    end_body = plant.AddRigidBody(f"{name}_end", instance, M_end)
+    children = [*segments, end_body]
+
+    joints, springs = [], []
+    parent = frame_F
+    axes = {"z": [0.0, 0.0, 1.0], "x": [1.0, 0.0, 0.0], "y": [0.0, 1.0, 0.0]}
+    for i in range(N + 1):
+        for a, axis_name in enumerate(("z", "x", "y")):
+            k = 3 * i + a
+            if axis_name == "y":
+                child = children[i]
+            else:
+                child = plant.AddRigidBody(
+                    f"{name}_node{i}_{axis_name}_link",
+                    instance,
+                    SpatialInertia.Zero(),
+                )
+            joint = plant.AddJoint(
+                RevoluteJoint(
+                    f"{name}_node{i}_{axis_name}",
+                    parent,
+                    child.body_frame(),
+                    axes[axis_name],
+                    damping[k],
+                )
+            )
+            joints.append(joint)
+            springs.append(
+                plant.AddForceElement(
+                    RevoluteSpring(joint, 0.0, float(stiffness[k]))
+                )
+            )
+            parent = child.body_frame()
+        if i < N:
+            parent = plant.AddFrame(
+                FixedOffsetFrame(
+                    f"{name}_segment{i}_end",
+                    segments[i].body_frame(),
+                    RigidTransform([0.0, 0.0, l_seg]),
+                )
+            )
+
+    if plant.geometry_source_is_registered():
+        color = np.asarray(config.diffuse_color, dtype=float)
+        # Each cylinder overhangs its nodes by rho tan(20 deg / 2), which
+        # closes the wedge-shaped gap on the outside of a joint bent by up
+        # to 20 degrees (a half circle of 20 segments bends 9 degrees per
+        # node). Spheres at the joints would do the same but cost a
+        # rendered depth frame about 10 ms more (VTK tessellates them
+        # finely).
+        overhang = rho * math.tan(math.radians(10.0))
+        for i, body in enumerate(segments):
+            start = 0.0 if i == 0 else -overhang
+            end = l_seg if i == N - 1 else l_seg + overhang
+            plant.RegisterVisualGeometry(
+                body,
+                RigidTransform([0.0, 0.0, 0.5 * (start + end)]),
+                Cylinder(rho, end - start),
+                f"{name}_segment{i}_visual",
+                color,
+            )
+    return RodModel(
+        config=config,
+        model_instance=instance,
+        segments=tuple(segments),
+        end_body=end_body,
+        joints=tuple(joints),
+        springs=tuple(springs),
+        rod_start_frame=frame_F,
+        rod_end_frame=end_body.body_frame(),
+    )
+
+
+def AddRodGraspWeld(
+    plant: MultibodyPlant,
+    rod_model: RodModel,
+    grasp_frame: Frame,
+    X_GraspRodEnd: RigidTransform | None = None,
+) -> MultibodyConstraintId:
+    """Welds the rod end frame G to a grasp frame with a SAP weld constraint.
+
+    Args:
+        plant: Unfinalized discrete plant using SAP (e.g.
+            MultibodyPlantConfig(time_step=0.002,
+            discrete_contact_approximation="sap")).
+        rod_model: The rod, from `AddRod` on this plant.
+        grasp_frame: The frame holding the rod (e.g. the gripper frame E).
+            If it is fixed on the world body, a tiny anchor body welded to
+            the world is added to the rod's model instance to carry the
+            constraint (a world-body weld constraint crashes pydrake 1.51).
+        X_GraspRodEnd: Pose of the rod end frame G in grasp_frame
+            (identity: G coincides with the grasp frame).
+
+    Returns:
+        The constraint id.
+
+    Raises:
+        RodModelError: The plant is continuous, not SAP, or finalized.
+    """
+    if plant.is_finalized():
+        raise RodModelError(
+            "AddRodGraspWeld needs a plant that is not finalized yet."
+        )
+    if plant.time_step() <= 0.0:
+        raise RodModelError(
+            "The grasp weld is a SAP constraint: the plant must be discrete "
+            "(time_step > 0), e.g. MultibodyPlantConfig(time_step=0.002, "
+            "discrete_contact_approximation='sap')."
+        )
+    if plant.get_discrete_contact_approximation() == (
+        DiscreteContactApproximation.kTamsi
+    ):
+        raise RodModelError(
+            "TAMSI does not support weld constraints; set "
+            "discrete_contact_approximation='sap' in the MultibodyPlantConfig."
+        )
+    if X_GraspRodEnd is None:
+        X_GraspRodEnd = RigidTransform()
+    body_A = grasp_frame.body()
+    X_AP = grasp_frame.GetFixedPoseInBodyFrame() @ X_GraspRodEnd
+    if body_A.index() == plant.world_body().index():
+        # pydrake 1.51.1 segfaults while simulating a weld constraint whose
+        # body is the world itself; weld a tiny anchor body to the world
+        # and constrain to that instead.
+        anchor = plant.AddRigidBody(
+            f"{rod_model.end_body.name()}_grasp_anchor",
+            rod_model.model_instance,
+            SpatialInertia.SolidSphereWithMass(
+                rod_model.end_body.default_mass(), rod_model.config.radius
+            ),
+        )
+        plant.WeldFrames(plant.world_frame(), anchor.body_frame(), X_AP)
+        body_A, X_AP = anchor, RigidTransform()
+    return plant.AddWeldConstraint(
+        body_A, X_AP, rod_model.end_body, RigidTransform()
+    )
+
+
+def _Rz(a):
+    return RotationMatrix.MakeZRotation(a).matrix()
+
+
+def _Rx(a):
+    return RotationMatrix.MakeXRotation(a).matrix()
+
+
+def _Ry(a):
+    return RotationMatrix.MakeYRotation(a).matrix()
+
+
+def _DecomposeZXY(R: np.ndarray) -> tuple[float, float, float]:
+    """Angles (a, b, c) with R = Rz(a) Rx(b) Ry(c)."""
+    b = math.asin(float(np.clip(R[2, 1], -1.0, 1.0)))
+    c = math.atan2(-R[2, 0], R[2, 2])
+    a = math.atan2(-R[0, 1], R[1, 1])
+    return a, b, c
+
+
+def _MinimalRotation(z_from: np.ndarray, z_to: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector z_from to z_to."""
+    axis = np.cross(z_from, z_to)
+    s = np.linalg.norm(axis)
+    c = float(np.dot(z_from, z_to))
+    if s < 1e-14:
+        if c > 0:
+            return np.eye(3)
+        raise RodModelError(
+            "The target centreline reverses direction between two segments."
+        )
+    k = axis / s
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    angle = math.atan2(s, c)
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def RodJointPositionsForCenterline(
+    config: RodConfig,
+    p_WN: np.ndarray,
+    *,
+    R_WF: RotationMatrix,
+    R_WG: RotationMatrix | None = None,
+) -> np.ndarray:
+    """Joint angles that point each segment along a target polyline.
+
+    Segment i is aimed along the chord p_WN[i+1] - p_WN[i]; the segment
+    frames are carried along by parallel transport (no twist) from F. If
+    R_WG is given, the end frame is turned to R_WG and the twist this needs
+    is spread evenly over the twist joints. The segments are rigid, so the
+    rod's nodes coincide with the targets only if every chord has length
+    l = L / N (sample a curve at arc-length spacing l); the F end position
+    comes from the plant, not from p_WN[0]. Use `SolveRodEquilibrium` to get
+    the rest shape that meets a grasp pose exactly.
+
+    Args:
+        config: The rod.
+        p_WN: Target node positions [m], shape (N+1, 3), F to G.
+        R_WF: Orientation of the clamp frame F in W.
+        R_WG: Desired orientation of the end frame G in W (optional).
+
+    Returns:
+        Joint angles [rad], shape (3 (N+1),), in `RodModel.joints` order.
+
+    Raises:
+        RodModelError: Wrong shape, repeated or reversing points.
+    """
+    config.Validate()
+    N = config.num_segments
+    p_WN = np.asarray(p_WN, dtype=float)
+    if p_WN.shape != (N + 1, 3):
+        raise RodModelError(
+            f"p_WN must have shape ({N + 1}, 3); got {p_WN.shape}."
+        )
+    chords = np.diff(p_WN, axis=0)
+    norms = np.linalg.norm(chords, axis=1)
+    if np.any(norms < 1e-12):
+        raise RodModelError("p_WN has repeated consecutive points.")
+    directions = chords / norms[:, None]
+    R_prev = R_WF.matrix()
+    frames = []
+    for i in range(N):
+        R_i = _MinimalRotation(R_prev[:, 2], directions[i]) @ R_prev
+        frames.append(R_i)
+        R_prev = R_i
+    if R_WG is not None:
+        R_end = R_WG.matrix()
+        # Twist of the transported frame needed at the end, about z_G.
+        R_last = _MinimalRotation(frames[-1][:, 2], R_end[:, 2]) @ frames[-1]
+        twist = _DecomposeZXY(R_last.T @ R_end)[0]
+        frames = [
+            R @ _Rz(twist * (i + 1) / (N + 1)) for i, R in enumerate(frames)
+        ]
+    else:
+        R_end = frames[-1]
+    q = []
+    R_parent = R_WF.matrix()
+    for R_child in (*frames, R_end):
+        q.extend(_DecomposeZXY(R_parent.T @ R_child))
+        R_parent = R_child
+    return np.array(q)
+
+
+@dataclasses.dataclass(frozen=True)
+class RodEquilibriumSolution:
+    """A verified static equilibrium of the discretized rod.
+
+    Attributes:
+        q: Rod joint angles [rad], `RodModel.joints` order.
+        centerline: Node positions p_WN [m], shape (N+1, 3), F to G.
+        X_WG: Pose of the rod end frame G at equilibrium.
+        position_error: |p_WG - p_WG_desired| [m] (0 for a free end).
+        orientation_error: Angle of R_WG_desired^T R_WG [rad] (0 if free).
+        force_residual: Max |generalized force| left after the end
+            constraint's reaction is removed [N m] (the static residual).
+        force_scale: Max |spring torque| at equilibrium [N m], the scale
+            the residual is small against.
+        end_wrench: Constraint reaction [torque (3) N m, force (3) N] in W
+            at G, holding the rod end (zero for a free end).
+    """
+
+    q: np.ndarray
+    centerline: np.ndarray
+    X_WG: RigidTransform
+    position_error: float
+    orientation_error: float
+    force_residual: float
+    force_scale: float
+    end_wrench: np.ndarray
+
+
+class _RodStatics:
+    """Potential energy, its gradient and end kinematics of a rod alone in a
+    continuous plant, as functions of the rod joint angles."""
+
+    def __init__(self, config: RodConfig, X_WF: RigidTransform, gravity: bool):
+        self.plant = MultibodyPlant(0.0)
+        self.rod = AddRod(self.plant, config, X_PF=X_WF)
+        if not gravity:
+            self.plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+        self.plant.Finalize()
+        self.context = self.plant.CreateDefaultContext()
+        self.index = self.rod._PositionIndices()
+        self.stiffness = RodJointStiffnesses(config)
+        self._q = None
+
+    def Set(self, q):
+        if self._q is None or not np.array_equal(q, self._q):
+            q_all = np.zeros(self.plant.num_positions())
+            q_all[self.index] = q
+            self.plant.SetPositions(self.context, q_all)
+            self._q = np.array(q)
+
+    def Energy(self, q):
+        self.Set(q)
+        return self.plant.CalcPotentialEnergy(self.context)
+
+    def Gradient(self, q):
+        self.Set(q)
+        tau_g = self.plant.CalcGravityGeneralizedForces(self.context)
+        return self.stiffness * q - tau_g[self.index]
+
+    def EndPose(self, q):
+        self.Set(q)
+        return self.rod.CalcEndPose(self.plant, self.context)
+
+    def EndJacobian(self, q):
+        """6 x n Jacobian [w; v] of frame G in W w.r.t. the rod angles."""
+        self.Set(q)
+        J = self.plant.CalcJacobianSpatialVelocity(
+            self.context,
+            JacobianWrtVariable.kQDot,
+            self.rod.rod_end_frame,
+            np.zeros(3),
+            self.plant.world_frame(),
+            self.plant.world_frame(),
+        )
+        return J[:, self.index]
+
+
+def _Vee(A):
+    return np.array([A[2, 1], A[0, 2], A[1, 0]])
+
+
+def _HermiteGuess(config, X_WF, X_WG):
+    """Nodes at arc-length spacing l along a cubic Hermite curve joining the
+    end poses, with the tangent scale chosen so its length is L."""
+    L, N = config.length, config.num_segments
+    p0, p1 = X_WF.translation(), X_WG.translation()
+    t0 = X_WF.rotation().matrix()[:, 2]
+    t1 = X_WG.rotation().matrix()[:, 2]
+    u = np.linspace(0.0, 1.0, 2001)[:, None]
+    h00 = 2 * u**3 - 3 * u**2 + 1
+    h10 = u**3 - 2 * u**2 + u
+    h01 = -2 * u**3 + 3 * u**2
+    h11 = u**3 - u**2
+
+    def curve(T):
+        return h00 * p0 + h10 * T * t0 + h01 * p1 + h11 * T * t1
+
+    def arc_length(T):
+        return np.sum(np.linalg.norm(np.diff(curve(T), axis=0), axis=1))
+
+    T_lo, T_hi = 0.0, 4.0 * L
+    if arc_length(T_lo) > L or arc_length(T_hi) < L:
+        T = L
+    else:
+        for _ in range(50):
+            T = 0.5 * (T_lo + T_hi)
+            if arc_length(T) < L:
+                T_lo = T
+            else:
+                T_hi = T
+    points = curve(T)
+    s = np.concatenate(
+        [[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    )
+    s_nodes = np.linspace(0.0, s[-1], N + 1)
+    return np.stack(
+        [np.interp(s_nodes, s, points[:, k]) for k in range(3)], axis=1
+    )
+
+
+def SolveRodEquilibrium(
+    config: RodConfig,
+    X_WF: RigidTransform,
+    X_WG: RigidTransform | None,
+    *,
+    gravity: bool = True,
+    q_guess: np.ndarray | None = None,
+    tolerance: float = 1e-7,
+) -> RodEquilibriumSolution:
+    """Static rest shape of the rod with F clamped and G clamped or free.
+
+    Minimizes the potential energy of the same Drake model `AddRod` builds
+    (springs + gravity, from MultibodyPlant.CalcPotentialEnergy, analytic
+    gradient K q - tau_g) over the joint angles. With X_WG, the end frame
+    is constrained to X_WG (position, and the skew part of R_WG*^T R_WG
+    for orientation) and SLSQP solves the constrained problem; with
+    X_WG = None (free end) BFGS solves the unconstrained one. The result is
+    then verified: the end constraint must hold to 1e-9 m / 1e-8 rad, and
+    the generalized force left after removing the best-fit end reaction
+    (least squares over the constraint Jacobian) must be below
+    `tolerance` times the largest spring torque.
+
+    Args:
+        config: The rod.
+        X_WF: Pose of the clamp frame F in W.
+        X_WG: Desired pose of the end frame G in W (z = tangent continuing
+            F -> G), or None for a free end.
+        gravity: Whether gravity (0, 0, -9.81) m/s^2 in W acts.
+        q_guess: Initial joint angles (default: a Hermite curve between the
+            end poses, or straight for a free end).
+        tolerance: Relative static residual accepted.
+
+    Returns:
+        The verified equilibrium.
+
+    Raises:
+        RodEquilibriumError: The end pose is unreachable or the solve did
+            not reach a verified equilibrium.
+    """
+    config.Validate()
+    statics = _RodStatics(config, X_WF, gravity)
+    n = statics.rod.num_joint_positions()
+    if X_WG is not None:
+        distance = np.linalg.norm(X_WG.translation() - X_WF.translation())
+        if distance >= config.length:
+            raise RodEquilibriumError(
+                f"The ends are {distance:.4g} m apart but the rod is "
+                f"{config.length} m long; move the grasp closer to the clamp."
+            )
+    if q_guess is None:
+        if X_WG is None:
+            q_guess = np.zeros(n)
+        else:
+            q_guess = RodJointPositionsForCenterline(
+                config,
+                _HermiteGuess(config, X_WF, X_WG),
+                R_WF=X_WF.rotation(),
+                R_WG=X_WG.rotation(),
+            )
+    q_guess = np.asarray(q_guess, dtype=float)
+    if q_guess.shape != (n,):
+        raise RodEquilibriumError(
+            f"q_guess must have shape ({n},); got {q_guess.shape}."
+        )
+    # Energies are O(1) J; scale so that the solvers' absolute tolerances
+    # mean the same thing for any material.
+    scale = 1.0 / max(config.BendingStiffness(), 1e-300)
+
+    def f(q):
+        return scale * statics.Energy(q)
+
+    def g(q):
+        return scale * statics.Gradient(q)
+
+    if X_WG is None:
+        result = scipy.optimize.minimize(
+            f, q_guess, jac=g, method="BFGS", options={"gtol": 1e-12}
+        )
+        q = result.x
+    else:
+        p_target = X_WG.translation()
+        R_target = X_WG.rotation().matrix()
+
+        def c(q):
+            X = statics.EndPose(q)
+            A = R_target.T @ X.rotation().matrix()
+            return np.concatenate(
+                [X.translation() - p_target, 0.5 * _Vee(A - A.T)]
+            )
+
+        def c_jac(q):
+            X = statics.EndPose(q)
+            R = X.rotation().matrix()
+            J = statics.EndJacobian(q)
+            w = J[:3]
+            # d/dt (Rt^T R) = Rt^T [w] R; derivative of vee(skew part).
+            dR = np.einsum("ij,jkn,kl->iln", R_target.T, _SkewStack(w), R)
+            d_orient = 0.5 * np.stack(
+                [
+                    dR[2, 1] - dR[1, 2],
+                    dR[0, 2] - dR[2, 0],
+                    dR[1, 0] - dR[0, 1],
+                ]
+            )
+            return np.vstack([J[3:], d_orient])
+
+        result = scipy.optimize.minimize(
+            f,
+            q_guess,
+            jac=g,
+            method="SLSQP",
+            constraints=[{"type": "eq", "fun": c, "jac": c_jac}],
+            options={"ftol": 1e-15, "maxiter": 1000},
+        )
+        q = result.x
+    return _VerifyEquilibrium(statics, q, X_WG, tolerance, result.message)
+
+
+def _SkewStack(w: np.ndarray) -> np.ndarray:
+    """(3, 3, n) stack of skew matrices of the columns of w (3, n)."""
+    S = np.zeros((3, 3, w.shape[1]))
+    S[0, 1], S[0, 2] = -w[2], w[1]
+    S[1, 0], S[1, 2] = w[2], -w[0]
+    S[2, 0], S[2, 1] = -w[1], w[0]
+    return S
+
+
+def _VerifyEquilibrium(statics, q, X_WG, tolerance, message):
+    grad = statics.Gradient(q)
+    X = statics.EndPose(q)
+    if X_WG is None:
+        reaction = np.zeros(6)
+        residual = grad
+        position_error = orientation_error = 0.0
+    else:
+        J = statics.EndJacobian(q)
+        # At rest K q - tau_g = J^T wrench: the end reaction wrench.
+        reaction, *_ = np.linalg.lstsq(J.T, grad, rcond=None)
+        residual = grad - J.T @ reaction
+        position_error = float(
+            np.linalg.norm(X.translation() - X_WG.translation())
+        )
+        orientation_error = float(
+            (X_WG.rotation().inverse() @ X.rotation()).ToAngleAxis().angle()
+        )
+    force_residual = float(np.max(np.abs(residual)))
+    force_scale = float(np.max(np.abs(statics.stiffness * q)))
+    force_scale = max(force_scale, float(np.max(np.abs(grad))), 1e-12)
+    if (
+        position_error > 1e-9
+        or orientation_error > 1e-8
+        or force_residual > tolerance * force_scale
+    ):
+        raise RodEquilibriumError(
+            "Rod equilibrium not reached: end position error "
+            f"{position_error:.3g} m, orientation error "
+            f"{orientation_error:.3g} rad, static residual "
+            f"{force_residual:.3g} N m (scale {force_scale:.3g} N m); "
+            f"optimizer: {message}. Try a better q_guess or check that the "
+            "end pose is reachable without kinking the rod."
+        )
+    centerline = statics.rod.CalcCenterline(statics.plant, statics.context)
+    return RodEquilibriumSolution(
+        q=np.array(q),
+        centerline=centerline,
+        X_WG=X,
+        position_error=position_error,
+        orientation_error=orientation_error,
+        force_residual=force_residual,
+        force_scale=force_scale,
+        end_wrench=reaction,
+    )
+
+
+def RodEquilibrium(
+    config: RodConfig,
+    X_WF: RigidTransform,
+    X_WG: RigidTransform | None,
+    *,
+    gravity: bool = True,
+) -> np.ndarray:
+    """Rest centreline p_WN [m], shape (N+1, 3), for the given end poses.
+
+    Shorthand for `SolveRodEquilibrium(...).centerline`; X_WG = None leaves
+    the G end free (cantilever).
+    """
+    return SolveRodEquilibrium(config, X_WF, X_WG, gravity=gravity).centerline

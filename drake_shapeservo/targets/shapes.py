@@ -1,0 +1,184 @@
+"""Desired shapes: measured (taught) or explicit, checked for feasibility.
+
+A taught target is measured the way the loop measures shapes: the robot is
+placed at ``target.q_taught``, the rod rests there, the simulated camera
+takes a few frames, and the mean of their arc fits is y_d. It is known to be
+reachable. An explicit target is checked against the arc model identified at
+the initial state: F must lie on the target arc and the rod's arc length
+must fit on it (``ArcShapeModel.CheckTargetFeasible``).
+"""
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.math import RigidTransform
+
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.control.jacobian import (
+    ArcShapeModel,
+    InfeasibleShapeError,
+)
+from drake_shapeservo.perception.arc_fit import ArcFitError, FitArc
+from drake_shapeservo.perception.cloud_processing import (
+    PinholeIntrinsics,
+    RodCloudExtractor,
+)
+from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.sim.camera import CameraIntrinsicsFromConfig
+from drake_shapeservo.sim.station import MakeSimulatedStation
+
+
+class TargetError(ShapeServoError, ValueError):
+    """The desired shape cannot be measured or is not feasible."""
+
+
+@dc.dataclass(frozen=True)
+class MeasuredShape:
+    """A shape measured by the simulated camera at one robot configuration.
+
+    Attributes:
+      q: the UR3's joint positions, rad.
+      y: the mean fitted feature [r, p_C, n] in W over the frames.
+      y_std: the per-component standard deviation of the fits.
+      points: the rod points of the last frame (N, 3) in W.
+      X_WE: the grasp frame's pose.
+      centerline: the rod's true centreline (N+1, 3) in W (analysis only).
+    """
+
+    q: np.ndarray
+    y: np.ndarray
+    y_std: np.ndarray
+    points: np.ndarray
+    X_WE: RigidTransform
+    centerline: np.ndarray
+
+
+def MakeRodCloudExtractor(scenario: Scenario) -> RodCloudExtractor:
+    """The rod-cloud pipeline the loop uses, for this scenario's camera."""
+    info = CameraIntrinsicsFromConfig(scenario.camera.config)
+    return RodCloudExtractor(
+        PinholeIntrinsics.FromCameraInfo(info),
+        p_W_box_min=np.asarray(scenario.perception.box_min, dtype=float),
+        p_W_box_max=np.asarray(scenario.perception.box_max, dtype=float),
+        p_WF=scenario.X_WF.GetDeterministicValue().translation(),
+        params=scenario.perception.filters,
+    )
+
+
+def FitRodFrame(
+    scenario: Scenario,
+    extractor: RodCloudExtractor,
+    depth: np.ndarray,
+    X_WC: RigidTransform,
+    X_WE: RigidTransform,
+    *,
+    where: str,
+):
+    """Fits one depth frame the way the loop does; returns (ArcFit, points).
+
+    Args:
+      where: what to say about the frame if it cannot be fitted (which
+        robot configuration, which channel).
+
+    Raises:
+      TargetError: the frame's rod points cannot be fitted.
+    """
+    points = extractor.Extract(depth, X_WC, X_WE)
+    try:
+        fit = FitArc(
+            points,
+            tube_radius=scenario.rod.radius,
+            normal_hint=np.asarray(scenario.perception.normal_hint),
+            loss=scenario.perception.loss,
+        )
+    except ArcFitError as e:
+        raise TargetError(
+            f"scenario '{scenario.name}': cannot fit the rod in {where}: {e}"
+        ) from e
+    return fit, points
+
+
+def MeasureShape(
+    scenario: Scenario, q: np.ndarray, *, num_frames: int = 5
+) -> MeasuredShape:
+    """Measures the rod's arc with the robot held at q (simulation).
+
+    Args:
+      scenario: the set-up; its camera noise and seed apply.
+      q: UR3 joint positions (6,), rad.
+      num_frames: noisy frames averaged.
+
+    Raises:
+      TargetError: the rod cannot rest there or the camera cannot fit it.
+    """
+    at_q = dc.replace(
+        scenario, robot=dc.replace(scenario.robot, q0=list(map(float, q)))
+    )
+    station, parts = MakeSimulatedStation(at_q)
+    context = station.CreateDefaultContext()
+    noise = station.GetSubsystemByName("camera0_noise")
+    extractor = MakeRodCloudExtractor(scenario)
+    X_WC = scenario.camera.CalcX_WC()
+    fits = []
+    fps = scenario.camera.config.fps
+    for k in range(num_frames):
+        context.SetTime(k / fps)
+        image = noise.get_output_port().Eval(
+            noise.GetMyContextFromRoot(context)
+        )
+        fit, points = FitRodFrame(
+            scenario,
+            extractor,
+            np.asarray(image.data).squeeze(),
+            X_WC,
+            parts.X_WE0,
+            where=f"the simulated camera's frame at q = {np.round(q, 4)}",
+        )
+        fits.append(fit.y)
+    fits = np.array(fits)
+    nodes = station.GetOutputPort("rod.centerline").Eval(context)
+    return MeasuredShape(
+        q=np.asarray(q, dtype=float),
+        y=fits.mean(axis=0),
+        y_std=fits.std(axis=0),
+        points=points,
+        X_WE=parts.X_WE0,
+        centerline=np.asarray(nodes).reshape(-1, 3),
+    )
+
+
+def ResolveTarget(
+    scenario: Scenario, *, initial: MeasuredShape | None = None
+) -> np.ndarray:
+    """The desired feature y_d (7,) for a scenario.
+
+    Args:
+      scenario: the set-up.
+      initial: the shape measured at q0 (computed if needed).
+
+    Raises:
+      TargetError: an explicit target is infeasible, or a taught target
+        cannot be measured.
+    """
+    target = scenario.target
+    if target.kind == "taught":
+        return MeasureShape(scenario, np.asarray(target.q_taught)).y
+    if initial is None:
+        initial = MeasureShape(scenario, np.asarray(scenario.robot.q0))
+    if target.kind == "initial":
+        return initial.y
+    y_d = np.asarray(target.y_desired, dtype=float)
+    model = ArcShapeModel.FromInitialState(
+        initial.points,
+        initial.y,
+        initial.X_WE,
+        scenario.X_WF.GetDeterministicValue().translation(),
+    )
+    try:
+        model.CheckTargetFeasible(y_d, tol=target.feasibility_tolerance)
+    except InfeasibleShapeError as e:
+        raise TargetError(
+            f"scenario '{scenario.name}': target.y_desired is not a shape "
+            f"this rod can take: {e}"
+        ) from e
+    return y_d
