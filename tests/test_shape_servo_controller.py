@@ -11,7 +11,6 @@ from drake_shapeservo.control.controller import (
     REASON_JACOBIAN_FAILED,
     REASON_MODEL_INIT_FAILED,
     REASON_NOT_STARTED,
-    ShapeErrors,
     ShapeServoController,
     ShapeServoControllerError,
     ShapeServoControllerStatus,
@@ -169,11 +168,10 @@ def test_initialises_model_from_first_valid_frame_and_commands():
     assert np.linalg.norm(expected.V_WE) > 1e-4
     np.testing.assert_allclose(V, expected.V_WE, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(status.V_WE, V)
-    errors = ShapeErrors(scene.y, scene.y_d)
     assert status.shape_error_norm == pytest.approx(
         np.linalg.norm(scene.y - scene.y_d)
     )
-    assert status.radius_error == pytest.approx(errors["radius_error"])
+    assert status.radius_error == pytest.approx(abs(scene.y[0] - scene.y_d[0]))
     n, n_d = scene.y[4:], scene.y_d[4:]
     angle = np.arccos(n @ n_d / np.linalg.norm(n) / np.linalg.norm(n_d))
     assert status.normal_angle_error == pytest.approx(angle, abs=1e-7)

@@ -32,9 +32,11 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from drake_shapeservo.common.arc_feature import (
+    NUM_ARC_FEATURES,
+    ArcFeatureErrors,
+)
 from drake_shapeservo.common.errors import ShapeServoError
-
-_NUM_FEATURES = 7
 
 #: Keys of the per-component error dictionaries (ShapeErrors, final_error).
 ERROR_KEYS = (
@@ -63,7 +65,7 @@ def _AsFeatures(name: str, value) -> np.ndarray:
     array = _AsFloatArray(name, value)
     if array.ndim == 1:
         array = array[np.newaxis, :]
-    if array.ndim != 2 or array.shape[1] != _NUM_FEATURES:
+    if array.ndim != 2 or array.shape[1] != NUM_ARC_FEATURES:
         raise AnalysisInputError(
             f"{name} must have shape (K, 7) or (7,) (features [r, p_C, n]), "
             f"got {np.shape(value)}."
@@ -127,25 +129,16 @@ def ShapeErrors(y, y_d, *, valid=None) -> dict[str, np.ndarray]:
             "(7,) or with one row per frame."
         ) from e
     y = np.array(y, dtype=float)
-    # A frame is all-or-nothing: one NaN feature invalidates every error.
-    y[~np.all(np.isfinite(y), axis=1)] = np.nan
     if valid is not None:
         y[~_AsMask("valid", valid, y.shape[0])] = np.nan
-    d_center = np.abs(y[:, 1:4] - y_d[:, 1:4])
-    n = y[:, 4:7]
-    n_d = y_d[:, 4:7]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = n / np.linalg.norm(n, axis=1, keepdims=True)
-        n_d = n_d / np.linalg.norm(n_d, axis=1, keepdims=True)
-    sin_angle = np.linalg.norm(np.cross(n, n_d), axis=1)
-    cos_angle = np.sum(n * n_d, axis=1)
+    errors = ArcFeatureErrors(y, y_d)
     return {
-        "radius_m": np.abs(y[:, 0] - y_d[:, 0]),
-        "center_m": np.linalg.norm(y[:, 1:4] - y_d[:, 1:4], axis=1),
-        "normal_deg": np.degrees(np.arctan2(sin_angle, cos_angle)),
-        "center_x_m": d_center[:, 0],
-        "center_y_m": d_center[:, 1],
-        "center_z_m": d_center[:, 2],
+        "radius_m": errors["radius_m"],
+        "center_m": errors["center_m"],
+        "normal_deg": np.degrees(errors["normal_rad"]),
+        "center_x_m": errors["center_x_m"],
+        "center_y_m": errors["center_y_m"],
+        "center_z_m": errors["center_z_m"],
     }
 
 
@@ -609,7 +602,7 @@ def _NanMax(values: np.ndarray) -> float:
 def _DecayRates(t, errors, e, *, gains, t_end, mask, floor_fraction):
     if gains is not None:
         gains = _AsFloatArray("gains", gains)
-        if gains.shape != (_NUM_FEATURES,):
+        if gains.shape != (NUM_ARC_FEATURES,):
             raise AnalysisInputError(
                 f"gains must be the 7 diagonal entries of K, got shape "
                 f"{gains.shape}."
@@ -767,7 +760,7 @@ def AchievableShapeSubspace(
     """
     J_S = _AsFloatArray("J_S", J_S)
     P = _AsFloatArray("projector", projector)
-    if J_S.shape != (6, _NUM_FEATURES) or P.shape != (7, 7):
+    if J_S.shape != (6, NUM_ARC_FEATURES) or P.shape != (7, 7):
         raise AnalysisInputError(
             f"J_S must be (6, 7) and projector (7, 7), got {J_S.shape} and "
             f"{P.shape}."
@@ -794,7 +787,7 @@ def AchievableShapeSubspace(
     fraction = None
     if shape_error is not None:
         err = _AsFloatArray("shape_error", shape_error)
-        if err.shape != (_NUM_FEATURES,) or not np.all(np.isfinite(err)):
+        if err.shape != (NUM_ARC_FEATURES,) or not np.all(np.isfinite(err)):
             raise AnalysisInputError(
                 f"shape_error must be a finite (7,) vector, got {err.shape}."
             )

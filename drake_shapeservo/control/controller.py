@@ -28,6 +28,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
+from drake_shapeservo.common.arc_feature import (
+    NUM_ARC_FEATURES,
+    ArcFeatureErrors,
+)
 from drake_shapeservo.common.checks import CheckPositiveFinite
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus
@@ -63,7 +67,6 @@ REASON_MODEL_INIT_FAILED = "model_init_failed"
 #: malformed y such as r <= 0).
 REASON_JACOBIAN_FAILED = "jacobian_failed"
 
-_NUM_FEATURES = 7
 _NUM_TWIST = 6
 
 # Exceptions of the jacobian module that a bad sample (not a bad wiring or
@@ -131,43 +134,26 @@ class _Memory:
     status: ShapeServoControllerStatus
 
 
-def ShapeErrors(y: np.ndarray, y_desired: np.ndarray) -> dict[str, float]:
-    """Returns the paper's error measures between two shape features.
-
-    Args:
-        y: (7,) shape feature ``[r, p_C, n]``, metres, frame W.
-        y_desired: (7,) desired shape feature.
-
-    Returns:
-        ``shape_error_norm`` (|y - y_d|), ``radius_error`` (m),
-        ``center_error`` (m) and ``normal_angle_error`` (rad, from the
-        normalised normals); NaN where an input is not finite or a normal is
-        zero.
-    """
+def _StatusErrors(y: np.ndarray, y_desired: np.ndarray) -> dict[str, float]:
+    """The status's error fields between two (7,) features (NaN if unusable)."""
     y = np.asarray(y, dtype=float).reshape(-1)
     y_d = np.asarray(y_desired, dtype=float).reshape(-1)
-    nan = {
-        "shape_error_norm": math.nan,
-        "radius_error": math.nan,
-        "center_error": math.nan,
-        "normal_angle_error": math.nan,
-    }
-    if y.shape != (7,) or y_d.shape != (7,):
-        return nan
-    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(y_d))):
-        return nan
-    n, n_d = y[4:7], y_d[4:7]
-    norms = np.linalg.norm(n) * np.linalg.norm(n_d)
-    angle = (
-        math.atan2(np.linalg.norm(np.cross(n, n_d)), float(n @ n_d))
-        if norms > 0.0
-        else math.nan
-    )
+    if y.shape != (NUM_ARC_FEATURES,) or y_d.shape != (NUM_ARC_FEATURES,):
+        return dict.fromkeys(
+            (
+                "shape_error_norm",
+                "radius_error",
+                "center_error",
+                "normal_angle_error",
+            ),
+            math.nan,
+        )
+    errors = ArcFeatureErrors(y, y_d)
     return {
-        "shape_error_norm": float(np.linalg.norm(y - y_d)),
-        "radius_error": float(abs(y[0] - y_d[0])),
-        "center_error": float(np.linalg.norm(y[1:4] - y_d[1:4])),
-        "normal_angle_error": angle,
+        "shape_error_norm": float(errors["norm"][0]),
+        "radius_error": float(errors["radius_m"][0]),
+        "center_error": float(errors["center_m"][0]),
+        "normal_angle_error": float(errors["normal_rad"][0]),
     }
 
 
@@ -325,7 +311,7 @@ class ShapeServoController(LeafSystem):
         self._project = bool(project_admissible)
 
         self._y_port = self.DeclareVectorInputPort(
-            "shape_feature", _NUM_FEATURES
+            "shape_feature", NUM_ARC_FEATURES
         )
         self._status_in_port = self.DeclareAbstractInputPort(
             "fit_status", AbstractValue.Make(FitStatus())
@@ -334,10 +320,10 @@ class ShapeServoController(LeafSystem):
             "rod_points", AbstractValue.Make(np.zeros((0, 3)))
         )
         self._y_d_port = self.DeclareVectorInputPort(
-            "shape_feature_desired", _NUM_FEATURES
+            "shape_feature_desired", NUM_ARC_FEATURES
         )
         self._ydot_d_port = self.DeclareVectorInputPort(
-            "shape_feature_rate_desired", _NUM_FEATURES
+            "shape_feature_rate_desired", NUM_ARC_FEATURES
         )
         self._X_port = self.DeclareAbstractInputPort(
             "X_WE_measured", AbstractValue.Make(RigidTransform())
@@ -425,7 +411,7 @@ class ShapeServoController(LeafSystem):
         ydot_d = np.array(self._ydot_d_port.Eval(context), dtype=float)
         fit_status = self._status_in_port.Eval(context)
         X_WE = self._X_port.Eval(context)
-        errors = ShapeErrors(y, y_d)
+        errors = _StatusErrors(y, y_d)
         model = memory.model
 
         def Hold(reason: str, message: str = "") -> None:
@@ -526,7 +512,6 @@ __all__ = [
     "REASON_MODEL_INIT_FAILED",
     "REASON_NOT_STARTED",
     "REASON_STALE_ESTIMATE",
-    "ShapeErrors",
     "ShapeServoController",
     "ShapeServoControllerError",
     "ShapeServoControllerStatus",

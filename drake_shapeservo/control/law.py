@@ -33,6 +33,7 @@ import math
 
 import numpy as np
 
+from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES, NUM_TWIST
 from drake_shapeservo.common.errors import ShapeServoError
 
 #: ServoCommand.reason when a motion command was computed.
@@ -44,9 +45,6 @@ REASON_NON_FINITE_INPUT = "non_finite_input"
 #: ServoCommand.reason when the finite inputs overflowed to a non-finite
 #: command (absurdly large gains or Jacobian entries).
 REASON_NON_FINITE_OUTPUT = "non_finite_output"
-
-_NUM_FEATURES = 7
-_NUM_TWIST = 6
 
 
 class ServoInputError(ShapeServoError, ValueError):
@@ -83,7 +81,7 @@ class ServoGains:
             finite (K positive definite). Stored as a tuple of floats.
     """
 
-    K: tuple[float, ...] = (0.5,) * _NUM_FEATURES
+    K: tuple[float, ...] = (0.5,) * NUM_ARC_FEATURES
 
     def __post_init__(self):
         try:
@@ -92,7 +90,7 @@ class ServoGains:
             raise ServoInputError(
                 f"ServoGains.K must be 7 real numbers, got {self.K!r}."
             ) from e
-        if values.shape != (_NUM_FEATURES,):
+        if values.shape != (NUM_ARC_FEATURES,):
             raise ServoInputError(
                 "ServoGains.K must hold exactly 7 diagonal gains (one per "
                 f"feature [r, p_C, n]), got shape {values.shape}."
@@ -104,7 +102,7 @@ class ServoGains:
     @classmethod
     def Uniform(cls, k: float) -> ServoGains:
         """Returns gains with the same value ``k`` (1/s) on every feature."""
-        return cls(K=(_CheckPositiveFinite("k", k),) * _NUM_FEATURES)
+        return cls(K=(_CheckPositiveFinite("k", k),) * NUM_ARC_FEATURES)
 
     def diagonal(self) -> np.ndarray:
         """Returns the diagonal of K as a new (7,) float array, 1/s."""
@@ -190,11 +188,11 @@ def _AsArray(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
 
 def _Hold(reason: str) -> ServoCommand:
     return ServoCommand(
-        V_WE=np.zeros(_NUM_TWIST),
+        V_WE=np.zeros(NUM_TWIST),
         held=True,
         reason=reason,
         saturated=False,
-        shape_velocity_command=np.zeros(_NUM_FEATURES),
+        shape_velocity_command=np.zeros(NUM_ARC_FEATURES),
         scale=0.0,
     )
 
@@ -246,13 +244,13 @@ def ComputeServoVelocity(
         raise ServoInputError(
             f"limits must be a ServoLimits, got {type(limits).__name__}."
         )
-    y = _AsArray("y", y, (_NUM_FEATURES,))
-    y_desired = _AsArray("y_desired", y_desired, (_NUM_FEATURES,))
-    ydot_desired = _AsArray("ydot_desired", ydot_desired, (_NUM_FEATURES,))
-    J_S = _AsArray("J_S", J_S, (_NUM_TWIST, _NUM_FEATURES))
+    y = _AsArray("y", y, (NUM_ARC_FEATURES,))
+    y_desired = _AsArray("y_desired", y_desired, (NUM_ARC_FEATURES,))
+    ydot_desired = _AsArray("ydot_desired", ydot_desired, (NUM_ARC_FEATURES,))
+    J_S = _AsArray("J_S", J_S, (NUM_TWIST, NUM_ARC_FEATURES))
     if projector is not None:
         projector = _AsArray(
-            "projector", projector, (_NUM_FEATURES, _NUM_FEATURES)
+            "projector", projector, (NUM_ARC_FEATURES, NUM_ARC_FEATURES)
         )
 
     if not bool(valid):
