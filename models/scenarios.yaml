@@ -82,7 +82,7 @@ paper_bend_paper_jacobian:
     coupling: paper
 
 # A softer, shorter rod bent towards the clamp, seen from above and to the
-# side; explicit target.
+# side; taught target.
 soft_short:
   <<: *paper_bend
   seed: 11

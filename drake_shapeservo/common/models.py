@@ -31,6 +31,10 @@ class ModelsNotFoundError(ShapeServoError, RuntimeError):
     """The models/ package directory could not be found on disk."""
 
 
+class PackageConflictError(ShapeServoError, ValueError):
+    """A package map already names another ``drake_shapeservo`` package."""
+
+
 def _CandidateModelsDirs() -> list[Path]:
     package_dir = Path(__file__).resolve().parent.parent
     # Shipped inside the python package (non-editable install) first, then
@@ -72,7 +76,8 @@ def AddProjectPackage(package_map: PackageMap) -> None:
 
     Raises:
         ModelsNotFoundError: If the models directory cannot be found.
-        ValueError: If the map already holds a ``drake_shapeservo`` package
+        PackageConflictError: If the map already holds a ``drake_shapeservo``
+            package
             at a different path (two checkouts mixed up).
     """
     models_dir = ModelsDir()
@@ -80,7 +85,7 @@ def AddProjectPackage(package_map: PackageMap) -> None:
         existing = Path(package_map.GetPath(PACKAGE_NAME)).resolve()
         if existing == models_dir.resolve():
             return
-        raise ValueError(
+        raise PackageConflictError(
             f"The package map already maps '{PACKAGE_NAME}' to {existing}, "
             f"not to this project's {models_dir}. Remove the other entry "
             "(e.g. from ROS_PACKAGE_PATH) or use a fresh PackageMap."
