@@ -77,8 +77,7 @@ def AddProjectPackage(package_map: PackageMap) -> None:
     Raises:
         ModelsNotFoundError: If the models directory cannot be found.
         PackageConflictError: If the map already holds a ``drake_shapeservo``
-            package
-            at a different path (two checkouts mixed up).
+            package at a different path (two checkouts mixed up).
     """
     models_dir = ModelsDir()
     if package_map.Contains(PACKAGE_NAME):
