@@ -2,15 +2,27 @@
 
 import numpy as np
 import pytest
+from pydrake.common.schema import Transform
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
 
 from drake_shapeservo.diagram import MakeShapeServoStation
 from drake_shapeservo.perception.arc_fit import FitArc
+from drake_shapeservo.robot.ur3 import (
+    UR3_GRASP_REACH,
+    UR3_NUM_JOINTS,
+    UR3_SHOULDER_POSITION,
+)
 from drake_shapeservo.scenario import LoadScenario, LoadScenarioFromString
+from drake_shapeservo.scenario.rod import RodConfig
+from drake_shapeservo.sim.rod import AddRod
 from drake_shapeservo.sim.station import (
     GraspPoseAt,
     MakeSimulatedStation,
+    RodCenterlineOutput,
     StationBuildError,
+    _CheckReach,
 )
 
 CONTROLLER_PORTS_OUT = [
@@ -186,3 +198,79 @@ def test_scene_directives_must_hold_the_three_models(tmp_path):
     )
     with pytest.raises(StationBuildError, match="nope.dmd.yaml"):
         MakeSimulatedStation(missing)
+
+
+def test_reach_check_measures_from_the_shoulder_with_the_rated_reach():
+    # The clamp F a hair inside / outside the grasp's rated reach plus the
+    # rod's length from the UR3's shoulder, with the base moved and turned
+    # (so the shoulder is found through X_WBase), and the grasp next to F
+    # (so the rod itself is not pulled straight).
+    scenario = LoadScenario("paper_bend")
+    X_WBase = RigidTransform(RollPitchYaw(0.0, 0.0, 0.7), [0.2, -0.1, 0.05])
+    scenario.robot.X_WBase = Transform(X_WBase)
+    p_WShoulder = X_WBase.multiply(UR3_SHOULDER_POSITION)
+    direction = np.array([0.6, -0.8, 0.0])
+    L = scenario.rod.length
+    X_WE = RigidTransform()
+    for margin, out_of_reach in [(-1e-3, False), (1e-3, True)]:
+        p_WF = p_WShoulder + (UR3_GRASP_REACH + L + margin) * direction
+        X_WF = RigidTransform(p_WF)
+        X_WE.set_translation(p_WF + [0.0, 0.0, 0.1])
+        if out_of_reach:
+            with pytest.raises(StationBuildError, match="out of reach"):
+                _CheckReach(scenario, X_WF, X_WE)
+        else:
+            _CheckReach(scenario, X_WF, X_WE)
+
+
+def test_ur3_command_becomes_the_servo_desired_state(scenario, built):
+    dut, parts = built
+    context = dut.CreateDefaultContext()
+    q_commanded = np.linspace(-0.3, 0.3, UR3_NUM_JOINTS)
+    dut.GetInputPort("ur3.position").FixValue(context, q_commanded)
+    plant_context = parts.plant.GetMyContextFromRoot(context)
+    desired = parts.plant.get_desired_state_input_port(parts.ur3).Eval(
+        plant_context
+    )
+    np.testing.assert_array_equal(
+        desired, np.concatenate([q_commanded, np.zeros(UR3_NUM_JOINTS)])
+    )
+
+
+def test_centerline_output_reads_only_its_contexts_input():
+    plant = MultibodyPlant(0.0)
+    rod = AddRod(plant, RodConfig(num_segments=4), X_PF=RigidTransform())
+    plant.Finalize()
+    dut = RodCenterlineOutput(rod)
+    nodes = [*rod.segments, rod.end_body]
+    assert dut.get_output_port().size() == 3 * len(nodes)
+
+    def Poses(offset):
+        return [
+            RigidTransform([offset + i, 2.0 * i, -1.0])
+            for i in range(plant.num_bodies())
+        ]
+
+    def Expected(offset):
+        return np.concatenate(
+            [Poses(offset)[int(b.index())].translation() for b in nodes]
+        )
+
+    first = dut.CreateDefaultContext()
+    second = dut.CreateDefaultContext()
+    dut.get_body_poses_input_port().FixValue(first, Poses(0.0))
+    dut.get_body_poses_input_port().FixValue(second, Poses(10.0))
+    np.testing.assert_array_equal(
+        dut.get_output_port().Eval(first), Expected(0.0)
+    )
+    np.testing.assert_array_equal(
+        dut.get_output_port().Eval(second), Expected(10.0)
+    )
+    clone = second.Clone()
+    np.testing.assert_array_equal(
+        dut.get_output_port().Eval(clone), Expected(10.0)
+    )
+    # Evaluating the others changed nothing the first context reads.
+    np.testing.assert_array_equal(
+        dut.get_output_port().Eval(first), Expected(0.0)
+    )

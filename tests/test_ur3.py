@@ -28,6 +28,7 @@ from drake_shapeservo.robot.ur3 import (
     TOOL0_FRAME_NAME,
     UR3_BODY_NAMES,
     UR3_DH,
+    UR3_GRASP_REACH,
     UR3_HOME_Q,
     UR3_JOINT_EFFORT_LIMITS,
     UR3_JOINT_NAMES,
@@ -36,6 +37,8 @@ from drake_shapeservo.robot.ur3 import (
     UR3_LINK_COMS,
     UR3_LINK_MASSES,
     UR3_POSITION_KP,
+    UR3_REACH,
+    UR3_SHOULDER_POSITION,
     AddUr3,
     MakeUr3ControllerPlant,
     SetUr3PositionControlGains,
@@ -216,6 +219,49 @@ def test_grasp_frame_is_grasp_depth_along_tool0_z():
     )
     np.testing.assert_allclose(
         dut.GetAsMatrix4(), X_Tool0Grasp().GetAsMatrix4(), atol=1e-15
+    )
+
+
+def _PlantPosesInBase(q) -> tuple[np.ndarray, np.ndarray]:
+    """p_B of tool0 and of the grasp frame, from the plant."""
+    context = _PlantContext(q)
+    base = _PLANT.GetFrameByName(BASE_FRAME_NAME)
+    return tuple(
+        _PLANT.CalcRelativeTransform(
+            context, base, _PLANT.GetFrameByName(name)
+        ).translation()
+        for name in (TOOL0_FRAME_NAME, GRASP_FRAME_NAME)
+    )
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    q=_Q,
+    dq=arrays(np.float64, (2,), elements=st.floats(-3.0, 3.0)),
+)
+def test_shoulder_point_lies_on_the_first_two_joint_axes(q, dq):
+    # Turning joint 1 or 2 rotates everything beyond it about an axis; the
+    # distances from the shoulder point stay the same only if the point
+    # lies on both axes (which meet there alone).
+    S = UR3_SHOULDER_POSITION
+    moved = np.array(q)
+    moved[:2] += dq
+    for before, after in zip(
+        _PlantPosesInBase(q), _PlantPosesInBase(moved), strict=True
+    ):
+        assert np.linalg.norm(after - S) == pytest.approx(
+            np.linalg.norm(before - S), abs=1e-12
+        )
+    np.testing.assert_allclose(Ur3DhFrames(q)[1].translation(), S, atol=1e-15)
+
+
+def test_rated_reach_is_the_stretched_arms_flange_distance():
+    # q = 0 is the stretched arm (DH zero configuration).
+    p_tool0, p_grasp = _PlantPosesInBase(np.zeros(6))
+    stretched = np.linalg.norm(p_tool0 - UR3_SHOULDER_POSITION)
+    assert UR3_REACH <= stretched < UR3_REACH + 0.005  # 0.504 m, rounded
+    assert UR3_GRASP_REACH == pytest.approx(
+        UR3_REACH + np.linalg.norm(p_grasp - p_tool0), abs=1e-15
     )
 
 

@@ -126,6 +126,23 @@ GRASP_FRAME_NAME = "grasp"
 GRASP_DEPTH = 0.11
 """Distance from tool0 to the grasp frame along tool0's +z, m."""
 
+UR3_SHOULDER_POSITION = np.array([0.0, 0.0, UR3_DH[0, 2]])
+"""p_BS: the shoulder point S in the base frame B, m. DH frame 1's origin,
+where joint 1's axis (B's z) meets joint 2's axis; it stays put in B for
+every q, so the arm's reach is measured from it."""
+UR3_SHOULDER_POSITION.setflags(write=False)
+
+UR3_REACH = 0.5
+"""The UR3's (CB3) rated reach, m: the maker's 500 mm, from the shoulder S
+to the tool flange. It is the flange's distance from S with the arm
+stretched (q = 0: 0.504 m in the DH model) rounded down; with the wrist
+folded outwards the flange can get up to 0.589 m from S, so checks that
+use this figure reject a little more than the arm could just reach."""
+
+UR3_GRASP_REACH = UR3_REACH + GRASP_DEPTH
+"""The rated reach of the grasp frame E from the shoulder S, m: the
+flange's plus the gripper's GRASP_DEPTH."""
+
 _ARM_URL = "package://drake_shapeservo/ur3/ur3.urdf"
 _WITH_GRIPPER_FILE = "ur3/ur3_with_gripper.sdf"
 _WITH_GRIPPER_MODEL_TAG = '<model name="ur3">'

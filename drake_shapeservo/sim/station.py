@@ -51,8 +51,10 @@ from drake_shapeservo.common.models import MakeParser
 from drake_shapeservo.robot.ur3 import (
     BASE_FRAME_NAME,
     GRASP_FRAME_NAME,
+    UR3_GRASP_REACH,
     UR3_JOINT_POSITION_LIMITS,
     UR3_NUM_JOINTS,
+    UR3_SHOULDER_POSITION,
     MakeUr3ControllerPlant,
     SetUr3PositionControlGains,
 )
@@ -69,9 +71,6 @@ from drake_shapeservo.sim.rod import (
     SolveRodEquilibrium,
 )
 
-# Distance from the shoulder axis within which the UR3 (CB3) can place its
-# grasp frame: 0.5 m flange reach plus the gripper, m.
-_UR3_GRASP_REACH = 0.5 + 0.11
 # Share of the rod's centreline nodes the camera must see at the start.
 _MIN_VISIBLE_FRACTION = 0.9
 
@@ -110,12 +109,16 @@ class RodCenterlineOutput(LeafSystem):
         - centerline
 
     ``centerline`` is 3 (N+1) numbers, node positions p_WNi in W (m),
-    stacked node after node, F first.
+    stacked node after node, F first. Stateless: the output is a function
+    of the input alone (the node bodies' indices are the model's structure,
+    fixed at construction like a port's size).
     """
 
     def __init__(self, rod: RodModel):
         super().__init__()
-        self._indices = [int(b.index()) for b in (*rod.segments, rod.end_body)]
+        self._indices = tuple(
+            int(b.index()) for b in (*rod.segments, rod.end_body)
+        )
         self._body_poses_port = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
         )
@@ -184,14 +187,14 @@ def _CheckReach(scenario: Scenario, X_WF, X_WE) -> None:
             "straight): move robot.q0 closer to X_WF or lengthen the rod."
         )
     X_WBase = scenario.robot.X_WBase.GetDeterministicValue()
-    p_WShoulder = X_WBase.multiply(np.array([0.0, 0.0, 0.1519]))
-    if np.linalg.norm(p_WF - p_WShoulder) - L > _UR3_GRASP_REACH:
+    p_WShoulder = X_WBase.multiply(UR3_SHOULDER_POSITION)
+    if np.linalg.norm(p_WF - p_WShoulder) - L > UR3_GRASP_REACH:
         raise StationBuildError(
             f"scenario '{scenario.name}': the clamp F is "
             f"{np.linalg.norm(p_WF - p_WShoulder):.3f} m from the UR3's "
             f"shoulder; with a {L} m rod the grasped end can lie up to "
             f"{np.linalg.norm(p_WF - p_WShoulder) - L:.3f} m beyond the "
-            f"robot's {_UR3_GRASP_REACH} m reach everywhere: the rod is out "
+            f"robot's {UR3_GRASP_REACH} m reach everywhere: the rod is out "
             "of reach. Move X_WF towards the robot."
         )
 
@@ -249,72 +252,20 @@ def MakeSimulatedStation(
     Raises:
       StationBuildError: the scenario cannot work (reach, grasp, camera).
     """
-    q0 = np.asarray(scenario.robot.q0, dtype=float)
-    lo, hi = UR3_JOINT_POSITION_LIMITS
-    if np.any(q0 < lo) or np.any(q0 > hi):
-        raise StationBuildError(
-            f"scenario '{scenario.name}': robot.q0 = {q0} is outside the "
-            f"joint limits [{lo}, {hi}] rad."
-        )
+    q0 = _CheckedInitialJoints(scenario)
     rod_q0, X_WE0 = RestRodPositions(scenario, q0)
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     plant.set_name("plant")
-    ur3, frame_F = _AddScene(plant, scenario)
-    SetUr3PositionControlGains(
-        plant, ur3, kp=scenario.robot.kp, kd=scenario.robot.kd
-    )
-    rod = AddRod(
-        plant, scenario.rod, X_PF=RigidTransform(), parent_frame=frame_F
-    )
-    AddRodGraspWeld(plant, rod, plant.GetFrameByName(GRASP_FRAME_NAME, ur3))
-    if not scenario.gravity:
-        plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
-    plant.Finalize()
+    ur3, rod = _AddUr3AndRod(plant, scenario)
     plant.SetDefaultPositions(ur3, q0)
     plant.SetDefaultPositions(rod.model_instance, rod_q0)
-
-    # Joint position command -> the servo's desired state [q_d; v_d = 0].
-    to_state = builder.AddNamedSystem(
-        "ur3.position_to_desired_state",
-        MatrixGain(np.vstack([np.eye(UR3_NUM_JOINTS), np.zeros((6, 6))])),
-    )
-    builder.Connect(
-        to_state.get_output_port(), plant.get_desired_state_input_port(ur3)
-    )
-    builder.ExportInput(to_state.get_input_port(), "ur3.position")
-
-    demux = builder.AddNamedSystem(
-        "ur3.state_demux", Demultiplexer([UR3_NUM_JOINTS, UR3_NUM_JOINTS])
-    )
-    builder.Connect(plant.get_state_output_port(ur3), demux.get_input_port())
-    builder.ExportOutput(demux.get_output_port(0), "ur3.position_measured")
-    builder.ExportOutput(demux.get_output_port(1), "ur3.velocity_estimated")
-
-    camera = AddDepthCamera(
-        builder,
-        scene_graph,
-        config=scenario.camera.config,
-        X_PC=scenario.camera.CalcX_WC(),
-        seed=scenario.seed,
-        name="camera0",
-    )
-    builder.ExportOutput(camera.depth_image, "camera0.depth_image")
-    builder.ExportOutput(camera.X_WC, "camera0.X_WC")
-
-    centerline = builder.AddNamedSystem(
-        "rod.centerline_output", RodCenterlineOutput(rod)
-    )
-    builder.Connect(
-        plant.get_body_poses_output_port(),
-        centerline.get_body_poses_input_port(),
-    )
-    builder.ExportOutput(centerline.get_output_port(), "rod.centerline")
-
+    _ExportUr3Ports(builder, plant, ur3)
+    _ExportCameraPorts(builder, scene_graph, scenario)
+    _ExportRodCenterline(builder, plant, rod)
     if meshcat is not None:
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
-
     station = builder.Build()
     station.set_name("station")
 
@@ -330,6 +281,91 @@ def MakeSimulatedStation(
         X_WE0=X_WE0,
     )
     return station, parts
+
+
+def _CheckedInitialJoints(scenario: Scenario) -> np.ndarray:
+    """robot.q0 as an array, checked against the UR3's joint limits."""
+    q0 = np.asarray(scenario.robot.q0, dtype=float)
+    lo, hi = UR3_JOINT_POSITION_LIMITS
+    if np.any(q0 < lo) or np.any(q0 > hi):
+        raise StationBuildError(
+            f"scenario '{scenario.name}': robot.q0 = {q0} is outside the "
+            f"joint limits [{lo}, {hi}] rad."
+        )
+    return q0
+
+
+def _AddUr3AndRod(
+    plant: MultibodyPlant, scenario: Scenario
+) -> tuple[object, RodModel]:
+    """Adds the scene, the UR3's servos and the grasped rod; finalizes.
+
+    Returns:
+      (the UR3's model instance, the rod's handles).
+    """
+    ur3, frame_F = _AddScene(plant, scenario)
+    SetUr3PositionControlGains(
+        plant, ur3, kp=scenario.robot.kp, kd=scenario.robot.kd
+    )
+    rod = AddRod(
+        plant, scenario.rod, X_PF=RigidTransform(), parent_frame=frame_F
+    )
+    AddRodGraspWeld(plant, rod, plant.GetFrameByName(GRASP_FRAME_NAME, ur3))
+    if not scenario.gravity:
+        plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
+    plant.Finalize()
+    return ur3, rod
+
+
+def _ExportUr3Ports(
+    builder: DiagramBuilder, plant: MultibodyPlant, ur3
+) -> None:
+    """Exports ``ur3.position`` (in) and the measured joint state (out)."""
+    n = UR3_NUM_JOINTS
+    # Joint position command -> the servo's desired state [q_d; v_d = 0].
+    to_state = builder.AddNamedSystem(
+        "ur3.position_to_desired_state",
+        MatrixGain(np.vstack([np.eye(n), np.zeros((n, n))])),
+    )
+    builder.Connect(
+        to_state.get_output_port(), plant.get_desired_state_input_port(ur3)
+    )
+    builder.ExportInput(to_state.get_input_port(), "ur3.position")
+
+    demux = builder.AddNamedSystem("ur3.state_demux", Demultiplexer([n, n]))
+    builder.Connect(plant.get_state_output_port(ur3), demux.get_input_port())
+    builder.ExportOutput(demux.get_output_port(0), "ur3.position_measured")
+    builder.ExportOutput(demux.get_output_port(1), "ur3.velocity_estimated")
+
+
+def _ExportCameraPorts(
+    builder: DiagramBuilder, scene_graph, scenario: Scenario
+) -> None:
+    """Adds camera0 and exports ``camera0.depth_image`` and ``.X_WC``."""
+    camera = AddDepthCamera(
+        builder,
+        scene_graph,
+        config=scenario.camera.config,
+        X_PC=scenario.camera.CalcX_WC(),
+        seed=scenario.seed,
+        name="camera0",
+    )
+    builder.ExportOutput(camera.depth_image, "camera0.depth_image")
+    builder.ExportOutput(camera.X_WC, "camera0.X_WC")
+
+
+def _ExportRodCenterline(
+    builder: DiagramBuilder, plant: MultibodyPlant, rod: RodModel
+) -> None:
+    """Exports the ground-truth ``rod.centerline`` (analysis only)."""
+    centerline = builder.AddNamedSystem(
+        "rod.centerline_output", RodCenterlineOutput(rod)
+    )
+    builder.Connect(
+        plant.get_body_poses_output_port(),
+        centerline.get_body_poses_input_port(),
+    )
+    builder.ExportOutput(centerline.get_output_port(), "rod.centerline")
 
 
 def _AddScene(plant: MultibodyPlant, scenario: Scenario):
