@@ -108,8 +108,48 @@ def test_stiffness_and_damping_follow_the_formulas():
 )
 def test_invalid_config_raises(field, value):
     dut = dataclasses.replace(RodConfig(), **{field: value})
-    with pytest.raises(RodConfigError, match=field):
+    with pytest.raises(RodConfigError, match=rf"RodConfig\.{field}\b"):
         dut.Validate()
+
+
+# Every field RodConfig.Validate requires to be a finite number > 0.
+_POSITIVE_FIELDS = (
+    "length",
+    "radius",
+    "youngs_modulus",
+    "density",
+    "joint_damping",
+)
+
+
+@pytest.mark.parametrize("field", _POSITIVE_FIELDS)
+@pytest.mark.parametrize(
+    "value", [float("nan"), float("inf"), float("-inf"), 0.0, -1.0]
+)
+def test_every_positive_field_refuses_nan_inf_zero_and_negatives(field, value):
+    # The message must name this very field's positivity rule: "length"
+    # alone also appears in the radius-versus-length message, so a check
+    # that skipped `length` would pass a bare-word match.
+    dut = dataclasses.replace(RodConfig(), **{field: value})
+    with pytest.raises(
+        RodConfigError,
+        match=rf"^RodConfig\.{field} must be a finite number > 0;",
+    ):
+        dut.Validate()
+
+
+def test_positive_fields_are_the_physical_ones():
+    # The list above covers every float field except the Poisson ratio,
+    # which may be zero or negative (auxetic materials): adding a float
+    # field to RodConfig asks for a decision here.
+    floats = {f.name for f in dataclasses.fields(RodConfig) if f.type is float}
+    assert floats == {*_POSITIVE_FIELDS, "poisson_ratio"}
+    for value in (float("nan"), float("inf"), -1.0, 0.6):
+        dut = dataclasses.replace(RodConfig(), poisson_ratio=value)
+        with pytest.raises(RodConfigError, match=r"^RodConfig\.poisson_ratio"):
+            dut.Validate()
+    dataclasses.replace(RodConfig(), poisson_ratio=0.0).Validate()
+    dataclasses.replace(RodConfig(), poisson_ratio=-0.5).Validate()
 
 
 def test_damping_below_half_the_time_step_is_refused():

@@ -151,6 +151,44 @@ def SolvePlanarElastica(
             apart than the rod length.
         ElasticaError: solve_bvp did not converge.
     """
+    start, end = _CheckedProblem(
+        length, bending_stiffness, start, end, num_points
+    )
+    EI = float(bending_stiffness)
+    q_final = float(weight_per_length)
+    s = np.linspace(0.0, length, num_points)
+    x, y, theta, kappa = _ArcGuess(length, start, end, s)
+    result = _SolveBvp(
+        EI,
+        0.0,
+        start,
+        end,
+        s,
+        np.vstack([x, y, theta, EI * kappa]),
+        np.zeros(2),
+        tol,
+    )
+    result = _RampInWeight(result, EI, q_final, start, end, tol)
+    if not result.success:
+        raise ElasticaError(
+            f"solve_bvp failed: {result.message} (start={start.tolist()}, "
+            f"end={end.tolist()}, weight_per_length={q_final}). Check that "
+            "end[2]-start[2] is the intended turning angle, or increase "
+            "num_points."
+        )
+    return PlanarElasticaSolution(
+        length=float(length),
+        bending_stiffness=EI,
+        weight_per_length=q_final,
+        s=result.x,
+        force_at_start=np.array(result.p),
+        max_residual=float(np.max(result.rms_residuals)),
+        _sol=result.sol,
+    )
+
+
+def _CheckedProblem(length, bending_stiffness, start, end, num_points):
+    """(start, end) as arrays, once the problem's numbers are checked."""
     if not (length > 0.0 and np.isfinite(length)):
         raise ElasticaInputError(f"length must be > 0 m; got {length}.")
     if not (bending_stiffness > 0.0 and np.isfinite(bending_stiffness)):
@@ -169,64 +207,53 @@ def SolvePlanarElastica(
             f"The ends are {chord:.6g} m apart but the rod is only {length} m "
             "long; an inextensible rod cannot reach. Move the ends closer."
         )
-    EI = float(bending_stiffness)
-    q_final = float(weight_per_length)
+    return start, end
 
-    def solve(q, s_mesh, y_guess, p_guess):
-        def rhs(s, y, p):
-            theta, m = y[2], y[3]
-            n_y = p[1] + q * s
-            return np.vstack(
-                [
-                    np.cos(theta),
-                    np.sin(theta),
-                    m / EI,
-                    p[0] * np.sin(theta) - n_y * np.cos(theta),
-                ]
-            )
 
-        def bc(ya, yb, p):
-            return np.concatenate([ya[:3] - start, yb[:3] - end])
+def _SolveBvp(EI, q, start, end, s_mesh, y_guess, p_guess, tol):
+    """One solve_bvp of the clamped-clamped elastica under weight q [N/m]:
+    state (x, y, theta, m), parameters n0 = (n0_x, n0_y)."""
 
-        return solve_bvp(
-            rhs, bc, s_mesh, y_guess, p=p_guess, tol=tol, max_nodes=20000
+    def rhs(s, y, p):
+        theta, m = y[2], y[3]
+        n_y = p[1] + q * s
+        return np.vstack(
+            [
+                np.cos(theta),
+                np.sin(theta),
+                m / EI,
+                p[0] * np.sin(theta) - n_y * np.cos(theta),
+            ]
         )
 
-    s = np.linspace(0.0, length, num_points)
-    x, y, theta, kappa = _ArcGuess(length, start, end, s)
-    result = solve(
-        0.0,
-        s,
-        np.vstack([x, y, theta, EI * kappa]),
-        np.zeros(2),
+    def bc(ya, yb, p):
+        return np.concatenate([ya[:3] - start, yb[:3] - end])
+
+    return solve_bvp(
+        rhs, bc, s_mesh, y_guess, p=p_guess, tol=tol, max_nodes=20000
     )
-    # Newton from the weightless arc guess can diverge under load, so the
-    # weight is ramped in by continuation from the weightless solution.
+
+
+def _RampInWeight(result, EI, q_final, start, end, tol):
+    """Continues a weightless solution to the weight q_final [N/m].
+
+    Newton from the weightless arc guess can diverge under load, so the
+    weight is ramped in, halving the step (down to q_final / 64) when a
+    solve fails. Returns the solution under q_final, or the failed solve
+    where the ramp got stuck (an unsuccessful input comes back as is).
+    """
     q_done, step = 0.0, q_final
     while result.success and q_done != q_final:
         q_next = (
             q_final if abs(q_final - q_done) <= abs(step) else (q_done + step)
         )
-        trial = solve(q_next, result.x, result.y, result.p)
+        trial = _SolveBvp(
+            EI, q_next, start, end, result.x, result.y, result.p, tol
+        )
         if trial.success:
             result, q_done = trial, q_next
         elif abs(step) > abs(q_final) / 64:
             step = step / 2
         else:
             result = trial
-    if not result.success:
-        raise ElasticaError(
-            f"solve_bvp failed: {result.message} (start={start.tolist()}, "
-            f"end={end.tolist()}, weight_per_length={q_final}). Check that "
-            "end[2]-start[2] is the intended turning angle, or increase "
-            "num_points."
-        )
-    return PlanarElasticaSolution(
-        length=float(length),
-        bending_stiffness=EI,
-        weight_per_length=q_final,
-        s=result.x,
-        force_at_start=np.array(result.p),
-        max_residual=float(np.max(result.rms_residuals)),
-        _sol=result.sol,
-    )
+    return result

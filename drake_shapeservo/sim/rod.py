@@ -211,7 +211,41 @@ def AddRod(
     config.Validate()
     if plant.is_finalized():
         raise RodModelError("AddRod needs a plant that is not finalized yet.")
-    h = plant.time_step()
+    _CheckDampingForTimeStep(config, plant.time_step())
+    if parent_frame is None:
+        parent_frame = plant.world_frame()
+    instance = plant.AddModelInstance(name)
+    frame_F = plant.AddFrame(FixedOffsetFrame(f"{name}_F", parent_frame, X_PF))
+    M_segment = SpatialInertia.SolidCylinderWithDensityAboutEnd(
+        config.density, config.radius, config.SegmentLength(), [0.0, 0.0, 1.0]
+    )
+    m_end = _END_BODY_MASS_FRACTION * M_segment.get_mass()
+    M_end = SpatialInertia.SolidSphereWithMass(m_end, config.radius)
+    segments = [
+        plant.AddRigidBody(f"{name}_segment{i}", instance, M_segment)
+        for i in range(config.num_segments)
+    ]
+    end_body = plant.AddRigidBody(f"{name}_end", instance, M_end)
+    joints, springs = _AddNodeJoints(
+        plant, config, instance, name, frame_F, segments, end_body
+    )
+    if plant.geometry_source_is_registered():
+        _RegisterSegmentVisuals(plant, config, name, segments)
+    return RodModel(
+        config=config,
+        model_instance=instance,
+        segments=tuple(segments),
+        end_body=end_body,
+        joints=tuple(joints),
+        springs=tuple(springs),
+        rod_start_frame=frame_F,
+        rod_end_frame=end_body.body_frame(),
+    )
+
+
+def _CheckDampingForTimeStep(config: RodConfig, h: float) -> None:
+    """Refuses damping that a discrete plant of time step h [s] would let
+    diverge (see the module docstring)."""
     if h > 0.0 and config.DampingTimeConstant() <= 0.5 * h:
         raise RodConfigError(
             f"RodConfig.joint_damping = {config.joint_damping} N m s/rad gives "
@@ -221,31 +255,32 @@ def AddRod(
             f"{0.5 * h * config.BendingStiffness():.3g} N m s/rad (or a "
             "smaller time step)."
         )
-    if parent_frame is None:
-        parent_frame = plant.world_frame()
-    instance = plant.AddModelInstance(name)
+
+
+_JOINT_AXES = {"z": [0.0, 0.0, 1.0], "x": [1.0, 0.0, 0.0], "y": [0.0, 1.0, 0.0]}
+
+
+def _AddNodeJoints(
+    plant: MultibodyPlant,
+    config: RodConfig,
+    instance: ModelInstanceIndex,
+    name: str,
+    frame_F: Frame,
+    segments: list[RigidBody],
+    end_body: RigidBody,
+) -> tuple[list[RevoluteJoint], list[RevoluteSpring]]:
+    """Adds the z, x, y joints (and springs) of every node, F to G.
+
+    Node i's z and x joints move massless bodies; its y joint moves segment
+    i, or the end body at node N.
+    """
     N = config.num_segments
     l_seg = config.SegmentLength()
-    rho = config.radius
     stiffness = RodJointStiffnesses(config)
     damping = RodJointDampings(config)
-
-    frame_F = plant.AddFrame(FixedOffsetFrame(f"{name}_F", parent_frame, X_PF))
-    M_segment = SpatialInertia.SolidCylinderWithDensityAboutEnd(
-        config.density, rho, l_seg, [0.0, 0.0, 1.0]
-    )
-    m_end = _END_BODY_MASS_FRACTION * M_segment.get_mass()
-    M_end = SpatialInertia.SolidSphereWithMass(m_end, rho)
-    segments = [
-        plant.AddRigidBody(f"{name}_segment{i}", instance, M_segment)
-        for i in range(N)
-    ]
-    end_body = plant.AddRigidBody(f"{name}_end", instance, M_end)
     children = [*segments, end_body]
-
     joints, springs = [], []
     parent = frame_F
-    axes = {"z": [0.0, 0.0, 1.0], "x": [1.0, 0.0, 0.0], "y": [0.0, 1.0, 0.0]}
     for i in range(N + 1):
         for a, axis_name in enumerate(("z", "x", "y")):
             k = 3 * i + a
@@ -262,7 +297,7 @@ def AddRod(
                     f"{name}_node{i}_{axis_name}",
                     parent,
                     child.body_frame(),
-                    axes[axis_name],
+                    _JOINT_AXES[axis_name],
                     damping[k],
                 )
             )
@@ -281,36 +316,37 @@ def AddRod(
                     RigidTransform([0.0, 0.0, l_seg]),
                 )
             )
+    return joints, springs
 
-    if plant.geometry_source_is_registered():
-        color = np.asarray(config.diffuse_color, dtype=float)
-        # Each cylinder overhangs its nodes by rho tan(20 deg / 2), which
-        # closes the wedge-shaped gap on the outside of a joint bent by up
-        # to 20 degrees (a half circle of 20 segments bends 9 degrees per
-        # node). Spheres at the joints would do the same but cost a
-        # rendered depth frame about 10 ms more (VTK tessellates them
-        # finely).
-        overhang = rho * math.tan(math.radians(10.0))
-        for i, body in enumerate(segments):
-            start = 0.0 if i == 0 else -overhang
-            end = l_seg if i == N - 1 else l_seg + overhang
-            plant.RegisterVisualGeometry(
-                body,
-                RigidTransform([0.0, 0.0, 0.5 * (start + end)]),
-                Cylinder(rho, end - start),
-                f"{name}_segment{i}_visual",
-                color,
-            )
-    return RodModel(
-        config=config,
-        model_instance=instance,
-        segments=tuple(segments),
-        end_body=end_body,
-        joints=tuple(joints),
-        springs=tuple(springs),
-        rod_start_frame=frame_F,
-        rod_end_frame=end_body.body_frame(),
-    )
+
+def _RegisterSegmentVisuals(
+    plant: MultibodyPlant,
+    config: RodConfig,
+    name: str,
+    segments: list[RigidBody],
+) -> None:
+    """Gives each segment a cylinder that overlaps its neighbours'."""
+    N = config.num_segments
+    l_seg = config.SegmentLength()
+    rho = config.radius
+    color = np.asarray(config.diffuse_color, dtype=float)
+    # Each cylinder overhangs its nodes by rho tan(20 deg / 2), which
+    # closes the wedge-shaped gap on the outside of a joint bent by up
+    # to 20 degrees (a half circle of 20 segments bends 9 degrees per
+    # node). Spheres at the joints would do the same but cost a
+    # rendered depth frame about 10 ms more (VTK tessellates them
+    # finely).
+    overhang = rho * math.tan(math.radians(10.0))
+    for i, body in enumerate(segments):
+        start = 0.0 if i == 0 else -overhang
+        end = l_seg if i == N - 1 else l_seg + overhang
+        plant.RegisterVisualGeometry(
+            body,
+            RigidTransform([0.0, 0.0, 0.5 * (start + end)]),
+            Cylinder(rho, end - start),
+            f"{name}_segment{i}_visual",
+            color,
+        )
 
 
 def AddRodGraspWeld(
@@ -642,7 +678,6 @@ def SolveRodEquilibrium(
     """
     config.Validate()
     statics = _RodStatics(config, X_WF, gravity)
-    n = statics.rod.num_joint_positions()
     if X_WG is not None:
         distance = np.linalg.norm(X_WG.translation() - X_WF.translation())
         if distance >= config.length:
@@ -650,6 +685,46 @@ def SolveRodEquilibrium(
                 f"The ends are {distance:.4g} m apart but the rod is "
                 f"{config.length} m long; move the grasp closer to the clamp."
             )
+    q_guess = _InitialGuess(
+        config, X_WF, X_WG, q_guess, statics.rod.num_joint_positions()
+    )
+    # Energies are O(1) J; scale so that the solvers' absolute tolerances
+    # mean the same thing for any material.
+    scale = 1.0 / max(config.BendingStiffness(), 1e-300)
+
+    def f(q):
+        return scale * statics.Energy(q)
+
+    def g(q):
+        return scale * statics.Gradient(q)
+
+    if X_WG is None:
+        result = scipy.optimize.minimize(
+            f, q_guess, jac=g, method="BFGS", options={"gtol": 1e-12}
+        )
+    else:
+        c, c_jac = _EndPoseConstraint(statics, X_WG)
+        result = scipy.optimize.minimize(
+            f,
+            q_guess,
+            jac=g,
+            method="SLSQP",
+            constraints=[{"type": "eq", "fun": c, "jac": c_jac}],
+            options={"ftol": 1e-15, "maxiter": 1000},
+        )
+    q = result.x
+    return _VerifyEquilibrium(statics, q, X_WG, tolerance, result.message)
+
+
+def _InitialGuess(
+    config: RodConfig,
+    X_WF: RigidTransform,
+    X_WG: RigidTransform | None,
+    q_guess: np.ndarray | None,
+    n: int,
+) -> np.ndarray:
+    """The caller's q_guess (checked), else straight for a free end or the
+    Hermite curve between the end poses."""
     if q_guess is None:
         if X_WG is None:
             q_guess = np.zeros(n)
@@ -665,58 +740,38 @@ def SolveRodEquilibrium(
         raise RodEquilibriumError(
             f"q_guess must have shape ({n},); got {q_guess.shape}."
         )
-    # Energies are O(1) J; scale so that the solvers' absolute tolerances
-    # mean the same thing for any material.
-    scale = 1.0 / max(config.BendingStiffness(), 1e-300)
+    return q_guess
 
-    def f(q):
-        return scale * statics.Energy(q)
 
-    def g(q):
-        return scale * statics.Gradient(q)
+def _EndPoseConstraint(statics: _RodStatics, X_WG: RigidTransform):
+    """The equality constraint c(q) = 0 holding frame G at X_WG, and its
+    Jacobian: [p_WG(q) - p_target; vee of the skew part of Rt^T R_WG(q)]
+    (6,), Jacobian (6, n)."""
+    p_target = X_WG.translation()
+    R_target = X_WG.rotation().matrix()
 
-    if X_WG is None:
-        result = scipy.optimize.minimize(
-            f, q_guess, jac=g, method="BFGS", options={"gtol": 1e-12}
+    def c(q):
+        X = statics.EndPose(q)
+        A = R_target.T @ X.rotation().matrix()
+        return np.concatenate([X.translation() - p_target, 0.5 * _Vee(A - A.T)])
+
+    def c_jac(q):
+        X = statics.EndPose(q)
+        R = X.rotation().matrix()
+        J = statics.EndJacobian(q)
+        w = J[:3]
+        # d/dt (Rt^T R) = Rt^T [w] R; derivative of vee(skew part).
+        dR = np.einsum("ij,jkn,kl->iln", R_target.T, _SkewStack(w), R)
+        d_orient = 0.5 * np.stack(
+            [
+                dR[2, 1] - dR[1, 2],
+                dR[0, 2] - dR[2, 0],
+                dR[1, 0] - dR[0, 1],
+            ]
         )
-        q = result.x
-    else:
-        p_target = X_WG.translation()
-        R_target = X_WG.rotation().matrix()
+        return np.vstack([J[3:], d_orient])
 
-        def c(q):
-            X = statics.EndPose(q)
-            A = R_target.T @ X.rotation().matrix()
-            return np.concatenate(
-                [X.translation() - p_target, 0.5 * _Vee(A - A.T)]
-            )
-
-        def c_jac(q):
-            X = statics.EndPose(q)
-            R = X.rotation().matrix()
-            J = statics.EndJacobian(q)
-            w = J[:3]
-            # d/dt (Rt^T R) = Rt^T [w] R; derivative of vee(skew part).
-            dR = np.einsum("ij,jkn,kl->iln", R_target.T, _SkewStack(w), R)
-            d_orient = 0.5 * np.stack(
-                [
-                    dR[2, 1] - dR[1, 2],
-                    dR[0, 2] - dR[2, 0],
-                    dR[1, 0] - dR[0, 1],
-                ]
-            )
-            return np.vstack([J[3:], d_orient])
-
-        result = scipy.optimize.minimize(
-            f,
-            q_guess,
-            jac=g,
-            method="SLSQP",
-            constraints=[{"type": "eq", "fun": c, "jac": c_jac}],
-            options={"ftol": 1e-15, "maxiter": 1000},
-        )
-        q = result.x
-    return _VerifyEquilibrium(statics, q, X_WG, tolerance, result.message)
+    return c, c_jac
 
 
 def _SkewStack(w: np.ndarray) -> np.ndarray:
