@@ -25,6 +25,7 @@ from drake_shapeservo.scenario.camera import (
     CameraPoseLookingAt,
     DepthCameraConfig,
     DepthCameraConfigError,
+    ValidateDepthCameraConfig,
 )
 from drake_shapeservo.sim.camera import (
     AddDepthCamera,
@@ -125,6 +126,67 @@ def test_focal_override_and_invalid_config():
     assert camera.core().renderer_name() == "other"
     assert camera.depth_range().min_depth() == 0.16
     assert camera.depth_range().max_depth() == 4.0
+
+
+_NAN, _INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        *[
+            (field, value)
+            for field in ("width", "height")
+            for value in (0, -1, 2.5, _NAN, _INF)
+        ],
+        *[
+            ("fov_y_degrees", value)
+            for value in (_NAN, _INF, -_INF, 0.0, -1.0, 180.0)
+        ],
+        *[("focal_px", value) for value in (_NAN, _INF, 0.0, -1.0)],
+        *[("fps", value) for value in (_NAN, _INF, 0.0, -1.0)],
+        *[("capture_offset", value) for value in (_NAN, _INF, -1e-3)],
+        *[
+            (field, value)
+            for field in ("z_near", "z_far")
+            for value in (_NAN, _INF, 0.0, -1.0)
+        ],
+    ],
+)
+def test_every_checked_field_refuses_nan_inf_zero_and_negatives(field, value):
+    dut = DepthCameraConfig(**{field: value})
+    with pytest.raises(
+        DepthCameraConfigError, match=rf"^DepthCameraConfig\.{field} must "
+    ):
+        ValidateDepthCameraConfig(dut)
+
+
+def test_checked_fields_accept_their_boundaries():
+    ValidateDepthCameraConfig(DepthCameraConfig(capture_offset=0.0))
+    ValidateDepthCameraConfig(
+        DepthCameraConfig(fov_y_degrees=_NAN, focal_px=600.0)
+    )  # the focal length overrides the field of view
+    with pytest.raises(
+        DepthCameraConfigError,
+        match=r"^DepthCameraConfig\.z_near must be below",
+    ):
+        ValidateDepthCameraConfig(DepthCameraConfig(z_near=1.0, z_far=1.0))
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        *[("subpixel", value) for value in (_NAN, _INF, -0.1)],
+        *[("baseline", value) for value in (_NAN, _INF, 0.0, -0.05)],
+        *[("dropout_probability", value) for value in (_NAN, -0.1, 1.1)],
+    ],
+)
+def test_noise_stage_refuses_bad_noise_fields(field, value):
+    # The noise fields are checked where they are used, by the noise stage.
+    config = DepthCameraConfig(width=8, height=6, **{field: value})
+    ValidateDepthCameraConfig(config)
+    with pytest.raises(DepthNoiseError, match=rf"^{field} must"):
+        DepthNoise(config, seed=0)
 
 
 def test_camera_pose_looking_at_convention():

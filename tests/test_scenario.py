@@ -94,6 +94,51 @@ def test_invalid_values_name_the_field(body, field):
         LoadScenarioFromString(f"s: {{{body}}}", "s")
 
 
+@pytest.mark.parametrize(
+    "field", ["length", "radius", "youngs_modulus", "density", "joint_damping"]
+)
+@pytest.mark.parametrize("value", [".nan", ".inf", "-.inf", "0.0", "-1.0"])
+def test_rod_positive_fields_name_the_field(field, value):
+    with pytest.raises(
+        ScenarioError,
+        match=rf"scenario 's': rod: RodConfig\.{field} must be a finite number",
+    ):
+        LoadScenarioFromString(f"s: {{rod: {{{field}: {value}}}}}", "s")
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("width", "0"),
+        ("height", "-480"),
+        ("fov_y_degrees", ".nan"),
+        ("focal_px", "0.0"),
+        ("fps", ".inf"),
+        ("capture_offset", ".nan"),
+        ("z_near", "-0.1"),
+        ("z_far", ".inf"),
+    ],
+)
+def test_camera_config_fields_name_the_field(field, value):
+    with pytest.raises(
+        ScenarioError,
+        match=rf"scenario 's': camera\.config: DepthCameraConfig\.{field} must",
+    ):
+        LoadScenarioFromString(
+            f"s: {{camera: {{config: {{{field}: {value}}}}}}}", "s"
+        )
+
+
+@pytest.mark.parametrize("field", ["q0", "kp", "kd", "q_lower", "q_upper"])
+def test_robot_vectors_need_one_number_per_ur3_joint(field):
+    with pytest.raises(
+        ScenarioError, match=rf"robot\.{field}: needs 6 (joint angles|gains)"
+    ):
+        LoadScenarioFromString(
+            f"s: {{robot: {{{field}: [0, 0, 0, 0, 0, 0, 0]}}}}", "s"
+        )
+
+
 def test_unknown_name_lists_the_available_ones():
     with pytest.raises(ScenarioError, match="available: .*paper_bend"):
         LoadScenario("no_such_scenario")

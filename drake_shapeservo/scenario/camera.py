@@ -8,6 +8,7 @@ Frames: W world, C the camera (Drake's convention: +z along the optical axis,
 # hints on the dataclasses.
 import dataclasses
 import dataclasses as dc
+import numbers
 
 import numpy as np
 from pydrake.common.schema import Transform
@@ -61,33 +62,60 @@ class DepthCameraConfig:
     renderer_name: str = "vtk"
 
 
+def _CameraFieldError(name: str, rule: str, value) -> DepthCameraConfigError:
+    return DepthCameraConfigError(
+        f"DepthCameraConfig.{name} must be {rule}; got {value!r}."
+    )
+
+
+def _IsPositiveInteger(value) -> bool:
+    return (
+        isinstance(value, numbers.Integral)
+        and not isinstance(value, bool)
+        and value > 0
+    )
+
+
+def _IsPositiveFinite(value) -> bool:
+    return bool(np.isfinite(value) and value > 0.0)
+
+
 def ValidateDepthCameraConfig(config: DepthCameraConfig) -> None:
-    if config.width <= 0 or config.height <= 0:
-        raise DepthCameraConfigError(
-            f"image size must be positive, got {config.width}x{config.height}."
-        )
+    """Checks the ranges of a camera config's fields.
+
+    Raises:
+        DepthCameraConfigError: naming the first field out of range as
+            ``DepthCameraConfig.<field>`` and the range it must lie in.
+    """
+    for name in ("width", "height"):
+        value = getattr(config, name)
+        if not _IsPositiveInteger(value):
+            raise _CameraFieldError(name, "a positive integer [pixels]", value)
     if config.focal_px is None:
+        # NaN fails both comparisons and is refused with the rest.
         if not 0.0 < config.fov_y_degrees < 180.0:
-            raise DepthCameraConfigError(
-                "fov_y_degrees must lie in (0, 180), got "
-                f"{config.fov_y_degrees}."
+            raise _CameraFieldError(
+                "fov_y_degrees", "in (0, 180) [deg]", config.fov_y_degrees
             )
-    elif not (np.isfinite(config.focal_px) and config.focal_px > 0.0):
-        raise DepthCameraConfigError(
-            f"focal_px must be positive and finite, got {config.focal_px}."
+    elif not _IsPositiveFinite(config.focal_px):
+        raise _CameraFieldError(
+            "focal_px", "finite and > 0 [pixels], or None", config.focal_px
         )
-    if not (np.isfinite(config.fps) and config.fps > 0.0):
-        raise DepthCameraConfigError(
-            f"fps must be positive and finite, got {config.fps}."
+    if not _IsPositiveFinite(config.fps):
+        raise _CameraFieldError("fps", "finite and > 0 [Hz]", config.fps)
+    if not (np.isfinite(config.capture_offset) and config.capture_offset >= 0):
+        raise _CameraFieldError(
+            "capture_offset", "finite and >= 0 [s]", config.capture_offset
         )
-    if config.capture_offset < 0.0:
-        raise DepthCameraConfigError(
-            f"capture_offset must be >= 0 [s], got {config.capture_offset}."
-        )
-    if not (0.0 < config.z_near < config.z_far < np.inf):
-        raise DepthCameraConfigError(
-            "need 0 < z_near < z_far < inf [m], got z_near="
-            f"{config.z_near}, z_far={config.z_far}."
+    for name in ("z_near", "z_far"):
+        value = getattr(config, name)
+        if not _IsPositiveFinite(value):
+            raise _CameraFieldError(name, "finite and > 0 [m]", value)
+    if not config.z_near < config.z_far:
+        raise _CameraFieldError(
+            "z_near",
+            f"below z_far ({config.z_far!r} m), the farthest reported depth",
+            config.z_near,
         )
 
 

@@ -24,6 +24,12 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 
 from drake_shapeservo.common.models import ModelsDir
+from drake_shapeservo.robot.ur3 import UR3_NUM_JOINTS
+from drake_shapeservo.scenario.camera import (
+    DepthCameraConfigError,
+    ValidateDepthCameraConfig,
+)
+from drake_shapeservo.scenario.robot import RobotConfig
 from drake_shapeservo.scenario.schema import Scenario, ScenarioError
 
 DEFAULT_SCENARIO_NAME = "paper_bend"
@@ -118,29 +124,7 @@ def ValidateScenario(scenario: Scenario) -> None:
         "plant_config.discrete_contact_approximation",
         "must be 'sap' (weld constraints are only supported by SAP).",
     )
-    need(len(scenario.robot.q0) == 6, "robot.q0", "needs 6 joint angles.")
-    need(len(scenario.robot.kp) == 6, "robot.kp", "needs 6 gains.")
-    need(len(scenario.robot.kd) == 6, "robot.kd", "needs 6 gains.")
-    for field in ("q_lower", "q_upper"):
-        need(
-            len(getattr(scenario.robot, field)) in (0, 6),
-            f"robot.{field}",
-            "needs 6 joint angles (or none for the UR3's own limits).",
-        )
-    lo, hi = scenario.robot.JointLimits()
-    need(
-        bool(np.all(lo < hi)),
-        "robot.q_lower",
-        "every lower limit must be below the upper one.",
-    )
-    need(
-        bool(
-            np.all(np.asarray(scenario.robot.q0) >= lo)
-            and np.all(np.asarray(scenario.robot.q0) <= hi)
-        ),
-        "robot.q0",
-        f"lies outside the joint limits [{lo.round(3)}, {hi.round(3)}].",
-    )
+    _ValidateRobot(scenario.robot, need)
     need(scenario.duration > 0, "duration", "must be > 0 s.")
     c = scenario.controller
     need(len(c.gains) == 7, "controller.gains", "needs 7 gains.")
@@ -185,19 +169,7 @@ def ValidateScenario(scenario: Scenario) -> None:
             "a taught target needs 6 joint angles.",
         )
     cam = scenario.camera
-    if cam.look_at or cam.look_from:
-        need(
-            len(cam.look_at) == 3 and len(cam.look_from) == 3,
-            "camera.look_at",
-            "look_from and look_at need 3 numbers each.",
-        )
-        need(len(cam.up) == 3, "camera.up", "needs 3 numbers (a direction).")
-        try:
-            cam.CalcX_WC()
-        except ValueError as e:
-            raise ScenarioError(
-                f"scenario '{scenario.name}': camera: {e}"
-            ) from e
+    _ValidateCamera(scenario, need)
     pc = scenario.perception
     need(len(pc.box_min) == 3, "perception.box_min", "needs 3 numbers.")
     need(len(pc.box_max) == 3, "perception.box_max", "needs 3 numbers.")
@@ -239,6 +211,56 @@ def ValidateScenario(scenario: Scenario) -> None:
         scenario.rod.Validate()
     except ValueError as e:
         raise ScenarioError(f"scenario '{scenario.name}': rod: {e}") from e
+
+
+def _ValidateRobot(robot: RobotConfig, need) -> None:
+    n = UR3_NUM_JOINTS
+    need(len(robot.q0) == n, "robot.q0", f"needs {n} joint angles.")
+    need(len(robot.kp) == n, "robot.kp", f"needs {n} gains.")
+    need(len(robot.kd) == n, "robot.kd", f"needs {n} gains.")
+    for field in ("q_lower", "q_upper"):
+        need(
+            len(getattr(robot, field)) in (0, n),
+            f"robot.{field}",
+            f"needs {n} joint angles (or none for the UR3's own limits).",
+        )
+    lo, hi = robot.JointLimits()
+    need(
+        bool(np.all(lo < hi)),
+        "robot.q_lower",
+        "every lower limit must be below the upper one.",
+    )
+    need(
+        bool(
+            np.all(np.asarray(robot.q0) >= lo)
+            and np.all(np.asarray(robot.q0) <= hi)
+        ),
+        "robot.q0",
+        f"lies outside the joint limits [{lo.round(3)}, {hi.round(3)}].",
+    )
+
+
+def _ValidateCamera(scenario: Scenario, need) -> None:
+    cam = scenario.camera
+    try:
+        ValidateDepthCameraConfig(cam.config)
+    except DepthCameraConfigError as e:
+        raise ScenarioError(
+            f"scenario '{scenario.name}': camera.config: {e}"
+        ) from e
+    if cam.look_at or cam.look_from:
+        need(
+            len(cam.look_at) == 3 and len(cam.look_from) == 3,
+            "camera.look_at",
+            "look_from and look_at need 3 numbers each.",
+        )
+        need(len(cam.up) == 3, "camera.up", "needs 3 numbers (a direction).")
+        try:
+            cam.CalcX_WC()
+        except ValueError as e:
+            raise ScenarioError(
+                f"scenario '{scenario.name}': camera: {e}"
+            ) from e
 
 
 def _LoadRaw(path: Path) -> dict:
