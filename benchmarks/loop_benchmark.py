@@ -28,7 +28,7 @@ Instrumentation wraps the callbacks' classes before the Diagram is built
 (each wrapper adds ~1 us per call, negligible here); no library file is
 changed. The first 0.2 s (initialization, first frames) are not timed.
 
-Run: /tmp/venv/bin/python benchmarks/loop_benchmark.py [--json]
+Run: python benchmarks/loop_benchmark.py [--json]
      [--duration 3.0] [--scenario paper_bend]
 """
 
@@ -37,6 +37,7 @@ import contextlib
 import dataclasses as dc
 import functools
 import json
+import os
 import sys
 import time
 
@@ -59,6 +60,13 @@ from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.sim.camera import DepthNoise
 from drake_shapeservo.sim.station import MakeSimulatedStation
 from drake_shapeservo.targets.shapes import ResolveTarget
+
+# Mesa's llvmpipe (software GL, no GPU here) rasterizes inline: its worker
+# threads fought the simulation for the 2 cores, and inline was measured
+# 10-15 % faster. An entry point's setting (drake_shapeservo.sim.camera's
+# docstring), made before anything renders, so these numbers compare with
+# earlier runs, which the library set it for.
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 _WARMUP = 0.2  # s simulated before timing.
 

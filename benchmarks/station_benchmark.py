@@ -32,13 +32,14 @@ time per plant step including the camera's share.
 
 Targets (issue): N = 20, camera at 30 Hz: RTF >= 2; without camera: >= 3.
 
-Run: /tmp/venv/bin/python benchmarks/station_benchmark.py [--json]
+Run: python benchmarks/station_benchmark.py [--json]
      [--duration 2.0] [--segments 10 20 40] [--chunks 8]
 """
 
 import argparse
 import dataclasses as dc
 import json
+import os
 import sys
 import time
 
@@ -59,6 +60,13 @@ from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.sim.camera import FrameIndex
 from drake_shapeservo.sim.depth_noise import ApplyDepthNoise, FrameRng
 from drake_shapeservo.sim.station import MakeSimulatedStation
+
+# Mesa's llvmpipe (software GL, no GPU here) rasterizes inline: its worker
+# threads fought the simulation for the 2 cores, and inline was measured
+# 10-15 % faster. An entry point's setting (drake_shapeservo.sim.camera's
+# docstring), made before anything renders, so these numbers compare with
+# earlier runs, which the library set it for.
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 _FREQUENCY = 2 * np.pi * 0.5  # rad/s.
 

@@ -1,6 +1,12 @@
 """Tests for drake_shapeservo.sim.camera (real headless VTK rendering)."""
 
 import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -187,6 +193,59 @@ def test_noise_stage_refuses_bad_noise_fields(field, value):
     ValidateDepthCameraConfig(config)
     with pytest.raises(DepthNoiseError, match=rf"^{field} must"):
         DepthNoise(config, seed=0)
+
+
+def test_camera_module_leaves_the_process_environment_alone():
+    # Import the module, build a camera and render a frame in a fresh
+    # process without LP_NUM_THREADS (which the library once set itself;
+    # that setting belongs to entry points, see the module docstring).
+    script = textwrap.dedent(
+        """
+        import json, os
+        before = dict(os.environ)
+        import numpy as np
+        from pydrake.geometry import SceneGraph
+        from pydrake.math import RigidTransform
+        from pydrake.systems.analysis import Simulator
+        from pydrake.systems.framework import DiagramBuilder
+        from drake_shapeservo.scenario.camera import DepthCameraConfig
+        from drake_shapeservo.sim.camera import AddDepthCamera
+        builder = DiagramBuilder()
+        scene_graph = builder.AddSystem(SceneGraph())
+        ports = AddDepthCamera(
+            builder,
+            scene_graph,
+            config=DepthCameraConfig(width=32, height=24),
+            X_PC=RigidTransform(),
+            seed=0,
+        )
+        builder.ExportOutput(ports.depth_image, "depth_image")
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        simulator.AdvanceTo(0.0)
+        image = diagram.GetOutputPort("depth_image").Eval(
+            simulator.get_context()
+        )
+        assert image.width() == 32
+        after = dict(os.environ)
+        changed = sorted(
+            k for k in before.keys() | after.keys()
+            if before.get(k) != after.get(k)
+        )
+        print(json.dumps(changed))
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    result = subprocess.run(
+        [sys.executable, "-c", script],
+        env=env,
+        cwd=Path(__file__).resolve().parents[1],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout.strip().splitlines()[-1]) == []
 
 
 def test_camera_pose_looking_at_convention():

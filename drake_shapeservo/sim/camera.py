@@ -35,10 +35,24 @@ RealSense convention 0 = no data (dropped, too close, too far). Drake's
 rendered depth uses 0 for "closer than ``z_near``" and +inf for "farther
 than ``z_far``" or nothing hit; the noise stage maps both to 0 whether or
 not noise is enabled, so simulation and hardware images mean the same.
+
+Renderer threads: a setting for entry points. Without a GPU, VTK renders
+through Mesa's llvmpipe, which by default hands every frame to worker
+threads. On this project's 2-core machines those workers fight the
+simulation for the cores; rasterizing inline in the rendering thread was
+measured 10-15 % faster (the station with the camera at 2.3-2.6x instead of
+2.0-2.4x real time). Programs that render (the ``drake-shapeservo`` console
+script, benchmarks/station_benchmark.py, benchmarks/loop_benchmark.py)
+therefore set LP_NUM_THREADS=0 before the first render::
+
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+
+(before the first GL context exists; GPU drivers ignore the variable). This
+module never writes ``os.environ``: a library does not change its caller's
+process environment.
 """
 
 import dataclasses
-import os
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -312,7 +326,6 @@ def AddDepthCamera(
         DepthNoiseError: if the seed or noise parameters are invalid.
     """
     ValidateDepthCameraConfig(config)
-    _PreferInlineSoftwareRasterizer()
     if not scene_graph.HasRenderer(config.renderer_name):
         scene_graph.AddRenderer(
             config.renderer_name, MakeRenderEngineVtk(RenderEngineVtkParams())
@@ -354,21 +367,6 @@ def AddDepthCamera(
         camera_info=CameraIntrinsicsFromConfig(config),
         sensor=sensor,
     )
-
-
-def _PreferInlineSoftwareRasterizer() -> None:
-    """Asks Mesa's llvmpipe (software GL, used when there is no GPU) to
-    rasterize in the rendering thread instead of handing each frame to
-    worker threads.
-
-    On this project's 2-core machines the workers contend with the
-    simulation for the cores: measured, the station with the camera ran
-    10-15 % faster with inline rasterization (2.3-2.6x against 2.0-2.4x real
-    time). A value the user set is kept, and GPU drivers ignore the
-    variable. It must be set before the first GL context exists, hence
-    here, before the render engine is made.
-    """
-    os.environ.setdefault("LP_NUM_THREADS", "0")
 
 
 def DeprojectDepthImage(
