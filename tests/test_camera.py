@@ -425,6 +425,42 @@ def test_depth_noise_system_ports_and_determinism():
     assert FrameIndex(0.1, fps=30.0, capture_offset=0.0) == 3
 
 
+def _NoisyDepth(system, context):
+    return np.array(system.get_output_port().Eval(context).data[:, :, 0])
+
+
+def test_depth_noise_seed_lives_in_the_context():
+    config = DepthCameraConfig(width=64, height=48, dropout_probability=0.1)
+    depth = np.full((48, 64), 1.2, np.float32)
+    dut = DepthNoise(config, seed=11)
+    first = _FixedNoiseContext(dut, depth)
+    second = _FixedNoiseContext(dut, depth)
+    assert dut.GetSeed(first) == dut.GetSeed(second) == 11
+    reference = _NoisyDepth(dut, first)
+    dut.SetSeed(second, 12)
+    # Two contexts of one system draw independently ...
+    assert dut.GetSeed(first) == 11
+    np.testing.assert_array_equal(_NoisyDepth(dut, first), reference)
+    reseeded = _NoisyDepth(dut, second)
+    assert not np.array_equal(reseeded, reference)
+    # ... as a system built with the other seed does;
+    twelve = DepthNoise(config, seed=12)
+    np.testing.assert_array_equal(
+        _NoisyDepth(twelve, _FixedNoiseContext(twelve, depth)), reseeded
+    )
+    # a clone carries its context's seed, the default context the
+    # constructor's.
+    clone = second.Clone()
+    assert dut.GetSeed(clone) == 12
+    np.testing.assert_array_equal(_NoisyDepth(dut, clone), reseeded)
+    dut.SetDefaultContext(second)
+    assert dut.GetSeed(second) == 11
+    np.testing.assert_array_equal(_NoisyDepth(dut, second), reference)
+    with pytest.raises(DepthNoiseError):
+        dut.SetSeed(first, -3)
+    assert dut.GetSeed(first) == 11
+
+
 def test_depth_noise_system_rejects_bad_input():
     with pytest.raises(DepthNoiseError):
         DepthNoise(DepthCameraConfig(), seed=-1)

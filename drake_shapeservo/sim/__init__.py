@@ -6,7 +6,7 @@
 - ``elastica``: the planar Kirchhoff rod as a boundary-value problem, the
   independent reference the rod model is tested against;
 - ``camera``, ``depth_noise``: the D415-like depth camera and its noise;
-- ``faults``: injected image latency and dropped frames.
+- ``faults``: injected depth-image faults (occlusion, NaN pixels).
 
 Nothing here talks LCM; ``hardware.sim_driver`` serves this station over LCM.
 """

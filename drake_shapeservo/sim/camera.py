@@ -189,10 +189,13 @@ class DepthNoise(LeafSystem):
     data (see drake_shapeservo.sim.depth_noise.ApplyDepthNoise).
 
     The noise is a pure function of (input image, seed, frame index), the
-    frame index being ``FrameIndex(context time)``; the system has no state,
-    so Simulator resets, cloned contexts and side-by-side diagrams reproduce
-    the same frames. Evaluate it at the capture times (AddDepthCamera puts
-    it in front of a ZeroOrderHold for that).
+    frame index being ``FrameIndex(context time)``. The seed is a parameter
+    in the Context (its default is the constructor's ``seed``; ``SetSeed``
+    changes it in one context), and the system keeps no other memory, so
+    Simulator resets, cloned contexts and side-by-side diagrams reproduce
+    the same frames, and two contexts of one diagram can draw different
+    noise. Evaluate it at the capture times (AddDepthCamera puts it in
+    front of a ZeroOrderHold for that).
     """
 
     def __init__(self, config: DepthCameraConfig, *, seed: int) -> None:
@@ -210,8 +213,10 @@ class DepthNoise(LeafSystem):
         super().__init__()
         self._config = dataclasses.replace(config)
         self._info = CameraIntrinsicsFromConfig(config)
-        self._seed = int(seed)
-        FrameRng(self._seed, 0)  # Validates the seed now, not at run time.
+        FrameRng(seed, 0)  # Validates the seed now, not at run time.
+        self._seed_index = self.DeclareAbstractParameter(
+            AbstractValue.Make(int(seed))
+        )
         if config.noise_enabled:
             ApplyDepthNoise(
                 np.zeros((1, 1), np.float32),
@@ -219,7 +224,7 @@ class DepthNoise(LeafSystem):
                 subpixel=config.subpixel,
                 baseline=config.baseline,
                 dropout_probability=config.dropout_probability,
-                rng=FrameRng(self._seed, 0),
+                rng=FrameRng(seed, 0),
             )
         model = AbstractValue.Make(
             ImageDepth32F(config.width, config.height, 0.0)
@@ -238,6 +243,23 @@ class DepthNoise(LeafSystem):
 
     def get_depth_image_output_port(self) -> OutputPort:
         return self._depth_out_port
+
+    def GetSeed(self, context: Context) -> int:
+        """Returns the noise seed held in ``context``."""
+        self.ValidateContext(context)
+        return context.get_abstract_parameter(self._seed_index).get_value()
+
+    def SetSeed(self, context: Context, seed: int) -> None:
+        """Sets the noise seed of ``context`` (other contexts keep theirs).
+
+        Raises:
+            DepthNoiseError: if ``seed`` is not a non-negative integer.
+        """
+        FrameRng(seed, 0)
+        self.ValidateContext(context)
+        context.get_mutable_abstract_parameter(self._seed_index).set_value(
+            int(seed)
+        )
 
     def _CalcDepth(self, context: Context, output: AbstractValue) -> None:
         image = self._depth_in_port.Eval(context)
@@ -261,7 +283,7 @@ class DepthNoise(LeafSystem):
                 subpixel=cfg.subpixel,
                 baseline=cfg.baseline,
                 dropout_probability=cfg.dropout_probability,
-                rng=FrameRng(self._seed, k),
+                rng=FrameRng(self.GetSeed(context), k),
                 z_min=cfg.z_near,
                 z_max=cfg.z_far,
             )

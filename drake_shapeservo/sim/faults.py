@@ -15,7 +15,12 @@ import dataclasses as dc
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import (
+    Context,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+)
 from pydrake.systems.sensors import ImageDepth32F
 
 from drake_shapeservo.common.errors import ShapeServoError
@@ -70,7 +75,11 @@ class DepthImageFault(LeafSystem):
         output_ports:
         - depth_image
 
-    Stateless: the output is a function of the input and the time.
+    The output is a function of the input, the time and the NaN mask. The
+    mask (which pixels a "nan" fault spoils, (height, width) bool) is a
+    parameter in the Context, drawn from ``fault.seed`` by default;
+    ``SetNanMask`` changes it in one context. The system keeps no other
+    memory, so cloned contexts and Simulator resets behave alike.
     """
 
     def __init__(self, fault: DepthFault, *, width: int, height: int):
@@ -83,7 +92,32 @@ class DepthImageFault(LeafSystem):
             "depth_image", lambda: model.Clone(), self._Calc
         )
         rng = np.random.default_rng(fault.seed)
-        self._nan_mask = rng.random((height, width)) < fault.nan_fraction
+        self._nan_mask_index = self.DeclareAbstractParameter(
+            AbstractValue.Make(rng.random((height, width)) < fault.nan_fraction)
+        )
+
+    def GetNanMask(self, context: Context) -> np.ndarray:
+        """Returns the (height, width) bool NaN mask held in ``context``."""
+        self.ValidateContext(context)
+        return context.get_abstract_parameter(self._nan_mask_index).get_value()
+
+    def SetNanMask(self, context: Context, mask: np.ndarray) -> None:
+        """Sets the NaN mask of ``context`` (other contexts keep theirs).
+
+        Raises:
+            FaultConfigError: if ``mask`` is not a bool array of the
+                default mask's shape (height, width).
+        """
+        mask = np.asarray(mask)
+        shape = self.GetNanMask(context).shape
+        if mask.dtype != bool or mask.shape != shape:
+            raise FaultConfigError(
+                f"the NaN mask must be a bool array of shape {shape} "
+                f"(height, width); got {mask.dtype} {mask.shape}."
+            )
+        context.get_mutable_abstract_parameter(self._nan_mask_index).set_value(
+            np.array(mask, copy=True)
+        )
 
     def _Calc(self, context, output):
         image = self._input.Eval(context)
@@ -95,7 +129,7 @@ class DepthImageFault(LeafSystem):
             if self._fault.kind == "occlusion":
                 data[:] = 0.0
             else:
-                data[self._nan_mask] = np.nan
+                data[self.GetNanMask(context)] = np.nan
         out.mutable_data[:] = data
 
 
