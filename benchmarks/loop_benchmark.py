@@ -217,11 +217,20 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--scenario", default="paper_bend")
     args = parser.parse_args(argv)
+    result = _Measure(args.scenario, args.duration)
+    if args.json:
+        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        _PrintReport(result)
+    return 0
 
+
+def _Measure(scenario_name: str, T: float) -> dict:
+    """Times the station, the loop and an instrumented loop over T s."""
     _Instrument()
-    scenario = LoadScenario(args.scenario)
+    scenario = LoadScenario(scenario_name)
     y_desired = ResolveTarget(scenario)
-    T = args.duration
     h = scenario.plant_config.time_step
 
     station_rtf = _StationRtf(scenario, T, camera=True)
@@ -232,36 +241,19 @@ def main(argv=None) -> int:
         scenario, y_desired, T, instrumented=True
     )
     diff_ik_call = _DiffIkCallCost(diagram, simulator)
-
-    parts = dict(TIMERS.total)
-    calls = dict(TIMERS.calls)
-    steps = round(T / h)
-    parts["plant/SAP stepping (station, camera off)"] = (
-        steps * h / station_nocam_rtf
+    breakdown = _Breakdown(
+        wall_i,
+        plant_steps=round(T / h),
+        plant_step_wall=h / station_nocam_rtf,
+        diff_ik_calls=round(T / scenario.controller.period),
+        diff_ik_call=diff_ik_call,
     )
-    calls["plant/SAP stepping (station, camera off)"] = steps
-    diff_ik_calls = round(T / scenario.controller.period)
-    parts["DiffIK (isolated call cost)"] = diff_ik_calls * diff_ik_call
-    calls["DiffIK (isolated call cost)"] = diff_ik_calls
-    parts["framework + Python overhead (rest)"] = wall_i - sum(
-        v for k, v in parts.items()
-    )
-    calls["framework + Python overhead (rest)"] = 0
-    breakdown = [
-        {
-            "part": k,
-            "seconds": v,
-            "share": v / wall_i,
-            "calls": calls[k],
-            "ms_per_call": 1e3 * v / calls[k] if calls[k] else None,
-        }
-        for k, v in sorted(parts.items(), key=lambda kv: -kv[1])
-    ]
-    result = {
-        "scenario": args.scenario,
+    return {
+        "scenario": scenario_name,
         "duration_s": T,
         "camera_fps": scenario.camera.config.fps,
         "controller_period_s": scenario.controller.period,
+        "plant_time_step_s": h,
         "loop_rtf": loop_rtf,
         "station_rtf_camera": station_rtf,
         "station_rtf_no_camera": station_nocam_rtf,
@@ -272,32 +264,72 @@ def main(argv=None) -> int:
         "y_end": y_end.tolist(),
         "error_end_mm": 1e3 * float(np.linalg.norm((y_end - y_desired)[:4])),
     }
-    if args.json:
-        json.dump(result, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-        return 0
+
+
+def _Breakdown(
+    wall_i: float,
+    *,
+    plant_steps: int,
+    plant_step_wall: float,
+    diff_ik_calls: int,
+    diff_ik_call: float,
+) -> list[dict]:
+    """The instrumented run's wall time wall_i (s) by part, largest first:
+    the timed callbacks, the plant steps and DiffIK calls at their isolated
+    costs (s each), and the rest."""
+    parts = dict(TIMERS.total)
+    calls = dict(TIMERS.calls)
+    parts["plant/SAP stepping (station, camera off)"] = (
+        plant_steps * plant_step_wall
+    )
+    calls["plant/SAP stepping (station, camera off)"] = plant_steps
+    parts["DiffIK (isolated call cost)"] = diff_ik_calls * diff_ik_call
+    calls["DiffIK (isolated call cost)"] = diff_ik_calls
+    parts["framework + Python overhead (rest)"] = wall_i - sum(
+        v for k, v in parts.items()
+    )
+    calls["framework + Python overhead (rest)"] = 0
+    return [
+        {
+            "part": k,
+            "seconds": v,
+            "share": v / wall_i,
+            "calls": calls[k],
+            "ms_per_call": 1e3 * v / calls[k] if calls[k] else None,
+        }
+        for k, v in sorted(parts.items(), key=lambda kv: -kv[1])
+    ]
+
+
+def _PrintReport(result: dict) -> None:
+    loop_rtf = result["loop_rtf"]
+    station_rtf = result["station_rtf_camera"]
     print(
-        f"loop benchmark: {args.scenario}, {T} s simulated, camera "
-        f"{scenario.camera.config.fps:g} Hz, controller "
-        f"{1e3 * scenario.controller.period:g} ms, plant {1e3 * h:g} ms"
+        f"loop benchmark: {result['scenario']}, {result['duration_s']} s "
+        f"simulated, camera {result['camera_fps']:g} Hz, controller "
+        f"{1e3 * result['controller_period_s']:g} ms, plant "
+        f"{1e3 * result['plant_time_step_s']:g} ms"
     )
     print(
         f"  loop RTF {loop_rtf:.2f} (target >= 1.0: "
         f"{'met' if loop_rtf >= 1.0 else 'NOT met'}); station alone RTF "
-        f"{station_rtf:.2f} with camera, {station_nocam_rtf:.2f} without; "
+        f"{station_rtf:.2f} with camera, "
+        f"{result['station_rtf_no_camera']:.2f} without; "
         f"loop / station {loop_rtf / station_rtf:.3f}"
     )
     print(f"  |y - y_d| (r, p_C) at the end: {result['error_end_mm']:.2f} mm")
-    print(f"breakdown of an instrumented run ({wall_i:.2f} s wall):")
+    print(
+        "breakdown of an instrumented run "
+        f"({result['instrumented_wall_s']:.2f} s wall):"
+    )
     print(f"  {'part':44s} {'s':>6} {'share':>6} {'calls':>6} {'ms/call':>8}")
-    for row in breakdown:
+    for row in result["breakdown"]:
         per = row["ms_per_call"]
         print(
             f"  {row['part']:44s} {row['seconds']:6.3f} "
             f"{100 * row['share']:5.1f}% {row['calls']:6d} "
             f"{per if per is not None else float('nan'):8.3f}"
         )
-    return 0
 
 
 if __name__ == "__main__":

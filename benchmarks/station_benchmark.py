@@ -229,6 +229,17 @@ def FrameCosts(num_segments: int, repeats: int = 15) -> dict:
 
 
 def main(argv=None) -> int:
+    args = _ParseArgs(argv)
+    result, amplitude, tool_speed = _Measure(args)
+    if args.json:
+        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        _PrintReport(result, amplitude, tool_speed)
+    return 0
+
+
+def _ParseArgs(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print JSON")
     parser.add_argument(
@@ -238,8 +249,12 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--chunks", type=int, default=8, help="turns per configuration"
     )
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
 
+
+def _Measure(args) -> tuple[dict, float, float]:
+    """Runs every configuration; returns the result and the sine's joint
+    amplitude (rad) and peak tool speed (m/s)."""
     base_scenario = LoadScenario("paper_bend")
     h = base_scenario.plant_config.time_step
     q0 = np.asarray(base_scenario.robot.q0)
@@ -281,21 +296,6 @@ def main(argv=None) -> int:
             }
         )
     frames = {N: FrameCosts(N) for N in args.segments}
-
-    def Find(N, camera, motion):
-        for r in rows:
-            if (r["N"], r["camera"], r["motion"]) == (N, camera, motion):
-                return r["rtf"]
-        return float("nan")
-
-    targets = {}
-    if 20 in args.segments:
-        targets = {
-            "N20_camera_hold_rtf>=2": Find(20, True, "hold") >= 2.0,
-            "N20_camera_sine_rtf>=2": Find(20, True, "sine") >= 2.0,
-            "N20_nocamera_hold_rtf>=3": Find(20, False, "hold") >= 3.0,
-            "N20_nocamera_sine_rtf>=3": Find(20, False, "sine") >= 3.0,
-        }
     result = {
         "time_step_s": h,
         "duration_s": args.duration,
@@ -303,16 +303,37 @@ def main(argv=None) -> int:
         "baseline_arm_only_rtf": baseline,
         "rows": rows,
         "frame_costs": {str(k): v for k, v in frames.items()},
-        "targets_met": targets,
+        "targets_met": _TargetsMet(rows, args.segments),
     }
-    if args.json:
-        json.dump(result, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-        return 0
+    return result, amplitude, tool_speed
+
+
+def _TargetsMet(rows: list[dict], segments: list[int]) -> dict:
+    """The issue's RTF targets for N = 20 (none if N = 20 was not run)."""
+
+    def Find(N, camera, motion):
+        for r in rows:
+            if (r["N"], r["camera"], r["motion"]) == (N, camera, motion):
+                return r["rtf"]
+        return float("nan")
+
+    if 20 not in segments:
+        return {}
+    return {
+        "N20_camera_hold_rtf>=2": Find(20, True, "hold") >= 2.0,
+        "N20_camera_sine_rtf>=2": Find(20, True, "sine") >= 2.0,
+        "N20_nocamera_hold_rtf>=3": Find(20, False, "hold") >= 3.0,
+        "N20_nocamera_sine_rtf>=3": Find(20, False, "sine") >= 3.0,
+    }
+
+
+def _PrintReport(result: dict, amplitude: float, tool_speed: float) -> None:
+    h = result["time_step_s"]
     print(
-        f"station benchmark: {args.duration} s simulated per row, h = "
+        f"station benchmark: {result['duration_s']} s simulated per row, h = "
         f"{1e3 * h:g} ms; baseline (arm-only plant, hold) RTF "
-        f"{baseline:.2f}; sine: {np.degrees(amplitude):.2f} deg at "
+        f"{result['baseline_arm_only_rtf']:.2f}; sine: "
+        f"{np.degrees(amplitude):.2f} deg at "
         f"{_FREQUENCY / (2 * np.pi):g} Hz on every joint, peak tool speed "
         f"{tool_speed:g} m/s (the loop's cap)"
     )
@@ -320,7 +341,7 @@ def main(argv=None) -> int:
         f"{'N':>3} {'camera':>6} {'motion':>6} {'RTF':>6} {'/base':>6} "
         f"{'ms/step':>8} {'gap mm':>8} {'gap mrad':>9}"
     )
-    for r in rows:
+    for r in result["rows"]:
         print(
             f"{r['N']:>3} {'30Hz' if r['camera'] else 'off':>6} "
             f"{r['motion']:>6} {r['rtf']:6.2f} {r['rtf_vs_baseline']:6.3f} "
@@ -328,14 +349,13 @@ def main(argv=None) -> int:
             f"{r['weld_angle_mrad']:9.4f}"
         )
     print("per frame (848x480, median):")
-    for N, f in frames.items():
+    for N, f in result["frame_costs"].items():
         print(
-            f"  N = {N:>2}: render {f['render_ms']:6.2f} ms, noise "
+            f"  N = {int(N):>2}: render {f['render_ms']:6.2f} ms, noise "
             f"{f['noise_ms']:5.2f} ms ({f['valid_pixels']} valid pixels)"
         )
-    for name, ok in targets.items():
+    for name, ok in result["targets_met"].items():
         print(f"  target {name}: {'met' if ok else 'NOT met'}")
-    return 0
 
 
 if __name__ == "__main__":
