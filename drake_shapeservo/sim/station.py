@@ -164,6 +164,8 @@ def RestRodPositions(
     X_WE = GraspPoseAt(scenario, q_ur3)
     _CheckReach(scenario, X_WF, X_WE)
     try:
+        # The grasp weld puts the rod end frame G on the grasp frame E
+        # (AddRodGraspWeld's X_GraspRodEnd is the identity): X_WG = X_WE.
         solution = SolveRodEquilibrium(
             scenario.rod, X_WF, X_WE, gravity=scenario.gravity
         )
