@@ -1,6 +1,12 @@
 """Tests for drake_shapeservo.sim.camera (real headless VTK rendering)."""
 
 import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,6 +31,7 @@ from drake_shapeservo.scenario.camera import (
     CameraPoseLookingAt,
     DepthCameraConfig,
     DepthCameraConfigError,
+    ValidateDepthCameraConfig,
 )
 from drake_shapeservo.sim.camera import (
     AddDepthCamera,
@@ -125,6 +132,120 @@ def test_focal_override_and_invalid_config():
     assert camera.core().renderer_name() == "other"
     assert camera.depth_range().min_depth() == 0.16
     assert camera.depth_range().max_depth() == 4.0
+
+
+_NAN, _INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        *[
+            (field, value)
+            for field in ("width", "height")
+            for value in (0, -1, 2.5, _NAN, _INF)
+        ],
+        *[
+            ("fov_y_degrees", value)
+            for value in (_NAN, _INF, -_INF, 0.0, -1.0, 180.0)
+        ],
+        *[("focal_px", value) for value in (_NAN, _INF, 0.0, -1.0)],
+        *[("fps", value) for value in (_NAN, _INF, 0.0, -1.0)],
+        *[("capture_offset", value) for value in (_NAN, _INF, -1e-3)],
+        *[
+            (field, value)
+            for field in ("z_near", "z_far")
+            for value in (_NAN, _INF, 0.0, -1.0)
+        ],
+    ],
+)
+def test_every_checked_field_refuses_nan_inf_zero_and_negatives(field, value):
+    dut = DepthCameraConfig(**{field: value})
+    with pytest.raises(
+        DepthCameraConfigError, match=rf"^DepthCameraConfig\.{field} must "
+    ):
+        ValidateDepthCameraConfig(dut)
+
+
+def test_checked_fields_accept_their_boundaries():
+    ValidateDepthCameraConfig(DepthCameraConfig(capture_offset=0.0))
+    ValidateDepthCameraConfig(
+        DepthCameraConfig(fov_y_degrees=_NAN, focal_px=600.0)
+    )  # the focal length overrides the field of view
+    with pytest.raises(
+        DepthCameraConfigError,
+        match=r"^DepthCameraConfig\.z_near must be below",
+    ):
+        ValidateDepthCameraConfig(DepthCameraConfig(z_near=1.0, z_far=1.0))
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        *[("subpixel", value) for value in (_NAN, _INF, -0.1)],
+        *[("baseline", value) for value in (_NAN, _INF, 0.0, -0.05)],
+        *[("dropout_probability", value) for value in (_NAN, -0.1, 1.1)],
+    ],
+)
+def test_noise_stage_refuses_bad_noise_fields(field, value):
+    # The noise fields are checked where they are used, by the noise stage.
+    config = DepthCameraConfig(width=8, height=6, **{field: value})
+    ValidateDepthCameraConfig(config)
+    with pytest.raises(DepthNoiseError, match=rf"^{field} must"):
+        DepthNoise(config, seed=0)
+
+
+def test_camera_module_leaves_the_process_environment_alone():
+    # Import the module, build a camera and render a frame in a fresh
+    # process without LP_NUM_THREADS (which the library once set itself;
+    # that setting belongs to entry points, see the module docstring).
+    script = textwrap.dedent(
+        """
+        import json, os
+        before = dict(os.environ)
+        import numpy as np
+        from pydrake.geometry import SceneGraph
+        from pydrake.math import RigidTransform
+        from pydrake.systems.analysis import Simulator
+        from pydrake.systems.framework import DiagramBuilder
+        from drake_shapeservo.scenario.camera import DepthCameraConfig
+        from drake_shapeservo.sim.camera import AddDepthCamera
+        builder = DiagramBuilder()
+        scene_graph = builder.AddSystem(SceneGraph())
+        ports = AddDepthCamera(
+            builder,
+            scene_graph,
+            config=DepthCameraConfig(width=32, height=24),
+            X_PC=RigidTransform(),
+            seed=0,
+        )
+        builder.ExportOutput(ports.depth_image, "depth_image")
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        simulator.AdvanceTo(0.0)
+        image = diagram.GetOutputPort("depth_image").Eval(
+            simulator.get_context()
+        )
+        assert image.width() == 32
+        after = dict(os.environ)
+        changed = sorted(
+            k for k in before.keys() | after.keys()
+            if before.get(k) != after.get(k)
+        )
+        print(json.dumps(changed))
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    result = subprocess.run(
+        [sys.executable, "-c", script],
+        env=env,
+        cwd=Path(__file__).resolve().parents[1],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout.strip().splitlines()[-1]) == []
 
 
 def test_camera_pose_looking_at_convention():
@@ -302,6 +423,42 @@ def test_depth_noise_system_ports_and_determinism():
         np.array(other.get_output_port().Eval(other_context).data), a0
     )
     assert FrameIndex(0.1, fps=30.0, capture_offset=0.0) == 3
+
+
+def _NoisyDepth(system, context):
+    return np.array(system.get_output_port().Eval(context).data[:, :, 0])
+
+
+def test_depth_noise_seed_lives_in_the_context():
+    config = DepthCameraConfig(width=64, height=48, dropout_probability=0.1)
+    depth = np.full((48, 64), 1.2, np.float32)
+    dut = DepthNoise(config, seed=11)
+    first = _FixedNoiseContext(dut, depth)
+    second = _FixedNoiseContext(dut, depth)
+    assert dut.GetSeed(first) == dut.GetSeed(second) == 11
+    reference = _NoisyDepth(dut, first)
+    dut.SetSeed(second, 12)
+    # Two contexts of one system draw independently ...
+    assert dut.GetSeed(first) == 11
+    np.testing.assert_array_equal(_NoisyDepth(dut, first), reference)
+    reseeded = _NoisyDepth(dut, second)
+    assert not np.array_equal(reseeded, reference)
+    # ... as a system built with the other seed does;
+    twelve = DepthNoise(config, seed=12)
+    np.testing.assert_array_equal(
+        _NoisyDepth(twelve, _FixedNoiseContext(twelve, depth)), reseeded
+    )
+    # a clone carries its context's seed, the default context the
+    # constructor's.
+    clone = second.Clone()
+    assert dut.GetSeed(clone) == 12
+    np.testing.assert_array_equal(_NoisyDepth(dut, clone), reseeded)
+    dut.SetDefaultContext(second)
+    assert dut.GetSeed(second) == 11
+    np.testing.assert_array_equal(_NoisyDepth(dut, second), reference)
+    with pytest.raises(DepthNoiseError):
+        dut.SetSeed(first, -3)
+    assert dut.GetSeed(first) == 11
 
 
 def test_depth_noise_system_rejects_bad_input():

@@ -35,10 +35,24 @@ RealSense convention 0 = no data (dropped, too close, too far). Drake's
 rendered depth uses 0 for "closer than ``z_near``" and +inf for "farther
 than ``z_far``" or nothing hit; the noise stage maps both to 0 whether or
 not noise is enabled, so simulation and hardware images mean the same.
+
+Renderer threads: a setting for entry points. Without a GPU, VTK renders
+through Mesa's llvmpipe, which by default hands every frame to worker
+threads. On this project's 2-core machines those workers fight the
+simulation for the cores; rasterizing inline in the rendering thread was
+measured 10-15 % faster (the station with the camera at 2.3-2.6x instead of
+2.0-2.4x real time). Programs that render (the ``drake-shapeservo`` console
+script, benchmarks/station_benchmark.py, benchmarks/loop_benchmark.py)
+therefore set LP_NUM_THREADS=0 before the first render::
+
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+
+(before the first GL context exists; GPU drivers ignore the variable). This
+module never writes ``os.environ``: a library does not change its caller's
+process environment.
 """
 
 import dataclasses
-import os
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -175,10 +189,13 @@ class DepthNoise(LeafSystem):
     data (see drake_shapeservo.sim.depth_noise.ApplyDepthNoise).
 
     The noise is a pure function of (input image, seed, frame index), the
-    frame index being ``FrameIndex(context time)``; the system has no state,
-    so Simulator resets, cloned contexts and side-by-side diagrams reproduce
-    the same frames. Evaluate it at the capture times (AddDepthCamera puts
-    it in front of a ZeroOrderHold for that).
+    frame index being ``FrameIndex(context time)``. The seed is a parameter
+    in the Context (its default is the constructor's ``seed``; ``SetSeed``
+    changes it in one context), and the system keeps no other memory, so
+    Simulator resets, cloned contexts and side-by-side diagrams reproduce
+    the same frames, and two contexts of one diagram can draw different
+    noise. Evaluate it at the capture times (AddDepthCamera puts it in
+    front of a ZeroOrderHold for that).
     """
 
     def __init__(self, config: DepthCameraConfig, *, seed: int) -> None:
@@ -196,8 +213,10 @@ class DepthNoise(LeafSystem):
         super().__init__()
         self._config = dataclasses.replace(config)
         self._info = CameraIntrinsicsFromConfig(config)
-        self._seed = int(seed)
-        FrameRng(self._seed, 0)  # Validates the seed now, not at run time.
+        FrameRng(seed, 0)  # Validates the seed now, not at run time.
+        self._seed_index = self.DeclareAbstractParameter(
+            AbstractValue.Make(int(seed))
+        )
         if config.noise_enabled:
             ApplyDepthNoise(
                 np.zeros((1, 1), np.float32),
@@ -205,7 +224,7 @@ class DepthNoise(LeafSystem):
                 subpixel=config.subpixel,
                 baseline=config.baseline,
                 dropout_probability=config.dropout_probability,
-                rng=FrameRng(self._seed, 0),
+                rng=FrameRng(seed, 0),
             )
         model = AbstractValue.Make(
             ImageDepth32F(config.width, config.height, 0.0)
@@ -224,6 +243,23 @@ class DepthNoise(LeafSystem):
 
     def get_depth_image_output_port(self) -> OutputPort:
         return self._depth_out_port
+
+    def GetSeed(self, context: Context) -> int:
+        """Returns the noise seed held in ``context``."""
+        self.ValidateContext(context)
+        return context.get_abstract_parameter(self._seed_index).get_value()
+
+    def SetSeed(self, context: Context, seed: int) -> None:
+        """Sets the noise seed of ``context`` (other contexts keep theirs).
+
+        Raises:
+            DepthNoiseError: if ``seed`` is not a non-negative integer.
+        """
+        FrameRng(seed, 0)
+        self.ValidateContext(context)
+        context.get_mutable_abstract_parameter(self._seed_index).set_value(
+            int(seed)
+        )
 
     def _CalcDepth(self, context: Context, output: AbstractValue) -> None:
         image = self._depth_in_port.Eval(context)
@@ -247,7 +283,7 @@ class DepthNoise(LeafSystem):
                 subpixel=cfg.subpixel,
                 baseline=cfg.baseline,
                 dropout_probability=cfg.dropout_probability,
-                rng=FrameRng(self._seed, k),
+                rng=FrameRng(self.GetSeed(context), k),
                 z_min=cfg.z_near,
                 z_max=cfg.z_far,
             )
@@ -312,7 +348,6 @@ def AddDepthCamera(
         DepthNoiseError: if the seed or noise parameters are invalid.
     """
     ValidateDepthCameraConfig(config)
-    _PreferInlineSoftwareRasterizer()
     if not scene_graph.HasRenderer(config.renderer_name):
         scene_graph.AddRenderer(
             config.renderer_name, MakeRenderEngineVtk(RenderEngineVtkParams())
@@ -354,21 +389,6 @@ def AddDepthCamera(
         camera_info=CameraIntrinsicsFromConfig(config),
         sensor=sensor,
     )
-
-
-def _PreferInlineSoftwareRasterizer() -> None:
-    """Asks Mesa's llvmpipe (software GL, used when there is no GPU) to
-    rasterize in the rendering thread instead of handing each frame to
-    worker threads.
-
-    On this project's 2-core machines the workers contend with the
-    simulation for the cores: measured, the station with the camera ran
-    10-15 % faster with inline rasterization (2.3-2.6x against 2.0-2.4x real
-    time). A value the user set is kept, and GPU drivers ignore the
-    variable. It must be set before the first GL context exists, hence
-    here, before the render engine is made.
-    """
-    os.environ.setdefault("LP_NUM_THREADS", "0")
 
 
 def DeprojectDepthImage(
