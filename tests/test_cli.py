@@ -1,220 +1,218 @@
-import importlib.util
+"""Tests of the command line's dispatch, exit codes and entry points
+(drake_shapeservo/cli/app.py, errors.py, __main__.py)."""
+
+import importlib
 import json
+import pkgutil
 import shutil
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_testing import AssertOneLineError, RunMain
 
 import drake_shapeservo
-from drake_shapeservo.cli import main
+import drake_shapeservo.cli
+from drake_shapeservo.cli import SUBCOMMANDS, ConsoleMain
+from drake_shapeservo.closed_loop import HardwareLinkLostError
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.hardware.realsense import RealsenseDeviceError
+from drake_shapeservo.hardware.ur_interface import HardwareTimeoutError
 from drake_shapeservo.perception.arc_fit import FitArc
-from drake_shapeservo.perception.cloud_io import LoadPointCloud, SavePointCloud
+from drake_shapeservo.perception.cloud_io import LoadPointCloud
 
 _REPO = Path(__file__).resolve().parents[1]
 _SAMPLE = _REPO / "examples" / "data" / "arc_cloud.npy"
-_ROD_RADIUS = 0.005
-
-
-def _RunMain(capsys, argv):
-    rc = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def _RunJson(capsys, argv):
-    rc, out, err = _RunMain(capsys, [*argv, "--json"])
-    assert rc == 0, err
-    assert err == ""
-    lines = out.strip().splitlines()
-    assert len(lines) == 1  # one object, one line, for machines
-    return json.loads(lines[0])
-
-
-def _AssertMatchesFit(result, fit, num_points):
-    np.testing.assert_array_equal(result["y"], fit.y)
-    assert result["radius"] == fit.radius
-    np.testing.assert_array_equal(result["center"], fit.center)
-    np.testing.assert_array_equal(result["normal"], fit.normal)
-    assert result["residual_mean"] == fit.residual_mean
-    assert result["residual_variance"] == fit.residual_variance
-    assert result["rms_distance"] == fit.rms_distance
-    assert result["iterations"] == fit.iterations
-    assert result["num_inliers"] == int(np.count_nonzero(fit.inliers))
-    assert result["num_points"] == num_points
-    np.testing.assert_allclose(
-        result["swept_angle_deg"], np.rad2deg(fit.swept_angle)
-    )
-
-
-def test_sample_cloud_is_small_and_reproducible():
-    assert _SAMPLE.stat().st_size < 100_000
-    spec = importlib.util.spec_from_file_location(
-        "make_sample_cloud", _REPO / "examples" / "make_sample_cloud.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    points, y_true = module.MakeSampleCloud()
-    committed = np.load(_SAMPLE)
-    assert committed.dtype == np.float32
-    np.testing.assert_array_equal(committed, points.astype(np.float32))
-    assert committed.shape == (2000, 3)
-    # The points are on the rod surface: mean distance to the true
-    # centreline circle is the rod radius (5 mm), within the noise.
-    r, p_C, n = y_true[0], y_true[1:4], y_true[4:]
-    d = committed - p_C
-    h = d @ n
-    in_plane = np.linalg.norm(d - np.outer(h, n), axis=1)
-    dist = np.hypot(in_plane - r, h)
-    np.testing.assert_allclose(dist.mean(), _ROD_RADIUS, atol=5e-4)
-
-
-def test_fit_json_matches_direct_fit(capsys):
-    result = _RunJson(capsys, ["fit", _SAMPLE, "--tube-radius", _ROD_RADIUS])
-    points = LoadPointCloud(_SAMPLE)
-    fit = FitArc(points, tube_radius=_ROD_RADIUS)
-    _AssertMatchesFit(result, fit, len(points))
-    assert result["file"] == str(_SAMPLE)
-    assert result["tube_radius"] == _ROD_RADIUS
-    assert result["loss"] == "linear"
-    assert result["ransac"] is False
-    assert result["normal_hint"] is None
-    # The sample's ground truth (examples/make_sample_cloud.py): the
-    # tube-corrected fit recovers r = 0.16 m to well under a millimetre.
-    assert abs(result["radius"] - 0.16) < 1e-3
-
-
-def test_fit_options_are_passed_through(capsys):
-    argv = [
-        "fit",
-        _SAMPLE,
-        "--tube-radius",
-        _ROD_RADIUS,
-        "--loss",
-        "huber",
-        "--ransac",
-        "--seed",
-        3,
-        "--inlier-threshold",
-        0.004,
-        "--normal-hint",
-        0,
-        -1,
-        0,
-    ]
-    result = _RunJson(capsys, argv)
-    points = LoadPointCloud(_SAMPLE)
-    fit = FitArc(
-        points,
-        tube_radius=_ROD_RADIUS,
-        loss="huber",
-        ransac=True,
-        seed=3,
-        inlier_threshold=0.004,
-        normal_hint=np.array([0.0, -1.0, 0.0]),
-    )
-    _AssertMatchesFit(result, fit, len(points))
-    assert result["normal"][1] < 0  # the hint flipped the default sign
-    assert result["loss"] == "huber"
-    assert result["ransac"] is True
-    assert result["seed"] == 3
-    assert result["inlier_threshold"] == 0.004
-    assert result["normal_hint"] == [0.0, -1.0, 0.0]
-
-
-def test_fit_readable_output(capsys):
-    rc, out, err = _RunMain(capsys, ["fit", _SAMPLE])
-    assert rc == 0 and err == ""
-    fit = FitArc(LoadPointCloud(_SAMPLE))
-    assert out.startswith(f"{_SAMPLE}: 2000 points\n")
-    assert f"radius  r     {fit.radius:.5f} m" in out
-    y_text = ", ".join(f"{v:+.5f}" for v in fit.y)
-    assert f"y = [r, p_C, n] = [{y_text}]" in out
-    assert f"rms distance  {1e3 * fit.rms_distance:.3f} mm" in out
-    assert f"iterations    {fit.iterations}" in out
-    assert "inliers       2000 of 2000" in out
-
-
-@pytest.mark.parametrize("suffix", [".csv", ".ply", ".pcd"])
-def test_fit_other_formats(capsys, tmp_path, suffix):
-    points = LoadPointCloud(_SAMPLE)[::10]
-    path = tmp_path / f"cloud{suffix}"
-    SavePointCloud(path, points)
-    result = _RunJson(capsys, ["fit", path])
-    _AssertMatchesFit(result, FitArc(points), len(points))
-
-
-def _AssertOneLineError(capsys, argv, *fragments):
-    rc, out, err = _RunMain(capsys, argv)
-    assert rc == 2
-    assert out == ""
-    assert err.endswith("\n") and err.count("\n") == 1, err
-    assert err.startswith("drake-shapeservo fit: error: ")
-    for fragment in fragments:
-        assert fragment in err
-    return err
-
-
-def test_fit_bad_files(capsys, tmp_path):
-    missing = tmp_path / "missing.npy"
-    _AssertOneLineError(capsys, ["fit", missing], str(missing), "no such file")
-    odd = tmp_path / "cloud.obj"
-    odd.write_text("v 1 2 3\n")
-    _AssertOneLineError(capsys, ["fit", odd, "--json"], str(odd), "unknown")
-    bad = tmp_path / "bad.csv"
-    bad.write_text("1,2,3\n4,5,x\n")
-    _AssertOneLineError(capsys, ["fit", bad], str(bad), "line 2")
-    binary = tmp_path / "b.ply"
-    binary.write_text(
-        "ply\nformat binary_little_endian 1.0\nelement vertex 0\nend_header\n"
-    )
-    _AssertOneLineError(capsys, ["fit", binary], str(binary), "not supported")
-
-
-def test_fit_unfittable_clouds(capsys, tmp_path):
-    line = tmp_path / "line.npy"
-    SavePointCloud(line, np.outer(np.linspace(0, 1, 50), [1.0, 2.0, 3.0]))
-    _AssertOneLineError(
-        capsys, ["fit", line, "--json"], str(line), "cannot fit an arc"
-    )
-    two = tmp_path / "two.csv"
-    SavePointCloud(two, [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
-    _AssertOneLineError(capsys, ["fit", two], str(two), "cannot fit an arc")
 
 
 def test_usage_errors(capsys):
-    rc, out, err = _RunMain(capsys, [])
+    rc, out, err = RunMain(capsys, [])
     assert rc == 2 and "a command is required" in err
-    rc, out, err = _RunMain(capsys, ["fit", _SAMPLE, "--tube-radius", "-1"])
-    assert rc == 2 and "--tube-radius" in err
-    rc, out, err = _RunMain(capsys, ["fit", _SAMPLE, "--loss", "l1"])
-    assert rc == 2 and "invalid choice" in err
-    rc, out, err = _RunMain(capsys, ["fit", _SAMPLE, "--normal-hint", 0, 1])
-    assert rc == 2 and "--normal-hint" in err
-    rc, out, err = _RunMain(
-        capsys, ["fit", _SAMPLE, "--normal-hint", 0, "nan", 1]
-    )
-    assert rc == 2 and "finite" in err
-    _AssertOneLineError(
-        capsys,
-        ["fit", _SAMPLE, "--inlier-threshold", "0.01"],
-        "--inlier-threshold needs --ransac",
-    )
-    rc, out, err = _RunMain(capsys, ["nonsense"])
+    rc, out, err = RunMain(capsys, ["nonsense"])
     assert rc == 2 and "invalid choice" in err
 
 
 def test_help_and_version(capsys):
-    rc, out, _ = _RunMain(capsys, ["--help"])
-    assert rc == 0 and "fit" in out
-    rc, out, _ = _RunMain(capsys, ["fit", "--help"])
+    rc, out, _ = RunMain(capsys, ["--help"])
+    assert rc == 0
+    for subcommand in SUBCOMMANDS:
+        assert subcommand.name in out
+    rc, out, _ = RunMain(capsys, ["fit", "--help"])
     assert rc == 0 and "--tube-radius" in out and "--ransac" in out
-    rc, out, _ = _RunMain(capsys, ["--version"])
+    rc, out, _ = RunMain(capsys, ["--version"])
     assert rc == 0 and out.strip() == (
         f"drake-shapeservo {drake_shapeservo.__version__}"
     )
+
+
+def test_every_subcommand_module_is_listed():
+    found = []
+    for info in pkgutil.iter_modules(drake_shapeservo.cli.__path__):
+        module = importlib.import_module(f"drake_shapeservo.cli.{info.name}")
+        command = getattr(module, "COMMAND", None)
+        if command is not None:
+            # One module per subcommand, named after it.
+            assert command.name.replace("-", "_") == info.name
+            found.append(command)
+    assert sorted(found, key=lambda c: c.name) == sorted(
+        SUBCOMMANDS, key=lambda c: c.name
+    )
+    assert len(found) == 7
+
+
+# ---- errors and exit codes ---------------------------------------------------
+
+
+class _UserError(ShapeServoError):
+    """Stands for any error a user can cause, raised by any library module."""
+
+
+# Each subcommand with the library function it calls to do its work (the
+# subcommands import them when they run, so a patch of the module reaches
+# them).
+_WORK = [
+    (["fit", _SAMPLE], "drake_shapeservo.perception.arc_fit.FitArc"),
+    (["simulate", "--quiet"], "drake_shapeservo.closed_loop.RunClosedLoop"),
+    (["measure"], "drake_shapeservo.targets.hardware.MeasureShapeOverLcm"),
+    (["sim-driver"], "drake_shapeservo.hardware.sim_driver.RunSimDriver"),
+    (
+        ["identify"],
+        "drake_shapeservo.experiments.identify.RunIdentification",
+    ),
+    (
+        ["validate-jacobian"],
+        "drake_shapeservo.experiments.jacobian_validation."
+        "RunJacobianValidation",
+    ),
+    (
+        ["realsense-publisher"],
+        "drake_shapeservo.hardware.realsense.RunRealsensePublisher",
+    ),
+]
+
+
+_WORK_IDS = [argv[0] for argv, _ in _WORK]
+
+
+def test_the_table_covers_every_subcommand():
+    assert {argv[0] for argv, _ in _WORK} == {c.name for c in SUBCOMMANDS}
+
+
+def _Raising(error):
+    def Work(*args, **kwargs):
+        raise error
+
+    return Work
+
+
+@pytest.mark.parametrize("argv, work", _WORK, ids=_WORK_IDS)
+def test_a_user_error_is_one_line_and_exit_2(
+    argv, work, capsys, monkeypatch, tmp_path
+):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(
+        work, _Raising(_UserError("the input is wrong;\n  fix it"))
+    )
+    AssertOneLineError(capsys, argv, "the input is wrong; fix it")
+
+
+def _NumpyBug(*args, **kwargs):
+    return np.linalg.inv(np.zeros((3, 3)))  # raises LinAlgError, a ValueError
+
+
+@pytest.mark.parametrize("argv, work", _WORK, ids=_WORK_IDS)
+@pytest.mark.parametrize(
+    "bug, error",
+    [
+        (_Raising(ValueError("a bug")), ValueError),
+        (_NumpyBug, np.linalg.LinAlgError),
+    ],
+    ids=["ValueError", "numpy"],
+)
+def test_a_bug_propagates_with_its_traceback(
+    argv, work, bug, error, capsys, monkeypatch, tmp_path
+):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(work, bug)
+    with pytest.raises(error):
+        drake_shapeservo.cli.main([str(a) for a in argv])
+    assert "error:" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, work, error",
+    [
+        (
+            ["simulate", "--hardware", "--quiet"],
+            "drake_shapeservo.closed_loop.RunClosedLoop",
+            HardwareLinkLostError("robot status\n 0.4 s old"),
+        ),
+        (
+            ["simulate", "--hardware", "--quiet"],
+            "drake_shapeservo.closed_loop.RunClosedLoop",
+            HardwareTimeoutError("no status message"),
+        ),
+        (
+            ["measure"],
+            "drake_shapeservo.targets.hardware.MeasureShapeOverLcm",
+            HardwareTimeoutError("no status message"),
+        ),
+        (
+            ["realsense-publisher"],
+            "drake_shapeservo.hardware.realsense.RunRealsensePublisher",
+            RealsenseDeviceError("the camera\n went away"),
+        ),
+    ],
+    ids=["simulate-lost", "simulate-timeout", "measure", "realsense"],
+)
+def test_a_link_failure_is_one_line_and_exit_3(
+    argv, work, error, capsys, monkeypatch, tmp_path
+):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(work, _Raising(error))
+    message = " ".join(str(error).split())
+    AssertOneLineError(capsys, argv, message, code=3)
+
+
+def test_a_bug_shows_its_traceback_from_the_console_script():
+    script = textwrap.dedent(
+        f"""
+        import drake_shapeservo.perception.arc_fit as arc_fit
+        import numpy as np
+        from drake_shapeservo.cli import ConsoleMain
+
+        arc_fit.FitArc = lambda *a, **k: np.linalg.inv(np.zeros((3, 3)))
+        ConsoleMain(["fit", {str(_SAMPLE)!r}])
+        """
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+        cwd=_REPO,
+    )
+    assert done.returncode == 1  # Python's own code for an uncaught error
+    assert done.stderr.startswith("Traceback (most recent call last):")
+    assert "LinAlgError: Singular matrix" in done.stderr
+    assert "drake-shapeservo fit: error" not in done.stderr
+
+
+# ---- ConsoleMain ------------------------------------------------------------
+
+
+def test_console_main_exits_with_mains_code(capsys):
+    with pytest.raises(SystemExit) as info:
+        ConsoleMain(["fit", str(_SAMPLE), "--loss", "l1"])
+    assert info.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+# ---- the process entry points ------------------------------------------------
 
 
 def _ConsoleScript():
@@ -225,7 +223,7 @@ def _ConsoleScript():
 
 
 def _CheckSubprocess(command, tmp_path):
-    fit = FitArc(LoadPointCloud(_SAMPLE), tube_radius=_ROD_RADIUS)
+    fit = FitArc(LoadPointCloud(_SAMPLE), tube_radius=0.005)
     done = subprocess.run(
         [*command, "fit", str(_SAMPLE), "--tube-radius", "0.005", "--json"],
         capture_output=True,
@@ -260,51 +258,3 @@ def test_installed_console_script(tmp_path):
     if script is None:
         pytest.skip("drake-shapeservo console script is not installed")
     _CheckSubprocess([script], tmp_path)
-
-
-def test_identify_prints_table1(capsys, tmp_path):
-    rc, out, err = _RunMain(capsys, ["identify", "--output", tmp_path])
-    assert rc == 0, err
-    assert "Table 1" in out and "residual mean" in out and "q_taught" in out
-    assert (tmp_path / "identification.png").exists()
-    saved = json.loads((tmp_path / "table1.json").read_text())
-    assert len(saved["cases"]) == 4
-    for case in saved["cases"]:
-        assert f"{case['residual_mean']:.4g}" in out
-
-
-def test_validate_jacobian_prints_agreement(capsys, tmp_path):
-    rc, out, err = _RunMain(
-        capsys,
-        [
-            "validate-jacobian",
-            "--duration",
-            1.5,
-            "--output",
-            tmp_path,
-            "--json",
-        ],
-    )
-    assert rc == 0, err
-    result = json.loads(out.strip().splitlines()[-1])
-    assert result["duration_s"] == 1.5
-    saved = json.loads((tmp_path / "jacobian_validation.json").read_text())
-    assert saved["exact"] == result["exact"]
-    assert (tmp_path / "jacobian_validation.png").exists()
-
-
-def test_experiment_subcommands_reject_bad_scenarios(capsys, tmp_path):
-    for command in ("identify", "validate-jacobian"):
-        rc, out, err = _RunMain(
-            capsys,
-            [command, "--scenario", "no_such_scenario", "--output", tmp_path],
-        )
-        assert rc == 2 and out == ""
-        assert err.count("\n") == 1, err
-        assert err.startswith(f"drake-shapeservo {command}: error: ")
-        assert "no scenario named 'no_such_scenario'" in err
-    assert not any(tmp_path.iterdir())
-    rc, out, err = _RunMain(capsys, ["validate-jacobian", "--duration", "-1"])
-    assert rc == 2 and "--duration" in err
-    rc, out, err = _RunMain(capsys, ["validate-jacobian", "--step", "0"])
-    assert rc == 2 and "--step" in err

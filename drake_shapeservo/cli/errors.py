@@ -1,0 +1,52 @@
+"""Exit codes of the command line and the errors its subcommands raise.
+
+The command line maps errors to exit codes in one place (``app.main``):
+
+- :class:`LinkFailureError`: the robot or camera link failed (no driver,
+  link lost): exit :data:`EXIT_HARDWARE_ERROR`.
+- any other :class:`~drake_shapeservo.common.errors.ShapeServoError` (a bad
+  file, scenario or option, an unfittable cloud, an infeasible target):
+  exit :data:`EXIT_INPUT_ERROR`.
+
+Both print one line on stderr, ``drake-shapeservo COMMAND: error: ...``.
+Every other exception is a bug and propagates with its traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from drake_shapeservo.common.errors import ShapeServoError
+
+PROG = "drake-shapeservo"
+
+#: Exit code for a usage error or unprocessable input (argparse's own code).
+EXIT_INPUT_ERROR = 2
+
+#: Exit code when the robot or camera link fails (no driver, link lost).
+EXIT_HARDWARE_ERROR = 3
+
+
+class CommandLineError(ShapeServoError, ValueError):
+    """Options that do not go together, or input a subcommand cannot use."""
+
+
+class LinkFailureError(ShapeServoError, RuntimeError):
+    """The robot or camera link failed; the command exits with code 3.
+
+    A subcommand raises it ``from`` the library's own error
+    (HardwareTimeoutError, HardwareLinkLostError, RealsenseDeviceError),
+    whose message it repeats.
+    """
+
+
+def PrintError(command: str | None, error: BaseException | str) -> None:
+    """Prints ``error`` as one line on stderr, naming the subcommand.
+
+    Args:
+      command: the subcommand's name, or None before one is chosen.
+      error: the error; its message's line breaks become spaces.
+    """
+    message = " ".join(str(error).split())
+    where = PROG if command is None else f"{PROG} {command}"
+    print(f"{where}: error: {message}", file=sys.stderr)
