@@ -70,7 +70,7 @@ from drake_shapeservo.hardware.lcm_connection import MakeDrakeLcm
 from drake_shapeservo.hardware.ur_messages import (
     WallClockMicroseconds,
 )
-from drake_shapeservo.scenario import HardwareConfig, Scenario
+from drake_shapeservo.scenario import HardwareConfig, Scenario, ScenarioError
 from drake_shapeservo.targets.hardware import (
     MeasureShapeOverLcm,
     ResolveHardwareTarget,
@@ -243,6 +243,8 @@ def RunClosedLoop(
       HardwareLinkLostError: over hardware, the status stopped mid-run
         (the station held from ``hardware.status_timeout`` on).
       TargetError: the target cannot be measured or is infeasible.
+      ScenarioError: over hardware, a link_lost_timeout not above
+        ``hardware.status_timeout``.
     """
     duration = scenario.duration if duration is None else float(duration)
     if not duration > 0:
@@ -252,7 +254,7 @@ def RunClosedLoop(
         if link_lost_timeout is None:
             link_lost_timeout = scenario.hardware.link_lost_timeout
         if not link_lost_timeout > scenario.hardware.status_timeout:
-            raise ValueError(
+            raise ScenarioError(
                 f"link_lost_timeout ({link_lost_timeout} s; "
                 "hardware.link_lost_timeout or --link-timeout) must exceed "
                 f"hardware.status_timeout ({scenario.hardware.status_timeout}"

@@ -74,3 +74,14 @@ def test_simulate_rejects_hardware_options_without_hardware(capsys):
         ["simulate", "--hardware", "--meshcat"],
         "--meshcat shows a simulation; not with --hardware.",
     )
+
+
+def test_simulate_rejects_a_link_timeout_below_the_hold(capsys):
+    # paper_bend holds from hardware.status_timeout = 0.1 s on; a run
+    # ending sooner is refused before any LCM traffic.
+    AssertOneLineError(
+        capsys,
+        ["simulate", "--hardware", "--quiet", "--link-timeout", "0.05"],
+        "link_lost_timeout (0.05 s;",
+        "must exceed hardware.status_timeout (0.1 s)",
+    )
