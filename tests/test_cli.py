@@ -3,6 +3,7 @@
 
 import importlib
 import json
+import os
 import pkgutil
 import shutil
 import subprocess
@@ -16,7 +17,7 @@ from cli_testing import AssertOneLineError, RunMain
 
 import drake_shapeservo
 import drake_shapeservo.cli
-from drake_shapeservo.cli import SUBCOMMANDS, ConsoleMain
+from drake_shapeservo.cli import SUBCOMMANDS, ConsoleMain, app
 from drake_shapeservo.closed_loop import HardwareLinkLostError
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.hardware.realsense import RealsenseDeviceError
@@ -203,6 +204,40 @@ def test_a_bug_shows_its_traceback_from_the_console_script():
 
 
 # ---- ConsoleMain ------------------------------------------------------------
+
+
+def _RecordRenderThreads(monkeypatch):
+    # What LP_NUM_THREADS is when the subcommand would run.
+    seen = []
+
+    def Main(argv=None):
+        seen.append(os.environ.get("LP_NUM_THREADS"))
+        return 0
+
+    monkeypatch.setattr(app, "main", Main)
+    return seen
+
+
+def test_console_main_renders_inline_unless_told_otherwise(monkeypatch):
+    monkeypatch.setenv("LP_NUM_THREADS", "restored after the test")
+    monkeypatch.delenv("LP_NUM_THREADS")
+    # The library's own entry point leaves the process environment alone.
+    drake_shapeservo.cli.main(["--version"])
+    assert "LP_NUM_THREADS" not in os.environ
+    seen = _RecordRenderThreads(monkeypatch)
+    with pytest.raises(SystemExit) as info:
+        ConsoleMain(["fit", str(_SAMPLE)])
+    assert info.value.code == 0
+    assert seen == ["0"]
+
+
+def test_console_main_keeps_the_users_render_threads(monkeypatch):
+    monkeypatch.setenv("LP_NUM_THREADS", "4")
+    seen = _RecordRenderThreads(monkeypatch)
+    with pytest.raises(SystemExit):
+        ConsoleMain(["fit", str(_SAMPLE)])
+    assert seen == ["4"]
+    assert os.environ["LP_NUM_THREADS"] == "4"
 
 
 def test_console_main_exits_with_mains_code(capsys):

@@ -107,15 +107,26 @@ def main(argv: Sequence[str] | None = None) -> int:
 def ConsoleMain(argv: Sequence[str] | None = None) -> None:
     """Entry point of the ``drake-shapeservo`` script and ``python -m``.
 
-    Like ``sys.exit(main(argv))``, except after a hardware link failure
-    (exit code 3): then the process ends at once, skipping the
-    interpreter's teardown of pydrake (about 0.25 s here), so a controller
-    whose driver died is gone within half a second of the last status.
+    Like ``sys.exit(main(argv))``, with two things that belong to a
+    process, not to the library:
+
+    - ``LP_NUM_THREADS=0`` unless the user set it: Mesa's llvmpipe (the
+      software GL of a machine without a GPU) then rasterizes in the
+      rendering thread instead of handing each frame to worker threads,
+      which on the project's 2-core machines fought the simulation for the
+      cores (inline rendering was measured 10-15 % faster). It must be set
+      before the first GL context exists, hence here, before any
+      subcommand runs; GPU drivers ignore it.
+    - after a hardware link failure (exit code 3) the process ends at
+      once, skipping the interpreter's teardown of pydrake (about 0.25 s
+      here), so a controller whose driver died is gone within half a
+      second of the last status.
 
     Args:
         argv: as for :func:`main`; None (the console script) means
             ``sys.argv[1:]``.
     """
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     code = main(argv)
     if code == EXIT_HARDWARE_ERROR:
         sys.stdout.flush()
