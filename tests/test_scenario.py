@@ -10,6 +10,7 @@ from drake_shapeservo.scenario import (
     LoadScenarioFromString,
     Scenario,
     ScenarioError,
+    ValidateScenario,
 )
 
 
@@ -182,3 +183,14 @@ def test_software_joint_limits_tighten_the_ur3s():
     lo, hi = dut.robot.JointLimits()
     np.testing.assert_allclose(lo, [-0.5] + [-2 * np.pi] * 5)
     np.testing.assert_allclose(hi, [0.5] + [2 * np.pi] * 5)
+
+
+@pytest.mark.parametrize(
+    "field", ["status_timeout", "startup_timeout", "max_joint_step"]
+)
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("inf")])
+def test_hardware_timeouts_and_step_name_the_field(field, value):
+    scenario = LoadScenario("paper_bend")
+    setattr(scenario.hardware, field, value)
+    with pytest.raises(ScenarioError, match=rf"hardware\.{field}: "):
+        ValidateScenario(scenario)

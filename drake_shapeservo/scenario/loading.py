@@ -17,6 +17,7 @@ unless ``robot.X_WBase`` says otherwise.
 """
 
 import dataclasses as dc
+import math
 import typing
 from pathlib import Path
 
@@ -201,6 +202,14 @@ def ValidateScenario(scenario: Scenario) -> None:
     need(
         hw.link_lost_timeout > 0, "hardware.link_lost_timeout", "must be > 0 s."
     )
+    for field in ("status_timeout", "startup_timeout", "max_joint_step"):
+        value = getattr(hw, field)
+        need(
+            math.isfinite(value) and value > 0,
+            f"hardware.{field}",
+            f"{value} must be a finite number > 0 "
+            f"({'rad' if field == 'max_joint_step' else 's'}).",
+        )
     try:
         pc.filters.Validate()
     except ValueError as e:
