@@ -429,7 +429,7 @@ def _RunSimulate(args: argparse.Namespace) -> int:
         return _HardwareFailure(args, e)
     metrics = result.metrics
     if args.json:
-        from drake_shapeservo.analysis.metrics import MetricsToJson
+        from drake_shapeservo.analysis.tables import MetricsToJson
 
         print(MetricsToJson(metrics, indent=None))
         return 0
@@ -485,7 +485,7 @@ def _AddIdentifyArguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _RunIdentify(args: argparse.Namespace) -> int:
-    from drake_shapeservo.analysis.metrics import MetricsToJson
+    from drake_shapeservo.analysis.tables import MetricsToJson
     from drake_shapeservo.experiments.identify import (
         FormatTable1,
         IdentificationError,
@@ -557,7 +557,7 @@ def _AddValidateJacobianArguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _RunValidateJacobian(args: argparse.Namespace) -> int:
-    from drake_shapeservo.analysis.metrics import FormatTable, MetricsToJson
+    from drake_shapeservo.analysis.tables import FormatTable, MetricsToJson
     from drake_shapeservo.experiments.identify import IdentificationError
     from drake_shapeservo.experiments.jacobian_validation import (
         AXES,

@@ -8,7 +8,7 @@ logs every camera frame, and writes to ``output_dir``:
 - ``metrics.json``: ``final_error`` {``radius_m``, ``center_m``,
   ``normal_deg``, per-axis centre errors}, ``convergence_time_s``,
   ``real_time_factor``, ``scenario``, ``valid_fraction`` and more (see
-  ``analysis.RunMetrics``);
+  ``analysis.metrics.RunMetrics``);
 - ``shape_errors.png`` (the paper's six error plots), ``shape_features.png``,
   ``gripper_trajectory.png``;
 - ``log.npz``: the logged arrays (t, y, y_d, valid, p_WE, R_WE, V_WE, q,
@@ -52,9 +52,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from drake_shapeservo.analysis.metrics import (
-    AchievableShapeSubspace,
     ErrorScales,
-    MetricsToJson,
     RunMetrics,
     ShapeErrors,
 )
@@ -63,6 +61,8 @@ from drake_shapeservo.analysis.plots import (
     PlotShapeErrors,
     PlotShapeFeatures,
 )
+from drake_shapeservo.analysis.subspace import AchievableShapeSubspace
+from drake_shapeservo.analysis.tables import MetricsToJson
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.control.jacobian import ArcShapeModel
 from drake_shapeservo.diagram import BuildShapeServoDiagram

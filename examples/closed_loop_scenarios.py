@@ -13,7 +13,7 @@ the table goes to stdout and to output/closed_loop_scenarios.md.
 import argparse
 from pathlib import Path
 
-from drake_shapeservo.analysis.metrics import FormatTable
+from drake_shapeservo.analysis.tables import FormatTable
 from drake_shapeservo.closed_loop import RunClosedLoop
 from drake_shapeservo.scenario import ListScenarios, LoadScenario
 

@@ -6,23 +6,27 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drake_shapeservo.analysis.convergence import (
+    ConvergenceTime,
+    FitDecayRate,
+    TrailingMedian,
+)
+from drake_shapeservo.analysis.inputs import AnalysisInputError
 from drake_shapeservo.analysis.metrics import (
     ERROR_KEYS,
-    AchievableShapeSubspace,
-    AnalysisInputError,
-    ConvergenceTime,
-    Correlation,
     ErrorScales,
-    FitDecayRate,
-    FormatTable,
     GripperPathLength,
-    MetricsToJson,
     NormalisedError,
-    ResidualStatistics,
     RunMetrics,
     ShapeErrors,
+)
+from drake_shapeservo.analysis.statistics import (
+    Correlation,
+    ResidualStatistics,
     SignAgreement,
 )
+from drake_shapeservo.analysis.subspace import AchievableShapeSubspace
+from drake_shapeservo.analysis.tables import FormatTable, MetricsToJson
 
 # The paper's experiment (docs/design.md 5).
 Y0 = np.array([0.159, -0.207, 0.444, -0.178, 0.067, 0.998, -0.012])
@@ -447,8 +451,6 @@ def test_residual_statistics_and_table():
 
 
 def test_trailing_median_ignores_single_frame_spikes_and_nan():
-    from drake_shapeservo.analysis.metrics import TrailingMedian
-
     t = np.arange(20) * 0.1
     e = np.ones(20)
     e[7] = 50.0  # one spike
@@ -489,3 +491,81 @@ def test_convergence_is_not_undone_by_one_noisy_frame():
     # ln(20) / 2 = 1.50 s to fall to 5%, plus half the 0.2 s median window.
     assert smooth["convergence_time_s"] == pytest.approx(1.6, abs=0.05)
     assert raw["convergence_time_s"] > 8.0
+
+
+def test_run_metrics_checks_each_optional_array_and_keeps_the_key_order():
+    t, y, _ = _ExponentialRun(duration=5.0)
+    K = t.size
+    base = dict(
+        t=t,
+        y=y,
+        y_d=YD,
+        valid=np.ones(K, bool),
+        scenario="s",
+        real_time_factor=1.0,
+    )
+    for name, bad, expected in (
+        ("V_WE", np.zeros((K, 5)), f"V_WE must have shape \\({K}, 6\\)"),
+        ("p_WE", np.zeros((K, 2)), f"p_WE must have shape \\({K}, 3\\)"),
+        ("held", np.zeros(K - 1, bool), f"held must have shape \\({K},\\)"),
+        ("gains", np.ones(6), "gains must be the 7 diagonal entries"),
+        ("y_d", np.tile(YD, (2, 1)), "give one per frame"),
+    ):
+        with pytest.raises(AnalysisInputError, match=expected):
+            RunMetrics(**{**base, name: bad})
+    held = np.zeros(K, bool)
+    held[: K // 4] = True
+    dut = RunMetrics(
+        **base,
+        V_WE=np.tile([0.0, 0.0, 0.3, 0.0, 0.04, 0.0], (K, 1)),
+        p_WE=np.outer(t, [0.01, 0.0, 0.0]),
+        held=held,
+        saturated=np.zeros(K, bool),
+        gains=np.full(7, 0.2),
+    )
+    # Other tools read metrics.json by key and people by eye: the order is
+    # part of the format.
+    assert list(dut)[-6:] == [
+        "max_tool_angular_speed_radps",
+        "max_tool_linear_speed_mps",
+        "held_fraction",
+        "saturated_fraction",
+        "gripper_path_length_m",
+        "decay_rate",
+    ]
+    assert dut["max_tool_angular_speed_radps"] == pytest.approx(0.3)
+    assert dut["max_tool_linear_speed_mps"] == pytest.approx(0.04)
+    assert dut["held_fraction"] == pytest.approx(np.mean(held))
+    assert dut["saturated_fraction"] == 0.0
+    assert dut["gripper_path_length_m"] == pytest.approx(0.01 * t[-1])
+    # Held frames are left out of the decay fit.
+    radius = dut["decay_rate"]["radius"]
+    assert 0 < radius["fit_frames"] <= K - int(held.sum())
+    assert radius["commanded_per_s"] == 0.2
+
+
+def test_each_public_analysis_name_is_defined_in_one_module():
+    import importlib
+    import inspect
+    import pkgutil
+
+    import drake_shapeservo.analysis as analysis
+
+    owners = {}
+    for info in pkgutil.iter_modules(analysis.__path__):
+        module = importlib.import_module(f"{analysis.__name__}.{info.name}")
+        for name, value in vars(module).items():
+            if name.startswith("_") or not (
+                inspect.isfunction(value) or inspect.isclass(value)
+            ):
+                continue
+            if value.__module__ == module.__name__:
+                owners.setdefault(name, []).append(info.name)
+    repeated = {k: v for k, v in owners.items() if len(v) > 1}
+    assert not repeated
+    assert owners["ShapeErrors"] == ["metrics"]
+    assert owners["AchievableShapeSubspace"] == ["subspace"]
+    assert owners["SignAgreement"] == ["statistics"]
+    assert owners["MetricsToJson"] == ["tables"]
+    assert owners["ConvergenceTime"] == ["convergence"]
+    assert owners["AnalysisInputError"] == ["inputs"]

@@ -1,6 +1,12 @@
 """Analysis of runs: metrics, statistics, tables and figures.
 
-Pure functions over logged arrays; no Drake systems. ``metrics`` computes
-errors, convergence, decay rates and the shape subspace a run could reach;
-``plots`` draws them.
+Pure functions over logged arrays; no Drake systems. One module per job:
+
+  metrics      shape errors of a run, error scales, RunMetrics
+  convergence  trailing median, convergence time, exponential decay fits
+  subspace     the admissible and achievable shape subspace (J_S, P)
+  statistics   sign agreement, correlation, fit-residual statistics
+  tables       strict JSON and markdown / plain-text tables
+  plots        the figures (matplotlib, no windows)
+  inputs       the input checks they share and AnalysisInputError
 """

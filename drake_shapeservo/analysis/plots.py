@@ -25,11 +25,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from drake_shapeservo.analysis.metrics import (
-    ERROR_KEYS,
-    Correlation,
-    SignAgreement,
-)
+from drake_shapeservo.analysis.metrics import ERROR_KEYS
+from drake_shapeservo.analysis.statistics import Correlation, SignAgreement
 from drake_shapeservo.common.errors import ShapeServoError
 
 DPI = 120

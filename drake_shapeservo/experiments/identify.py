@@ -36,12 +36,9 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from drake_shapeservo.analysis.metrics import (
-    FormatTable,
-    MetricsToJson,
-    ShapeErrors,
-)
+from drake_shapeservo.analysis.metrics import ShapeErrors
 from drake_shapeservo.analysis.plots import PlotArcFits
+from drake_shapeservo.analysis.tables import FormatTable, MetricsToJson
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.perception.arc_fit import ArcFitError, FitArc
 from drake_shapeservo.robot.ur3 import (

@@ -21,8 +21,9 @@ Over every interval [k, k + step] (sliding, one sample per frame):
 The run also writes ``jacobian_validation_log.npz`` (per-frame t, y, the
 true-centreline fits, R_WE, p_WE and the increments).
 
-Per axis: :func:`analysis.SignAgreement` (samples whose measured |dx| is
-below 5% of the axis's largest are skipped) and :func:`analysis.Correlation`.
+Per axis: ``analysis.statistics.SignAgreement`` (samples whose measured
+|dx| is below 5% of the axis's largest are skipped) and
+``analysis.statistics.Correlation``.
 
 Observability. The arc model has 4 shape degrees of freedom given F and L
 (tangent direction at F, curvature, rotation of the plane about that
@@ -63,12 +64,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from drake_shapeservo.analysis.metrics import (
-    Correlation,
-    MetricsToJson,
-    SignAgreement,
-)
 from drake_shapeservo.analysis.plots import PlotJacobianValidation
+from drake_shapeservo.analysis.statistics import Correlation, SignAgreement
+from drake_shapeservo.analysis.tables import MetricsToJson
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.control.jacobian import (
     ArcShapeModel,
