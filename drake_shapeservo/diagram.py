@@ -17,7 +17,7 @@ import dataclasses as dc
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_shapeservo.control.controller import ShapeServoController
 from drake_shapeservo.control.kinematics import GripperPoseFromJoints
@@ -179,9 +179,12 @@ def BuildShapeServoDiagram(
 ) -> tuple[Diagram, ShapeServoSystems]:
     """Wires the closed loop for a scenario.
 
-    Besides the loop, the Diagram holds VectorLogSinks at the camera rate
-    (``shape_feature_log``, ``V_WE_commanded_log``,
-    ``position_measured_log``) for analysis.
+    The Diagram has no inputs; it exports the signals a run is measured by
+    (closed_loop logs them): ``shape_feature``, ``fit_status``,
+    ``controller_status``, ``V_WE_commanded``, ``X_WE_measured``,
+    ``ur3.position_measured``, ``ur3.position_commanded`` and, when the
+    station has it (simulation), the true ``rod.centerline``, which nothing
+    inside the loop reads.
 
     Args:
       scenario: the set-up.
@@ -286,16 +289,23 @@ def BuildShapeServoDiagram(
         diff_ik.position_commanded, station.GetInputPort("ur3.position")
     )
 
-    log_period = 1.0 / scenario.camera.config.fps
     for name, port in [
-        ("shape_feature_log", estimator.GetOutputPort("shape_feature")),
-        ("V_WE_commanded_log", controller.GetOutputPort("V_WE_commanded")),
+        ("shape_feature", estimator.GetOutputPort("shape_feature")),
+        ("fit_status", estimator.GetOutputPort("fit_status")),
+        ("controller_status", controller.GetOutputPort("controller_status")),
+        ("V_WE_commanded", controller.GetOutputPort("V_WE_commanded")),
+        ("X_WE_measured", X_WE_port),
         (
-            "position_measured_log",
+            "ur3.position_measured",
             station.GetOutputPort("ur3.position_measured"),
         ),
+        ("ur3.position_commanded", diff_ik.position_commanded),
     ]:
-        LogVectorOutput(port, builder, log_period).set_name(name)
+        builder.ExportOutput(port, name)
+    if station.HasOutputPort("rod.centerline"):
+        builder.ExportOutput(
+            station.GetOutputPort("rod.centerline"), "rod.centerline"
+        )
 
     diagram = builder.Build()
     diagram.set_name("shape_servo")

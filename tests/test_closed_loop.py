@@ -1,13 +1,22 @@
 """Closed-loop tests: the whole Diagram, simulated, short runs."""
 
+import copy
 import dataclasses as dc
+import io
 import json
 
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_shapeservo.closed_loop import RunClosedLoop
+from drake_shapeservo.closed_loop import (
+    BuildClosedLoop,
+    MeasureClosedLoop,
+    RunClosedLoop,
+    SimulateClosedLoop,
+    WriteClosedLoopOutputs,
+)
+from drake_shapeservo.closed_loop.run_log import ReadRunLog
 from drake_shapeservo.control.controller import ShapeServoController
 from drake_shapeservo.control.law import ServoGains, ServoLimits
 from drake_shapeservo.diagram import BuildShapeServoDiagram
@@ -76,6 +85,96 @@ def test_closed_loop_cuts_the_shape_error(scenario, tmp_path):
     log = np.load(tmp_path / "log.npz")
     assert log["y"].shape == (90, 7)
     np.testing.assert_allclose(log["y_desired"], result.y_desired)
+
+
+def _PerFrameRecord(loop, num_frames):
+    """What the loop Diagram shows after AdvanceTo(k / fps), k = 1..K: the
+    way runs were logged before Drake's loggers did it."""
+    simulator = Simulator(loop.diagram)
+    simulator.Initialize()
+    context = simulator.get_context()
+    inner = loop.shape_servo.GetMyContextFromRoot(context)
+    rows = []
+    for k in range(1, num_frames + 1):
+        simulator.AdvanceTo(k / loop.scenario.camera.config.fps)
+        # Copies: Eval may return a reference into the cache.
+        rows.append(
+            {
+                name: copy.copy(
+                    loop.shape_servo.GetOutputPort(name).Eval(inner)
+                )
+                for name in (
+                    "shape_feature",
+                    "fit_status",
+                    "controller_status",
+                    "V_WE_commanded",
+                    "X_WE_measured",
+                    "ur3.position_measured",
+                    "ur3.position_commanded",
+                    "rod.centerline",
+                )
+            }
+        )
+    return rows, ReadRunLog(loop.loggers, context, real_time_factor=1.0)
+
+
+def test_the_run_log_holds_what_the_loop_showed_at_each_frame(
+    scenario, shapes, tmp_path
+):
+    loop = BuildClosedLoop(scenario, y_desired=shapes[1])
+    rows, log = _PerFrameRecord(loop, 15)
+    np.testing.assert_array_equal(log.t, np.arange(1, 16) / 30.0)
+    for k, row in enumerate(rows):
+        status, ctl = row["fit_status"], row["controller_status"]
+        X_WE = row["X_WE_measured"]
+        np.testing.assert_array_equal(log.y[k], row["shape_feature"])
+        assert log.valid[k] == status.valid
+        assert log.fit_code[k] == status.code
+        assert log.held[k] == ctl.held
+        assert log.saturated[k] == ctl.saturated
+        np.testing.assert_array_equal(log.p_WE[k], X_WE.translation())
+        np.testing.assert_array_equal(log.R_WE[k], X_WE.rotation().matrix())
+        np.testing.assert_array_equal(log.V_WE[k], row["V_WE_commanded"])
+        np.testing.assert_array_equal(log.q[k], row["ur3.position_measured"])
+        np.testing.assert_array_equal(
+            log.q_commanded[k], row["ur3.position_commanded"]
+        )
+        np.testing.assert_array_equal(
+            log.centerline[k], np.reshape(row["rod.centerline"], (-1, 3))
+        )
+    # The loop moves (the log is not one frame repeated).
+    assert log.valid.all() and not log.held[2:].any()
+    assert np.ptp(log.q_commanded[:, 0]) > 0
+    # SimulateClosedLoop advances in progress chunks, not frame by frame:
+    # the same log. The handle simulates afresh each time.
+    stream = io.StringIO()
+    for _ in range(2):
+        simulated = SimulateClosedLoop(
+            loop, duration=0.5, progress=True, progress_stream=stream
+        )
+        for name, value in log.Arrays().items():
+            np.testing.assert_array_equal(
+                simulated.Arrays()[name], value, err_msg=name
+            )
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 4 and lines[1].startswith("[" + "#" * 30 + "]")
+    assert "t =   0.5/0.5 s" in lines[1]
+    # Build, simulate and measure write nothing; the write step does.
+    metrics = MeasureClosedLoop(loop, simulated)
+    assert metrics["num_frames"] == 15
+    assert metrics["real_time_factor"] == simulated.real_time_factor
+    np.testing.assert_array_equal(metrics["y_desired"], shapes[1])
+    assert not list(tmp_path.iterdir())
+    files = WriteClosedLoopOutputs(tmp_path / "out", loop, simulated, metrics)
+    assert [f.name for f in files] == [
+        "metrics.json",
+        "shape_errors.png",
+        "shape_features.png",
+        "gripper_trajectory.png",
+        "log.npz",
+    ]
+    written = np.load(tmp_path / "out" / "log.npz")
+    assert list(written) == ["y_desired", *simulated.Arrays()]
 
 
 def test_controller_side_never_reads_analysis_ports(scenario, shapes):
@@ -259,7 +358,9 @@ def test_straight_rod_gives_an_invalid_estimate_and_a_hold(shapes):
     assert ctl_status.held and ctl_status.reason == "invalid_estimate"
 
 
-def test_diagram_resolves_the_target_and_logs(scenario, shapes):
+def test_diagram_resolves_the_target_and_exports_what_a_run_logs(
+    scenario, shapes
+):
     diagram, systems = BuildShapeServoDiagram(scenario)
     y_d = diagram.GetSubsystemByName("shape_feature_desired")
     context = diagram.CreateDefaultContext()
@@ -268,12 +369,34 @@ def test_diagram_resolves_the_target_and_logs(scenario, shapes):
         shapes[1],
         atol=2e-3,
     )
+    assert diagram.num_input_ports() == 0
+    assert [
+        diagram.get_output_port(i).get_name()
+        for i in range(diagram.num_output_ports())
+    ] == [
+        "shape_feature",
+        "fit_status",
+        "controller_status",
+        "V_WE_commanded",
+        "X_WE_measured",
+        "ur3.position_measured",
+        "ur3.position_commanded",
+        "rod.centerline",
+    ]
     simulator = Simulator(diagram)
     simulator.AdvanceTo(0.2)
-    log = diagram.GetSubsystemByName("shape_feature_log")
-    data = log.FindLog(simulator.get_context()).data()
-    assert data.shape[0] == 7
-    assert data.shape[1] >= 6
+    context = simulator.get_context()
+    estimator = systems.estimator.GetMyContextFromRoot(context)
+    np.testing.assert_array_equal(
+        diagram.GetOutputPort("shape_feature").Eval(context),
+        systems.estimator.GetOutputPort("shape_feature").Eval(estimator),
+    )
+    assert diagram.GetOutputPort("fit_status").Eval(context).valid
+    station = systems.station.GetMyContextFromRoot(context)
+    np.testing.assert_array_equal(
+        diagram.GetOutputPort("ur3.position_commanded").Eval(context),
+        systems.station.GetInputPort("ur3.position").Eval(station),
+    )
     with pytest.raises(ValueError, match="needs y_desired"):
         BuildShapeServoDiagram(scenario, hardware=True)
 

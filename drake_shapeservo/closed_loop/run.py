@@ -1,0 +1,107 @@
+"""RunClosedLoop: build, simulate, measure and write, in one call."""
+
+import dataclasses as dc
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Meshcat
+
+from drake_shapeservo.closed_loop.build import BuildClosedLoop
+from drake_shapeservo.closed_loop.measure import MeasureClosedLoop
+from drake_shapeservo.closed_loop.outputs import WriteClosedLoopOutputs
+from drake_shapeservo.closed_loop.simulate import (
+    RunDuration,
+    SimulateClosedLoop,
+)
+from drake_shapeservo.scenario import Scenario
+
+
+@dc.dataclass(frozen=True)
+class ClosedLoopResult:
+    """What a run produced.
+
+    Attributes:
+      metrics: the metrics (as written to metrics.json).
+      log: the per-frame arrays (as written to log.npz).
+      y_desired: the target feature.
+      y_initial: the feature measured at the start.
+      output_files: paths written.
+    """
+
+    metrics: dict
+    log: dict
+    y_desired: np.ndarray
+    y_initial: np.ndarray
+    output_files: list
+
+
+def RunClosedLoop(
+    scenario: Scenario,
+    *,
+    duration: float | None = None,
+    output_dir: str | Path | None = None,
+    meshcat: Meshcat | None = None,
+    progress: bool = True,
+    progress_stream=None,
+    y_desired: np.ndarray | None = None,
+    hardware: bool = False,
+    link_lost_timeout: float | None = None,
+) -> ClosedLoopResult:
+    """Runs the closed loop from y0 to y_d, simulated or over LCM.
+
+    BuildClosedLoop, SimulateClosedLoop, MeasureClosedLoop and (with an
+    ``output_dir``) WriteClosedLoopOutputs, in turn.
+
+    Args:
+      scenario: the set-up.
+      duration: simulated time, s (default: scenario.duration).
+      output_dir: where to write metrics, plots and logs (nothing is
+        written if None).
+      meshcat: draw the scene there and save a replay.
+      progress: print a progress line.
+      progress_stream: where progress goes (default stderr).
+      y_desired: override the scenario's target (over hardware: required
+        for a taught target).
+      hardware: run against the LCM hardware station (drake-ur-driver or
+        ``drake-shapeservo sim-driver``) in real time; see the package
+        docstring for how the initial shape and the target are measured.
+      link_lost_timeout: over hardware, end the run when the robot status
+        is older than this, s (> hardware.status_timeout); default
+        ``hardware.link_lost_timeout`` (this overrides it).
+
+    Returns:
+      The metrics, log and target.
+
+    Raises:
+      ClosedLoopArgumentError: duration or link_lost_timeout out of range.
+      HardwareTimeoutError: over hardware, no status or image at the start.
+      HardwareLinkLostError: over hardware, the status stopped mid-run
+        (the station held from ``hardware.status_timeout`` on).
+      TargetError: the target cannot be measured or is infeasible.
+    """
+    # Checked before the (slow) build.
+    duration = RunDuration(scenario, duration)
+    loop = BuildClosedLoop(
+        scenario,
+        meshcat=meshcat,
+        y_desired=y_desired,
+        hardware=hardware,
+        link_lost_timeout=link_lost_timeout,
+    )
+    log = SimulateClosedLoop(
+        loop,
+        duration=duration,
+        progress=progress,
+        progress_stream=progress_stream,
+    )
+    metrics = MeasureClosedLoop(loop, log)
+    files = []
+    if output_dir is not None:
+        files = WriteClosedLoopOutputs(output_dir, loop, log, metrics)
+    return ClosedLoopResult(
+        metrics=metrics,
+        log=log.Arrays(),
+        y_desired=loop.y_desired,
+        y_initial=loop.initial.y,
+        output_files=files,
+    )

@@ -1,0 +1,244 @@
+"""The log of a run: Drake VectorLogSinks on the loop's exported signals.
+
+One mechanism logs a run: a VectorLogSink per signal the metrics and plots
+need, publishing at the camera rate inside the simulation. The loop Diagram
+(``diagram.BuildShapeServoDiagram``) exports those signals; the abstract
+ones (the fit status, the controller status, the pose X_WE) pass through a
+:class:`SignalAsVector` first. Drake's loggers were kept, and the former
+per-frame Python loop that evaluated ports after each ``AdvanceTo`` was
+removed, because the loggers
+
+- keep the record in the Context (no Python-side lists that outlive or
+  disagree with a simulation),
+- sample at the exact publish times whatever steps the caller advances in
+  (a sweep may advance a whole run in one call, a progress line in chunks),
+- record a hardware run exactly like a simulated one, and
+- give everything the metrics need: the fit's validity and code and the
+  controller's held/saturated flags (as vectors) and, in simulation, the
+  true rod centreline.
+
+Each logger publishes at ``k / fps`` (k = 0, 1, ...), with the values a
+caller sees after ``AdvanceTo(k / fps)`` (before the updates due at that
+time); :func:`ReadRunLog` keeps the frames after the start, k >= 1, as the
+per-frame loop did.
+"""
+
+import dataclasses as dc
+from collections.abc import Callable
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import (
+    Context,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+)
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+
+from drake_shapeservo.common.fit_status import FitStatus
+from drake_shapeservo.control.controller import ShapeServoControllerStatus
+
+
+class SignalAsVector(LeafSystem):
+    """An abstract-valued signal written as a vector, for a VectorLogSink.
+
+    Input port ``value`` (abstract, the model value's type); output port
+    ``vector`` of a fixed size, ``to_vector(value)``. No state.
+
+    .. code-block:: text
+
+                   ┌────────────────┐
+        value ───> │ SignalAsVector │ ───> vector
+                   └────────────────┘
+    """
+
+    def __init__(
+        self,
+        model_value,
+        size: int,
+        to_vector: Callable[[object], np.ndarray],
+    ):
+        """
+        Args:
+          model_value: a value of the input's type (sets the port's type).
+          size: the output's size.
+          to_vector: maps an input value to ``size`` numbers.
+        """
+        super().__init__()
+        self._to_vector = to_vector
+        self.DeclareAbstractInputPort("value", AbstractValue.Make(model_value))
+        self.DeclareVectorOutputPort("vector", size, self._CalcVector)
+
+    def _CalcVector(self, context: Context, output) -> None:
+        value = self.get_input_port().Eval(context)
+        output.SetFromVector(self._to_vector(value))
+
+
+def _FitStatusVector(status: FitStatus) -> np.ndarray:
+    return np.array([float(status.valid), float(status.code)])
+
+
+def _ControllerStatusVector(status: ShapeServoControllerStatus) -> np.ndarray:
+    return np.array([float(status.held), float(status.saturated)])
+
+
+def _PoseVector(X: RigidTransform) -> np.ndarray:
+    """[p (3); R (9, row-major)]."""
+    return np.concatenate([X.translation(), X.rotation().matrix().ravel()])
+
+
+# Abstract exported signals and how they are written as vectors.
+_ABSTRACT_SIGNALS = {
+    "fit_status": (FitStatus(), 2, _FitStatusVector),
+    "controller_status": (
+        ShapeServoControllerStatus(),
+        2,
+        _ControllerStatusVector,
+    ),
+    "X_WE_measured": (RigidTransform(), 12, _PoseVector),
+}
+
+# Vector exported signals logged as they are (rod.centerline only when the
+# station has it).
+_VECTOR_SIGNALS = (
+    "shape_feature",
+    "V_WE_commanded",
+    "ur3.position_measured",
+    "ur3.position_commanded",
+    "rod.centerline",
+)
+
+
+@dc.dataclass(frozen=True)
+class RunLoggers:
+    """The run's VectorLogSinks, one per exported signal of the loop.
+
+    Attributes:
+      sinks: signal name (the loop Diagram's output port) -> its logger.
+    """
+
+    sinks: dict[str, VectorLogSink]
+
+
+def AddRunLoggers(
+    builder: DiagramBuilder, loop: Diagram, period: float
+) -> RunLoggers:
+    """Logs the loop Diagram's exported signals at ``period`` (s).
+
+    Args:
+      builder: the builder holding ``loop``.
+      loop: the Diagram from BuildShapeServoDiagram (already added).
+      period: publish period, s (the camera's frame period).
+    """
+    sinks = {}
+    for name, (model, size, to_vector) in _ABSTRACT_SIGNALS.items():
+        view = builder.AddNamedSystem(
+            f"{name}_vector", SignalAsVector(model, size, to_vector)
+        )
+        builder.Connect(loop.GetOutputPort(name), view.get_input_port())
+        sinks[name] = LogVectorOutput(view.get_output_port(), builder, period)
+    for name in _VECTOR_SIGNALS:
+        if loop.HasOutputPort(name):
+            sinks[name] = LogVectorOutput(
+                loop.GetOutputPort(name), builder, period
+            )
+    for name, sink in sinks.items():
+        sink.set_name(f"{name}_log")
+    return RunLoggers(sinks=sinks)
+
+
+@dc.dataclass(frozen=True)
+class ClosedLoopLog:
+    """Per-frame records of a run (K frames at the camera rate).
+
+    Attributes:
+      t: (K,) s.
+      y: (K, 7) estimated feature (NaN before the first fit).
+      valid: (K,) whether the frame's fit was valid.
+      fit_code: (K,) the estimator's FitStatusCode of the frame.
+      p_WE, R_WE: (K, 3), (K, 3, 3) measured grasp pose.
+      V_WE: (K, 6) commanded spatial velocity [w; v].
+      q: (K, 6) measured joint positions, rad.
+      q_commanded: (K, 6) joint positions commanded to the station, rad.
+      held, saturated: (K,) controller flags.
+      centerline: (K, N+1, 3) true rod centreline (simulation only; an
+        empty array over hardware).
+      real_time_factor: simulated seconds per wall-clock second of the run
+        (not a per-frame array).
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    valid: np.ndarray
+    fit_code: np.ndarray
+    p_WE: np.ndarray
+    R_WE: np.ndarray
+    V_WE: np.ndarray
+    q: np.ndarray
+    q_commanded: np.ndarray
+    held: np.ndarray
+    saturated: np.ndarray
+    centerline: np.ndarray
+    real_time_factor: float
+
+    def Arrays(self) -> dict[str, np.ndarray]:
+        """The per-frame arrays by name, in field order (as in log.npz)."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in dc.fields(self)
+            if f.name != "real_time_factor"
+        }
+
+
+def ReadRunLog(
+    loggers: RunLoggers, root_context: Context, *, real_time_factor: float
+) -> ClosedLoopLog:
+    """The frames logged after the start time, as per-frame arrays.
+
+    Args:
+      loggers: from AddRunLoggers.
+      root_context: the simulated root context.
+      real_time_factor: stored as given.
+
+    Raises:
+      RuntimeError: the loggers disagree on their sample times (a bug).
+    """
+    times, data = None, {}
+    for name, sink in loggers.sinks.items():
+        log = sink.FindLog(root_context)
+        if times is None:
+            times = log.sample_times()
+        elif not np.array_equal(log.sample_times(), times):
+            raise RuntimeError(f"the {name} logger has other sample times")
+        data[name] = log.data().T
+    # The sample at t = 0 is the state before the first frame.
+    keep = times > 0.0
+    rows = {name: values[keep] for name, values in data.items()}
+    fit, ctl, X = (
+        rows["fit_status"],
+        rows["controller_status"],
+        rows["X_WE_measured"],
+    )
+    num_frames = int(keep.sum())
+    centerline = rows.get("rod.centerline")
+    return ClosedLoopLog(
+        t=times[keep],
+        y=rows["shape_feature"],
+        valid=fit[:, 0] > 0.5,
+        fit_code=fit[:, 1].astype(np.int64),
+        p_WE=X[:, :3],
+        R_WE=X[:, 3:].reshape(num_frames, 3, 3),
+        V_WE=rows["V_WE_commanded"],
+        q=rows["ur3.position_measured"],
+        q_commanded=rows["ur3.position_commanded"],
+        held=ctl[:, 0] > 0.5,
+        saturated=ctl[:, 1] > 0.5,
+        centerline=(
+            np.asarray([])
+            if centerline is None
+            else centerline.reshape(num_frames, -1, 3)
+        ),
+        real_time_factor=float(real_time_factor),
+    )
