@@ -63,6 +63,11 @@ def test_run_identification_two_configurations(scenario, tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     saved = json.loads((tmp_path / "table1.json").read_text())
     assert saved["cases"] == dut["cases"]
+    expected = [
+        str(tmp_path / name)
+        for name in ("identification.png", "table1.md", "table1.json")
+    ]
+    assert saved["output_files"] == dut["output_files"] == expected
     table = (tmp_path / "table1.md").read_text()
     assert all(h in table for h in TABLE1_HEADERS)
     assert len(dut["cases"]) == 2

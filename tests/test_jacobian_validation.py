@@ -89,6 +89,25 @@ def test_short_run_exact_beats_paper(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     saved = json.loads((tmp_path / "jacobian_validation.json").read_text())
     assert saved["exact"] == dut["exact"] and saved["paper"] == dut["paper"]
+    names = ["jacobian_validation.png", "jacobian_validation.json"]
+    names.append("jacobian_validation_log.npz")
+    expected = [str(tmp_path / name) for name in names]
+    assert saved["output_files"] == dut["output_files"] == expected
+    log = np.load(tmp_path / "jacobian_validation_log.npz")
+    assert list(log) == [
+        "t",
+        "y",
+        "y_true",
+        "R_WE",
+        "p_WE",
+        "measured",
+        "computed_exact",
+        "computed_paper",
+    ]
+    assert log["y"].shape == log["y_true"].shape == (60, 7)
+    assert log["R_WE"].shape == (60, 3, 3)
+    assert log["measured"].shape == log["computed_exact"].shape == (57, 6)
+    np.testing.assert_allclose(np.diff(log["t"]), 1 / 30)
     assert dut["valid_fraction"] > 0.95
     assert dut["num_increments"] == 60 - 3
     exact, paper = dut["exact"], dut["paper"]

@@ -373,30 +373,38 @@ def RunIdentification(
         "output_files": [],
     }
     if output_dir is not None:
-        out = Path(output_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        files = [
-            PlotArcFits(
-                out / "identification.png",
-                clouds,
-                [c["y"] for c in cases],
-                titles=[c["name"] for c in cases],
-                elev=15.0,
-                azim=-75.0,
-            )
-        ]
-        path = out / "table1.md"
-        path.write_text(
-            f"# Table 1: arc fits, scenario {scenario.name}\n\n"
-            + result["table"]
-            + "\n\nResidual mean and variance: of the paper's per-point "
-            "residual f1^2 + f2^2 (f1 in m, f2 in m^2). The truth columns "
-            "compare with a fit of the simulated rod's true centreline.\n"
+        result["output_files"] = _WriteOutputs(
+            Path(output_dir), scenario, result, clouds
         )
-        files.append(path)
-        path = out / "table1.json"
-        result["output_files"] = [str(f) for f in [*files, path]]
-        path.write_text(MetricsToJson(result) + "\n")
-        files.append(path)
     # The returned dict is JSON-ready (lists, floats, None for NaN).
     return json.loads(MetricsToJson(result))
+
+
+def _WriteOutputs(out: Path, scenario, result: dict, clouds) -> list[str]:
+    """Writes the figure, table1.md and (last, listing all three)
+    table1.json; returns the paths as strings."""
+    out.mkdir(parents=True, exist_ok=True)
+    cases = result["cases"]
+    files = [
+        PlotArcFits(
+            out / "identification.png",
+            clouds,
+            [c["y"] for c in cases],
+            titles=[c["name"] for c in cases],
+            elev=15.0,
+            azim=-75.0,
+        )
+    ]
+    path = out / "table1.md"
+    path.write_text(
+        f"# Table 1: arc fits, scenario {scenario.name}\n\n"
+        + result["table"]
+        + "\n\nResidual mean and variance: of the paper's per-point "
+        "residual f1^2 + f2^2 (f1 in m, f2 in m^2). The truth columns "
+        "compare with a fit of the simulated rod's true centreline.\n"
+    )
+    files.append(path)
+    path = out / "table1.json"
+    files = [str(f) for f in [*files, path]]
+    path.write_text(MetricsToJson({**result, "output_files": files}) + "\n")
+    return files

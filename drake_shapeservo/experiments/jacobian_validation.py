@@ -226,7 +226,7 @@ def _PlanJointTrajectory(scenario, excursion, duration):
 
 
 def _BuildDiagram(scenario, trajectory):
-    station, parts = MakeSimulatedStation(scenario)
+    station, _ = MakeSimulatedStation(scenario)
     builder = DiagramBuilder()
     builder.AddNamedSystem("station", station)
     source = builder.AddNamedSystem(
@@ -236,12 +236,110 @@ def _BuildDiagram(scenario, trajectory):
         source.get_output_port(), station.GetInputPort("ur3.position")
     )
     perception = AddPerception(builder, scenario, station)
-    gripper_pose = perception.gripper_pose
-    processor = perception.processor
-    estimator = perception.estimator
     diagram = builder.Build()
     diagram.set_name("jacobian_validation")
-    return diagram, station, parts, gripper_pose, processor, estimator
+    return diagram, station, perception
+
+
+@dc.dataclass(frozen=True)
+class _Motion:
+    """What the open-loop motion recorded, one row per camera frame.
+
+    Attributes:
+      t: (K,) capture times, s.
+      y: (K, 7) the loop's arc fits (NaN rows where the fit was invalid).
+      y_true: (K, 7) fits of the true centreline.
+      nodes: (K, N+1, 3) the true centreline, W.
+      R_WE, p_WE: (K, 3, 3), (K, 3) the grasp pose at the capture.
+      first_points: the rod points of the first valid frame (None if none).
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    y_true: np.ndarray
+    nodes: np.ndarray
+    R_WE: np.ndarray
+    p_WE: np.ndarray
+    first_points: np.ndarray | None
+
+    @property
+    def valid(self) -> np.ndarray:
+        return np.all(np.isfinite(self.y), axis=1)
+
+
+def _RecordMotion(scenario, trajectory, num_frames: int) -> _Motion:
+    """Simulates the motion; per frame the pose and true centreline at the
+    capture time and the loop's fit of that frame."""
+    diagram, station, perception = _BuildDiagram(scenario, trajectory)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    simulator.Initialize()
+    st_ctx = station.GetMyContextFromRoot(context)
+    fk_ctx = perception.gripper_pose.GetMyContextFromRoot(context)
+    est_ctx = perception.estimator.GetMyContextFromRoot(context)
+    proc_ctx = perception.processor.GetMyContextFromRoot(context)
+    X_port = perception.gripper_pose.get_output_port()
+    y_port = perception.estimator.GetOutputPort("shape_feature")
+    status_port = perception.estimator.GetOutputPort("fit_status")
+    points_port = perception.processor.GetOutputPort("rod_points")
+    truth_port = station.GetOutputPort("rod.centerline")
+    hint = np.asarray(scenario.perception.normal_hint, dtype=float)
+    fps = scenario.camera.config.fps
+    capture = scenario.camera.config.capture_offset
+    rows = {key: [] for key in ("t", "y", "y_true", "nodes", "R_WE", "p_WE")}
+    first_points = None
+    for k in range(num_frames):
+        t_capture = capture + k / fps
+        # The pose (and true centreline) at the capture: the state the
+        # camera's hold samples.
+        simulator.AdvanceTo(t_capture)
+        X_WE = X_port.Eval(fk_ctx)
+        nodes = np.asarray(truth_port.Eval(st_ctx)).reshape(-1, 3)
+        # The estimator fits this frame 1 ms after the capture.
+        simulator.AdvanceTo(t_capture + 2e-3)
+        status = status_port.Eval(est_ctx)
+        y = np.array(y_port.Eval(est_ctx))
+        if first_points is None and status.valid:
+            first_points = np.array(points_port.Eval(proc_ctx))
+        rows["t"].append(t_capture)
+        rows["y"].append(y if status.valid else np.full(7, np.nan))
+        rows["y_true"].append(FitArc(nodes, normal_hint=hint).y)
+        rows["nodes"].append(nodes)
+        rows["R_WE"].append(X_WE.rotation().matrix().copy())
+        rows["p_WE"].append(X_WE.translation().copy())
+    return _Motion(
+        **{key: np.array(value) for key, value in rows.items()},
+        first_points=first_points,
+    )
+
+
+def _ArcModels(scenario, motion: _Motion, step: int):
+    """The arc models of the loop's fits and of the true centreline, both
+    from the first valid frame."""
+    valid = motion.valid
+    if motion.first_points is None or valid.sum() < step + 3:
+        raise JacobianValidationError(
+            f"scenario '{scenario.name}': only {int(valid.sum())} of "
+            f"{len(valid)} frames gave a valid arc fit; check the camera "
+            "and crop box."
+        )
+    k0 = int(np.flatnonzero(valid)[0])
+    p_WF = scenario.X_WF.GetDeterministicValue().translation()
+    X_WE0 = RigidTransform(RotationMatrix(motion.R_WE[k0]), motion.p_WE[k0])
+    try:
+        model = ArcShapeModel.FromInitialState(
+            motion.first_points, motion.y[k0], X_WE0, p_WF, tol=_END_TOLERANCE
+        )
+        truth_model = ArcShapeModel.FromInitialState(
+            motion.nodes[k0], motion.y_true[k0], X_WE0, p_WF, tol=_END_TOLERANCE
+        )
+    except (InfeasibleShapeError, BranchDetectionError) as e:
+        raise JacobianValidationError(
+            f"scenario '{scenario.name}': no arc model at the first frame "
+            f"of the motion: {e} Move the centre pose "
+            "(PoseExcursion.center_offset)."
+        ) from e
+    return model, truth_model
 
 
 def _NanMean(values) -> float:
@@ -260,6 +358,27 @@ def _Summary(computed, measured, excited_index):
         "mean_correlation_excited": _NanMean(corr[excited_index]),
         "mean_sign_agreement_all": _NanMean(agree),
     }
+
+
+def _CheckedArguments(scenario, duration, step) -> tuple[int, int]:
+    """``(step, num_frames)`` after checking duration and step."""
+    if not (math.isfinite(duration) and duration > 0):
+        raise JacobianValidationError(
+            f"duration must be > 0 s, got {duration}."
+        )
+    if int(step) != step or step < 1:
+        raise JacobianValidationError(
+            f"step must be an integer >= 1, got {step}."
+        )
+    step = int(step)
+    fps = scenario.camera.config.fps
+    num_frames = int(math.floor(duration * fps + 1e-9))
+    if num_frames < step + 3:
+        raise JacobianValidationError(
+            f"duration {duration} s gives {num_frames} frames at {fps} Hz; "
+            f"need at least {step + 3} for increments over {step} frames."
+        )
+    return step, num_frames
 
 
 def RunJacobianValidation(
@@ -296,22 +415,8 @@ def RunJacobianValidation(
       StationBuildError: the station cannot be built at the centre pose.
     """
     excursion = excursion or PoseExcursion()
-    if not (math.isfinite(duration) and duration > 0):
-        raise JacobianValidationError(
-            f"duration must be > 0 s, got {duration}."
-        )
-    if int(step) != step or step < 1:
-        raise JacobianValidationError(
-            f"step must be an integer >= 1, got {step}."
-        )
-    step = int(step)
+    step, num_frames = _CheckedArguments(scenario, duration, step)
     fps = scenario.camera.config.fps
-    num_frames = int(math.floor(duration * fps + 1e-9))
-    if num_frames < step + 3:
-        raise JacobianValidationError(
-            f"duration {duration} s gives {num_frames} frames at {fps} Hz; "
-            f"need at least {step + 3} for increments over {step} frames."
-        )
     trajectory, q_center, _ = _PlanJointTrajectory(
         scenario, excursion, duration
     )
@@ -319,72 +424,9 @@ def RunJacobianValidation(
         scenario,
         robot=dc.replace(scenario.robot, q0=[float(v) for v in q_center]),
     )
-    diagram, station, parts, gripper_pose, processor, estimator = _BuildDiagram(
-        at_center, trajectory
-    )
-    simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    simulator.Initialize()
-    st_ctx = station.GetMyContextFromRoot(context)
-    fk_ctx = gripper_pose.GetMyContextFromRoot(context)
-    est_ctx = estimator.GetMyContextFromRoot(context)
-    proc_ctx = processor.GetMyContextFromRoot(context)
-    y_port = estimator.GetOutputPort("shape_feature")
-    status_port = estimator.GetOutputPort("fit_status")
-    truth_port = station.GetOutputPort("rod.centerline")
-    hint = np.asarray(scenario.perception.normal_hint, dtype=float)
-
-    t_log, y_log, y_true, R_log, p_log, node_log = [], [], [], [], [], []
-    first_points = None
-    capture = scenario.camera.config.capture_offset
-    for k in range(num_frames):
-        t_capture = capture + k / fps
-        # The pose (and true centreline) at the capture: the state the
-        # camera's hold samples.
-        simulator.AdvanceTo(t_capture)
-        X_WE = gripper_pose.get_output_port().Eval(fk_ctx)
-        nodes = np.asarray(truth_port.Eval(st_ctx)).reshape(-1, 3)
-        # The estimator fits this frame 1 ms after the capture.
-        simulator.AdvanceTo(t_capture + 2e-3)
-        status = status_port.Eval(est_ctx)
-        y = np.array(y_port.Eval(est_ctx))
-        if first_points is None and status.valid:
-            first_points = np.array(
-                processor.GetOutputPort("rod_points").Eval(proc_ctx)
-            )
-        t_log.append(t_capture)
-        y_log.append(y if status.valid else np.full(7, np.nan))
-        y_true.append(FitArc(nodes, normal_hint=hint).y)
-        node_log.append(nodes)
-        R_log.append(X_WE.rotation().matrix().copy())
-        p_log.append(X_WE.translation().copy())
-    t_log = np.array(t_log)
-    y_log, y_true = np.array(y_log), np.array(y_true)
-    R_log, p_log = np.array(R_log), np.array(p_log)
-    valid = np.all(np.isfinite(y_log), axis=1)
-    if first_points is None or valid.sum() < step + 3:
-        raise JacobianValidationError(
-            f"scenario '{scenario.name}': only {int(valid.sum())} of "
-            f"{num_frames} frames gave a valid arc fit; check the camera "
-            "and crop box."
-        )
-    k0 = int(np.flatnonzero(valid)[0])
-    p_WF = scenario.X_WF.GetDeterministicValue().translation()
-    X_WE0 = RigidTransform(RotationMatrix(R_log[k0]), p_log[k0])
-    try:
-        model = ArcShapeModel.FromInitialState(
-            first_points, y_log[k0], X_WE0, p_WF, tol=_END_TOLERANCE
-        )
-        truth_model = ArcShapeModel.FromInitialState(
-            node_log[k0], y_true[k0], X_WE0, p_WF, tol=_END_TOLERANCE
-        )
-    except (InfeasibleShapeError, BranchDetectionError) as e:
-        raise JacobianValidationError(
-            f"scenario '{scenario.name}': no arc model at the first frame "
-            f"of the motion: {e} Move the centre pose "
-            "(PoseExcursion.center_offset)."
-        ) from e
-    measured = MeasuredPoseIncrements(R_log, p_log, step)
+    motion = _RecordMotion(at_center, trajectory, num_frames)
+    model, truth_model = _ArcModels(scenario, motion, step)
+    measured = MeasuredPoseIncrements(motion.R_WE, motion.p_WE, step)
     excited = [AXES.index(a) for a in EXCITED_AXES]
     result = {
         "scenario": scenario.name,
@@ -392,7 +434,7 @@ def RunJacobianValidation(
         "step_frames": step,
         "step_s": step / fps,
         "num_frames": num_frames,
-        "valid_fraction": float(valid.mean()),
+        "valid_fraction": float(motion.valid.mean()),
         "num_increments": int(len(measured)),
         "axes": list(AXES),
         "excited_axes": list(EXCITED_AXES),
@@ -400,46 +442,53 @@ def RunJacobianValidation(
         "excursion": dc.asdict(excursion),
     }
     computed = {}
-    for name, coupling in (("exact", "full"), ("paper", "paper")):
+    for name, coupling, arc_model, y in (
+        ("exact", "full", model, motion.y),
+        ("paper", "paper", model, motion.y),
+        ("truth_exact", "full", truth_model, motion.y_true),
+    ):
         dx, singular = ComputedPoseIncrements(
-            model, y_log, R_log, p_log, step, coupling=coupling
+            arc_model, y, motion.R_WE, motion.p_WE, step, coupling=coupling
         )
         computed[name] = dx
         result[name] = _Summary(dx, measured, excited)
         result[name]["singular_intervals"] = singular
-    dx, singular = ComputedPoseIncrements(
-        truth_model, y_true, R_log, p_log, step, coupling="full"
-    )
-    result["truth_exact"] = _Summary(dx, measured, excited)
-    result["truth_exact"]["singular_intervals"] = singular
     result["output_files"] = []
     if output_dir is not None:
-        out = Path(output_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        png = PlotJacobianValidation(
-            out / "jacobian_validation.png",
-            t_log[: len(measured)],
-            computed,
-            measured,
-            title=(
-                f"{scenario.name}: pose increments over {step} frames "
-                f"({1e3 * step / fps:.0f} ms), computed J_S dy vs measured"
-            ),
+        result["output_files"] = _WriteOutputs(
+            Path(output_dir), scenario, result, motion, computed, measured
         )
-        path = out / "jacobian_validation.json"
-        result["output_files"] = [str(png), str(path)]
-        path.write_text(MetricsToJson(result) + "\n")
-        np.savez_compressed(
-            out / "jacobian_validation_log.npz",
-            t=t_log,
-            y=y_log,
-            y_true=y_true,
-            R_WE=R_log,
-            p_WE=p_log,
-            measured=measured,
-            computed_exact=computed["exact"],
-            computed_paper=computed["paper"],
-        )
-        result["output_files"].append(str(out / "jacobian_validation_log.npz"))
-        path.write_text(MetricsToJson(result) + "\n")
     return json.loads(MetricsToJson(result))
+
+
+def _WriteOutputs(out, scenario, result, motion, computed, measured):
+    """Writes the figure, the log and (last, listing all three) the JSON;
+    returns the paths as strings."""
+    out.mkdir(parents=True, exist_ok=True)
+    step = result["step_frames"]
+    png = PlotJacobianValidation(
+        out / "jacobian_validation.png",
+        motion.t[: len(measured)],
+        {name: computed[name] for name in ("exact", "paper")},
+        measured,
+        title=(
+            f"{scenario.name}: pose increments over {step} frames "
+            f"({1e3 * result['step_s']:.0f} ms), computed J_S dy vs measured"
+        ),
+    )
+    log = out / "jacobian_validation_log.npz"
+    np.savez_compressed(
+        log,
+        t=motion.t,
+        y=motion.y,
+        y_true=motion.y_true,
+        R_WE=motion.R_WE,
+        p_WE=motion.p_WE,
+        measured=measured,
+        computed_exact=computed["exact"],
+        computed_paper=computed["paper"],
+    )
+    path = out / "jacobian_validation.json"
+    files = [str(png), str(path), str(log)]
+    path.write_text(MetricsToJson({**result, "output_files": files}) + "\n")
+    return files
