@@ -216,11 +216,9 @@ def ReadRunLog(
     # The sample at t = 0 is the state before the first frame.
     keep = times > 0.0
     rows = {name: values[keep] for name, values in data.items()}
-    fit, ctl, X = (
-        rows["fit_status"],
-        rows["controller_status"],
-        rows["X_WE_measured"],
-    )
+    fit = rows["fit_status"]  # [valid, code]
+    ctl = rows["controller_status"]  # [held, saturated]
+    X = rows["X_WE_measured"]  # [p (3), R (9, row-major)]
     num_frames = int(keep.sum())
     centerline = rows.get("rod.centerline")
     return ClosedLoopLog(
