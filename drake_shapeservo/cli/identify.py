@@ -31,7 +31,7 @@ def _AddArguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _Run(args: argparse.Namespace) -> int:
-    from drake_shapeservo.analysis.metrics import MetricsToJson
+    from drake_shapeservo.analysis.tables import MetricsToJson
     from drake_shapeservo.experiments.identify import (
         FormatTable1,
         RunIdentification,

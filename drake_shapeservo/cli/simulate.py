@@ -159,7 +159,7 @@ def _PrintMetrics(
     args: argparse.Namespace, name: str, metrics: dict, output: Path
 ) -> None:
     if args.json:
-        from drake_shapeservo.analysis.metrics import MetricsToJson
+        from drake_shapeservo.analysis.tables import MetricsToJson
 
         print(MetricsToJson(metrics, indent=None))
         return

@@ -72,7 +72,7 @@ def _AgreementRows(result: dict, axes) -> list[list]:
 
 
 def _Run(args: argparse.Namespace) -> int:
-    from drake_shapeservo.analysis.metrics import FormatTable, MetricsToJson
+    from drake_shapeservo.analysis.tables import FormatTable, MetricsToJson
     from drake_shapeservo.experiments.jacobian_validation import (
         AXES,
         RunJacobianValidation,
