@@ -1,0 +1,107 @@
+"""The ``sweep`` subcommand's arguments and body, for the CLI to wire in::
+
+    drake-shapeservo sweep SPEC --output DIR [--workers N]
+                                [--scheduler ADDRESS] [--resume]
+                                [--quiet]
+
+Errors a user can cause (a bad spec, records in the way, no scheduler)
+propagate as ShapeServoError for the CLI to print as one line (exit 2).
+Ctrl-C ends the sweep with exit code 130 after keeping the finished
+records.
+"""
+
+import argparse
+import sys
+
+from drake_shapeservo.sweep.runner import RunSweep
+from drake_shapeservo.sweep.summary import FAILURES_MD, RECORDS_CSV
+
+EXIT_INTERRUPTED = 130
+"""Exit code after Ctrl-C (128 + SIGINT, as a shell reports it)."""
+
+
+def _PositiveInt(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a whole number, got {text!r}"
+        ) from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected >= 1, got {value}")
+    return value
+
+
+def AddSweepArguments(parser: argparse.ArgumentParser) -> None:
+    """Declares the sweep subcommand's arguments on ``parser``."""
+    parser.add_argument(
+        "spec", metavar="SPEC", help="the sweep spec (YAML; see the docs)"
+    )
+    parser.add_argument(
+        "--output",
+        required=True,
+        metavar="DIR",
+        help="where the task records and the summary go",
+    )
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=_PositiveInt,
+        default=None,
+        metavar="N",
+        help="local worker processes (default: the number of cores)",
+    )
+    where.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run on a Dask cluster: the scheduler's address, e.g. "
+        "tcp://10.0.0.5:8786 (needs drake_shapeservo[cluster])",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the records of an earlier run of this sweep that match "
+        "their task and run the rest",
+    )
+    parser.add_argument(
+        "--quiet", action="store_true", help="no progress line on stderr"
+    )
+
+
+def RunSweepCommand(args: argparse.Namespace) -> int:
+    """Runs the sweep the arguments describe; returns the exit code.
+
+    Returns:
+      0 when every task has a record (whatever their outcomes), 130 after
+      Ctrl-C.
+    """
+    try:
+        result = RunSweep(
+            args.spec,
+            args.output,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            progress=not args.quiet,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"\nsweep interrupted: the finished records are in {args.output};"
+            " rerun with --resume to do the rest.",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    stats = result.summary.stats
+    counts = ", ".join(f"{k} {v}" for k, v in stats["counts"].items())
+    rate = stats["success_rate"]
+    rate_text = "-" if rate is None else f"{100 * rate:.1f}%"
+    print(
+        f"{stats['num_tasks']} tasks ({result.num_run} run now): {counts}; "
+        f"success rate {rate_text} of the tasks that ran."
+    )
+    print(
+        f"records: {result.output_dir / RECORDS_CSV}; failures: "
+        f"{result.output_dir / FAILURES_MD}"
+    )
+    return 0

@@ -1,0 +1,317 @@
+"""The sweep specification: a scenario with distributions.
+
+A spec names a base scenario and says which of its fields are random, using
+Drake's stochastic schema (``pydrake.common.schema``). See the package
+docstring (``drake_shapeservo.sweep``) for the format and an example.
+"""
+
+# No `from __future__ import annotations`: yaml_load_typed needs real type
+# hints on the dataclasses.
+import dataclasses as dc
+import types
+import typing
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.schema import (
+    Deterministic,
+    DeterministicVectorX,
+    Gaussian,
+    GaussianVectorX,
+    Transform,
+    Uniform,
+    UniformDiscrete,
+    UniformVectorX,
+)
+from pydrake.common.yaml import yaml_load_typed
+
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.scenario import (
+    DEFAULT_SCENARIO_NAME,
+    LoadScenario,
+    Scenario,
+)
+
+ScalarDistribution = (
+    float | Deterministic | Gaussian | Uniform | UniformDiscrete
+)
+"""A number or a scalar distribution (Drake's DistributionVariant)."""
+
+VectorDistribution = DeterministicVectorX | GaussianVectorX | UniformVectorX
+"""A vector distribution (Drake's DistributionVectorVariant)."""
+
+_SCALAR_TYPES = (float, Deterministic, Gaussian, Uniform, UniformDiscrete)
+
+START_GRASP_FRAMES = ("base_grasp", "world")
+"""Values of ``start_grasp.base_frame`` (None means the first)."""
+TARGET_GRASP_FRAMES = ("start_grasp", "world")
+"""Values of ``target_grasp.base_frame`` (None means the first)."""
+
+
+class SweepSpecError(ShapeServoError, ValueError):
+    """A sweep spec is malformed or names fields the scenario lacks."""
+
+
+@dc.dataclass
+class SweepSpec:
+    """Which tasks a sweep runs: a base scenario and what to randomise.
+
+    Attributes:
+      base_scenario: name of the scenario every task starts from.
+      scenarios_file: the file that holds it; empty means the project's
+        ``models/scenarios.yaml``. A relative path is relative to the spec.
+      num_tasks: number of tasks, >= 1.
+      seed: the sweep's seed; task k's values are drawn from (seed, k)
+        alone (see ``sampling.TaskSeed``).
+      vary: dotted scenario field -> number or distribution. A float field
+        takes a scalar distribution (``!Uniform``, ``!Gaussian``,
+        ``!UniformDiscrete``, ``!Deterministic`` or a plain number); an int
+        field a plain integer or ``!UniformDiscrete`` over integers; a bool
+        field 0 or 1 the same way (``!UniformDiscrete {values: [0, 1]}`` is
+        a fair coin); a list-of-floats field a vector distribution
+        (``!UniformVector``, ``!GaussianVector``, ``!DeterministicVector``)
+        of the field's length. A plain number fixes the field in every task.
+      poses: dotted scenario field of type Transform (``X_WF``,
+        ``camera.X_WC``, ``robot.X_WBase``) -> a Transform whose
+        translation and rotation may be random, in the world frame
+        (``base_frame`` unset or ``world``).
+      start_grasp: the start grasp pose G_s, solved to ``robot.q0`` by
+        inverse kinematics (nearest to the base scenario's q0). With
+        ``base_frame`` unset or ``base_grasp`` it is X_G0Gs, relative to the
+        base scenario's grasp pose G0 at its q0 (expressed in G0); with
+        ``world`` it is X_WGs.
+      target_grasp: the target grasp pose G_t, solved to a taught target
+        (``target.kind: taught``, ``q_taught`` nearest to the start q0).
+        With ``base_frame`` unset or ``start_grasp`` it is X_GsGt, relative
+        to the start grasp (expressed in G_s); with ``world`` it is X_WGt.
+    """
+
+    base_scenario: str = DEFAULT_SCENARIO_NAME
+    scenarios_file: str = ""
+    num_tasks: int = 1
+    seed: int = 0
+    vary: dict[str, ScalarDistribution | VectorDistribution] = dc.field(
+        default_factory=dict
+    )
+    poses: dict[str, Transform] = dc.field(default_factory=dict)
+    start_grasp: Transform | None = None
+    target_grasp: Transform | None = None
+
+
+@dc.dataclass(frozen=True)
+class FieldPath:
+    """A resolved ``vary`` or ``poses`` key.
+
+    Attributes:
+      path: the dotted key, e.g. ``rod.length``.
+      kind: "float", "int", "bool", "vector" or "transform".
+      size: the vector length the base scenario has (vectors only; None
+        when the base's list is empty and any length is accepted).
+    """
+
+    path: str
+    kind: str
+    size: int | None = None
+
+
+def LoadSweepSpec(filename: str | Path) -> tuple[SweepSpec, Scenario]:
+    """Loads a spec and its base scenario, and checks every key.
+
+    Args:
+      filename: the spec's YAML file.
+
+    Returns:
+      (spec, base scenario).
+
+    Raises:
+      SweepSpecError: the file is missing or malformed, or a key names no
+        field of the scenario or gives it a distribution of the wrong kind.
+      ScenarioError: the base scenario cannot be loaded.
+    """
+    path = Path(filename)
+    if not path.is_file():
+        raise SweepSpecError(f"{path}: no such sweep spec file.")
+    try:
+        spec = yaml_load_typed(schema=SweepSpec, filename=str(path))
+    except Exception as e:  # noqa: BLE001 (yaml's own error types vary)
+        raise SweepSpecError(
+            f"{path}: not a valid sweep spec: {e}".replace("\n", " ")
+        ) from e
+    scenarios_file = None
+    if spec.scenarios_file:
+        scenarios_file = Path(spec.scenarios_file)
+        if not scenarios_file.is_absolute():
+            scenarios_file = path.parent / scenarios_file
+    base = LoadScenario(spec.base_scenario, filename=scenarios_file)
+    CheckSweepSpec(spec, base, where=str(path))
+    return spec, base
+
+
+def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
+    """Checks what the YAML schema cannot (see LoadSweepSpec)."""
+
+    def need(cond: bool, key: str, msg: str) -> None:
+        if not cond:
+            raise SweepSpecError(f"{where}: {key}: {msg}")
+
+    need(spec.num_tasks >= 1, "num_tasks", "must be >= 1.")
+    need(spec.seed >= 0, "seed", "must be >= 0.")
+    for key, value in spec.vary.items():
+        field = ResolveFieldPath(base, key, where=where)
+        need(
+            field.kind != "transform",
+            f"vary.{key}",
+            "is a pose (Transform): give it under 'poses' instead.",
+        )
+        _CheckDistributionKind(field, value, f"{where}: vary.{key}")
+    for key, value in spec.poses.items():
+        field = ResolveFieldPath(base, key, where=where)
+        need(
+            field.kind == "transform",
+            f"poses.{key}",
+            f"is a {field.kind} field, not a pose: give it under 'vary'.",
+        )
+        need(
+            value.base_frame in (None, "world"),
+            f"poses.{key}.base_frame",
+            f"'{value.base_frame}': poses are in the world frame (leave "
+            "base_frame unset or 'world').",
+        )
+    if "camera.X_WC" in spec.poses:
+        need(
+            not base.camera.look_at,
+            "poses.camera.X_WC",
+            f"the base scenario '{base.name}' places the camera with "
+            "look_from/look_at, which override X_WC; vary camera.look_from "
+            "and camera.look_at instead.",
+        )
+    grasps = (
+        ("start_grasp", spec.start_grasp, START_GRASP_FRAMES),
+        ("target_grasp", spec.target_grasp, TARGET_GRASP_FRAMES),
+    )
+    for key, value, frames in grasps:
+        if value is not None:
+            need(
+                value.base_frame in (None, *frames),
+                f"{key}.base_frame",
+                f"'{value.base_frame}' is not one of {', '.join(frames)}.",
+            )
+    for key in ("robot.q0", "target.q_taught", "target.kind"):
+        grasp = "start_grasp" if key == "robot.q0" else "target_grasp"
+        need(
+            key not in spec.vary or getattr(spec, grasp) is None,
+            f"vary.{key}",
+            f"conflicts with {grasp}, which sets it.",
+        )
+
+
+def ResolveFieldPath(base: Scenario, key: str, *, where: str) -> FieldPath:
+    """Finds a dotted key in the Scenario schema and says what it holds.
+
+    Raises:
+      SweepSpecError: the key names no field, or a field of a type that
+        cannot be sampled (strings, whole sections).
+    """
+    value, hint = base, Scenario
+    parts = key.split(".")
+    for i, part in enumerate(parts):
+        hints = _FieldTypes(hint)
+        if hints is None or part not in hints:
+            known = ", ".join(sorted(hints or {}))
+            raise SweepSpecError(
+                f"{where}: '{key}': '{'.'.join(parts[: i + 1])}' is not a "
+                f"scenario field (fields there: {known or 'none'})."
+            )
+        hint = hints[part]
+        value = getattr(value, part)
+    hint = _StripOptional(hint)
+    if hint is Transform:
+        return FieldPath(key, "transform")
+    if hint is bool:
+        return FieldPath(key, "bool")
+    if hint is int:
+        return FieldPath(key, "int")
+    if hint is float:
+        return FieldPath(key, "float")
+    if typing.get_origin(hint) is list and typing.get_args(hint) == (float,):
+        size = len(value) if value else None
+        return FieldPath(key, "vector", size)
+    raise SweepSpecError(
+        f"{where}: '{key}' is a field of type {hint}; only numbers, bools, "
+        "lists of numbers and poses can be sampled."
+    )
+
+
+def _FieldTypes(schema) -> dict | None:
+    if dc.is_dataclass(schema):
+        return typing.get_type_hints(schema)
+    # Drake's bound configs (MultibodyPlantConfig) list their fields here.
+    fields = getattr(schema, "__fields__", None)
+    if fields is None:
+        return None
+    return {f.name: f.type for f in fields}
+
+
+def _StripOptional(hint):
+    args = typing.get_args(hint)
+    union = typing.get_origin(hint) in (typing.Union, types.UnionType)
+    if union and type(None) in args:
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1:
+            return rest[0]
+    return hint
+
+
+def _CheckDistributionKind(field: FieldPath, value, where: str) -> None:
+    scalar = isinstance(value, _SCALAR_TYPES)
+    if field.kind == "vector":
+        if scalar:
+            raise SweepSpecError(
+                f"{where}: the field is a list of numbers; give a vector "
+                "distribution (!UniformVector, !GaussianVector or "
+                "!DeterministicVector)."
+            )
+        size = _VectorSize(value)
+        if field.size is not None and size != field.size:
+            raise SweepSpecError(
+                f"{where}: the distribution has {size} elements but the "
+                f"field holds {field.size}."
+            )
+        return
+    if not scalar:
+        raise SweepSpecError(
+            f"{where}: the field is a single {field.kind}; give a number or "
+            "a scalar distribution (!Uniform, !Gaussian, !UniformDiscrete, "
+            "!Deterministic)."
+        )
+    if field.kind in ("int", "bool"):
+        values = _DiscreteValues(value)
+        if values is None or not all(v == round(v) for v in values):
+            raise SweepSpecError(
+                f"{where}: an {field.kind} field needs an integer or "
+                "!UniformDiscrete over integers, not "
+                f"{type(value).__name__}."
+            )
+        if field.kind == "bool" and not set(values) <= {0.0, 1.0}:
+            raise SweepSpecError(
+                f"{where}: a bool field takes 0 (false) or 1 (true); got "
+                f"{sorted(set(values))}."
+            )
+
+
+def _DiscreteValues(value) -> list[float] | None:
+    if isinstance(value, float):
+        return [value]
+    if isinstance(value, Deterministic):
+        return [value.value]
+    if isinstance(value, UniformDiscrete):
+        return list(value.values)
+    return None
+
+
+def _VectorSize(value) -> int:
+    if isinstance(value, DeterministicVectorX):
+        return int(np.size(value.value))
+    if isinstance(value, GaussianVectorX):
+        return int(np.size(value.mean))
+    return int(np.size(value.min))

@@ -1,0 +1,157 @@
+"""One task in a worker: a scenario's YAML in, a JSON-ready record out.
+
+:func:`RunScenarioTask` is what a sweep sends to its workers (a module-level
+function, so both a process pool and Dask can pickle it by name). It runs
+the closed loop through the one adapter :func:`RunScenario` and classifies
+what happened:
+
+- ``converged``: the run's ``convergence_time_s`` is not None
+  (analysis.metrics.RunMetrics' test on the normalised error);
+- ``held``: the controller held (no valid, fresh estimate) in at least
+  HELD_FRACTION_LIMIT of the frames, or in all of them (no valid frame at
+  all: RunMetrics' AnalysisInputError);
+- ``not_converged``: anything else that ran to the end;
+- ``refused``: building the set-up raised a ShapeServoError (an
+  unreachable grasp, a rod with no rest shape, an infeasible target, a
+  camera that does not see the rod); its message is the reason;
+- ``crashed``: a non-project exception (a bug, or Drake failing), with the
+  traceback. A worker that dies is the sweep's business (runner.py), not
+  this function's.
+"""
+
+import os
+import socket
+import time
+import traceback
+
+from pydrake.common.yaml import yaml_load
+
+from drake_shapeservo.analysis.metrics import AnalysisInputError
+from drake_shapeservo.closed_loop import RunClosedLoop
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
+
+OUTCOMES = ("converged", "not_converged", "held", "refused", "crashed")
+"""Every outcome a record can have."""
+
+HELD_FRACTION_LIMIT = 0.95
+"""A run held in at least this share of its frames is ``held``."""
+
+
+def RunScenario(scenario: Scenario) -> dict:
+    """Runs one scenario's closed loop; the sweep's only call into it.
+
+    Returns:
+      {``metrics``: the run's metrics dict (closed_loop.RunClosedLoop),
+      ``setup_wall_s``, ``simulation_wall_s``}: wall-clock seconds spent
+      building (rest shape, initial and target measurement, the Diagram)
+      and simulating.
+
+    Raises:
+      ShapeServoError: the set-up was refused (or, AnalysisInputError, the
+        run had no valid frame).
+    """
+    start = time.perf_counter()
+    result = RunClosedLoop(
+        scenario, duration=scenario.duration, output_dir=None, progress=False
+    )
+    total = time.perf_counter() - start
+    rtf = result.metrics["real_time_factor"]
+    # RunClosedLoop's real-time factor is the simulated duration over the
+    # wall time of its simulation loop alone.
+    simulation = scenario.duration / rtf
+    return {
+        "metrics": result.metrics,
+        "setup_wall_s": max(0.0, total - simulation),
+        "simulation_wall_s": simulation,
+    }
+
+
+def RunScenarioTask(scenario_yaml: str) -> dict:
+    """Runs the task a deterministic scenario describes (in a worker).
+
+    Args:
+      scenario_yaml: the task's scenario file's text (one scenario, keyed
+        by its name).
+
+    Returns:
+      A JSON-ready record: ``outcome`` (OUTCOMES), ``reason`` (None when
+      converged), ``error_type``, ``final_error`` (analysis keys, or None),
+      ``convergence_time_s``, ``held_fraction``, ``valid_fraction``,
+      ``real_time_factor``, ``wall_time_s`` {``setup``, ``simulation``,
+      ``total``}, ``metrics`` (every scalar metric of the run) and
+      ``worker`` {``host``, ``pid``}.
+    """
+    start = time.perf_counter()
+    record = {
+        "outcome": None,
+        "reason": None,
+        "error_type": None,
+        "final_error": None,
+        "convergence_time_s": None,
+        "held_fraction": None,
+        "valid_fraction": None,
+        "real_time_factor": None,
+        "wall_time_s": {"setup": None, "simulation": None, "total": None},
+        "metrics": {},
+        "worker": {"host": socket.gethostname(), "pid": os.getpid()},
+    }
+    try:
+        (name,) = yaml_load(data=scenario_yaml).keys()
+        scenario = LoadScenarioFromString(scenario_yaml, name)
+        run = RunScenario(scenario)
+    except AnalysisInputError as e:
+        record.update(outcome="held", error_type=type(e).__name__)
+        record["reason"] = f"no valid estimate in the whole run ({e})"
+    except ShapeServoError as e:
+        record.update(outcome="refused", error_type=type(e).__name__)
+        record["reason"] = " ".join(str(e).split())
+    except Exception as e:  # noqa: BLE001 (a bug: recorded, not hidden)
+        record.update(outcome="crashed", error_type=type(e).__name__)
+        record["reason"] = f"{type(e).__name__}: {e}"
+        record["traceback"] = traceback.format_exc()
+    else:
+        _AddRun(record, run, duration=scenario.duration)
+    record["wall_time_s"]["total"] = time.perf_counter() - start
+    return record
+
+
+def ClassifyRun(metrics: dict, *, duration: float) -> tuple[str, str | None]:
+    """(outcome, reason) of a run that ended, from its metrics.
+
+    Args:
+      metrics: the run's metrics (keys ``convergence_time_s``,
+        ``held_fraction``).
+      duration: the simulated time, s (for the reason).
+    """
+    if metrics.get("convergence_time_s") is not None:
+        return "converged", None
+    held = metrics.get("held_fraction")
+    if held is not None and held >= HELD_FRACTION_LIMIT:
+        return "held", (
+            f"the controller held in {100 * held:.0f}% of the frames (no "
+            "valid, fresh shape estimate)"
+        )
+    return "not_converged", f"did not converge within {duration:g} s"
+
+
+def _AddRun(record: dict, run: dict, *, duration: float) -> None:
+    metrics = run["metrics"]
+    outcome, reason = ClassifyRun(metrics, duration=duration)
+    record.update(outcome=outcome, reason=reason)
+    for key in (
+        "final_error",
+        "convergence_time_s",
+        "held_fraction",
+        "valid_fraction",
+        "real_time_factor",
+    ):
+        record[key] = metrics.get(key)
+    record["wall_time_s"]["setup"] = run["setup_wall_s"]
+    record["wall_time_s"]["simulation"] = run["simulation_wall_s"]
+    # Every scalar metric, so whatever the run measures reaches the table.
+    record["metrics"] = {
+        key: value
+        for key, value in metrics.items()
+        if value is None or isinstance(value, (bool, int, float, str))
+    }
