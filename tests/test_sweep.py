@@ -55,6 +55,11 @@ vary:
 """
 
 
+# Nothing varies but each task's noise seed: every task differs, and the
+# summary draws no success-rate figure (the slowest part of a small sweep).
+PLAIN_SPEC = "num_tasks: {num_tasks}\nseed: 11\n"
+
+
 def _WriteSpec(tmp_path, num_tasks=6, text=SPEC):
     path = tmp_path / "spec.yaml"
     path.write_text(text.format(num_tasks=num_tasks))
@@ -158,7 +163,7 @@ def test_sweep_writes_every_record_and_the_summary(tmp_path):
 
 
 def test_resume_keeps_matching_records_and_reruns_the_rest(tmp_path):
-    spec = _WriteSpec(tmp_path, num_tasks=4, text=SPEC.replace("0.3]", "0.01]"))
+    spec = _WriteSpec(tmp_path, num_tasks=4, text=PLAIN_SPEC)
     out = tmp_path / "out"
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -175,24 +180,20 @@ def test_resume_keeps_matching_records_and_reruns_the_rest(tmp_path):
     (TaskDir(out, 2) / "record.json").write_text('{"task": 2, "outc')
     (TaskDir(out, 3) / "record.json").unlink()
     kept = (TaskDir(out, 0) / "record.json").read_text()
-    result = RunSweep(
-        spec, out, workers=2, task_fn=task_fn, progress=False, resume=True
-    )
-    assert [sweep_tasks.Runs(logs, k) for k in range(4)] == [1, 2, 2, 2]
-    assert (TaskDir(out, 0) / "record.json").read_text() == kept
-    assert result.num_run == 3
-    assert all(r is not None for r in _Records(out, 4))
-    # More tasks: only the new ones run.
+    # And the spec grows by two tasks.
     spec.write_text(spec.read_text().replace("num_tasks: 4", "num_tasks: 6"))
     result = RunSweep(
         spec, out, workers=2, task_fn=task_fn, progress=False, resume=True
     )
     assert [sweep_tasks.Runs(logs, k) for k in range(6)] == [1, 2, 2, 2, 1, 1]
+    assert (TaskDir(out, 0) / "record.json").read_text() == kept
+    assert result.num_run == 5
     assert len(result.records) == 6
+    assert all(r is not None for r in _Records(out, 6))
 
 
 def test_a_killed_worker_is_retried_once_then_recorded_crashed(tmp_path):
-    spec = _WriteSpec(tmp_path, num_tasks=6, text=SPEC.replace("0.3]", "0.01]"))
+    spec = _WriteSpec(tmp_path, num_tasks=6, text=PLAIN_SPEC)
     out = tmp_path / "out"
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -252,7 +253,7 @@ def _Alive(pid: int) -> bool:
 
 
 def test_ctrl_c_keeps_finished_records_and_resume_does_the_rest(tmp_path):
-    spec = _WriteSpec(tmp_path, num_tasks=8, text=SPEC.replace("0.3]", "0.01]"))
+    spec = _WriteSpec(tmp_path, num_tasks=6, text=PLAIN_SPEC)
     out = tmp_path / "out"
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -263,10 +264,10 @@ def test_ctrl_c_keeps_finished_records_and_resume_does_the_rest(tmp_path):
     watcher.join()
     finished = {
         k: (TaskDir(out, k) / "record.json").read_text()
-        for k in range(8)
+        for k in range(6)
         if (TaskDir(out, k) / "record.json").exists()
     }
-    assert 2 <= len(finished) < 8
+    assert 2 <= len(finished) < 6
     for text in finished.values():
         json.loads(text)  # whole records only
     assert not list(out.glob("task_*/.record.json.*"))  # no temporary files
@@ -274,7 +275,7 @@ def test_ctrl_c_keeps_finished_records_and_resume_does_the_rest(tmp_path):
     # The workers were stopped, not left running their tasks.
     pids = {
         int(pid)
-        for k in range(8)
+        for k in range(6)
         if (logs / f"ran_{k}").exists()
         for pid in (logs / f"ran_{k}").read_text().split()
     }
@@ -283,7 +284,7 @@ def test_ctrl_c_keeps_finished_records_and_resume_does_the_rest(tmp_path):
         time.sleep(0.05)
     assert not any(_Alive(p) for p in pids)
     RunSweep(spec, out, workers=2, task_fn=task_fn, progress=False, resume=True)
-    assert all(r is not None for r in _Records(out, 8))
+    assert all(r is not None for r in _Records(out, 6))
     for k, text in finished.items():
         assert (TaskDir(out, k) / "record.json").read_text() == text
         assert sweep_tasks.Runs(logs, k) == 1

@@ -68,6 +68,23 @@ the task hash (of the scenario text and the code version), by which
 as each task ends; a worker that dies has its task retried once, then
 recorded ``crashed``; Ctrl-C keeps every finished record.
 
+On a cluster
+------------
+Start a scheduler on one machine and workers on the others (each with
+drake_shapeservo and the ``[cluster]`` extra installed, at the same
+version: the task hash names it), one single-threaded worker process per
+core, then point the sweep at the scheduler::
+
+    dask scheduler                       # prints tcp://10.0.0.5:8786
+    dask worker tcp://10.0.0.5:8786 --nworkers 8 --nthreads 1
+    drake-shapeservo sweep SPEC --output DIR --scheduler tcp://10.0.0.5:8786
+
+On a SLURM cluster, ``dask-jobqueue`` (``SLURMCluster``) starts the
+workers as batch jobs; pass its ``scheduler_address``. Dask reruns a task
+whose worker died up to ``distributed.scheduler.allowed-failures`` times
+(default 3) before it reports the task's ``KilledWorker``; the sweep then
+retries it once more before recording it ``crashed``.
+
 Modules: ``spec`` (the schema and its checks), ``sampling`` (task k),
 ``grasp`` (grasp poses to joint angles), ``task`` (one task in a worker,
 and the adapter to the closed loop), ``executors`` (local pool, Dask),

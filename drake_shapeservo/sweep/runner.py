@@ -139,7 +139,8 @@ def RunSweep(
             WriteRecord(output_dir, record)
         records[record["task"]] = record
         bar.Add(record["outcome"], kept=kept)
-        bar.Draw()
+        if not kept:  # a resumed sweep draws its kept records once
+            bar.Draw()
 
     try:
         jobs = _SampleJobs(
@@ -151,6 +152,7 @@ def RunSweep(
             fn_id,
             Keep,
         )
+        bar.Draw()
         if jobs:
             _RunJobs(
                 MakeTaskPool(workers=workers, scheduler=scheduler),
@@ -289,14 +291,20 @@ def _ErrorText(e: BaseException) -> str:
 
 def _Record(job: _Job, result: dict, version: str) -> dict:
     task = job.task
-    return {
+    identity = {
         "task": task.index,
         "name": task.name,
         "task_hash": job.task_hash,
         "code_version": version,
+    }
+    # Identity first in the file, and the sweep's, whatever the task
+    # function returned under those keys.
+    return {
+        **identity,
         "reason": None,
         "error_type": None,
         **result,
+        **identity,
         "parameters": task.parameters,
         "attempts": job.attempt,
         "retried_after": job.first_error,

@@ -4,9 +4,9 @@
 
 - ``records.csv``: one row per task: outcome, reason, final errors,
   convergence time, wall times, real-time factor, every sampled parameter
-  (vectors and poses one column per component: ``camera.look_from[0]``,
-  ``target_grasp.angle_deg``) and every scalar metric of the run
-  (``metrics.<key>``);
+  as ``p:<key>`` (vectors and poses one column per component:
+  ``p:camera.look_from[0]``, ``p:target_grasp.angle_deg``) and every scalar
+  metric of the run as ``metrics.<key>``;
 - ``failures.csv`` and ``failures.md``: the tasks that did not converge,
   grouped by outcome, error type and reason (numbers in the reason masked
   as ``#``, so "grasp 0.412 m from F" and "grasp 0.398 m from F" are one
