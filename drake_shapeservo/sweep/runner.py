@@ -210,21 +210,19 @@ def _RunJobs(pool: TaskPool, jobs, task_fn, on_result):
     fresh = deque(jobs)
     suspects = deque()
     in_flight = {}
+
+    def Start(job: _Job) -> None:
+        in_flight[pool.Submit(task_fn, job.task.scenario_yaml)] = job
+
     try:
         while fresh or suspects or in_flight:
             if suspects:
                 # Retry alone where the pool cannot say whose task killed it.
                 if not in_flight or not pool.isolate_retries:
-                    job = suspects.popleft()
-                    in_flight[pool.Submit(task_fn, job.task.scenario_yaml)] = (
-                        job
-                    )
+                    Start(suspects.popleft())
             else:
                 while fresh and len(in_flight) < pool.Capacity():
-                    job = fresh.popleft()
-                    in_flight[pool.Submit(task_fn, job.task.scenario_yaml)] = (
-                        job
-                    )
+                    Start(fresh.popleft())
             done, _ = cf.wait(in_flight, return_when=cf.FIRST_COMPLETED)
             for future in done:
                 job = in_flight.pop(future)

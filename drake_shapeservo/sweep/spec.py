@@ -73,8 +73,9 @@ class SweepSpec:
         of the field's length. A plain number fixes the field in every task.
       poses: dotted scenario field of type Transform (``X_WF``,
         ``camera.X_WC``, ``robot.X_WBase``) -> a Transform whose
-        translation and rotation may be random, in the world frame
-        (``base_frame`` unset or ``world``).
+        translation and rotation may be random; the sample replaces the
+        field. The scenario reads its Transforms without a base frame, so
+        ``base_frame`` must be unset or ``world``.
       start_grasp: the start grasp pose G_s, solved to ``robot.q0`` by
         inverse kinematics (nearest to the base scenario's q0). With
         ``base_frame`` unset or ``base_grasp`` it is X_G0Gs, relative to the
@@ -174,8 +175,8 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
         need(
             value.base_frame in (None, "world"),
             f"poses.{key}.base_frame",
-            f"'{value.base_frame}': poses are in the world frame (leave "
-            "base_frame unset or 'world').",
+            f"'{value.base_frame}': the scenario reads its poses without a "
+            "base frame (leave base_frame unset or 'world').",
         )
     if "camera.X_WC" in spec.poses:
         need(
