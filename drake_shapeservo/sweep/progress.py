@@ -45,8 +45,8 @@ class SweepProgress:
         self._counts = {}
         self._done = 0
         self._done_here = 0
-        self._tty = stream is not None and getattr(stream, "isatty", None)
-        self._tty = bool(self._tty and stream.isatty())
+        isatty = getattr(stream, "isatty", None)
+        self._tty = bool(isatty is not None and isatty())
 
     def Add(self, outcome: str, *, kept: bool = False) -> None:
         """Counts one finished task; ``kept``: a record from an earlier run."""
