@@ -61,7 +61,7 @@ def test_every_subcommand_module_is_listed():
     assert sorted(found, key=lambda c: c.name) == sorted(
         SUBCOMMANDS, key=lambda c: c.name
     )
-    assert len(found) == 7
+    assert len(found) == 8
 
 
 # ---- errors and exit codes ---------------------------------------------------
@@ -91,6 +91,10 @@ _WORK = [
     (
         ["realsense-publisher"],
         "drake_shapeservo.hardware.realsense.RunRealsensePublisher",
+    ),
+    (
+        ["sweep", "spec.yaml", "--output", "out", "--quiet"],
+        "drake_shapeservo.sweep.runner.RunSweep",
     ),
 ]
 

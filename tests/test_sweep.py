@@ -21,15 +21,17 @@ import time
 import pytest
 import sweep_tasks
 
+from drake_shapeservo.cli.sweep import (
+    EXIT_INTERRUPTED,
+    AddSweepArguments,
+    RunSweepCommand,
+)
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.sweep import (
-    EXIT_INTERRUPTED,
-    AddSweepArguments,
     ClassifyRun,
     LoadSweepSpec,
     RunSweep,
-    RunSweepCommand,
     SweepError,
     SweepExecutorError,
     TaskHash,

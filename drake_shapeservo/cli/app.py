@@ -20,6 +20,7 @@ from drake_shapeservo.cli import (
     realsense_publisher,
     sim_driver,
     simulate,
+    sweep,
     validate_jacobian,
 )
 from drake_shapeservo.cli.errors import (
@@ -39,6 +40,7 @@ SUBCOMMANDS = (
     identify.COMMAND,
     validate_jacobian.COMMAND,
     realsense_publisher.COMMAND,
+    sweep.COMMAND,
 )
 
 

@@ -89,14 +89,9 @@ Modules: ``spec`` (the schema and its checks), ``sampling`` (task k),
 ``grasp`` (grasp poses to joint angles), ``task`` (one task in a worker,
 and the adapter to the closed loop), ``executors`` (local pool, Dask),
 ``records`` (files), ``runner`` (RunSweep), ``progress``, ``summary``,
-``command`` (the CLI's argparse helpers).
+and the command line in :mod:`drake_shapeservo.cli.sweep`.
 """
 
-from drake_shapeservo.sweep.command import (
-    EXIT_INTERRUPTED,
-    AddSweepArguments,
-    RunSweepCommand,
-)
 from drake_shapeservo.sweep.executors import SweepExecutorError
 from drake_shapeservo.sweep.grasp import GraspIk, GraspUnreachableError
 from drake_shapeservo.sweep.runner import (
@@ -124,9 +119,7 @@ from drake_shapeservo.sweep.task import (
 )
 
 __all__ = [
-    "EXIT_INTERRUPTED",
     "OUTCOMES",
-    "AddSweepArguments",
     "ClassifyRun",
     "GraspIk",
     "GraspUnreachableError",
@@ -134,7 +127,6 @@ __all__ = [
     "RunScenario",
     "RunScenarioTask",
     "RunSweep",
-    "RunSweepCommand",
     "SweepError",
     "SweepExecutorError",
     "SweepResult",

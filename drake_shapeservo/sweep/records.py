@@ -16,7 +16,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from drake_shapeservo.analysis.metrics import MetricsToJson
+from drake_shapeservo.analysis.tables import MetricsToJson
 
 RECORD_FILE = "record.json"
 SCENARIO_FILE = "scenario.yaml"

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from drake_shapeservo.analysis.metrics import FormatTable, MetricsToJson
+from drake_shapeservo.analysis.tables import FormatTable, MetricsToJson
 from drake_shapeservo.sweep.records import WriteAtomically
 from drake_shapeservo.sweep.task import OUTCOMES
 

@@ -26,7 +26,7 @@ import traceback
 
 from pydrake.common.yaml import yaml_load
 
-from drake_shapeservo.analysis.metrics import AnalysisInputError
+from drake_shapeservo.analysis.inputs import AnalysisInputError
 from drake_shapeservo.closed_loop import RunClosedLoop
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.scenario import LoadScenarioFromString, Scenario

@@ -1,20 +1,22 @@
-"""The ``sweep`` subcommand's arguments and body, for the CLI to wire in::
+"""``drake-shapeservo sweep``: hundreds of randomised tasks, locally or on Dask.
+
+::
 
     drake-shapeservo sweep SPEC --output DIR [--workers N]
-                                [--scheduler ADDRESS] [--resume]
-                                [--quiet]
+                                [--scheduler ADDRESS] [--resume] [--quiet]
 
-Errors a user can cause (a bad spec, records in the way, no scheduler)
-propagate as ShapeServoError for the CLI to print as one line (exit 2).
-Ctrl-C ends the sweep with exit code 130 after keeping the finished
-records.
+SPEC is a scenario with distributions (see :mod:`drake_shapeservo.sweep`).
+Errors a user can cause (a bad spec, records in the way, no scheduler) are
+ShapeServoErrors (exit 2). Ctrl-C ends the sweep with exit code
+:data:`EXIT_INTERRUPTED` after keeping the finished records.
 """
+
+from __future__ import annotations
 
 import argparse
 import sys
 
-from drake_shapeservo.sweep.runner import RunSweep
-from drake_shapeservo.sweep.summary import FAILURES_MD, RECORDS_CSV
+from drake_shapeservo.cli.options import Subcommand
 
 EXIT_INTERRUPTED = 130
 """Exit code after Ctrl-C (128 + SIGINT, as a shell reports it)."""
@@ -76,6 +78,11 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
       0 when every task has a record (whatever their outcomes), 130 after
       Ctrl-C.
     """
+    # Imported here so that --help and the other subcommands do not load
+    # pydrake.
+    from drake_shapeservo.sweep.runner import RunSweep
+    from drake_shapeservo.sweep.summary import FAILURES_MD, RECORDS_CSV
+
     try:
         result = RunSweep(
             args.spec,
@@ -105,3 +112,12 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
         f"{result.output_dir / FAILURES_MD}"
     )
     return 0
+
+
+COMMAND = Subcommand(
+    name="sweep",
+    help="run a randomised benchmark of many tasks (local processes or a "
+    "Dask cluster) and write one record per task and a summary",
+    add_arguments=AddSweepArguments,
+    run=RunSweepCommand,
+)
