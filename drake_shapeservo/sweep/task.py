@@ -27,7 +27,11 @@ import traceback
 from pydrake.common.yaml import yaml_load
 
 from drake_shapeservo.analysis.inputs import AnalysisInputError
-from drake_shapeservo.closed_loop import RunClosedLoop
+from drake_shapeservo.closed_loop import (
+    BuildClosedLoop,
+    MeasureClosedLoop,
+    SimulateClosedLoop,
+)
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
 
@@ -42,7 +46,7 @@ def RunScenario(scenario: Scenario) -> dict:
     """Runs one scenario's closed loop; the sweep's only call into it.
 
     Returns:
-      {``metrics``: the run's metrics dict (closed_loop.RunClosedLoop),
+      {``metrics``: the run's metrics dict (closed_loop.MeasureClosedLoop),
       ``setup_wall_s``, ``simulation_wall_s``}: wall-clock seconds spent
       building (rest shape, initial and target measurement, the Diagram)
       and simulating.
@@ -52,18 +56,16 @@ def RunScenario(scenario: Scenario) -> dict:
         run had no valid frame).
     """
     start = time.perf_counter()
-    result = RunClosedLoop(
-        scenario, duration=scenario.duration, output_dir=None, progress=False
-    )
-    total = time.perf_counter() - start
-    rtf = result.metrics["real_time_factor"]
-    # RunClosedLoop's real-time factor is the simulated duration over the
-    # wall time of its simulation loop alone.
-    simulation = scenario.duration / rtf
+    loop = BuildClosedLoop(scenario)
+    built = time.perf_counter()
+    log = SimulateClosedLoop(loop, duration=scenario.duration, progress=False)
+    metrics = MeasureClosedLoop(loop, log)
     return {
-        "metrics": result.metrics,
-        "setup_wall_s": max(0.0, total - simulation),
-        "simulation_wall_s": simulation,
+        "metrics": metrics,
+        "setup_wall_s": built - start,
+        # The simulator's own wall time, the one its real-time factor uses;
+        # reading the log and measuring the run are in the task's total.
+        "simulation_wall_s": scenario.duration / log.real_time_factor,
     }
 
 
