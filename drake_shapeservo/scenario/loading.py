@@ -30,6 +30,7 @@ from drake_shapeservo.scenario.camera import (
     DepthCameraConfigError,
     ValidateDepthCameraConfig,
 )
+from drake_shapeservo.scenario.poses import ResolveGripperPoses
 from drake_shapeservo.scenario.robot import RobotConfig
 from drake_shapeservo.scenario.schema import Scenario, ScenarioError
 
@@ -83,6 +84,7 @@ def LoadScenario(
         )
     scenario = _LoadTyped(path, name, data[name])
     scenario.name = name
+    scenario = ResolveGripperPoses(scenario)
     ValidateScenario(scenario)
     return scenario
 
@@ -97,6 +99,7 @@ def LoadScenarioFromString(data: str, name: str) -> Scenario:
         raise ScenarioError(f"inline scenario: no scenario named '{name}'.")
     scenario = _LoadTyped("inline scenario", name, raw[name], text=data)
     scenario.name = name
+    scenario = ResolveGripperPoses(scenario)
     ValidateScenario(scenario)
     return scenario
 
