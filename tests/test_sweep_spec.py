@@ -8,17 +8,20 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 import drake_shapeservo.sweep
+from drake_shapeservo.robot.ik import (
+    IK_ORIENTATION_TOLERANCE,
+    IK_POSITION_TOLERANCE,
+    Ur3GraspIk,
+    Ur3IkError,
+)
 from drake_shapeservo.scenario import LoadScenario, ScenarioError
 from drake_shapeservo.sweep import (
-    GraspIk,
-    GraspUnreachableError,
     LoadSweepSpec,
     SweepSpecError,
     TaskHash,
     TaskSampler,
     TaskSeed,
 )
-from drake_shapeservo.sweep.grasp import ANGLE_TOLERANCE, POSITION_TOLERANCE
 
 SPEC = """
 base_scenario: paper_bend
@@ -162,7 +165,7 @@ target_grasp:
 
 def _Ik(scenario):
     lo, hi = scenario.robot.JointLimits()
-    return GraspIk(
+    return Ur3GraspIk(
         X_WBase=scenario.robot.X_WBase.GetDeterministicValue(),
         q_lower=lo,
         q_upper=hi,
@@ -178,14 +181,16 @@ def _Pose(parameters):
 
 def _AssertSamePose(X_actual, X_expected):
     X_err = X_actual.InvertAndCompose(X_expected)
-    assert np.linalg.norm(X_err.translation()) <= 2 * POSITION_TOLERANCE
-    assert X_err.rotation().ToAngleAxis().angle() <= 2 * ANGLE_TOLERANCE
+    assert np.linalg.norm(X_err.translation()) <= 2 * IK_POSITION_TOLERANCE
+    assert (
+        X_err.rotation().ToAngleAxis().angle() <= 2 * IK_ORIENTATION_TOLERANCE
+    )
 
 
 def test_grasp_offsets_are_solved_to_start_and_taught_target(tmp_path):
     base = LoadScenario("paper_bend")
     ik = _Ik(base)
-    X_WG0 = ik.GraspPose(base.robot.q0)
+    X_WG0 = ik.CalcX_WG(base.robot.q0)
     task = _Sampler(tmp_path, _GraspSpec()).Sample(1)
     assert task.refusal is None
     path = tmp_path / "task.yaml"
@@ -195,10 +200,10 @@ def test_grasp_offsets_are_solved_to_start_and_taught_target(tmp_path):
         task.parameters[k] for k in ("start_grasp", "target_grasp")
     )
     X_WGs = X_WG0.multiply(_Pose(start))
-    _AssertSamePose(ik.GraspPose(scenario.robot.q0), X_WGs)
+    _AssertSamePose(ik.CalcX_WG(scenario.robot.q0), X_WGs)
     assert scenario.target.kind == "taught"
     X_WGt = X_WGs.multiply(_Pose(target))
-    _AssertSamePose(ik.GraspPose(scenario.target.q_taught), X_WGt)
+    _AssertSamePose(ik.CalcX_WG(scenario.target.q_taught), X_WGt)
     np.testing.assert_allclose(target["translation"], [0.03, -0.04, 0.02])
     assert target["distance_m"] == pytest.approx(np.sqrt(0.0029))
     angle = X_WGs.InvertAndCompose(X_WGt).rotation().ToAngleAxis().angle()
@@ -219,10 +224,10 @@ def _WorldPose(X):
 def test_grasp_poses_in_the_world_frame(tmp_path):
     base = LoadScenario("paper_bend")
     ik = _Ik(base)
-    X_WGs = ik.GraspPose(base.robot.q0).multiply(
+    X_WGs = ik.CalcX_WG(base.robot.q0).multiply(
         RigidTransform([0.0, 0.01, 0.0])
     )
-    X_WGt = ik.GraspPose(base.target.q_taught)
+    X_WGt = ik.CalcX_WG(base.target.q_taught)
     spec = (
         "start_grasp:\n"
         + _WorldPose(X_WGs)
@@ -234,8 +239,8 @@ def test_grasp_poses_in_the_world_frame(tmp_path):
     path = tmp_path / "task.yaml"
     path.write_text(task.scenario_yaml)
     scenario = LoadScenario(filename=path)
-    _AssertSamePose(ik.GraspPose(scenario.robot.q0), X_WGs)
-    _AssertSamePose(ik.GraspPose(scenario.target.q_taught), X_WGt)
+    _AssertSamePose(ik.CalcX_WG(scenario.robot.q0), X_WGs)
+    _AssertSamePose(ik.CalcX_WG(scenario.target.q_taught), X_WGt)
     # Reported relative to the reference grasps, whatever the frame given.
     assert task.parameters["start_grasp"]["distance_m"] == pytest.approx(0.01)
     np.testing.assert_allclose(
@@ -246,14 +251,14 @@ def test_grasp_poses_in_the_world_frame(tmp_path):
 def test_grasp_ik_refuses_a_pose_out_of_reach():
     base = LoadScenario("paper_bend")
     dut = _Ik(base)
-    with pytest.raises(GraspUnreachableError, match=r"p_WG = \[2.0, 0.0"):
-        dut.Solve(RigidTransform([2.0, 0.0, 0.0]), base.robot.q0)
+    with pytest.raises(Ur3IkError, match=r"p_WG = \[2.0, 0.0"):
+        dut.Solve(RigidTransform([2.0, 0.0, 0.0]), q_seed=base.robot.q0)
 
 
 def test_unreachable_or_invalid_samples_are_refused_at_sampling(tmp_path):
     far = _Sampler(tmp_path, _GraspSpec(target="[2.0, 0.0, 0.0]")).Sample(0)
     assert far.scenario_yaml is None
-    assert far.refusal_type == "GraspUnreachableError"
+    assert far.refusal_type == "Ur3IkError"
     assert "target_grasp" in far.parameters
     fat = _Sampler(
         tmp_path,

@@ -50,8 +50,8 @@ rotation). It is loaded with ``yaml_load_typed`` (``spec.SweepSpec``)::
 and distributions of the wrong kind are errors naming the key), so a field
 a later scenario gains (a fault's parameter, say) is swept without a change
 here. Grasp poses are solved to ``robot.q0`` and a taught target's
-``q_taught`` by inverse kinematics (``grasp.GraspIk``); see
-``spec.SweepSpec`` for the frames.
+``q_taught`` by inverse kinematics (``robot.ik.Ur3GraspIk``, the IK of
+the scenario's pose keys); see ``spec.SweepSpec`` for the frames.
 
 Tasks and records
 -----------------
@@ -85,15 +85,14 @@ whose worker died up to ``distributed.scheduler.allowed-failures`` times
 (default 3) before it reports the task's ``KilledWorker``; the sweep then
 retries it once more before recording it ``crashed``.
 
-Modules: ``spec`` (the schema and its checks), ``sampling`` (task k),
-``grasp`` (grasp poses to joint angles), ``task`` (one task in a worker,
+Modules: ``spec`` (the schema and its checks), ``sampling`` (task k,
+grasp poses solved by ``robot.ik``), ``task`` (one task in a worker,
 and the adapter to the closed loop), ``executors`` (local pool, Dask),
 ``records`` (files), ``runner`` (RunSweep), ``progress``, ``summary``,
 and the command line in :mod:`drake_shapeservo.cli.sweep`.
 """
 
 from drake_shapeservo.sweep.executors import SweepExecutorError
-from drake_shapeservo.sweep.grasp import GraspIk, GraspUnreachableError
 from drake_shapeservo.sweep.runner import (
     RunSweep,
     SweepError,
@@ -121,8 +120,6 @@ from drake_shapeservo.sweep.task import (
 __all__ = [
     "OUTCOMES",
     "ClassifyRun",
-    "GraspIk",
-    "GraspUnreachableError",
     "LoadSweepSpec",
     "RunScenario",
     "RunScenarioTask",

@@ -28,8 +28,8 @@ from pydrake.math import RigidTransform
 
 import drake_shapeservo
 from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.robot.ik import Ur3GraspIk
 from drake_shapeservo.scenario import Scenario, ValidateScenario
-from drake_shapeservo.sweep.grasp import GraspIk
 from drake_shapeservo.sweep.spec import (
     ResolveFieldPath,
     ScalarDistribution,
@@ -175,20 +175,20 @@ class TaskSampler:
         if spec.start_grasp is None and spec.target_grasp is None:
             return
         lo, hi = scenario.robot.JointLimits()
-        ik = GraspIk(
+        ik = Ur3GraspIk(
             X_WBase=scenario.robot.X_WBase.GetDeterministicValue(),
             q_lower=lo,
             q_upper=hi,
         )
         q_base = np.asarray(self._base.robot.q0, dtype=float)
-        X_WG0 = ik.GraspPose(q_base)
+        X_WG0 = ik.CalcX_WG(q_base)
         X_WGs = X_WG0
         if spec.start_grasp is not None:
             X = spec.start_grasp.Sample(self._Generator(index, "start_grasp"))
             world = spec.start_grasp.base_frame == "world"
             X_WGs = X if world else X_WG0.multiply(X)
             parameters["start_grasp"] = _GraspParameters(X, X_WG0, X_WGs)
-            scenario.robot.q0 = ik.Solve(X_WGs, q_base).tolist()
+            scenario.robot.q0 = ik.Solve(X_WGs, q_seed=q_base).tolist()
         if spec.target_grasp is not None:
             X = spec.target_grasp.Sample(self._Generator(index, "target_grasp"))
             world = spec.target_grasp.base_frame == "world"
@@ -197,7 +197,7 @@ class TaskSampler:
             q_start = np.asarray(scenario.robot.q0, dtype=float)
             scenario.target.kind = "taught"
             scenario.target.y_desired = []
-            scenario.target.q_taught = ik.Solve(X_WGt, q_start).tolist()
+            scenario.target.q_taught = ik.Solve(X_WGt, q_seed=q_start).tolist()
 
 
 def _SetField(scenario: Scenario, key: str, value) -> None:
