@@ -336,7 +336,9 @@ def test_no_driver_and_wrong_bytes_on_status(tmp_path):
         controller.stderr
     )
     match = re.search(
-        r"\((\d+) messages of another type ignored\)", controller.stderr
+        r"\((\d+) messages on it ignored; the last: \d+ bytes are not an "
+        r"lcmt_ur_status",
+        controller.stderr,
     )
     assert match and int(match.group(1)) > 0
     assert "not an lcmt_ur_status" in controller.stderr
@@ -353,7 +355,7 @@ def test_no_driver_at_start(tmp_path):
     finally:
         controller.Stop()
     assert rc == 3
-    assert "(0 messages of another type ignored)" in controller.stderr
+    assert "(0 messages on it ignored)" in controller.stderr
     assert "start drake-ur-driver" in controller.stderr
 
 

@@ -24,6 +24,7 @@ from drake_shapeservo.hardware.station import (
 )
 from drake_shapeservo.hardware.ur_interface import HardwareTimeoutError
 from drake_shapeservo.hardware.ur_messages import (
+    UR_STATUS_PERIOD,
     MakeUrCommand,
     WallClockMicroseconds,
 )
@@ -107,8 +108,9 @@ class _Rig:
 
     def Advance(self, cycles=1):
         # To mid-cycle, so that no event sits on a rounding edge.
-        now = round((self.context.get_time() + 0.004) / 0.008)
-        self.simulator.AdvanceTo((now + cycles) * 0.008 - 0.004)
+        period = UR_STATUS_PERIOD
+        now = round((self.context.get_time() + period / 2) / period)
+        self.simulator.AdvanceTo((now + cycles - 0.5) * period)
         # Deliver what the station published to our listener.
         self.lcm.HandleSubscriptions(timeout_millis=0)
 
@@ -127,7 +129,7 @@ class _Rig:
         while time.monotonic() < deadline:
             self.PublishStatus(np.zeros(6))
             self.Advance()
-            time.sleep(0.008)
+            time.sleep(UR_STATUS_PERIOD)
 
 
 def _AssertNoData(image):
@@ -192,7 +194,7 @@ def test_status_image_and_commands():
     assert (image.width(), image.height()) == (32, 24)
     np.testing.assert_array_equal(image.data[:, :, 0], depth)
 
-    # One command per 8 ms cycle after the first status.
+    # One command per cycle (UR_STATUS_PERIOD) after the first status.
     assert len(rig.commands) == 5
     expected = q0 + [0.05, -0.05, 0.01, 0.0, -0.02, 0.05]
     for command in rig.commands:
@@ -253,7 +255,7 @@ def test_wrong_type_on_status_channel(caplog):
     wrong = MakeUrCommand(q=np.ones(6), utime=WallClockMicroseconds())
     rig.lcm.Publish(channel="T_STATUS", buffer=wrong.encode())
     with caplog.at_level(logging.WARNING):
-        with pytest.raises(HardwareTimeoutError, match="1 messages"):
+        with pytest.raises(HardwareTimeoutError, match="1 messages on it"):
             rig.simulator.Initialize()
     assert "not an lcmt_ur_status" in caplog.text
     rig.lcm.HandleSubscriptions(timeout_millis=0)

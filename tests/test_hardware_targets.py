@@ -70,10 +70,10 @@ def _RenderedDepthMm(scenario):
 class _Publisher:
     """Publishes status, junk and an uncompressed image until stopped."""
 
-    def __init__(self, lcm, scenario, depth_mm, *, images=True):
+    def __init__(self, lcm, scenario, depth_mm, *, images=True, status=True):
         hw = scenario.hardware
         self._stop = threading.Event()
-        status = _Status(scenario.robot.q0)
+        status = _Status(scenario.robot.q0) if status else b"not a status"
         image = DepthFrameToImageArray(
             depth_mm, depth_scale=0.001, utime=0, compress=False
         ).encode()
@@ -117,6 +117,47 @@ def test_no_image_times_out_naming_the_channel(scenario):
             MeasureShapeOverLcm(scenario, lcm=lcm, timeout=0.3)
     finally:
         publisher.Stop()
+
+
+def test_wrong_sized_images_are_not_measured(scenario):
+    # A camera streaming at another size than the scenario's: its frames
+    # would be deprojected with the wrong intrinsics, so none is used.
+    lcm = DrakeLcm("memq://")
+    config = scenario.camera.config
+    depth = np.full((config.height // 2, config.width // 2), 500, np.uint16)
+    publisher = _Publisher(lcm, scenario, depth)
+    try:
+        with pytest.raises(HardwareTimeoutError) as info:
+            MeasureShapeOverLcm(scenario, lcm=lcm, timeout=0.3)
+    finally:
+        publisher.Stop()
+    message = str(info.value)
+    assert f"'{scenario.hardware.image_channel}'" in message
+    assert "configured as" in message
+
+
+def test_no_status_times_out_naming_the_channel(scenario, caplog):
+    lcm = DrakeLcm("memq://")
+    depth = np.zeros((480, 848), np.uint16)
+    publisher = _Publisher(lcm, scenario, depth, status=False)
+    try:
+        with pytest.raises(HardwareTimeoutError) as info:
+            MeasureShapeOverLcm(scenario, lcm=lcm, timeout=0.3)
+    finally:
+        publisher.Stop()
+    message = str(info.value)
+    channel = scenario.hardware.status_channel
+    assert f"no status message on channel '{channel}'" in message
+    assert "not an lcmt_ur_status" in message
+    assert "start drake-ur-driver" in message
+    # Logged once (then every LOG_EVERY-th), not once per message.
+    logged = [r for r in caplog.records if "ignoring a message" in r.message]
+    assert len(logged) == 1
+
+
+def test_num_frames_must_be_positive(scenario):
+    with pytest.raises(TargetError, match="num_frames"):
+        MeasureShapeOverLcm(scenario, lcm=DrakeLcm("memq://"), num_frames=0)
 
 
 def test_hardware_targets(scenario, simulated):

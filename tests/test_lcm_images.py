@@ -41,6 +41,7 @@ from drake_shapeservo.hardware.image_decoding import (
 )
 from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import lcmt_ur_status
 from drake_shapeservo.hardware.realsense import DepthFrameToImageArray
+from drake_shapeservo.hardware.ur_messages import UR_STATUS_PERIOD
 
 _CHANNEL = "TEST_DEPTH"
 _W, _H = 32, 24
@@ -375,7 +376,9 @@ class _Rig:
         self.Advance()
 
     def Advance(self, cycles=2):
-        self.simulator.AdvanceTo(self.root.get_time() + cycles * 0.008)
+        self.simulator.AdvanceTo(
+            self.root.get_time() + cycles * UR_STATUS_PERIOD
+        )
 
     def Image(self):
         return self.dut.get_depth_image_output_port().Eval(self.context)
@@ -475,6 +478,20 @@ def test_receiver_ignores_and_logs_what_it_cannot_use(caplog):
     rig.Publish(_Array(_Image(again, compress=False)).encode())
     np.testing.assert_array_equal(rig.Image().data[:, :, 0], again)
     assert rig.Link().message_count == 2
+
+
+@pytest.mark.parametrize("width, height", [(_W + 1, _H), (_W, _H - 1), (1, 1)])
+def test_receiver_wrong_sized_images_are_no_data(width, height):
+    # A camera streaming at another size than configured: never passed on
+    # (the intrinsics would not match), the port stays no data.
+    rig = _Rig()
+    rig.simulator.Initialize()
+    depth = _Depth32(20, width=width, height=height)
+    rig.Publish(_Array(_Image(depth, compress=True)).encode())
+    link = rig.Link()
+    assert link.flag == "waiting" and link.message_count == 0
+    assert link.rejected_count == 1 and "configured as" in link.last_rejection
+    _AssertNoData(rig.Image())
 
 
 def test_receiver_colour_only_stream_is_missing(caplog):

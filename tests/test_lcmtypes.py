@@ -38,6 +38,7 @@ from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
     lcmt_ur_status,
 )
 from drake_shapeservo.hardware.ur_messages import (
+    DecodeUrCommand,
     DecodeUrStatus,
     MakeUrCommand,
     MakeUrStatus,
@@ -45,6 +46,8 @@ from drake_shapeservo.hardware.ur_messages import (
     UrStatus,
     WallClockMicroseconds,
 )
+from drake_shapeservo.robot.ur3 import UR3_NUM_JOINTS
+from drake_shapeservo.scenario import HardwareConfig
 
 # Captured from lcm-gen 1.5.3; a change means the wire format changed and
 # the real driver will no longer accept or decode our messages.
@@ -265,6 +268,27 @@ def test_decode_wrong_type_raises():
     with pytest.raises(UrMessageError, match="not an lcmt_ur_status"):
         DecodeUrStatus(truncated)
     assert issubclass(UrMessageError, ValueError)
+    with pytest.raises(UrMessageError, match="not an lcmt_ur_command"):
+        DecodeUrCommand(lcmt_ur_status().encode())
+    with pytest.raises(UrMessageError, match="not an lcmt_ur_command"):
+        DecodeUrCommand(command_bytes[:-1])
+    dut = DecodeUrCommand(command_bytes)
+    assert dut.control_mode_expected == lcmt_ur_command.kPosition
+
+
+def test_message_sizes_are_the_ur3_joint_count():
+    # The wire format's DOF (fixed by the driver's .lcm) and the arm model
+    # agree, so UR3_NUM_JOINTS is the one joint count the hardware uses.
+    assert lcmt_ur_command.DOF == lcmt_ur_status.DOF == UR3_NUM_JOINTS
+    assert round(1.0 / lcm_messages.UR_STATUS_PERIOD) == 125
+
+
+def test_default_channels_are_the_drivers():
+    # drake-ur-driver's own defaults, so that a scenario without a hardware
+    # section talks to a driver started without channel flags.
+    hardware = HardwareConfig()
+    assert hardware.command_channel == "UR_ROBOT_COMMAND"
+    assert hardware.status_channel == "UR_ROBOT_STATUS"
 
 
 def test_make_ur_command():
@@ -333,13 +357,13 @@ def test_memq_publish_subscribe():
     lcm = DrakeLcm("memq://")
     received = []
     lcm.Subscribe(
-        channel=lcm_messages.UR_COMMAND_CHANNEL,
+        channel=HardwareConfig.command_channel,
         handler=lambda data: received.append(lcmt_ur_command.decode(data)),
     )
     q = np.array([0.1, -1.2, 1.3, -0.4, 0.5, 0.6])
     utime = WallClockMicroseconds()
     lcm.Publish(
-        channel=lcm_messages.UR_COMMAND_CHANNEL,
+        channel=HardwareConfig.command_channel,
         buffer=MakeUrCommand(q=q, utime=utime).encode(),
     )
     assert lcm.HandleSubscriptions(timeout_millis=0) == 1
@@ -355,7 +379,7 @@ def test_lcm_systems_carry_python_types():
     sub = builder.AddNamedSystem(
         "status_subscriber",
         LcmSubscriberSystem.Make(
-            channel=lcm_messages.UR_STATUS_CHANNEL,
+            channel=HardwareConfig.status_channel,
             lcm_type=lcmt_ur_status,
             lcm=lcm,
         ),
@@ -371,21 +395,21 @@ def test_lcm_systems_carry_python_types():
     pub = builder.AddNamedSystem(
         "command_publisher",
         LcmPublisherSystem.Make(
-            channel=lcm_messages.UR_COMMAND_CHANNEL,
+            channel=HardwareConfig.command_channel,
             lcm_type=lcmt_ur_command,
             lcm=lcm,
-            publish_period=0.008,
+            publish_period=lcm_messages.UR_STATUS_PERIOD,
         ),
     )
     builder.Connect(source.get_output_port(), pub.get_input_port())
     diagram = builder.Build()
     commands = []
     lcm.Subscribe(
-        channel=lcm_messages.UR_COMMAND_CHANNEL,
+        channel=HardwareConfig.command_channel,
         handler=lambda data: commands.append(lcmt_ur_command.decode(data)),
     )
     lcm.Publish(
-        channel=lcm_messages.UR_STATUS_CHANNEL,
+        channel=HardwareConfig.status_channel,
         buffer=MakeUrStatus(status).encode(),
     )
     simulator = Simulator(diagram)

@@ -256,8 +256,13 @@ def test_driver_process(tmp_path):
         np.testing.assert_array_equal(
             statuses[-1].joint_position_desired, q_target
         )
-        # Commands stop: after 5 cycles it holds where the arm is.
-        Pump(0.3)
+        # Commands stop: after 5 cycles it holds where the arm is. (Waited
+        # for, not timed: under load the driver runs below real time.)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and np.array_equal(
+            statuses[-1].joint_position_desired, q_target
+        ):
+            Pump(0.05)
         last = statuses[-1]
         assert not np.array_equal(last.joint_position_desired, q_target)
         np.testing.assert_allclose(

@@ -25,20 +25,13 @@ ArcEstimator reports TOO_FEW_POINTS and the controller holds.
 """
 
 import dataclasses
-import logging
 import zlib
 
 import numpy as np
 from drake import lcmt_image, lcmt_image_array
 from pydrake.common.value import AbstractValue
 from pydrake.lcm import DrakeLcmInterface
-from pydrake.systems.framework import (
-    Context,
-    EventStatus,
-    LeafSystem,
-    OutputPort,
-    State,
-)
+from pydrake.systems.framework import Context, OutputPort, State
 from pydrake.systems.sensors import (
     ConvertDepth16UTo32F,
     ImageDepth16U,
@@ -46,20 +39,18 @@ from pydrake.systems.sensors import (
 )
 
 from drake_shapeservo.common.errors import ShapeServoError
-from drake_shapeservo.hardware.ur_interface import UR_STATUS_PERIOD
-from drake_shapeservo.hardware.ur_messages import (
-    LatestLcmBytes,
-    WallClockMicroseconds,
+from drake_shapeservo.hardware.lcm_receiver import (
+    CheckHardwareArguments,
+    HardwareConfigError,
+    LcmChannelReader,
+    LcmLinkStatus,
+    LcmReceiver,
 )
-
-_logger = logging.getLogger(__name__)
+from drake_shapeservo.hardware.ur_messages import UR_STATUS_PERIOD
+from drake_shapeservo.scenario.hardware import HardwareConfig
 
 # Every LCM message starts with its type's 8-byte fingerprint.
 _IMAGE_ARRAY_FINGERPRINT = lcmt_image_array._get_packed_fingerprint()
-
-# Log a repeated problem once, then every this many times (about every 4 s
-# at 30 fps); a new kind of problem is logged at once.
-_LOG_EVERY = 125
 
 _CHANNEL_DTYPES = {
     lcmt_image.CHANNEL_TYPE_FLOAT32: np.dtype("f4"),
@@ -154,6 +145,33 @@ def DepthImageFromLcmImage(image: lcmt_image) -> ImageDepth32F:
     Raises:
         LcmImageError: naming what is unsupported or inconsistent.
     """
+    dtype = _DepthDtype(image)
+    width, height, row_stride = image.width, image.height, image.row_stride
+    row_bytes = width * dtype.itemsize
+    full = row_stride * height
+    raw = _PixelBytes(image, full)
+    if not full - (row_stride - row_bytes) <= len(raw) <= full:
+        raise LcmImageError(
+            f"the depth image has {len(raw)} bytes of pixels; {width}x"
+            f"{height} at row_stride {row_stride} needs {full}."
+        )
+    rows = np.frombuffer(raw + bytes(full - len(raw)), dtype=np.uint8)
+    pixels = np.ascontiguousarray(
+        rows.reshape(height, row_stride)[:, :row_bytes]
+    ).view(dtype.newbyteorder(">" if image.bigendian else "<"))
+    if dtype.kind == "u":
+        depth_16u = ImageDepth16U(width, height)
+        depth_16u.mutable_data[:, :, 0] = pixels
+        result = ImageDepth32F(width, height)
+        ConvertDepth16UTo32F(depth_16u, result)
+        return result
+    result = ImageDepth32F(width, height)
+    result.mutable_data[:, :, 0] = pixels
+    return result
+
+
+def _DepthDtype(image: lcmt_image) -> np.dtype:
+    """The pixel type of a depth image whose layout is usable."""
     if image.pixel_format != lcmt_image.PIXEL_FORMAT_DEPTH:
         raise LcmImageError(
             "the image is not a depth image (pixel format "
@@ -177,37 +195,20 @@ def DepthImageFromLcmImage(image: lcmt_image) -> ImageDepth32F:
             f"row_stride {row_stride} bytes is less than a row of {width} "
             f"{dtype.itemsize}-byte pixels ({row_bytes} bytes)."
         )
-    full = row_stride * height
+    return dtype
+
+
+def _PixelBytes(image: lcmt_image, full: int) -> bytes:
+    """The image's rows, decompressed (at most ``full`` bytes)."""
     if image.compression_method == lcmt_image.COMPRESSION_METHOD_ZLIB:
-        raw = _Inflate(bytes(image.data), full)
-    elif (
-        image.compression_method == lcmt_image.COMPRESSION_METHOD_NOT_COMPRESSED
-    ):
-        raw = bytes(image.data)
-    else:
-        raise LcmImageError(
-            "unsupported depth compression "
-            f"{_EnumName('COMPRESSION_METHOD_', image.compression_method)}; "
-            "publish NOT_COMPRESSED or ZLIB."
-        )
-    if not full - (row_stride - row_bytes) <= len(raw) <= full:
-        raise LcmImageError(
-            f"the depth image has {len(raw)} bytes of pixels; {width}x"
-            f"{height} at row_stride {row_stride} needs {full}."
-        )
-    rows = np.frombuffer(raw + bytes(full - len(raw)), dtype=np.uint8)
-    pixels = np.ascontiguousarray(
-        rows.reshape(height, row_stride)[:, :row_bytes]
-    ).view(dtype.newbyteorder(">" if image.bigendian else "<"))
-    if dtype.kind == "u":
-        depth_16u = ImageDepth16U(width, height)
-        depth_16u.mutable_data[:, :, 0] = pixels
-        result = ImageDepth32F(width, height)
-        ConvertDepth16UTo32F(depth_16u, result)
-        return result
-    result = ImageDepth32F(width, height)
-    result.mutable_data[:, :, 0] = pixels
-    return result
+        return _Inflate(bytes(image.data), full)
+    if image.compression_method == lcmt_image.COMPRESSION_METHOD_NOT_COMPRESSED:
+        return bytes(image.data)
+    raise LcmImageError(
+        "unsupported depth compression "
+        f"{_EnumName('COMPRESSION_METHOD_', image.compression_method)}; "
+        "publish NOT_COMPRESSED or ZLIB."
+    )
 
 
 def DepthImageFromLcmImageArray(
@@ -261,93 +262,67 @@ def DepthImageFromLcmImageArray(
 
 
 @dataclasses.dataclass(frozen=True)
-class ImageLinkStatus:
-    """What the image receiver knows about the image stream.
+class DecodedDepthImage:
+    """A usable depth image from the image channel.
 
     Attributes:
-        flag: ``"waiting"`` (no image yet, started at most image_timeout
-            ago), ``"missing"`` (no image yet, for longer), ``"ok"``
-            (the latest image is at most image_timeout old) or ``"stale"``
-            (older). Only ``"ok"`` passes the image through.
-        receive_utime: Wall-clock time [µs since the Unix epoch] at which
-            the latest image message was received here (0 before the
-            first).
-        start_utime: Wall-clock time [µs] of initialization (0 if the
-            context was not initialized).
-        message_count: Usable depth images received so far.
-        rejected_count: Messages on the image channel ignored so far (wrong
-            type, truncated, no or unsupported depth image, wrong size).
-        last_rejection: Why the latest ignored message was ignored (""
-            if none was).
-        image_utime: ``header.utime`` of the latest usable image (the
-            publisher's clock, µs).
-        sequence: Callback count at the last look at the receive buffer.
+        utime: The array's ``header.utime`` (the publisher's clock, µs).
+        image: The first depth image [m] (DepthImageFromLcmImageArray).
     """
 
-    flag: str = "waiting"
-    receive_utime: int = 0
-    start_utime: int = 0
-    message_count: int = 0
-    rejected_count: int = 0
-    last_rejection: str = ""
+    utime: int
+    image: ImageDepth32F
+
+
+def DecodeDepthImage(
+    data: bytes, *, width: int | None = None, height: int | None = None
+) -> DecodedDepthImage:
+    """Decodes image-channel bytes into their first depth image.
+
+    DecodeLcmImageArray, then DepthImageFromLcmImageArray with the expected
+    ``width`` x ``height`` [pixels] (None: not checked).
+
+    Raises:
+        LcmImageError: for anything that is not such an image.
+    """
+    message = DecodeLcmImageArray(data)
+    image = DepthImageFromLcmImageArray(message, width=width, height=height)
+    return DecodedDepthImage(utime=int(message.header.utime), image=image)
+
+
+def MakeDepthImageReader(
+    lcm: DrakeLcmInterface, *, channel: str, width: int, height: int
+) -> LcmChannelReader[DecodedDepthImage]:
+    """The reader of depth images on ``channel``: anything that is not a
+    ``width`` x ``height`` depth image is logged and ignored
+    (DecodeDepthImage, LcmImageError)."""
+    return LcmChannelReader(
+        lcm,
+        channel=channel,
+        decode=lambda data: DecodeDepthImage(data, width=width, height=height),
+        error=LcmImageError,
+        noun="depth image",
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageLinkStatus(LcmLinkStatus):
+    """What the image receiver knows about the image stream.
+
+    The LcmLinkStatus fields (``timeout`` is the allowed age of an image,
+    default ``hardware.image_timeout``; only ``flag == "ok"`` passes the
+    image through) and:
+
+    Attributes:
+        image_utime: ``header.utime`` of the latest usable image (the
+            publisher's clock, µs).
+    """
+
+    timeout: float = HardwareConfig.image_timeout
     image_utime: int = 0
-    sequence: int = 0
 
 
-def _WithFlag(
-    link: ImageLinkStatus,
-    now: int,
-    *,
-    channel: str,
-    image_timeout: float,
-) -> ImageLinkStatus:
-    """Returns ``link`` with its flag as of wall time ``now`` [µs], logging
-    a change."""
-    if link.message_count == 0:
-        waited = (now - link.start_utime) * 1e-6
-        flag = "waiting" if waited <= image_timeout else "missing"
-    else:
-        age = (now - link.receive_utime) * 1e-6
-        flag = "ok" if age <= image_timeout else "stale"
-    if flag == link.flag:
-        return link
-    if flag == "stale":
-        _logger.warning(
-            "no depth image on %s for %.3f s (> %.3f s): no data, the "
-            "controller holds until images resume",
-            channel,
-            (now - link.receive_utime) * 1e-6,
-            image_timeout,
-        )
-    elif flag == "missing":
-        _logger.warning(
-            "no depth image on %s within %.3f s of start (%d messages on "
-            "it ignored%s): no data, the controller holds; is the camera "
-            "publisher running on this channel?",
-            channel,
-            image_timeout,
-            link.rejected_count,
-            f"; the last: {link.last_rejection}" if link.last_rejection else "",
-        )
-    elif flag == "ok" and link.flag in ("stale", "missing"):
-        _logger.info("depth images on %s are fresh again", channel)
-    return dataclasses.replace(link, flag=flag)
-
-
-def _CheckPositive(owner: str, **values: float) -> None:
-    for name, value in values.items():
-        if not value > 0:
-            raise ValueError(f"{owner}: {name} must be > 0 s, got {value}.")
-
-
-def _CheckSize(owner: str, width: int, height: int) -> None:
-    if not (width > 0 and height > 0):
-        raise ValueError(
-            f"{owner}: the image size must be positive, got {width}x{height}."
-        )
-
-
-class LcmDepthImageReceiver(LeafSystem):
+class LcmDepthImageReceiver(LcmReceiver):
     """Receives depth images as ``lcmt_image_array`` bytes on LCM.
 
     .. pydrake_system::
@@ -366,18 +341,23 @@ class LcmDepthImageReceiver(LeafSystem):
     Messages that are not a usable depth image (another type, truncated,
     colour only, unsupported channel type or compression, another size)
     are ignored: counted in ``rejected_count`` and logged as a warning
-    (the first, each new reason, then every 125th); they neither replace
-    the image nor refresh it. Transitions to "stale" / "missing" are
-    logged as warnings, back to "ok" as info.
+    (the first, each new reason, then every LOG_EVERY-th); they neither
+    replace the image nor refresh it. Transitions to "stale" / "missing"
+    are logged as warnings, back to "ok" as info.
 
     State: an abstract ImageLinkStatus and the abstract latest image,
     updated every ``update_period`` by a periodic unrestricted update that
     decodes the latest buffered message (only the latest since the last
-    update), and at initialization. The LCM callback keeps only the latest
-    raw bytes, their receive time and a count. The receiver does not pump
-    the LCM: an LcmInterfaceSystem (or another system's
+    update), and at initialization (LcmReceiver). The receiver does not
+    pump the LCM: an LcmInterfaceSystem (or another system's
     HandleSubscriptions) does.
     """
+
+    _STALE_CONSEQUENCE = "no data, the controller holds until images resume"
+    _MISSING_CONSEQUENCE = (
+        "no data, the controller holds; is the camera publisher running on "
+        "this channel?"
+    )
 
     def __init__(
         self,
@@ -400,24 +380,28 @@ class LcmDepthImageReceiver(LeafSystem):
                 freshness check, s (> 0).
 
         Raises:
-            ValueError: for a non-positive timeout, period or size.
+            HardwareConfigError: for a timeout or period that is not a
+                finite number > 0, or a size that is not positive.
         """
-        super().__init__()
         owner = "LcmDepthImageReceiver"
-        _CheckPositive(
+        CheckHardwareArguments(
             owner, image_timeout=image_timeout, update_period=update_period
         )
-        _CheckSize(owner, width, height)
-        self._channel = channel
-        self._width, self._height = int(width), int(height)
-        self._image_timeout = float(image_timeout)
-        self._no_data = ImageDepth32F(self._width, self._height, 0.0)
-        self._latest = LatestLcmBytes()
-        lcm.Subscribe(channel=channel, handler=self._latest)
-
-        self._link_index = self.DeclareAbstractState(
-            AbstractValue.Make(ImageLinkStatus())
+        if not (width > 0 and height > 0):
+            raise HardwareConfigError(
+                f"{owner}: the image size must be positive, got "
+                f"{width}x{height}."
+            )
+        width, height = int(width), int(height)
+        super().__init__(
+            MakeDepthImageReader(
+                lcm, channel=channel, width=width, height=height
+            ),
+            link=ImageLinkStatus(timeout=float(image_timeout)),
+            update_period=update_period,
+            pump=False,
         )
+        self._no_data = ImageDepth32F(width, height, 0.0)
         self._image_index = self.DeclareAbstractState(
             AbstractValue.Make(self._no_data)
         )
@@ -426,96 +410,27 @@ class LcmDepthImageReceiver(LeafSystem):
             alloc=lambda: AbstractValue.Make(ImageDepth32F()),
             calc=self._CalcImage,
             prerequisites_of_calc={
-                self.abstract_state_ticket(self._link_index),
+                self.link_ticket(),
                 self.abstract_state_ticket(self._image_index),
             },
         )
-        self._status_port = self.DeclareStateOutputPort(
-            "status", self._link_index
-        )
-        self.DeclareInitializationUnrestrictedUpdateEvent(self._Initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(
-            update_period, 0.0, self._Update
-        )
+        self._DeclareStatusOutputPort()
 
     def get_depth_image_output_port(self) -> OutputPort:
         return self._image_output_port
 
-    def get_status_output_port(self) -> OutputPort:
-        return self._status_port
-
     def _CalcImage(self, context: Context, output: AbstractValue) -> None:
-        link = context.get_abstract_state(self._link_index).get_value()
-        if link.flag == "ok":
+        if self._Link(context).flag == "ok":
             output.set_value(
                 context.get_abstract_state(self._image_index).get_value()
             )
         else:
             output.set_value(self._no_data)
 
-    def _Absorb(
-        self, link: ImageLinkStatus, now: int
-    ) -> tuple[ImageLinkStatus, ImageDepth32F | None]:
-        """Returns (``link`` updated with the buffered message and the
-        time ``now`` [µs], the new image or None)."""
-        latest = self._latest
-        image = None
-        if latest.sequence != link.sequence:
-            try:
-                message = DecodeLcmImageArray(latest.data)
-                image = DepthImageFromLcmImageArray(
-                    message, width=self._width, height=self._height
-                )
-            except LcmImageError as e:
-                reason = str(e)
-                rejected = link.rejected_count + 1
-                if rejected % _LOG_EVERY == 1 or reason != link.last_rejection:
-                    _logger.warning(
-                        "ignoring a message on %s (%d so far): %s",
-                        self._channel,
-                        rejected,
-                        reason,
-                    )
-                link = dataclasses.replace(
-                    link,
-                    rejected_count=rejected,
-                    last_rejection=reason,
-                    sequence=latest.sequence,
-                )
-            else:
-                link = dataclasses.replace(
-                    link,
-                    receive_utime=latest.receive_utime,
-                    message_count=link.message_count + 1,
-                    image_utime=int(message.header.utime),
-                    sequence=latest.sequence,
-                )
-        link = _WithFlag(
-            link,
-            now,
-            channel=self._channel,
-            image_timeout=self._image_timeout,
+    def _Accept(
+        self, state: State, link: ImageLinkStatus, value: DecodedDepthImage
+    ) -> ImageLinkStatus:
+        state.get_mutable_abstract_state(self._image_index).set_value(
+            value.image
         )
-        return link, image
-
-    def _Store(
-        self, state: State, link: ImageLinkStatus, image: ImageDepth32F | None
-    ) -> None:
-        state.get_mutable_abstract_state(self._link_index).set_value(link)
-        if image is not None:
-            state.get_mutable_abstract_state(self._image_index).set_value(image)
-
-    def _Initialize(self, context: Context, state: State) -> EventStatus:
-        now = WallClockMicroseconds()
-        link = context.get_abstract_state(self._link_index).get_value()
-        link = dataclasses.replace(link, start_utime=now)
-        self._Store(state, *self._Absorb(link, now))
-        return EventStatus.Succeeded()
-
-    def _Update(self, context: Context, state: State) -> EventStatus:
-        link = context.get_abstract_state(self._link_index).get_value()
-        new, image = self._Absorb(link, WallClockMicroseconds())
-        if new == link:
-            return EventStatus.DidNothing()
-        self._Store(state, new, image)
-        return EventStatus.Succeeded()
+        return dataclasses.replace(link, image_utime=value.utime)

@@ -2,8 +2,9 @@
 
 Reads the depth stream of a RealSense D4xx camera with ``pyrealsense2`` and
 publishes every frame on LCM as Drake's ``lcmt_image_array``, the message
-the hardware station's ``camera0.depth_image`` decodes with
-``LcmImageArrayToImages`` (docs/design.md 4).
+the hardware station's ``camera0.depth_image`` decodes (image_decoding,
+docs/design.md 4); Drake's own ``LcmImageArrayToImages`` decodes it too
+when compressed.
 
 Message layout (one image per array, as Drake's ``ImageToLcmImageArrayT``
 writes it): ``PIXEL_FORMAT_DEPTH``, ``CHANNEL_TYPE_FLOAT32``, little-endian
@@ -50,16 +51,21 @@ import numpy as np
 from drake import lcmt_header, lcmt_image, lcmt_image_array
 
 from drake_shapeservo.common.errors import ShapeServoError
-from drake_shapeservo.hardware.ur_messages import WallClockMicroseconds
+from drake_shapeservo.hardware.station import CAMERA_NAME
+from drake_shapeservo.hardware.ur_messages import (
+    INT64_RANGE,
+    WallClockMicroseconds,
+)
+from drake_shapeservo.scenario.hardware import HardwareConfig, LcmConfig
 
 #: Default LCM URL (the scenario's ``hardware.lcm`` default).
-DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
+DEFAULT_LCM_URL = LcmConfig.lcm_url
 
 #: Default image channel (the scenario's ``hardware.image_channel``).
-DEFAULT_IMAGE_CHANNEL = "DRAKE_RGBD_CAMERA_IMAGES"
+DEFAULT_IMAGE_CHANNEL = HardwareConfig.image_channel
 
 #: The camera instance name the station's ports use.
-DEFAULT_FRAME_NAME = "camera0"
+DEFAULT_FRAME_NAME = CAMERA_NAME
 
 #: What to tell a user who lacks pyrealsense2.
 INSTALL_HINT = 'pip install "drake_shapeservo[realsense]"'
@@ -67,7 +73,7 @@ INSTALL_HINT = 'pip install "drake_shapeservo[realsense]"'
 # Z_BEST_SPEED: about 4x faster than zlib's default level on depth frames
 # for a few per cent larger messages, which matters at 30 Hz.
 _ZLIB_LEVEL = 1
-_INT64 = (-(2**63), 2**63 - 1)
+_INT32_RANGE = (-(2**31), 2**31 - 1)
 
 
 class RealsenseFrameError(ShapeServoError, ValueError):
@@ -119,36 +125,8 @@ def DepthFrameToImageArray(
         RealsenseFrameError: for a frame that is not a non-empty 2-D uint16
             array, a bad depth scale or an out-of-range utime or seq.
     """
-    depth_z16 = np.asarray(depth_z16)
-    if depth_z16.ndim != 2 or depth_z16.dtype != np.uint16:
-        raise RealsenseFrameError(
-            "depth_z16 must be a (height, width) uint16 array of z16 depth "
-            f"units, got shape {depth_z16.shape} dtype {depth_z16.dtype}."
-        )
+    depth_z16 = _CheckedFrame(depth_z16, depth_scale, utime=utime, seq=seq)
     height, width = depth_z16.shape
-    if height == 0 or width == 0:
-        raise RealsenseFrameError(
-            f"depth_z16 is empty ({width}x{height} pixels)."
-        )
-    if not (
-        isinstance(depth_scale, (int, float, np.floating))
-        and math.isfinite(depth_scale)
-        and depth_scale > 0.0
-    ):
-        raise RealsenseFrameError(
-            "depth_scale must be a finite number > 0 [m per unit], got "
-            f"{depth_scale!r}."
-        )
-    for name, value, (low, high) in (
-        ("utime", utime, _INT64),
-        ("seq", seq, (-(2**31), 2**31 - 1)),
-    ):
-        if not isinstance(value, (int, np.integer)) or not (
-            low <= value <= high
-        ):
-            raise RealsenseFrameError(
-                f"{name} must be an integer in [{low}, {high}], got {value!r}."
-            )
     # Scale in float64 and round once, so the metres are the float32
     # nearest to units * depth_scale.
     metres = (depth_z16.astype(np.float64) * float(depth_scale)).astype("<f4")
@@ -181,6 +159,43 @@ def DepthFrameToImageArray(
     message.num_images = 1
     message.images = [image]
     return message
+
+
+def _CheckedFrame(
+    depth_z16: np.ndarray, depth_scale: float, *, utime: int, seq: int
+) -> np.ndarray:
+    """DepthFrameToImageArray's argument checks; returns the frame."""
+    depth_z16 = np.asarray(depth_z16)
+    if depth_z16.ndim != 2 or depth_z16.dtype != np.uint16:
+        raise RealsenseFrameError(
+            "depth_z16 must be a (height, width) uint16 array of z16 depth "
+            f"units, got shape {depth_z16.shape} dtype {depth_z16.dtype}."
+        )
+    height, width = depth_z16.shape
+    if height == 0 or width == 0:
+        raise RealsenseFrameError(
+            f"depth_z16 is empty ({width}x{height} pixels)."
+        )
+    if not (
+        isinstance(depth_scale, (int, float, np.floating))
+        and math.isfinite(depth_scale)
+        and depth_scale > 0.0
+    ):
+        raise RealsenseFrameError(
+            "depth_scale must be a finite number > 0 [m per unit], got "
+            f"{depth_scale!r}."
+        )
+    for name, value, (low, high) in (
+        ("utime", utime, INT64_RANGE),
+        ("seq", seq, _INT32_RANGE),
+    ):
+        if not isinstance(value, (int, np.integer)) or not (
+            low <= value <= high
+        ):
+            raise RealsenseFrameError(
+                f"{name} must be an integer in [{low}, {high}], got {value!r}."
+            )
+    return depth_z16
 
 
 def _Header(*, seq: int, utime: int, frame_name: str) -> lcmt_header:
@@ -249,6 +264,39 @@ def IntrinsicsToCameraConfig(
                 f"{name} must be finite [pixels], got {value!r}."
             )
     focal_px = 0.5 * (float(fx) + float(fy))
+    problems = _IntrinsicsProblems(
+        width, height, fx, fy, ppx, ppy, focal_px, tolerance_px
+    )
+    if problems:
+        warnings.warn(
+            "RealSense intrinsics do not fit the camera model: "
+            + "; ".join(problems)
+            + ". Calibrate X_WC with the same model, or accept the error.",
+            RealsenseIntrinsicsWarning,
+            stacklevel=2,
+        )
+    config = {"width": width, "height": height, "focal_px": focal_px}
+    if fps is not None:
+        if not (math.isfinite(fps) and fps > 0.0):
+            raise RealsenseFrameError(
+                f"fps must be finite and > 0 [Hz], got {fps!r}."
+            )
+        config["fps"] = float(fps)
+    return config
+
+
+def _IntrinsicsProblems(
+    width: int,
+    height: int,
+    fx: float,
+    fy: float,
+    ppx: float,
+    ppy: float,
+    focal_px: float,
+    tolerance_px: float,
+) -> list[str]:
+    """How the intrinsics depart from DepthCameraConfig's pinhole model
+    (square pixels, centred principal point) by more than tolerance_px."""
     problems = []
     if abs(fx - fy) > tolerance_px:
         problems.append(
@@ -267,22 +315,7 @@ def IntrinsicsToCameraConfig(
             f"{1e3 * max(abs(dx), abs(dy)) / focal_px:.1f} mm per metre of "
             "depth)"
         )
-    if problems:
-        warnings.warn(
-            "RealSense intrinsics do not fit the camera model: "
-            + "; ".join(problems)
-            + ". Calibrate X_WC with the same model, or accept the error.",
-            RealsenseIntrinsicsWarning,
-            stacklevel=2,
-        )
-    config = {"width": width, "height": height, "focal_px": focal_px}
-    if fps is not None:
-        if not (math.isfinite(fps) and fps > 0.0):
-            raise RealsenseFrameError(
-                f"fps must be finite and > 0 [Hz], got {fps!r}."
-            )
-        config["fps"] = float(fps)
-    return config
+    return problems
 
 
 def CameraConfigYaml(config: dict) -> str:
@@ -341,7 +374,7 @@ def PublishDepthFrames(
             utime=clock(),
             frame_name=frame_name,
             compress=compress,
-            seq=count % 2**31,
+            seq=count % (_INT32_RANGE[1] + 1),
         )
         lcm_instance.publish(channel, message.encode())
         count += 1
@@ -433,43 +466,12 @@ def RunRealsensePublisher(
         raise RealsenseDeviceError(
             f"cannot open LCM URL {lcm_url!r}: {e}"
         ) from e
-    pipeline = rs.pipeline()
-    rs_config = rs.config()
-    rs_config.enable_stream(rs.stream.depth, width, height, rs.format.z16, fps)
-    try:
-        profile = pipeline.start(rs_config)
-    except RuntimeError as e:
-        raise RealsenseDeviceError(
-            f"cannot start a RealSense depth stream {width}x{height} z16 at "
-            f"{fps} Hz: {e}. Check that the camera is connected (USB 3) and "
-            "supports this mode (rs-enumerate-devices)."
-        ) from e
+    pipeline, profile = _StartDepthStream(rs, width, height, fps)
     try:
         depth_scale = float(
             profile.get_device().first_depth_sensor().get_depth_scale()
         )
-        intrinsics = (
-            profile.get_stream(rs.stream.depth)
-            .as_video_stream_profile()
-            .get_intrinsics()
-        )
-        if any(abs(c) > 0.0 for c in intrinsics.coeffs):
-            warnings.warn(
-                "the RealSense depth stream reports lens distortion "
-                f"{list(intrinsics.coeffs)} ({intrinsics.model}); the "
-                "project's deprojection ignores it.",
-                RealsenseIntrinsicsWarning,
-                stacklevel=2,
-            )
-        camera_config = IntrinsicsToCameraConfig(
-            intrinsics.width,
-            intrinsics.height,
-            intrinsics.fx,
-            intrinsics.fy,
-            intrinsics.ppx,
-            intrinsics.ppy,
-            fps=fps,
-        )
+        camera_config = _DeviceCameraConfig(rs, profile, fps)
         if on_start is not None:
             on_start(camera_config, depth_scale)
         count = PublishDepthFrames(
@@ -507,3 +509,47 @@ def _DeviceFrames(
         # A view of the device's buffer; PublishDepthFrames converts it
         # before asking for the next frame.
         yield np.asanyarray(depth.get_data())
+
+
+def _StartDepthStream(rs, width: int, height: int, fps: int):
+    """Starts the first device's z16 depth stream; returns (pipeline,
+    profile)."""
+    pipeline = rs.pipeline()
+    rs_config = rs.config()
+    rs_config.enable_stream(rs.stream.depth, width, height, rs.format.z16, fps)
+    try:
+        profile = pipeline.start(rs_config)
+    except RuntimeError as e:
+        raise RealsenseDeviceError(
+            f"cannot start a RealSense depth stream {width}x{height} z16 at "
+            f"{fps} Hz: {e}. Check that the camera is connected (USB 3) and "
+            "supports this mode (rs-enumerate-devices)."
+        ) from e
+    return pipeline, profile
+
+
+def _DeviceCameraConfig(rs, profile, fps: int) -> dict:
+    """IntrinsicsToCameraConfig of the stream's intrinsics, warning about
+    lens distortion (which the project's deprojection ignores)."""
+    intrinsics = (
+        profile.get_stream(rs.stream.depth)
+        .as_video_stream_profile()
+        .get_intrinsics()
+    )
+    if any(abs(c) > 0.0 for c in intrinsics.coeffs):
+        warnings.warn(
+            "the RealSense depth stream reports lens distortion "
+            f"{list(intrinsics.coeffs)} ({intrinsics.model}); the "
+            "project's deprojection ignores it.",
+            RealsenseIntrinsicsWarning,
+            stacklevel=3,
+        )
+    return IntrinsicsToCameraConfig(
+        intrinsics.width,
+        intrinsics.height,
+        intrinsics.fx,
+        intrinsics.fy,
+        intrinsics.ppx,
+        intrinsics.ppy,
+        fps=fps,
+    )

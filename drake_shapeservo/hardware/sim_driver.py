@@ -27,14 +27,16 @@ an arm, as Drake's hardware_sim example does:
 Everything the driver remembers (the servo target, missed cycles, message
 counts) lives in the Context (SimUrDriverCommand's abstract state); the
 only Python-side state is the latest raw command bytes the LCM callback
-buffers, as in ur_lcm_interface.
+buffers (lcm_receiver's LatestLcmBytes, as in every receiver). The command
+side is not an LcmReceiver: its state is the driver's cycle (missed cycles,
+a hold position taken from an input, a count per kind of rejection), which
+changes every cycle whether or not a message came, not a link record.
 """
 
 import dataclasses
 import logging
 import math
 import signal
-import struct
 import sys
 import time
 from collections.abc import Iterator
@@ -60,18 +62,25 @@ from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem
 from pydrake.systems.sensors import ImageToLcmImageArrayT, PixelType
 
 from drake_shapeservo.hardware.lcm_connection import MakeDrakeLcm
+from drake_shapeservo.hardware.lcm_receiver import (
+    CheckHardwareArguments,
+    HardwareConfigError,
+    LatestLcmBytes,
+    ShouldLog,
+)
 from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
     lcmt_ur_command,
     lcmt_ur_status,
 )
-from drake_shapeservo.hardware.ur_interface import UR_STATUS_PERIOD
+from drake_shapeservo.hardware.station import CAMERA_NAME
 from drake_shapeservo.hardware.ur_messages import (
     UR_COMMAND_EXPIRY_MICROSECONDS,
-    UR_NUM_JOINTS,
-    LatestLcmBytes,
+    UR_STATUS_PERIOD,
+    DecodeUrCommand,
+    UrMessageError,
     WallClockMicroseconds,
 )
-from drake_shapeservo.robot.ur3 import Ur3DhForwardKinematics
+from drake_shapeservo.robot.ur3 import UR3_NUM_JOINTS, Ur3DhForwardKinematics
 from drake_shapeservo.scenario import Scenario
 from drake_shapeservo.sim.station import MakeSimulatedStation
 
@@ -81,8 +90,6 @@ UR_DRIVER_MAX_MISSED_CYCLES = 5
 """The real driver stops commanding the arm after this many cycles without
 a valid command."""
 
-# Log a repeated rejection the first time, then about once a second.
-_LOG_EVERY = 125
 # Wall-clock slice of the run loop: how quickly a signal or --duration is
 # noticed, s.
 _RUN_SLICE = 0.02
@@ -161,8 +168,8 @@ def UpdateSimUrDriverState(
     if data is not None:
         reason = None
         try:
-            command = lcmt_ur_command.decode(bytes(data))
-        except (ValueError, struct.error):
+            command = DecodeUrCommand(data)
+        except UrMessageError:
             reason = "rejected_type"
         else:
             q = np.asarray(command.joint_position, dtype=float)
@@ -231,29 +238,27 @@ class SimUrDriverCommand(LeafSystem):
             period: Driver cycle, s (> 0); 125 Hz as on CB-series arms.
 
         Raises:
-            ValueError: for a non-positive period.
+            HardwareConfigError: for a period that is not a finite number
+                > 0.
         """
         super().__init__()
-        if not period > 0:
-            raise ValueError(
-                f"SimUrDriverCommand: period must be > 0 s, got {period}."
-            )
+        CheckHardwareArguments("SimUrDriverCommand", period=period)
         self._lcm = lcm
         self._channel = channel
         self._latest = LatestLcmBytes()
         lcm.Subscribe(channel=channel, handler=self._latest)
         self._position_measured_port = self.DeclareVectorInputPort(
-            "position_measured", UR_NUM_JOINTS
+            "position_measured", UR3_NUM_JOINTS
         )
         self._state_index = self.DeclareAbstractState(
             AbstractValue.Make(
-                SimUrDriverState(q_desired=np.zeros(UR_NUM_JOINTS))
+                SimUrDriverState(q_desired=np.zeros(UR3_NUM_JOINTS))
             )
         )
         ticket = {self.abstract_state_ticket(self._state_index)}
         self._position_desired_port = self.DeclareVectorOutputPort(
             "position_desired",
-            UR_NUM_JOINTS,
+            UR3_NUM_JOINTS,
             lambda context, output: output.SetFromVector(
                 self._State(context).q_desired
             ),
@@ -316,12 +321,13 @@ class SimUrDriverCommand(LeafSystem):
             )
         else:
             count = getattr(new, event)
-            if count % _LOG_EVERY == 1:
+            if ShouldLog(count):
                 what = {
                     "rejected_type": "bytes that are not an lcmt_ur_command",
                     "rejected_mode": "a command not in position mode "
-                    "(control_mode_expected != kPosition = 2); this driver "
-                    "runs in position mode",
+                    "(control_mode_expected != kPosition = "
+                    f"{lcmt_ur_command.kPosition}); this driver runs in "
+                    "position mode",
                     "rejected_expired": "a command whose utime is more than "
                     f"{UR_COMMAND_EXPIRY_MICROSECONDS / 1e6:g} s from the "
                     "driver's wall clock",
@@ -385,23 +391,21 @@ class SimUrStatusPublisher(LeafSystem):
             period: Publish period, s (> 0).
 
         Raises:
-            ValueError: for a non-positive period.
+            HardwareConfigError: for a period that is not a finite number
+                > 0.
         """
         super().__init__()
-        if not period > 0:
-            raise ValueError(
-                f"SimUrStatusPublisher: period must be > 0 s, got {period}."
-            )
+        CheckHardwareArguments("SimUrStatusPublisher", period=period)
         self._lcm = lcm
         self._channel = channel
         self._q_port = self.DeclareVectorInputPort(
-            "position_measured", UR_NUM_JOINTS
+            "position_measured", UR3_NUM_JOINTS
         )
         self._v_port = self.DeclareVectorInputPort(
-            "velocity_estimated", UR_NUM_JOINTS
+            "velocity_estimated", UR3_NUM_JOINTS
         )
         self._q_desired_port = self.DeclareVectorInputPort(
-            "position_desired", UR_NUM_JOINTS
+            "position_desired", UR3_NUM_JOINTS
         )
         self.DeclarePeriodicPublishEvent(period, 0.0, self._Publish)
         self.DeclareForcedPublishEvent(self._Publish)
@@ -418,7 +422,7 @@ class SimUrStatusPublisher(LeafSystem):
         message.joint_position = q.tolist()
         message.joint_velocity = v.tolist()
         message.joint_position_desired = q_desired.tolist()
-        message.joint_velocity_desired = [0.0] * UR_NUM_JOINTS
+        message.joint_velocity_desired = [0.0] * UR3_NUM_JOINTS
         message.tcp_pose = _TcpPose(q).tolist()
         message.tcp_speed = _TcpSpeed(q, v).tolist()
         message.tcp_pose_desired = _TcpPose(q_desired).tolist()
@@ -480,14 +484,16 @@ def MakeSimUrDriver(scenario: Scenario, *, lcm: DrakeLcmInterface) -> Diagram:
 
     camera = scenario.camera.config
     to_lcm = builder.AddNamedSystem(
-        "camera0.to_lcm", ImageToLcmImageArrayT(do_compress=True)
+        f"{CAMERA_NAME}.to_lcm", ImageToLcmImageArrayT(do_compress=True)
     )
-    image_port = to_lcm.DeclareImageInputPort[PixelType.kDepth32F]("camera0")
-    builder.Connect(station.GetOutputPort("camera0.depth_image"), image_port)
+    image_port = to_lcm.DeclareImageInputPort[PixelType.kDepth32F](CAMERA_NAME)
+    builder.Connect(
+        station.GetOutputPort(f"{CAMERA_NAME}.depth_image"), image_port
+    )
     # The camera's hold samples at capture_offset + k / fps; publish just
     # after (a time's publish events run before its updates).
     image_publisher = builder.AddNamedSystem(
-        "camera0.image_publisher",
+        f"{CAMERA_NAME}.image_publisher",
         LcmPublisherSystem.Make(
             channel=hardware.image_channel,
             lcm_type=lcmt_image_array,
@@ -569,16 +575,16 @@ def RunSimDriver(
         How the run ended.
 
     Raises:
-        ValueError: for a non-positive duration.
+        HardwareConfigError: for a non-positive duration.
         StationBuildError: the scenario's station cannot be built.
     """
     if duration is not None and not duration > 0:
-        raise ValueError(f"duration must be > 0 s; got {duration}.")
+        raise HardwareConfigError(
+            f"RunSimDriver: duration must be > 0 s; got {duration}."
+        )
     stream = stream or sys.stderr
     lcm = MakeDrakeLcm(scenario.hardware.lcm, lcm_url=lcm_url)
     diagram = MakeSimUrDriver(scenario, lcm=lcm)
-    command = diagram.GetSubsystemByName("ur3.driver_command")
-    station = diagram.GetSubsystemByName("station")
     simulator = Simulator(diagram)
     simulator.set_target_realtime_rate(1.0)
     context = simulator.get_mutable_context()
@@ -590,7 +596,8 @@ def RunSimDriver(
         print(
             f"sim-driver: serving scenario '{scenario.name}' on "
             f"{lcm.get_lcm_url()} (status {hardware.status_channel} at "
-            f"125 Hz, commands {hardware.command_channel}, depth images "
+            f"{1.0 / UR_STATUS_PERIOD:g} Hz, commands "
+            f"{hardware.command_channel}, depth images "
             f"{hardware.image_channel} at {scenario.camera.config.fps:g} Hz)",
             file=stream,
             flush=True,
@@ -599,7 +606,26 @@ def RunSimDriver(
         while "reason" not in stop and context.get_time() < end:
             simulator.AdvanceTo(min(end, context.get_time() + _RUN_SLICE))
         wall = time.perf_counter() - wall_start
-    t = context.get_time()
+    result = _SimDriverResult(
+        diagram, context, wall, stop.get("reason", "duration")
+    )
+    counts = ", ".join(f"{k} {v}" for k, v in result.counts.items())
+    print(
+        f"sim-driver: stopped ({result.stop_reason}) at t = "
+        f"{result.sim_time:.2f} s after {wall:.2f} s wall (real-time factor "
+        f"{result.real_time_factor:.2f}); commands: {counts}",
+        file=stream,
+        flush=True,
+    )
+    return result
+
+
+def _SimDriverResult(
+    diagram: Diagram, context: Context, wall: float, stop_reason: str
+) -> SimDriverResult:
+    """How the run in ``context`` (of MakeSimUrDriver's diagram) ended."""
+    command = diagram.GetSubsystemByName("ur3.driver_command")
+    station = diagram.GetSubsystemByName("station")
     state = command.get_driver_state_output_port().Eval(
         command.GetMyContextFromRoot(context)
     )
@@ -608,20 +634,12 @@ def RunSimDriver(
             station.GetMyContextFromRoot(context)
         )
     )
-    result = SimDriverResult(
+    t = context.get_time()
+    return SimDriverResult(
         sim_time=t,
         wall_time=wall,
         real_time_factor=t / wall if wall > 0 else math.nan,
-        stop_reason=stop.get("reason", "duration"),
+        stop_reason=stop_reason,
         counts=state.Counts(),
         q_final=q_final,
     )
-    counts = ", ".join(f"{k} {v}" for k, v in result.counts.items())
-    print(
-        f"sim-driver: stopped ({result.stop_reason}) at t = {t:.2f} s after "
-        f"{wall:.2f} s wall (real-time factor "
-        f"{result.real_time_factor:.2f}); commands: {counts}",
-        file=stream,
-        flush=True,
-    )
-    return result

@@ -3,8 +3,8 @@
 The diagram talks to drake-ur-driver on the scenario's command and status
 channels and receives depth images as Drake ``lcmt_image_array`` messages
 on the image channel (docs/design.md 4), decoded in Python by
-LcmDepthImageReceiver (lcm_images.py), which ignores and logs anything that
-is not a usable depth image. It holds no plant: the calibrated camera pose
+LcmDepthImageReceiver (image_decoding.py), which ignores and logs anything
+that is not a usable depth image. It holds no plant: the calibrated camera pose
 is a constant from the scenario. A camera that stops publishing reads as no
 data, as a robot status that stops makes the command sender hold.
 """
@@ -25,7 +25,7 @@ from drake_shapeservo.hardware.ur_interface import (
     UrCommandSender,
     UrStatusReceiver,
 )
-from drake_shapeservo.scenario import Scenario, ScenarioError
+from drake_shapeservo.scenario import HardwareConfig, Scenario, ScenarioError
 
 CAMERA_NAME = "camera0"
 """The camera instance name in port names."""
@@ -43,12 +43,13 @@ def MakeHardwareStation(
       stamped with wall-clock µs, clamped to within
       ``hardware.max_joint_step`` of the measured position; nothing is
       published before the first status or while the status is older than
-      ``hardware.status_timeout`` (see ur_lcm_interface).
+      ``hardware.status_timeout`` (see ur_interface).
     - output ``ur3.position_measured`` (6,) [rad] and
       ``ur3.velocity_estimated`` (6,) [rad/s] from the latest status (NaN
       before the first).
     - output ``ur3.status``: a UrLinkStatus (latest UrStatus, its receive
-      wall time, counts, and ``flag`` "waiting" / "ok" / "stale").
+      wall time, counts, and ``flag`` "waiting" / "ok" / "stale"; see
+      lcm_receiver.LcmLinkStatus).
     - output ``camera0.depth_image``: the latest usable ImageDepth32F [m]
       from the image channel (float32 metres or uint16 millimetres,
       compressed or not, of ``camera.config``'s size) while it is at most
@@ -77,12 +78,21 @@ def MakeHardwareStation(
     Returns:
         The diagram, named "station".
     """
-    hardware = scenario.hardware
     if lcm is None:
-        lcm = MakeDrakeLcm(hardware.lcm)
+        lcm = MakeDrakeLcm(scenario.hardware.lcm)
     builder = DiagramBuilder()
     builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+    _AddUrInterface(builder, lcm, scenario.hardware)
+    _AddCamera(builder, lcm, scenario)
+    diagram = builder.Build()
+    diagram.set_name("station")
+    return diagram
 
+
+def _AddUrInterface(
+    builder: DiagramBuilder, lcm: DrakeLcmInterface, hardware: HardwareConfig
+) -> None:
+    """The ``ur3.*`` ports: status receiver and command sender."""
     receiver = builder.AddNamedSystem(
         "ur3.status_receiver",
         UrStatusReceiver(
@@ -113,24 +123,28 @@ def MakeHardwareStation(
     )
     builder.ExportOutput(receiver.get_status_output_port(), "ur3.status")
 
+
+def _AddCamera(
+    builder: DiagramBuilder, lcm: DrakeLcmInterface, scenario: Scenario
+) -> None:
+    """The ``camera0.*`` ports: image receiver and calibrated pose."""
     # Not Drake's LcmSubscriberSystem + LcmImageArrayToImages: bytes of
     # another type abort the process in the C++ subscriber, and Drake
-    # 1.51.1 decodes uncompressed float32 depth wrong (lcm_images.py).
+    # 1.51.1 decodes uncompressed float32 depth wrong (image_decoding.py).
     config = scenario.camera.config
     camera = builder.AddNamedSystem(
         f"{CAMERA_NAME}.image_receiver",
         LcmDepthImageReceiver(
             lcm,
-            channel=hardware.image_channel,
+            channel=scenario.hardware.image_channel,
             width=config.width,
             height=config.height,
-            image_timeout=hardware.image_timeout,
+            image_timeout=scenario.hardware.image_timeout,
         ),
     )
     builder.ExportOutput(
         camera.get_depth_image_output_port(), f"{CAMERA_NAME}.depth_image"
     )
-
     base_frame = scenario.camera.X_WC.base_frame
     if not scenario.camera.look_at and base_frame not in (None, "", "world"):
         raise ScenarioError(
@@ -138,13 +152,8 @@ def MakeHardwareStation(
             f"'{base_frame}' needs a plant to resolve; the hardware station "
             "has none. Give the calibrated pose in the world frame."
         )
-    X_WC = scenario.camera.CalcX_WC()
     pose = builder.AddNamedSystem(
         f"{CAMERA_NAME}.calibration",
-        ConstantValueSource(AbstractValue.Make(X_WC)),
+        ConstantValueSource(AbstractValue.Make(scenario.camera.CalcX_WC())),
     )
     builder.ExportOutput(pose.get_output_port(), f"{CAMERA_NAME}.X_WC")
-
-    diagram = builder.Build()
-    diagram.set_name("station")
-    return diagram

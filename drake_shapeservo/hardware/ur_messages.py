@@ -19,15 +19,11 @@ from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
     lcmt_ur_command,
     lcmt_ur_status,
 )
+from drake_shapeservo.robot.ur3 import UR3_NUM_JOINTS
 
-UR_NUM_JOINTS = lcmt_ur_command.DOF
-"""Joints of a UR arm (6)."""
-
-UR_COMMAND_CHANNEL = "UR_ROBOT_COMMAND"
-"""The real driver's default command channel."""
-
-UR_STATUS_CHANNEL = "UR_ROBOT_STATUS"
-"""The real driver's default status channel."""
+UR_STATUS_PERIOD = 1.0 / 125.0
+"""Period of the driver's status messages on CB-series arms, s (125 Hz); the
+station's receivers and command sender run at the same rate."""
 
 UR_COMMAND_EXPIRY_MICROSECONDS = 100_000
 """The real driver drops a command whose utime is further than this from its
@@ -70,8 +66,8 @@ _STATUS_ARRAY_FIELDS = (
     "tcp_speed_desired",
 )
 
-_INT64_MIN = -(2**63)
-_INT64_MAX = 2**63 - 1
+INT64_RANGE = (-(2**63), 2**63 - 1)
+"""The values an LCM ``int64_t`` (a ``utime``) can hold."""
 
 
 class UrMessageError(ShapeServoError, ValueError):
@@ -91,9 +87,9 @@ def WallClockMicroseconds() -> int:
 
 def _JointVector(name: str, value: ArrayLike) -> np.ndarray:
     vector = np.asarray(value, dtype=float)
-    if vector.shape != (UR_NUM_JOINTS,):
+    if vector.shape != (UR3_NUM_JOINTS,):
         raise UrMessageError(
-            f"{name} must have shape ({UR_NUM_JOINTS},), got shape "
+            f"{name} must have shape ({UR3_NUM_JOINTS},), got shape "
             f"{vector.shape}; pass one value per UR joint, base to wrist 3."
         )
     if not np.all(np.isfinite(vector)):
@@ -148,10 +144,10 @@ def MakeUrCommand(
             f"utime must be an integer number of microseconds, got "
             f"{utime!r}; use WallClockMicroseconds()."
         )
-    if not _INT64_MIN <= int(utime) <= _INT64_MAX:
+    if not INT64_RANGE[0] <= int(utime) <= INT64_RANGE[1]:
         raise UrMessageError(f"utime {utime} does not fit in an int64.")
     q = _JointVector("q", q)
-    v = np.zeros(UR_NUM_JOINTS) if v is None else _JointVector("v", v)
+    v = np.zeros(UR3_NUM_JOINTS) if v is None else _JointVector("v", v)
     message = lcmt_ur_command()
     message.utime = int(utime)
     message.joint_position = q.tolist()
@@ -204,6 +200,31 @@ class UrStatus:
         return self.robot_mode == lcmt_ur_status.kRunning
 
 
+def _Decode(lcm_type, data: bytes):
+    """Decodes untrusted bytes as ``lcm_type`` (fixed-size fields only, so a
+    wrong fingerprint (ValueError) and a short read (struct.error) are all
+    that can go wrong)."""
+    try:
+        return lcm_type.decode(bytes(data))
+    except (ValueError, struct.error) as e:
+        name = lcm_type.__name__
+        raise UrMessageError(
+            f"{len(data)} bytes are not an {name} ({e}); check that the "
+            f"channel carries drake_ur_driver.{name} built from the same "
+            ".lcm definition."
+        ) from e
+
+
+def DecodeUrCommand(data: bytes) -> lcmt_ur_command:
+    """Decodes ``lcmt_ur_command`` bytes as an LCM callback receives them.
+
+    Raises:
+        UrMessageError: if the bytes are not an lcmt_ur_command (wrong
+            fingerprint) or are truncated.
+    """
+    return _Decode(lcmt_ur_command, data)
+
+
 def DecodeUrStatus(data: bytes | lcmt_ur_status) -> UrStatus:
     """Decodes a UR status message.
 
@@ -222,14 +243,7 @@ def DecodeUrStatus(data: bytes | lcmt_ur_status) -> UrStatus:
     if isinstance(data, lcmt_ur_status):
         message = data
     else:
-        try:
-            message = lcmt_ur_status.decode(bytes(data))
-        except (ValueError, struct.error) as e:
-            raise UrMessageError(
-                f"{len(data)} bytes are not an lcmt_ur_status ({e}); check "
-                "that the channel carries drake_ur_driver.lcmt_ur_status "
-                "built from the same .lcm definition."
-            ) from e
+        message = _Decode(lcmt_ur_status, data)
     arrays = {}
     for name in _STATUS_ARRAY_FIELDS:
         array = np.array(getattr(message, name), dtype=float)
@@ -255,37 +269,10 @@ def MakeUrStatus(status: UrStatus) -> lcmt_ur_status:
     message.robot_mode = int(status.robot_mode)
     for name in _STATUS_ARRAY_FIELDS:
         array = np.asarray(getattr(status, name), dtype=float)
-        if array.shape != (UR_NUM_JOINTS,):
+        if array.shape != (UR3_NUM_JOINTS,):
             raise UrMessageError(
-                f"UrStatus.{name} must have shape ({UR_NUM_JOINTS},), got "
+                f"UrStatus.{name} must have shape ({UR3_NUM_JOINTS},), got "
                 f"{array.shape}."
             )
         setattr(message, name, array.tolist())
     return message
-
-
-class LatestLcmBytes:
-    """An LCM subscription handler that keeps only the newest message.
-
-    The one piece of Python-side state the LCM-facing systems have: a
-    callback has to put received bytes somewhere. Systems copy it into their
-    Context in a periodic update (as Drake's own LcmSubscriberSystem does)
-    and read only the Context afterwards.
-
-    Attributes:
-      data: the latest message's raw bytes (b"" before any).
-      receive_utime: wall-clock microseconds when it arrived (0 before).
-      sequence: how many messages arrived.
-    """
-
-    __slots__ = ("data", "receive_utime", "sequence")
-
-    def __init__(self) -> None:
-        self.data = b""
-        self.receive_utime = 0
-        self.sequence = 0
-
-    def __call__(self, data: bytes) -> None:
-        self.data = bytes(data)
-        self.receive_utime = WallClockMicroseconds()
-        self.sequence += 1

@@ -1,30 +1,26 @@
 """Shapes and targets measured over LCM, on the real robot or the sim driver.
 
-The hardware counterpart of targets.py: ``MeasureShapeOverLcm`` fits the
+The hardware counterpart of shapes.py: ``MeasureShapeOverLcm`` fits the
 rod seen by the camera with the arm standing still, commanding nothing, and
 ``ResolveHardwareTarget`` decides y_d without moving the robot (a taught
 target cannot be visited: it must be measured beforehand and given).
-"""
 
-import logging
-import time
+The status and the images are received as the hardware station receives
+them (the readers of ur_interface and image_decoding, lcm_receiver's
+decoding and start-up wait), and frames are fitted as everywhere else
+(shapes.FitRodFrame).
+"""
 
 import numpy as np
 from pydrake.lcm import DrakeLcmInterface
 
-from drake_shapeservo.hardware.image_decoding import (
-    DecodeLcmImageArray,
-    DepthImageFromLcmImageArray,
-    LcmImageError,
-)
+from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
+from drake_shapeservo.hardware.image_decoding import MakeDepthImageReader
 from drake_shapeservo.hardware.lcm_connection import MakeDrakeLcm
-from drake_shapeservo.hardware.ur_interface import HardwareTimeoutError
-from drake_shapeservo.hardware.ur_messages import (
-    DecodeUrStatus,
-    LatestLcmBytes,
-    UrMessageError,
-)
+from drake_shapeservo.hardware.lcm_receiver import LcmLinkStatus
+from drake_shapeservo.hardware.ur_interface import MakeUrStatusReader
 from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.sim.station import GraspPoseAt
 from drake_shapeservo.targets.shapes import (
     FitRodFrame,
     MakeRodCloudExtractor,
@@ -33,7 +29,11 @@ from drake_shapeservo.targets.shapes import (
     TargetError,
 )
 
-_logger = logging.getLogger(__name__)
+_MEASURE_HINT = (
+    "start drake-ur-driver and the camera publisher (or `drake-shapeservo "
+    "sim-driver`) with the scenario's hardware channels and LCM URL, or "
+    "raise hardware.startup_timeout."
+)
 
 
 def MeasureShapeOverLcm(
@@ -51,15 +51,16 @@ def MeasureShapeOverLcm(
     own rod-cloud pipeline), and y is the mean of ``num_frames`` arc fits.
     Use it with the arm standing still: at the start of a hardware run (the
     initial shape) or, for a taught target, with the robot held at
-    ``q_taught`` by its own means (teach pendant).
+    ``q_taught`` by its own means (teach pendant). Unusable messages on
+    either channel are logged and ignored; they do not extend a wait.
 
     Args:
         scenario: The set-up (hardware section, camera, perception).
         lcm: The LCM to listen on; default a DrakeLcm from
             ``scenario.hardware.lcm``.
         num_frames: Frames averaged (>= 1).
-        timeout: Wall-clock limit, s, for the status and for each frame;
-            default ``hardware.startup_timeout``.
+        timeout: Wall-clock limit, s, for the first status and for each
+            frame; default ``hardware.startup_timeout``.
 
     Returns:
         The shape; ``q`` the measured joint positions, ``centerline`` empty
@@ -67,91 +68,48 @@ def MeasureShapeOverLcm(
 
     Raises:
         HardwareTimeoutError: no robot status or no depth image in time.
-        TargetError: a frame cannot be fitted.
+        TargetError: num_frames < 1, or a frame cannot be fitted.
     """
-    # Imported here: the simulated path does not need the hardware station.
-    from drake_shapeservo.sim.station import GraspPoseAt
-
     if num_frames < 1:
-        raise ValueError(f"num_frames must be >= 1; got {num_frames}.")
+        raise TargetError(f"num_frames must be >= 1; got {num_frames}.")
     hardware = scenario.hardware
     timeout = hardware.startup_timeout if timeout is None else float(timeout)
     if lcm is None:
         lcm = MakeDrakeLcm(hardware.lcm)
-    status_bytes, image_bytes = LatestLcmBytes(), LatestLcmBytes()
-    lcm.Subscribe(channel=hardware.status_channel, handler=status_bytes)
-    lcm.Subscribe(channel=hardware.image_channel, handler=image_bytes)
+    config = scenario.camera.config
+    statuses = MakeUrStatusReader(lcm, channel=hardware.status_channel)
+    images = MakeDepthImageReader(
+        lcm,
+        channel=hardware.image_channel,
+        width=config.width,
+        height=config.height,
+    )
+    status_link, status = statuses.WaitForMessage(
+        LcmLinkStatus(timeout=timeout), timeout=timeout, hint=_MEASURE_HINT
+    )
+    image_link = LcmLinkStatus(timeout=timeout)
     extractor = MakeRodCloudExtractor(scenario)
     X_WC = scenario.camera.CalcX_WC()
-    config = scenario.camera.config
-    rejected = {"status": 0, "image": 0}
-    seen = {"status": 0, "image": image_bytes.sequence}
-    status = None
-    fits, points, X_WE = [], None, None
-
-    def WaitFor(what: str, channel: str, deadline: float) -> None:
-        source = status_bytes if what == "status" else image_bytes
-        while source.sequence == seen[what]:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise HardwareTimeoutError(
-                    f"no {what} message on channel '{channel}' (LCM URL "
-                    f"'{lcm.get_lcm_url()}') within {timeout} s "
-                    f"({rejected[what]} messages of another type ignored); "
-                    "start drake-ur-driver and the camera publisher (or "
-                    "`drake-shapeservo sim-driver`) with the scenario's "
-                    "hardware channels and LCM URL, or raise "
-                    "hardware.startup_timeout."
-                )
-            lcm.HandleSubscriptions(
-                timeout_millis=max(1, min(50, int(remaining * 1000)))
-            )
-        seen[what] = source.sequence
-
-    # One deadline for the first valid status, however many messages of
-    # another type arrive on its channel meanwhile.
-    deadline = time.monotonic() + timeout
-    while status is None:
-        WaitFor("status", hardware.status_channel, deadline)
-        try:
-            status = DecodeUrStatus(status_bytes.data)
-        except UrMessageError as e:
-            rejected["status"] += 1
-            _logger.warning("ignoring a message: %s", e)
-    # Each frame has its own deadline, which unusable messages on the image
-    # channel do not extend.
-    frame_deadline = time.monotonic() + timeout
-    while len(fits) < num_frames:
-        WaitFor("image", hardware.image_channel, frame_deadline)
-        try:
-            image = DepthImageFromLcmImageArray(
-                DecodeLcmImageArray(image_bytes.data),
-                width=config.width,
-                height=config.height,
-            )
-        except LcmImageError as e:
-            rejected["image"] += 1
-            _logger.warning(
-                "ignoring a message on %s: %s", hardware.image_channel, e
-            )
-            continue
+    fits = []
+    for _ in range(num_frames):
+        image_link, depth = images.WaitForMessage(
+            image_link, timeout=timeout, hint=_MEASURE_HINT
+        )
         # The newest status: the arm should not move, but take it anyway.
-        try:
-            status = DecodeUrStatus(status_bytes.data)
-        except UrMessageError:
-            pass
+        status_link, newer = statuses.Absorb(status_link)
+        if newer is not None:
+            status = newer
         X_WE = GraspPoseAt(scenario, status.joint_position)
         fit, points = FitRodFrame(
             scenario,
             extractor,
-            np.array(image.data).squeeze(),
+            np.array(depth.image.data).squeeze(),
             X_WC,
             X_WE,
             where=f"the image on '{hardware.image_channel}' (robot at q = "
             f"{np.round(status.joint_position, 4)})",
         )
         fits.append(fit.y)
-        frame_deadline = time.monotonic() + timeout
     fits = np.array(fits)
     return MeasuredShape(
         q=np.array(status.joint_position),
@@ -189,10 +147,12 @@ def ResolveHardwareTarget(
         # measured on the rod is reachable even where the arc model's
         # feasibility check, which assumes an arc, would reject it).
         y_desired = np.asarray(y_desired, dtype=float)
-        if y_desired.shape != (7,) or not np.all(np.isfinite(y_desired)):
+        if y_desired.shape != (NUM_ARC_FEATURES,) or not np.all(
+            np.isfinite(y_desired)
+        ):
             raise TargetError(
-                f"y_desired needs 7 finite numbers [r, p_C, n]; got "
-                f"{y_desired.tolist()}."
+                f"y_desired needs {NUM_ARC_FEATURES} finite numbers "
+                f"[r, p_C, n]; got {y_desired.tolist()}."
             )
         return y_desired
     return ResolveTarget(scenario, initial=initial)
