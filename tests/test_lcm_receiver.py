@@ -219,6 +219,15 @@ def test_wait_for_message_times_out_naming_the_channel():
         "within 0.1 s (1 messages on it ignored; the last: 4 bytes are not "
         "a number); start the sender."
     )
+    # Nothing at all on the channel.
+    with pytest.raises(HardwareTimeoutError) as info:
+        _Reader(DrakeLcm("memq://")).WaitForMessage(
+            LcmLinkStatus(), timeout=0.01, hint="start it."
+        )
+    assert str(info.value) == (
+        f"no number message on channel '{CHANNEL}' (LCM URL 'memq://') "
+        "within 0.01 s (0 messages on it ignored); start it."
+    )
     assert issubclass(HardwareTimeoutError, ShapeServoError)
     assert issubclass(HardwareTimeoutError, RuntimeError)
 
@@ -265,6 +274,7 @@ def test_receiver_records_start_messages_and_flags(caplog):
     dut, simulator = _Rig(lcm, timeout=0.05)
     assert dut.num_output_ports() == 1
     assert dut.get_output_port(0).get_name() == "status"
+    caplog.set_level(logging.INFO)
     before = WallClockMicroseconds()
     simulator.Initialize()
     link = _Status(dut, simulator)
@@ -275,13 +285,14 @@ def test_receiver_records_start_messages_and_flags(caplog):
     link = _Status(dut, simulator)
     assert link.flag == "ok" and link.message_count == 1
     assert dut.accepted == [1.5]
-    with caplog.at_level(logging.INFO):
-        # The wall clock alone makes it stale.
-        time.sleep(0.1)
-        simulator.AdvanceTo(5.5 * UR_STATUS_PERIOD)
-        assert _Status(dut, simulator).flag == "stale"
-        lcm.Publish(channel=CHANNEL, buffer=_Number(2.5))
-        simulator.AdvanceTo(8.5 * UR_STATUS_PERIOD)
+    # The first message (waiting -> ok) is not news to log.
+    assert caplog.records == []
+    # The wall clock alone makes it stale.
+    time.sleep(0.1)
+    simulator.AdvanceTo(5.5 * UR_STATUS_PERIOD)
+    assert _Status(dut, simulator).flag == "stale"
+    lcm.Publish(channel=CHANNEL, buffer=_Number(2.5))
+    simulator.AdvanceTo(8.5 * UR_STATUS_PERIOD)
     assert _Status(dut, simulator).flag == "ok"
     assert dut.accepted == [1.5, 2.5]
     messages = [r.getMessage() for r in caplog.records]
@@ -294,19 +305,34 @@ def test_receiver_records_start_messages_and_flags(caplog):
     assert messages[1] == f"number on {CHANNEL} is fresh again"
 
 
-def test_receiver_missing_stream_is_logged(caplog):
+@pytest.mark.parametrize("junk", [True, False])
+def test_receiver_missing_stream_is_logged(caplog, junk):
     lcm = DrakeLcm("memq://")
     dut, simulator = _Rig(lcm, timeout=0.02)
     simulator.Initialize()
-    _Send(lcm, b"junk")
+    if junk:
+        _Send(lcm, b"junk")
     time.sleep(0.05)
-    with caplog.at_level(logging.WARNING):
-        simulator.AdvanceTo(2.5 * UR_STATUS_PERIOD)
+    caplog.set_level(logging.INFO)
+    simulator.AdvanceTo(2.5 * UR_STATUS_PERIOD)
     assert _Status(dut, simulator).flag == "missing"
-    assert (
-        f"no number on {CHANNEL} within 0.020 s of start (1 messages on it "
-        "ignored; the last: 4 bytes are not a number): missing consequence"
-    ) in caplog.text
+    ignored = (
+        "1 messages on it ignored; the last: 4 bytes are not a number"
+        if junk
+        else "0 messages on it ignored"
+    )
+    assert [r.getMessage() for r in caplog.records][-1] == (
+        f"no number on {CHANNEL} within 0.020 s of start ({ignored}): "
+        "missing consequence"
+    )
+    # The first message after all: the stream is fresh again.
+    caplog.clear()
+    lcm.Publish(channel=CHANNEL, buffer=_Number(1.0))
+    simulator.AdvanceTo(5.5 * UR_STATUS_PERIOD)
+    assert _Status(dut, simulator).flag == "ok"
+    assert [r.getMessage() for r in caplog.records] == [
+        f"number on {CHANNEL} is fresh again"
+    ]
 
 
 def test_receiver_waits_for_the_first_message_at_start():

@@ -262,7 +262,12 @@ def test_decode_wrong_type_raises():
         lcmt_ur_status.decode(command_bytes)
     with pytest.raises(ValueError, match="Decode error"):
         lcmt_ur_command.decode(lcmt_ur_status().encode())
-    with pytest.raises(UrMessageError, match="not an lcmt_ur_status"):
+    with pytest.raises(
+        UrMessageError,
+        match=r"not an lcmt_ur_status .*; check that the channel carries "
+        r"drake_ur_driver\.lcmt_ur_status built from the same \.lcm "
+        r"definition\.$",
+    ):
         DecodeUrStatus(command_bytes)
     truncated = lcmt_ur_status().encode()[:-3]
     with pytest.raises(UrMessageError, match="not an lcmt_ur_status"):
@@ -291,6 +296,32 @@ def test_default_channels_are_the_drivers():
     assert hardware.status_channel == "UR_ROBOT_STATUS"
 
 
+def test_make_ur_command_utime_range():
+    # The whole int64 range, both ends included.
+    for utime in (-(2**63), 2**63 - 1, 0):
+        assert MakeUrCommand(q=np.zeros(6), utime=utime).utime == utime
+
+
+def test_decoded_status_is_read_only():
+    dut = DecodeUrStatus(lcmt_ur_status().encode())
+    for name in lcmt_ur_status.__slots__[1:13]:
+        array = getattr(dut, name)
+        assert array.dtype == np.float64 and array.shape == (6,)
+        with pytest.raises(ValueError, match="read-only"):
+            array[0] = 1.0
+
+
+def test_make_ur_status_rejects_wrong_shapes():
+    zeros = {name: np.zeros(6) for name in lcmt_ur_status.__slots__[1:13]}
+    zeros["tcp_force"] = np.zeros(3)
+    status = UrStatus(utime=0, robot_utime=0, robot_mode=7, **zeros)
+    with pytest.raises(
+        UrMessageError,
+        match=r"^UrStatus\.tcp_force must have shape \(6,\), got \(3,\)\.$",
+    ):
+        MakeUrStatus(status)
+
+
 def test_make_ur_command():
     q = np.linspace(-1.0, 1.0, 6)
     dut = MakeUrCommand(q=q, utime=123456789)
@@ -308,13 +339,29 @@ def test_make_ur_command():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(q=np.zeros(5), utime=0), r"shape \(6,\)"),
-        (dict(q=[0, 0, 0, np.nan, 0, 0], utime=0), "finite"),
+        (dict(q=np.zeros(5), utime=0), r"^q must have shape \(6,\)"),
+        (
+            dict(q=[0, 0, 0, np.nan, 0, 0], utime=0),
+            r"^q must be finite, .* forward a NaN or inf straight to the "
+            r"arm\.$",
+        ),
+        (dict(q=[0, None, 0, 0, 0, 0], utime=0), "^q must be finite"),
         (dict(q=np.zeros(6), utime=0.5), "integer number of microseconds"),
         (dict(q=np.zeros(6), utime=2**63), "int64"),
-        (dict(q=np.zeros(6), utime=0, mode=3), "not a joint-space"),
-        (dict(q=np.zeros(6), utime=0, mode=1), "pass v"),
-        (dict(q=np.zeros(6), v=[np.inf] * 6, utime=0, mode=1), "finite"),
+        (dict(q=np.zeros(6), utime=-(2**63) - 1), "int64"),
+        (
+            dict(q=np.zeros(6), utime=0, mode=3),
+            r"not a joint-space .* fill an lcmt_ur_command directly\.$",
+        ),
+        (
+            dict(q=np.zeros(6), utime=0, mode=1),
+            r"^mode kVelocity sends joint_velocity to the arm; pass v\.$",
+        ),
+        (
+            dict(q=np.zeros(6), v=[np.inf] * 6, utime=0, mode=1),
+            "^v must be finite",
+        ),
+        (dict(q=np.zeros(6), v=np.zeros(2), utime=0), r"^v must have shape"),
     ],
 )
 def test_make_ur_command_rejects(kwargs, match):

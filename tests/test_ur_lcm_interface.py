@@ -191,6 +191,14 @@ def test_decide_ur_command_wrong_size_is_never_sent(q_commanded):
     ) == (None, "wrong_size")
 
 
+def test_decide_ur_command_missing_value_is_never_sent():
+    link = _Link(Q_MEASURED, receive_utime=NOW, timeout=0.1)
+    q_commanded = [0.0, None, 0.0, 0.0, 0.0, 0.0]
+    assert DecideUrCommand(
+        q_commanded, link, now_utime=NOW, max_joint_step=0.05
+    ) == (None, "non_finite")
+
+
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 @pytest.mark.parametrize("joint", [0, 5])
 def test_decide_ur_command_non_finite_is_never_sent(value, joint):
@@ -243,6 +251,10 @@ def _ReceiverDiagram(lcm, *, startup_timeout=0.3, status_timeout=10.0):
 def test_receiver_ports_and_updates():
     lcm = DrakeLcm("memq://")
     diagram, dut = _ReceiverDiagram(lcm)
+    assert [
+        dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())
+    ] == ["position_measured", "velocity_estimated", "status"]
+    assert dut.num_input_ports() == 0
     assert dut.get_position_measured_output_port().size() == 6
     assert dut.get_velocity_estimated_output_port().size() == 6
     # Before any event: NaN, not a made-up number.
@@ -311,6 +323,7 @@ def test_receiver_startup_timeout():
     simulator = Simulator(diagram)
     with pytest.raises(HardwareTimeoutError, match=STATUS) as info:
         simulator.Initialize()
+    assert f"no status message on channel '{STATUS}'" in str(info.value)
     assert "1 messages on it ignored" in str(info.value)
     assert "not an lcmt_ur_status" in str(info.value)
     assert "start drake-ur-driver" in str(info.value)
@@ -337,6 +350,17 @@ def _SenderAndCommands():
         handler=lambda data: commands.append(lcmt_ur_command.decode(data)),
     )
     return lcm, dut, commands
+
+
+def test_sender_ports():
+    _, dut, _ = _SenderAndCommands()
+    assert dut.num_output_ports() == 0
+    assert [
+        (dut.get_input_port(i).get_name(), dut.get_input_port(i).size())
+        for i in range(dut.num_input_ports())
+    ] == [("position", 6), ("status", 0)]
+    assert dut.get_position_input_port().get_name() == "position"
+    assert dut.get_status_input_port().get_name() == "status"
 
 
 def test_sender_publishes_clamped_position_command():
@@ -390,7 +414,7 @@ def test_sender_holds(caplog):
     dut.get_status_input_port().FixValue(context, AbstractValue.Make(fresh))
     with caplog.at_level(logging.WARNING):
         dut.ForcedPublish(context)
-    assert "non_finite" in caplog.text
+    assert f"not commanding on {COMMAND}: non_finite" in caplog.text
     assert lcm.HandleSubscriptions(timeout_millis=0) == 0
     assert commands == []
     # The same fresh status with a finite command does publish.

@@ -2,6 +2,9 @@
 
 - ``station``: the hardware station (``MakeHardwareStation``), the
   simulated station's ports over LCM;
+- ``lcm_receiver``: what every receiver shares (latest-bytes buffer,
+  decoding with rejections logged and ignored, freshness by wall clock,
+  the start-up wait, the LeafSystem base ``LcmReceiver``);
 - ``ur_interface``, ``ur_messages``, ``lcmtypes``: drake-ur-driver's command
   and status messages and the systems that send and receive them;
 - ``image_decoding``: depth images from ``lcmt_image_array``, decoded in

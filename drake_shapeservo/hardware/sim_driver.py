@@ -482,6 +482,21 @@ def MakeSimUrDriver(scenario: Scenario, *, lcm: DrakeLcmInterface) -> Diagram:
         status.GetInputPort("position_desired"),
     )
 
+    _AddImagePublisher(builder, lcm, scenario, station)
+    diagram = builder.Build()
+    diagram.set_name("sim_ur_driver")
+    return diagram
+
+
+def _AddImagePublisher(
+    builder: DiagramBuilder,
+    lcm: DrakeLcmInterface,
+    scenario: Scenario,
+    station: Diagram,
+) -> None:
+    """Publishes the station's depth image on the image channel, compressed
+    (Drake 1.51.1 corrupts uncompressed depth on decode)."""
+    hardware = scenario.hardware
     camera = scenario.camera.config
     to_lcm = builder.AddNamedSystem(
         f"{CAMERA_NAME}.to_lcm", ImageToLcmImageArrayT(do_compress=True)
@@ -507,9 +522,6 @@ def MakeSimUrDriver(scenario: Scenario, *, lcm: DrakeLcmInterface) -> Diagram:
         to_lcm.image_array_t_msg_output_port(),
         image_publisher.get_input_port(),
     )
-    diagram = builder.Build()
-    diagram.set_name("sim_ur_driver")
-    return diagram
 
 
 @dataclasses.dataclass(frozen=True)
