@@ -414,7 +414,9 @@ def test_sender_holds(caplog):
     dut.get_status_input_port().FixValue(context, AbstractValue.Make(fresh))
     with caplog.at_level(logging.WARNING):
         dut.ForcedPublish(context)
-    assert f"not commanding on {COMMAND}: non_finite" in caplog.text
+    assert [r.getMessage() for r in caplog.records] == [
+        f"not commanding on {COMMAND}: non_finite"
+    ]
     assert lcm.HandleSubscriptions(timeout_millis=0) == 0
     assert commands == []
     # The same fresh status with a finite command does publish.

@@ -49,7 +49,7 @@ from drake_shapeservo.hardware.lcm_receiver import (
 from drake_shapeservo.hardware.ur_messages import UR_STATUS_PERIOD
 from drake_shapeservo.scenario.hardware import HardwareConfig
 
-# Every LCM message starts with its type's 8-byte fingerprint.
+# Every LCM message starts with its type's (8-byte) fingerprint.
 _IMAGE_ARRAY_FINGERPRINT = lcmt_image_array._get_packed_fingerprint()
 
 _CHANNEL_DTYPES = {
@@ -83,10 +83,11 @@ def DecodeLcmImageArray(data: bytes) -> lcmt_image_array:
             are truncated or malformed.
     """
     data = bytes(data)
-    if data[:8] != _IMAGE_ARRAY_FINGERPRINT:
+    fingerprint = data[: len(_IMAGE_ARRAY_FINGERPRINT)]
+    if fingerprint != _IMAGE_ARRAY_FINGERPRINT:
         raise LcmImageError(
             f"{len(data)} bytes are not an lcmt_image_array (fingerprint "
-            f"{data[:8].hex() or 'missing'}, expected "
+            f"{fingerprint.hex() or 'missing'}, expected "
             f"{_IMAGE_ARRAY_FINGERPRINT.hex()}); check that only the depth "
             "camera publishes on this channel."
         )

@@ -66,6 +66,7 @@ from drake_shapeservo.hardware.lcm_receiver import (
     CheckHardwareArguments,
     HardwareConfigError,
     LatestLcmBytes,
+    Microseconds,
     ShouldLog,
 )
 from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
@@ -417,7 +418,7 @@ class SimUrStatusPublisher(LeafSystem):
         q_desired = np.array(self._q_desired_port.Eval(context), dtype=float)
         message = lcmt_ur_status()
         message.utime = WallClockMicroseconds()
-        message.robot_utime = int(round(context.get_time() * 1e6))
+        message.robot_utime = Microseconds(context.get_time())
         message.robot_mode = lcmt_ur_status.kRunning
         message.joint_position = q.tolist()
         message.joint_velocity = v.tolist()
