@@ -26,7 +26,7 @@ import dataclasses
 import logging
 import time
 from collections.abc import Callable
-from typing import Generic, TypeVar
+from typing import Generic, Literal, TypeVar
 
 from pydrake.common.value import AbstractValue
 from pydrake.lcm import DrakeLcmInterface
@@ -54,6 +54,9 @@ time (about once a second at the station's 125 Hz cycle)."""
 # How long one blocking HandleSubscriptions may take while waiting, ms: how
 # quickly a deadline is noticed.
 _WAIT_SLICE_MILLIS = 50
+
+LinkFlag = Literal["waiting", "missing", "ok", "stale"]
+"""The states of a stream (LcmLinkStatus.FlagAt)."""
 
 T = TypeVar("T")
 Link = TypeVar("Link", bound="LcmLinkStatus")
@@ -140,7 +143,7 @@ class LcmLinkStatus:
     """
 
     timeout: float = 0.0
-    flag: str = "waiting"
+    flag: LinkFlag = "waiting"
     receive_utime: int = 0
     start_utime: int = 0
     message_count: int = 0
@@ -168,7 +171,7 @@ class LcmLinkStatus:
             and now_utime - self.receive_utime <= Microseconds(self.timeout)
         )
 
-    def FlagAt(self, now_utime: int) -> str:
+    def FlagAt(self, now_utime: int) -> LinkFlag:
         """The stream's state at wall time ``now_utime`` [µs].
 
         Returns:
