@@ -38,6 +38,7 @@ from drake_shapeservo.hardware.lcmtypes.drake_ur_driver import (
     lcmt_ur_status,
 )
 from drake_shapeservo.hardware.ur_messages import (
+    DecodeUrCommand,
     DecodeUrStatus,
     MakeUrCommand,
     MakeUrStatus,
@@ -45,6 +46,8 @@ from drake_shapeservo.hardware.ur_messages import (
     UrStatus,
     WallClockMicroseconds,
 )
+from drake_shapeservo.robot.ur3 import UR3_NUM_JOINTS
+from drake_shapeservo.scenario import HardwareConfig
 
 # Captured from lcm-gen 1.5.3; a change means the wire format changed and
 # the real driver will no longer accept or decode our messages.
@@ -259,12 +262,64 @@ def test_decode_wrong_type_raises():
         lcmt_ur_status.decode(command_bytes)
     with pytest.raises(ValueError, match="Decode error"):
         lcmt_ur_command.decode(lcmt_ur_status().encode())
-    with pytest.raises(UrMessageError, match="not an lcmt_ur_status"):
+    with pytest.raises(
+        UrMessageError,
+        match=r"not an lcmt_ur_status .*; check that the channel carries "
+        r"drake_ur_driver\.lcmt_ur_status built from the same \.lcm "
+        r"definition\.$",
+    ):
         DecodeUrStatus(command_bytes)
     truncated = lcmt_ur_status().encode()[:-3]
     with pytest.raises(UrMessageError, match="not an lcmt_ur_status"):
         DecodeUrStatus(truncated)
     assert issubclass(UrMessageError, ValueError)
+    with pytest.raises(UrMessageError, match="not an lcmt_ur_command"):
+        DecodeUrCommand(lcmt_ur_status().encode())
+    with pytest.raises(UrMessageError, match="not an lcmt_ur_command"):
+        DecodeUrCommand(command_bytes[:-1])
+    dut = DecodeUrCommand(command_bytes)
+    assert dut.control_mode_expected == lcmt_ur_command.kPosition
+
+
+def test_message_sizes_are_the_ur3_joint_count():
+    # The wire format's DOF (fixed by the driver's .lcm) and the arm model
+    # agree, so UR3_NUM_JOINTS is the one joint count the hardware uses.
+    assert lcmt_ur_command.DOF == lcmt_ur_status.DOF == UR3_NUM_JOINTS
+    assert round(1.0 / lcm_messages.UR_STATUS_PERIOD) == 125
+
+
+def test_default_channels_are_the_drivers():
+    # drake-ur-driver's own defaults, so that a scenario without a hardware
+    # section talks to a driver started without channel flags.
+    hardware = HardwareConfig()
+    assert hardware.command_channel == "UR_ROBOT_COMMAND"
+    assert hardware.status_channel == "UR_ROBOT_STATUS"
+
+
+def test_make_ur_command_utime_range():
+    # The whole int64 range, both ends included.
+    for utime in (-(2**63), 2**63 - 1, 0):
+        assert MakeUrCommand(q=np.zeros(6), utime=utime).utime == utime
+
+
+def test_decoded_status_is_read_only():
+    dut = DecodeUrStatus(lcmt_ur_status().encode())
+    for name in lcmt_ur_status.__slots__[1:13]:
+        array = getattr(dut, name)
+        assert array.dtype == np.float64 and array.shape == (6,)
+        with pytest.raises(ValueError, match="read-only"):
+            array[0] = 1.0
+
+
+def test_make_ur_status_rejects_wrong_shapes():
+    zeros = {name: np.zeros(6) for name in lcmt_ur_status.__slots__[1:13]}
+    zeros["tcp_force"] = np.zeros(3)
+    status = UrStatus(utime=0, robot_utime=0, robot_mode=7, **zeros)
+    with pytest.raises(
+        UrMessageError,
+        match=r"^UrStatus\.tcp_force must have shape \(6,\), got \(3,\)\.$",
+    ):
+        MakeUrStatus(status)
 
 
 def test_make_ur_command():
@@ -284,13 +339,29 @@ def test_make_ur_command():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(q=np.zeros(5), utime=0), r"shape \(6,\)"),
-        (dict(q=[0, 0, 0, np.nan, 0, 0], utime=0), "finite"),
+        (dict(q=np.zeros(5), utime=0), r"^q must have shape \(6,\)"),
+        (
+            dict(q=[0, 0, 0, np.nan, 0, 0], utime=0),
+            r"^q must be finite, .* forward a NaN or inf straight to the "
+            r"arm\.$",
+        ),
+        (dict(q=[0, None, 0, 0, 0, 0], utime=0), "^q must be finite"),
         (dict(q=np.zeros(6), utime=0.5), "integer number of microseconds"),
         (dict(q=np.zeros(6), utime=2**63), "int64"),
-        (dict(q=np.zeros(6), utime=0, mode=3), "not a joint-space"),
-        (dict(q=np.zeros(6), utime=0, mode=1), "pass v"),
-        (dict(q=np.zeros(6), v=[np.inf] * 6, utime=0, mode=1), "finite"),
+        (dict(q=np.zeros(6), utime=-(2**63) - 1), "int64"),
+        (
+            dict(q=np.zeros(6), utime=0, mode=3),
+            r"not a joint-space .* fill an lcmt_ur_command directly\.$",
+        ),
+        (
+            dict(q=np.zeros(6), utime=0, mode=1),
+            r"^mode kVelocity sends joint_velocity to the arm; pass v\.$",
+        ),
+        (
+            dict(q=np.zeros(6), v=[np.inf] * 6, utime=0, mode=1),
+            "^v must be finite",
+        ),
+        (dict(q=np.zeros(6), v=np.zeros(2), utime=0), r"^v must have shape"),
     ],
 )
 def test_make_ur_command_rejects(kwargs, match):
@@ -333,13 +404,13 @@ def test_memq_publish_subscribe():
     lcm = DrakeLcm("memq://")
     received = []
     lcm.Subscribe(
-        channel=lcm_messages.UR_COMMAND_CHANNEL,
+        channel=HardwareConfig.command_channel,
         handler=lambda data: received.append(lcmt_ur_command.decode(data)),
     )
     q = np.array([0.1, -1.2, 1.3, -0.4, 0.5, 0.6])
     utime = WallClockMicroseconds()
     lcm.Publish(
-        channel=lcm_messages.UR_COMMAND_CHANNEL,
+        channel=HardwareConfig.command_channel,
         buffer=MakeUrCommand(q=q, utime=utime).encode(),
     )
     assert lcm.HandleSubscriptions(timeout_millis=0) == 1
@@ -355,7 +426,7 @@ def test_lcm_systems_carry_python_types():
     sub = builder.AddNamedSystem(
         "status_subscriber",
         LcmSubscriberSystem.Make(
-            channel=lcm_messages.UR_STATUS_CHANNEL,
+            channel=HardwareConfig.status_channel,
             lcm_type=lcmt_ur_status,
             lcm=lcm,
         ),
@@ -371,21 +442,21 @@ def test_lcm_systems_carry_python_types():
     pub = builder.AddNamedSystem(
         "command_publisher",
         LcmPublisherSystem.Make(
-            channel=lcm_messages.UR_COMMAND_CHANNEL,
+            channel=HardwareConfig.command_channel,
             lcm_type=lcmt_ur_command,
             lcm=lcm,
-            publish_period=0.008,
+            publish_period=lcm_messages.UR_STATUS_PERIOD,
         ),
     )
     builder.Connect(source.get_output_port(), pub.get_input_port())
     diagram = builder.Build()
     commands = []
     lcm.Subscribe(
-        channel=lcm_messages.UR_COMMAND_CHANNEL,
+        channel=HardwareConfig.command_channel,
         handler=lambda data: commands.append(lcmt_ur_command.decode(data)),
     )
     lcm.Publish(
-        channel=lcm_messages.UR_STATUS_CHANNEL,
+        channel=HardwareConfig.status_channel,
         buffer=MakeUrStatus(status).encode(),
     )
     simulator = Simulator(diagram)
