@@ -198,24 +198,10 @@ def ValidateScenario(scenario: Scenario) -> None:
             raise ScenarioError(
                 f"scenario '{scenario.name}': camera: {e}"
             ) from e
-    pc = scenario.perception
-    need(len(pc.box_min) == 3, "perception.box_min", "needs 3 numbers.")
-    need(len(pc.box_max) == 3, "perception.box_max", "needs 3 numbers.")
-    need(
-        all(lo < hi for lo, hi in zip(pc.box_min, pc.box_max, strict=True)),
-        "perception.box_min",
-        "every coordinate must be below box_max's.",
-    )
-    need(
-        len(pc.normal_hint) == 3 and any(v != 0 for v in pc.normal_hint),
-        "perception.normal_hint",
-        "needs 3 numbers, not all zero.",
-    )
-    need(
-        pc.loss in ("linear", "huber", "cauchy"),
-        "perception.loss",
-        f"'{pc.loss}' is not 'linear', 'huber' or 'cauchy'.",
-    )
+    try:
+        scenario.perception.Validate()
+    except ValueError as e:
+        raise ScenarioError(f"scenario '{scenario.name}': {e}") from e
     hw = scenario.hardware
     need(hw.image_timeout > 0, "hardware.image_timeout", "must be > 0 s.")
     frame_period = 1.0 / cam.config.fps if cam.config.fps > 0 else 0.0
@@ -229,12 +215,6 @@ def ValidateScenario(scenario: Scenario) -> None:
     need(
         hw.link_lost_timeout > 0, "hardware.link_lost_timeout", "must be > 0 s."
     )
-    try:
-        pc.filters.Validate()
-    except ValueError as e:
-        raise ScenarioError(
-            f"scenario '{scenario.name}': perception.filters: {e}"
-        ) from e
     try:
         scenario.rod.Validate()
     except ValueError as e:

@@ -4,6 +4,7 @@
 # hints on the dataclasses.
 import dataclasses
 import dataclasses as dc
+import typing
 
 import numpy as np
 
@@ -12,9 +13,24 @@ from drake_shapeservo.common.errors import ShapeServoError
 OUTLIER_METHODS = ("none", "statistical", "radius")
 """Values of CloudFilterParams.outlier_method."""
 
+ArcFitLoss = typing.Literal["linear", "huber", "cauchy"]
+"""The arc fit's loss (FitArc's ``loss``, PerceptionConfig.loss): least
+squares, or IRLS with Huber's or Cauchy's weights (docs/design.md 2.1)."""
+
+ARC_FIT_LOSSES: tuple[str, ...] = typing.get_args(ArcFitLoss)
+"""The values of ArcFitLoss, in order: the one list every check uses."""
+
+MIN_ROD_POINTS = 6
+"""The smallest usable PerceptionConfig.min_points: a tube fit has 6
+parameters and one scalar residual a point."""
+
 
 class CloudProcessingError(ShapeServoError, ValueError):
     """Invalid cloud-processing parameters or inputs of the wrong shape."""
+
+
+class PerceptionConfigError(ShapeServoError, ValueError):
+    """An invalid PerceptionConfig field (the message names it)."""
 
 
 @dataclasses.dataclass
@@ -132,12 +148,22 @@ class PerceptionConfig:
       box_max: upper corner of the crop box in W (3,), m.
       filters: the cloud pipeline's exclusions, outlier removal and
         downsampling.
-      loss: the arc fit's loss, "linear", "huber" or "cauchy".
-      ransac: start every fit from RANSAC (cluttered scenes).
-      normal_hint: reference normal (3,) in W that fixes the sign of n.
+      loss: the arc fit's loss, one of ARC_FIT_LOSSES ("linear", "huber",
+        "cauchy"). Typed str, not ArcFitLoss: yaml_load_typed cannot read
+        a Literal; Validate checks the choice.
+      ransac: start every fit from RANSAC (cluttered scenes); the fit's
+        sampling is seeded by the scenario's seed.
+      normal_hint: reference normal (3,) in W that fixes the sign of n
+        before the first fit (later fits follow the previous normal).
       max_jump: largest change of any feature per frame before a fit is
-        rejected as a jump (m or unit-normal components).
-      min_points: fewer rod points than this make the estimate invalid.
+        rejected as a jump (m or unit-normal components); ``.inf`` in YAML
+        (math.inf) disables the guard.
+      min_points: fewer rod points than this make the estimate invalid
+        (>= MIN_ROD_POINTS).
+
+    These are the values the loop, the taught and measured targets and
+    ``identify`` all use (drake_shapeservo.perception.rod_fit): nothing
+    else holds a default for them.
     """
 
     box_min: list[float] = dc.field(default_factory=lambda: [-1.0, -1.0, -1.0])
@@ -148,3 +174,57 @@ class PerceptionConfig:
     normal_hint: list[float] = dc.field(default_factory=lambda: [0.0, 1.0, 0.0])
     max_jump: float = 0.05
     min_points: int = 30
+
+    def Validate(self) -> None:
+        """Raises PerceptionConfigError naming the first invalid field.
+
+        The message starts with the field's path in a scenario
+        (``perception.loss: ...``).
+        """
+
+        def need(cond: bool, field: str, msg: str) -> None:
+            if not cond:
+                raise PerceptionConfigError(
+                    f"perception.{field}={getattr(self, field)!r}: {msg}"
+                )
+
+        for name in ("box_min", "box_max", "normal_hint"):
+            value = np.asarray(getattr(self, name), dtype=float).reshape(-1)
+            need(
+                value.shape == (3,) and bool(np.all(np.isfinite(value))),
+                name,
+                "needs 3 finite numbers.",
+            )
+        need(
+            all(
+                lo < hi
+                for lo, hi in zip(self.box_min, self.box_max, strict=True)
+            ),
+            "box_min",
+            "every coordinate must be below box_max's.",
+        )
+        need(
+            any(v != 0 for v in self.normal_hint),
+            "normal_hint",
+            "needs 3 numbers, not all zero.",
+        )
+        need(
+            self.loss in ARC_FIT_LOSSES,
+            "loss",
+            f"choose one of {', '.join(ARC_FIT_LOSSES)}.",
+        )
+        need(
+            self.max_jump > 0,
+            "max_jump",
+            "must be > 0 (m per frame; .inf disables the jump guard).",
+        )
+        need(
+            self.min_points >= MIN_ROD_POINTS,
+            "min_points",
+            f"must be >= {MIN_ROD_POINTS} (a tube fit needs "
+            f"{MIN_ROD_POINTS} points).",
+        )
+        try:
+            self.filters.Validate()
+        except CloudProcessingError as e:
+            raise PerceptionConfigError(f"perception.filters: {e}") from e
