@@ -31,7 +31,10 @@ from drake_shapeservo.scenario.camera import (
     CameraPoseLookingAt,
     DepthCameraConfig,
 )
-from drake_shapeservo.scenario.perception import CloudFilterParams
+from drake_shapeservo.scenario.perception import (
+    CloudFilterParams,
+    PerceptionConfig,
+)
 from drake_shapeservo.sim.camera import CameraIntrinsicsFromConfig
 
 R, RHO = 0.15, 0.005
@@ -111,9 +114,10 @@ def main():
     }
     results = {}
     for name, params in variants.items():
-        ex = RodCloudExtractor(
-            K, p_W_box_min=BOX[0], p_W_box_max=BOX[1], p_WF=p_WF, params=params
+        config = PerceptionConfig(
+            box_min=list(BOX[0]), box_max=list(BOX[1]), filters=params
         )
+        ex = RodCloudExtractor(K, config, p_WF=p_WF)
         t, pts = _Time(lambda ex=ex: ex.Extract(depth, X_WC, X_WG))
         results[name] = pts
         print(

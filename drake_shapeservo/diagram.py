@@ -125,10 +125,8 @@ def AddPerception(
         "depth_cloud_processor",
         DepthCloudProcessor(
             CameraIntrinsicsFromConfig(scenario.camera.config),
-            p_W_box_min=np.asarray(perception.box_min, dtype=float),
-            p_W_box_max=np.asarray(perception.box_max, dtype=float),
+            perception,
             p_WF=scenario.X_WF.GetDeterministicValue().translation(),
-            params=perception.filters,
         ),
     )
     builder.Connect(
@@ -145,13 +143,9 @@ def AddPerception(
     estimator = builder.AddNamedSystem(
         "arc_estimator",
         ArcEstimator(
+            perception,
             tube_radius=scenario.rod.radius,
             period=1.0 / camera.fps,
-            loss=perception.loss,
-            min_points=perception.min_points,
-            normal_hint=np.asarray(perception.normal_hint, dtype=float),
-            max_jump=perception.max_jump,
-            ransac=perception.ransac,
             seed=scenario.seed,
             # Fit each frame 1 ms after it is captured (processing latency).
             offset=camera.capture_offset + 1e-3,

@@ -14,6 +14,10 @@ from drake_shapeservo.perception.arc_estimator import (
     FitStatusCode,
 )
 from drake_shapeservo.perception.arc_fit import FitArc
+from drake_shapeservo.scenario.perception import (
+    PerceptionConfig,
+    PerceptionConfigError,
+)
 
 RHO = 0.005
 PERIOD = 1.0 / 30.0
@@ -51,10 +55,15 @@ def _Step(dut, context, points, t):
     return np.array(y), status
 
 
-def _Dut(**kwargs):
-    args = dict(tube_radius=RHO, period=PERIOD)
-    args.update(kwargs)
-    return ArcEstimator(**args)
+def _Dut(*, period=PERIOD, offset=0.0, **config):
+    """An estimator with PerceptionConfig's defaults but for ``config``."""
+    return ArcEstimator(
+        PerceptionConfig(**config),
+        tube_radius=RHO,
+        period=period,
+        seed=0,
+        offset=offset,
+    )
 
 
 def test_ports():
@@ -119,7 +128,8 @@ def test_degenerate_cloud_fit_failed():
 
 def test_normal_hint_and_continuity():
     points, y_true = _Arc()
-    dut = _Dut(normal_hint=[0.0, -1.0, 0.2])
+    # The plane turns 10 deg a frame, more than the default jump guard.
+    dut = _Dut(normal_hint=[0.0, -1.0, 0.2], max_jump=math.inf)
     context = dut.CreateDefaultContext()
     y, _ = _Step(dut, context, points, 0.0)
     np.testing.assert_allclose(y[4:], -y_true[4:], atol=1e-8)
@@ -144,7 +154,7 @@ def test_warm_start_takes_fewer_iterations():
     context = dut.CreateDefaultContext()
     _Step(dut, context, points, 0.0)
     _, status = _Step(dut, context, moved, PERIOD)
-    cold = FitArc(moved, tube_radius=RHO)
+    cold = FitArc(moved, tube_radius=RHO, loss=dut.config.loss)
     assert status.valid
     assert status.iterations < cold.iterations
     # The warm-started fit converged to the same optimum.
@@ -176,7 +186,15 @@ def test_jump_guard_rejects_then_recovers():
 def test_set_initial_fit():
     points, y_true = _Arc()
     fit = FitArc(points, tube_radius=RHO, normal_hint=[0, -1, 0])
-    dut = _Dut()
+    # The config's normal_hint fixes the initial fit's sign.
+    flipping = _Dut(normal_hint=[0.0, 1.0, 0.0])
+    context = flipping.CreateDefaultContext()
+    flipping.SetInitialFit(context, fit)
+    np.testing.assert_allclose(
+        flipping.get_shape_feature_output_port().Eval(context)[4:],
+        -fit.normal,
+    )
+    dut = _Dut(normal_hint=[0.2, -1.0, 0.0])
     context = dut.CreateDefaultContext()
     context.SetTime(1.0)
     dut.SetInitialFit(context, fit)
@@ -218,9 +236,42 @@ def test_simulator_updates_at_period_and_context_holds_state():
 def test_bad_arguments():
     with pytest.raises(ArcEstimatorError, match="period"):
         _Dut(period=0.0)
-    with pytest.raises(ArcEstimatorError, match="min_points"):
-        _Dut(min_points=3)
-    with pytest.raises(ArcEstimatorError, match="normal_hint"):
+    with pytest.raises(ArcEstimatorError, match="offset"):
+        _Dut(offset=PERIOD)
+    with pytest.raises(PerceptionConfigError, match="min_points"):
+        _Dut(min_points=5)
+    with pytest.raises(PerceptionConfigError, match="normal_hint"):
         _Dut(normal_hint=[0.0, 0.0, 0.0])
-    with pytest.raises(ArcEstimatorError, match="loss"):
+    with pytest.raises(PerceptionConfigError, match="loss"):
         _Dut(loss="l1")
+    with pytest.raises(PerceptionConfigError, match="max_jump"):
+        _Dut(max_jump=0.0)
+    _Dut(min_points=6)  # the smallest allowed
+
+
+def test_config_defaults_are_the_scenarios():
+    # One default per option: the estimator built without overrides
+    # applies PerceptionConfig's own values, and keeps a copy.
+    config = PerceptionConfig()
+    dut = ArcEstimator(config, tube_radius=RHO, period=PERIOD, seed=0)
+    assert dut.config == config
+    config.loss = "cauchy"
+    assert dut.config.loss == PerceptionConfig().loss
+    # min_points counts: one point fewer than the config's gives
+    # TOO_FEW_POINTS, exactly that many fits.
+    points, _ = _Arc()
+    context = dut.CreateDefaultContext()
+    n = PerceptionConfig().min_points
+    _, status = _Step(dut, context, points[: n - 1], 0.0)
+    assert status.code == FitStatusCode.TOO_FEW_POINTS
+    _, status = _Step(dut, context, points[::8][:n], PERIOD)
+    assert status.valid, status.message
+    # The loss counts: the estimator's y is the config's loss's fit.
+    noisy, _ = _Arc(noise=1e-3)
+    for loss in ("linear", "huber", "cauchy"):
+        dut = _Dut(loss=loss)
+        y, status = _Step(dut, dut.CreateDefaultContext(), noisy, 0.0)
+        expected = FitArc(
+            noisy, tube_radius=RHO, loss=loss, normal_hint=[0.0, 1.0, 0.0]
+        )
+        np.testing.assert_array_equal(y, expected.y)

@@ -16,7 +16,7 @@ from drake_shapeservo.perception.arc_estimator import (
     FitStatus,
     FitStatusCode,
 )
-from drake_shapeservo.scenario import LoadScenario
+from drake_shapeservo.scenario import LoadScenario, PerceptionConfig
 from drake_shapeservo.sim.faults import DepthFault, WithDepthFault
 from drake_shapeservo.sim.station import MakeSimulatedStation
 from drake_shapeservo.targets.shapes import (
@@ -219,7 +219,9 @@ def test_unreachable_explicit_target_is_refused(scenario, shapes):
 
 def test_straight_rod_gives_an_invalid_estimate_and_a_hold(shapes):
     initial, y_d = shapes
-    estimator = ArcEstimator(tube_radius=0.01, period=1 / 30, min_points=20)
+    estimator = ArcEstimator(
+        PerceptionConfig(), tube_radius=0.01, period=1 / 30, seed=0
+    )
     context = estimator.CreateDefaultContext()
     s = np.linspace(0, 0.5, 400)[:, None]
     rng = np.random.default_rng(0)

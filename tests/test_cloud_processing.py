@@ -21,6 +21,7 @@ from drake_shapeservo.perception.cloud_processing import (
 from drake_shapeservo.scenario.perception import (
     CloudFilterParams,
     CloudProcessingError,
+    PerceptionConfig,
 )
 
 INTRINSICS = PinholeIntrinsics(
@@ -205,8 +206,13 @@ def test_params_validation_names_field():
     with pytest.raises(CloudProcessingError, match="empty"):
         RodCloudExtractor(
             INTRINSICS,
-            p_W_box_min=[0, 0, 1],
-            p_W_box_max=[1, 1, 1],
+            PerceptionConfig(box_min=[0, 0, 1], box_max=[1, 1, 1]),
+            p_WF=[0] * 3,
+        )
+    with pytest.raises(CloudProcessingError, match="outlier_method"):
+        RodCloudExtractor(
+            INTRINSICS,
+            PerceptionConfig(filters=CloudFilterParams(outlier_method="x")),
             p_WF=[0] * 3,
         )
 

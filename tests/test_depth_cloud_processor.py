@@ -25,6 +25,7 @@ from drake_shapeservo.scenario.camera import CameraPoseLookingAt
 from drake_shapeservo.scenario.perception import (
     CloudFilterParams,
     CloudProcessingError,
+    PerceptionConfig,
 )
 
 # A rod arc in the plane y = 0 (normal +y), seen by a camera 0.6 m away
@@ -74,15 +75,20 @@ def _Image(depth):
     return image
 
 
+def _Config(box=BOX, **params):
+    """A PerceptionConfig with this crop box and filter parameters."""
+    return PerceptionConfig(
+        box_min=list(box[0]),
+        box_max=list(box[1]),
+        filters=CloudFilterParams(**params),
+    )
+
+
 def _MakeDut(**params):
     defaults = dict(outlier_method="none", max_points=0, pixel_stride=1)
     defaults.update(params)
     return DepthCloudProcessor(
-        INFO,
-        p_W_box_min=BOX[0],
-        p_W_box_max=BOX[1],
-        p_WF=_ArcPoint(np.array([PHI[0]]))[0][0],
-        params=CloudFilterParams(**defaults),
+        INFO, _Config(**defaults), p_WF=_ArcPoint(np.array([PHI[0]]))[0][0]
     )
 
 
@@ -136,15 +142,14 @@ def test_agrees_with_drake_depth_image_to_point_cloud(box):
     assert len(expected) > 1000
     dut = DepthCloudProcessor(
         INFO,
-        p_W_box_min=box[0],
-        p_W_box_max=box[1],
-        p_WF=[9.0, 9.0, 9.0],
-        params=CloudFilterParams(
+        _Config(
+            box,
             outlier_method="none",
             max_points=0,
             gripper_radius=0.0,
             pixel_stride=1,
         ),
+        p_WF=[9.0, 9.0, 9.0],
     )
     points = _Eval(dut, depth)
     # Same row-major order; float32 (Drake) vs float64 arithmetic.
@@ -190,12 +195,13 @@ def test_crop_box():
     # A box holding only x < 0.4 keeps only that half.
     half = DepthCloudProcessor(
         INFO,
-        p_W_box_min=BOX[0],
-        p_W_box_max=[0.4, 0.05, 0.35],
-        p_WF=[9, 9, 9],
-        params=CloudFilterParams(
-            outlier_method="none", max_points=0, pixel_stride=1
+        _Config(
+            (BOX[0], [0.4, 0.05, 0.35]),
+            outlier_method="none",
+            max_points=0,
+            pixel_stride=1,
         ),
+        p_WF=[9, 9, 9],
     )
     left = _Eval(half, _Frame())
     assert np.all(left[:, 0] <= 0.4)
@@ -203,12 +209,8 @@ def test_crop_box():
 
 
 def test_box_out_of_view_gives_empty_cloud():
-    dut = DepthCloudProcessor(
-        INFO,
-        p_W_box_min=[0.2, -2.0, 0.1],
-        p_W_box_max=[0.6, -1.0, 0.3],  # behind the camera
-        p_WF=[9, 9, 9],
-    )
+    behind_the_camera = ([0.2, -2.0, 0.1], [0.6, -1.0, 0.3])
+    dut = DepthCloudProcessor(INFO, _Config(behind_the_camera), p_WF=[9, 9, 9])
     points = _Eval(dut, _Frame())
     assert points.shape == (0, 3)
 
@@ -306,7 +308,7 @@ def test_empty_image_is_no_data():
     builder = DiagramBuilder()
     processor = builder.AddSystem(_MakeDut())
     estimator = builder.AddSystem(
-        ArcEstimator(tube_radius=RHO, period=0.1, min_points=20)
+        ArcEstimator(PerceptionConfig(), tube_radius=RHO, period=0.1, seed=0)
     )
     builder.Connect(
         processor.get_rod_points_output_port(),

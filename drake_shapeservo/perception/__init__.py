@@ -5,11 +5,18 @@ The first two boxes of the loop (docs/design.md 1):
 - ``cloud_processing``: the pure math from a depth image to the rod's
   points (crop in image space, deprojection, exclusions, outlier removal);
 - ``depth_cloud_processor``: that as a LeafSystem (``DepthCloudProcessor``);
-- ``arc_fit``: the spatial arc fit (closed-form start, geometric refinement,
-  tube correction, robust losses, RANSAC);
-- ``arc_estimator``: the fit as a LeafSystem with warm start, jump and
+- ``arc_fit``: the spatial arc fit, a subpackage of its pieces (circle
+  model, closed-form start, geometric refinement with the tube correction,
+  robust losses, RANSAC); its API (``FitArc``, ``ArcFit``, ``ArcFitError``)
+  is imported from ``drake_shapeservo.perception.arc_fit``;
+- ``rod_fit``: one frame's rod points -> arc with every PerceptionConfig
+  option applied (``FitRodPoints``), the one shape measurement the loop
+  and the targets share;
+- ``arc_estimator``: that fit as a LeafSystem with warm start, jump and
   staleness checks (``ArcEstimator``);
 - ``cloud_io``: point clouds from and to files.
 
-Perception never imports control; both read ``scenario`` and ``common``.
+The systems take the scenario's ``PerceptionConfig``: its values are the
+only defaults. Perception never imports control; both read ``scenario`` and
+``common``.
 """

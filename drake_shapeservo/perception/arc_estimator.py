@@ -1,12 +1,14 @@
 """ArcEstimator: rod points -> shape feature y (docs/design.md 1, step 2).
 
-A LeafSystem around drake_shapeservo.perception.arc_fit.FitArc that runs at the
-camera rate, warm-starts every fit from the last valid one, keeps the
-normal's sign continuous, and reports why a frame gave no estimate.
+A LeafSystem around drake_shapeservo.perception.rod_fit.FitRodPoints (the
+one per-frame fit, shared with the targets) that runs at the camera rate,
+warm-starts every fit from the last valid one, keeps the normal's sign
+continuous, rejects jumps, and reports why a frame gave no estimate.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -21,9 +23,15 @@ from pydrake.systems.framework import (
     State,
 )
 
+from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
-from drake_shapeservo.perception.arc_fit import ArcFit, ArcFitError, FitArc
+from drake_shapeservo.perception.arc_fit import ArcFit, ArcFitError
+from drake_shapeservo.perception.rod_fit import (
+    FitRodPoints,
+    TooFewRodPointsError,
+)
+from drake_shapeservo.scenario.perception import PerceptionConfig
 
 
 class ArcEstimatorError(ShapeServoError, ValueError):
@@ -60,53 +68,45 @@ class ArcEstimator(LeafSystem):
 
     State (one abstract state, nothing on the Python side): the last valid
     ArcFit, the output y and the FitStatus. A periodic unrestricted update
-    every ``period`` seconds (offset 0) fits the current points, warm-started
-    from the last valid fit, with the normal hint ``n_prev`` (or the
-    constructor's ``normal_hint`` before the first fit) so that
-    ``n . n_prev >= 0`` frame to frame. The outputs depend on the state
-    only (no direct feedthrough). The same update is also declared as a
-    forced event (``CalcForcedUnrestrictedUpdate``).
+    every ``period`` seconds (offset ``offset``) fits the current points
+    with FitRodPoints and the config: warm-started from the last valid fit,
+    with its normal as the sign reference (``config.normal_hint`` before
+    the first fit), so that ``n . n_prev >= 0`` frame to frame. The outputs
+    depend on the state only (no direct feedthrough). The same update is
+    also declared as a forced event (``CalcForcedUnrestrictedUpdate``).
 
-    Failed updates (too few points, ArcFitError, a jump) keep the last valid
-    y and ``last_valid_time`` and set ``valid = False`` with the code.
+    Failed updates (fewer than ``config.min_points`` points, ArcFitError,
+    a jump) keep the last valid y and ``last_valid_time`` and set
+    ``valid = False`` with the code.
 
     Jump guard: a fit is rejected (JUMP) when ``max |y - y_prev|`` (inf-norm
     over the 7 entries: metres for r and p_C, unitless for n) exceeds
-    ``max_jump * k``, with ``k >= 1`` the number of periods since the last
-    valid fit (rounded up). The allowance so grows while the estimate is
-    stale, which bounds the feature's speed without locking the estimator
-    out for good after an occlusion during which the rod moved.
+    ``config.max_jump * k``, with ``k >= 1`` the number of periods since
+    the last valid fit (rounded up). The allowance so grows while the
+    estimate is stale, which bounds the feature's speed without locking the
+    estimator out for good after an occlusion during which the rod moved.
+    ``max_jump = inf`` disables the guard.
     """
 
     def __init__(
         self,
+        config: PerceptionConfig,
         *,
         tube_radius: float,
         period: float,
-        loss: str = "linear",
-        min_points: int = 20,
-        normal_hint: np.ndarray | None = None,
-        max_jump: float | None = None,
-        ransac: bool = False,
-        seed: int = 0,
+        seed: int,
         offset: float = 0.0,
     ) -> None:
         """Constructs the estimator.
 
         Args:
+            config: the scenario's perception section; its ``loss``,
+                ``ransac``, ``min_points``, ``normal_hint`` and ``max_jump``
+                apply (a copy is kept).
             tube_radius: the rod's radius rho [m] (the points are surface
                 points; 0 fits the points themselves).
             period: update period [s] (the camera's frame period).
-            loss: FitArc's loss: "linear", "huber" or "cauchy".
-            min_points: fewer points than this give TOO_FEW_POINTS (>= 6,
-                FitArc's minimum for a tube fit).
-            normal_hint: reference normal (3,) in W used until the first
-                valid fit; None lets FitArc choose the sign the first time.
-            max_jump: jump threshold per period (see the class docstring);
-                None disables the guard.
-            ransac: start each fit from FitArc's RANSAC (for cluttered
-                clouds); otherwise warm start / closed-form start.
-            seed: RANSAC seed.
+            seed: RANSAC's seed (the scenario's seed).
             offset: time of the first update [s], in [0, period). Updates
                 that coincide with the camera's capture see the previous
                 frame (Drake evaluates simultaneous updates on the old
@@ -115,6 +115,7 @@ class ArcEstimator(LeafSystem):
 
         Raises:
             ArcEstimatorError: naming the invalid argument.
+            PerceptionConfigError: naming the invalid config field.
         """
         super().__init__()
         if not (math.isfinite(period) and period > 0):
@@ -127,36 +128,11 @@ class ArcEstimator(LeafSystem):
             raise ArcEstimatorError(
                 f"tube_radius must be finite and >= 0 [m], got {tube_radius}."
             )
-        if loss not in ("linear", "huber", "cauchy"):
-            raise ArcEstimatorError(
-                f"loss must be 'linear', 'huber' or 'cauchy', got {loss!r}."
-            )
-        if min_points < 6:
-            raise ArcEstimatorError(
-                f"min_points must be >= 6 (a tube fit needs 6), got "
-                f"{min_points}."
-            )
-        if max_jump is not None and not max_jump > 0:
-            raise ArcEstimatorError(
-                f"max_jump must be > 0 or None, got {max_jump}."
-            )
-        self._hint = None
-        if normal_hint is not None:
-            hint = np.asarray(normal_hint, dtype=float).reshape(-1)
-            if hint.shape != (3,) or not (
-                np.all(np.isfinite(hint)) and np.linalg.norm(hint) > 0
-            ):
-                raise ArcEstimatorError(
-                    "normal_hint must be a finite non-zero 3-vector, got "
-                    f"{normal_hint!r}."
-                )
-            self._hint = hint / np.linalg.norm(hint)
+        config.Validate()
+        self._config = copy.deepcopy(config)
+        self._hint = np.asarray(config.normal_hint, dtype=float)
         self._tube = float(tube_radius)
         self._period = float(period)
-        self._loss = loss
-        self._min_points = int(min_points)
-        self._max_jump = None if max_jump is None else float(max_jump)
-        self._ransac = bool(ransac)
         self._seed = int(seed)
 
         self._points_port = self.DeclareAbstractInputPort(
@@ -164,13 +140,17 @@ class ArcEstimator(LeafSystem):
         )
         self._state_index = self.DeclareAbstractState(
             AbstractValue.Make(
-                _Memory(last_fit=None, y=np.full(7, np.nan), status=FitStatus())
+                _Memory(
+                    last_fit=None,
+                    y=np.full(NUM_ARC_FEATURES, np.nan),
+                    status=FitStatus(),
+                )
             )
         )
         ticket = {self.abstract_state_ticket(self._state_index)}
         self._feature_port = self.DeclareVectorOutputPort(
             "shape_feature",
-            7,
+            NUM_ARC_FEATURES,
             self._CalcShapeFeature,
             prerequisites_of_calc=ticket,
         )
@@ -192,6 +172,11 @@ class ArcEstimator(LeafSystem):
         """Update period [s]."""
         return self._period
 
+    @property
+    def config(self) -> PerceptionConfig:
+        """A copy of the perception config the estimator applies."""
+        return copy.deepcopy(self._config)
+
     def get_rod_points_input_port(self) -> InputPort:
         return self._points_port
 
@@ -211,20 +196,20 @@ class ArcEstimator(LeafSystem):
 
         Args:
             context: this system's context.
-            arc_fit: the fit, in W; its normal is flipped if the
-                constructor's normal_hint says so.
+            arc_fit: the fit, in W; its normal is flipped if
+                ``config.normal_hint`` says so.
             time: its time stamp [s]; default the context's time.
 
         Raises:
             ArcEstimatorError: if the fit's y is not finite.
         """
         y = np.asarray(arc_fit.y, dtype=float)
-        if y.shape != (7,) or not np.all(np.isfinite(y)):
+        if y.shape != (NUM_ARC_FEATURES,) or not np.all(np.isfinite(y)):
             raise ArcEstimatorError(
-                f"SetInitialFit: the fit's y must be 7 finite numbers, got "
-                f"{y!r}."
+                f"SetInitialFit: the fit's y must be {NUM_ARC_FEATURES} "
+                f"finite numbers, got {y!r}."
             )
-        if self._hint is not None and np.dot(arc_fit.normal, self._hint) < 0:
+        if np.dot(arc_fit.normal, self._hint) < 0:
             arc_fit = _Flipped(arc_fit)
         t = context.get_time() if time is None else float(time)
         status = FitStatus(
@@ -296,39 +281,31 @@ def _Step(
         )
         return _Memory(last_fit=last, y=memory.y, status=status)
 
-    if n < e._min_points:
-        return Invalid(
-            FitStatusCode.TOO_FEW_POINTS,
-            f"{n} rod points, need at least {e._min_points} (occlusion or "
-            "empty crop?)",
-        )
-    hint = last.normal if last is not None else e._hint
     try:
-        fit = FitArc(
+        fit = FitRodPoints(
             points,
+            e._config,
             tube_radius=e._tube,
-            normal_hint=hint,
-            initial=None if e._ransac else last,
-            loss=e._loss,
-            ransac=e._ransac,
             seed=e._seed,
+            previous=last,
         )
+    except TooFewRodPointsError as error:
+        return Invalid(FitStatusCode.TOO_FEW_POINTS, str(error))
     except ArcFitError as error:
         return Invalid(FitStatusCode.FIT_FAILED, str(error))
-    if hint is not None and np.dot(fit.normal, hint) < 0:
-        fit = _Flipped(fit)
     y = fit.y
     if not np.all(np.isfinite(y)):
         return Invalid(FitStatusCode.FIT_FAILED, f"non-finite fit y={y}", fit)
-    if e._max_jump is not None and last is not None:
+    max_jump = e._config.max_jump
+    if last is not None:
         periods = max(1.0, math.ceil((t - last_valid_time) / e._period - 1e-9))
         jump = float(np.max(np.abs(y - last.y)))
-        allowed = e._max_jump * periods
+        allowed = max_jump * periods
         if jump > allowed:
             return Invalid(
                 FitStatusCode.JUMP,
                 f"|y - y_prev|_inf = {jump:.4g} exceeds {allowed:.4g} "
-                f"(max_jump {e._max_jump:.4g} x {periods:.0f} periods)",
+                f"(max_jump {max_jump:.4g} x {periods:.0f} periods)",
                 fit,
             )
     status = FitStatus(

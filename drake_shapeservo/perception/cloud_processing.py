@@ -52,6 +52,7 @@ from scipy.spatial import cKDTree
 from drake_shapeservo.scenario.perception import (
     CloudFilterParams,
     CloudProcessingError,
+    PerceptionConfig,
 )
 
 
@@ -381,35 +382,32 @@ class RodCloudExtractor:
     def __init__(
         self,
         intrinsics: PinholeIntrinsics,
+        config: PerceptionConfig,
         *,
-        p_W_box_min: np.ndarray,
-        p_W_box_max: np.ndarray,
         p_WF: np.ndarray,
-        params: CloudFilterParams | None = None,
     ) -> None:
         """Constructs the extractor.
 
         Args:
             intrinsics: the depth camera's pinhole model.
-            p_W_box_min: lower corner of the workspace crop box in W [m].
-            p_W_box_max: upper corner of the workspace crop box in W [m].
+            config: the scenario's perception section: its crop box
+                (``box_min``, ``box_max``, in W [m]) and ``filters`` apply.
             p_WF: the clamped rod end F in W [m] (the fixture is excluded
                 around it).
-            params: filter parameters; defaults if None.
 
         Raises:
             CloudProcessingError: if the box is empty or not finite, or a
-                parameter is invalid.
+                filter parameter is invalid.
         """
-        self._params = dataclasses.replace(params or CloudFilterParams())
+        self._params = dataclasses.replace(config.filters)
         self._params.Validate()
         self._intrinsics = intrinsics
-        self._box_min = _Vec3(p_W_box_min, "p_W_box_min")
-        self._box_max = _Vec3(p_W_box_max, "p_W_box_max")
+        self._box_min = _Vec3(config.box_min, "box_min")
+        self._box_max = _Vec3(config.box_max, "box_max")
         if not np.all(self._box_min < self._box_max):
             raise CloudProcessingError(
-                f"crop box is empty: p_W_box_min {self._box_min.tolist()} "
-                f"must be < p_W_box_max {self._box_max.tolist()} on every "
+                f"crop box is empty: box_min {self._box_min.tolist()} "
+                f"must be < box_max {self._box_max.tolist()} on every "
                 "axis."
             )
         self._p_WF = _Vec3(p_WF, "p_WF")

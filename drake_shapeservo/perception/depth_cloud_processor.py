@@ -40,7 +40,7 @@ from drake_shapeservo.perception.cloud_processing import (
     PinholeIntrinsics,
     RodCloudExtractor,
 )
-from drake_shapeservo.scenario.perception import CloudFilterParams
+from drake_shapeservo.scenario.perception import PerceptionConfig
 
 
 class DepthCloudProcessor(LeafSystem):
@@ -67,7 +67,7 @@ class DepthCloudProcessor(LeafSystem):
         X_WG: RigidTransform, pose of the grasp frame G in W (origin at
             the grasped rod end, gripper along +z). Must be connected or
             fixed unless the gripper exclusion is disabled
-            (``params.gripper_radius == 0``).
+            (``config.filters.gripper_radius == 0``).
 
     Outputs:
         rod_points: numpy float64 array (N, 3), rod points in W [m].
@@ -79,34 +79,29 @@ class DepthCloudProcessor(LeafSystem):
     def __init__(
         self,
         camera_info: CameraInfo,
+        config: PerceptionConfig,
         *,
-        p_W_box_min: np.ndarray,
-        p_W_box_max: np.ndarray,
         p_WF: np.ndarray,
-        params: CloudFilterParams | None = None,
     ) -> None:
         """Constructs the processor.
 
         Args:
             camera_info: intrinsics of the depth camera (its image size is
                 the only accepted input size).
-            p_W_box_min: lower corner of the workspace crop box in W [m].
-            p_W_box_max: upper corner of the workspace crop box in W [m].
+            config: the scenario's perception section: the crop box
+                (``box_min``, ``box_max`` in W [m]) and ``filters``
+                (exclusion radii, outlier removal, downsampling and the
+                point budget; see CloudFilterParams).
             p_WF: the clamped rod end F in W [m]; points within
-                ``params.fixture_radius`` of it (the fixture) are dropped.
-            params: exclusion radii, outlier removal, downsampling and the
-                point budget; see CloudFilterParams.
+                ``config.filters.fixture_radius`` of it (the fixture) are
+                dropped.
 
         Raises:
             CloudProcessingError: if the box or a parameter is invalid.
         """
         super().__init__()
         self._extractor = RodCloudExtractor(
-            PinholeIntrinsics.FromCameraInfo(camera_info),
-            p_W_box_min=p_W_box_min,
-            p_W_box_max=p_W_box_max,
-            p_WF=p_WF,
-            params=params,
+            PinholeIntrinsics.FromCameraInfo(camera_info), config, p_WF=p_WF
         )
         self._use_gripper = self._extractor.params.gripper_radius > 0
         self._depth_port = self.DeclareAbstractInputPort(

@@ -18,11 +18,12 @@ from drake_shapeservo.control.jacobian import (
     ArcShapeModel,
     InfeasibleShapeError,
 )
-from drake_shapeservo.perception.arc_fit import ArcFitError, FitArc
+from drake_shapeservo.perception.arc_fit import ArcFit, ArcFitError
 from drake_shapeservo.perception.cloud_processing import (
     PinholeIntrinsics,
     RodCloudExtractor,
 )
+from drake_shapeservo.perception.rod_fit import FitRodPoints
 from drake_shapeservo.scenario import Scenario
 from drake_shapeservo.sim.camera import CameraIntrinsicsFromConfig
 from drake_shapeservo.sim.station import MakeSimulatedStation
@@ -58,10 +59,8 @@ def MakeRodCloudExtractor(scenario: Scenario) -> RodCloudExtractor:
     info = CameraIntrinsicsFromConfig(scenario.camera.config)
     return RodCloudExtractor(
         PinholeIntrinsics.FromCameraInfo(info),
-        p_W_box_min=np.asarray(scenario.perception.box_min, dtype=float),
-        p_W_box_max=np.asarray(scenario.perception.box_max, dtype=float),
+        scenario.perception,
         p_WF=scenario.X_WF.GetDeterministicValue().translation(),
-        params=scenario.perception.filters,
     )
 
 
@@ -73,23 +72,35 @@ def FitRodFrame(
     X_WE: RigidTransform,
     *,
     where: str,
-):
+) -> tuple[ArcFit, np.ndarray]:
     """Fits one depth frame the way the loop does; returns (ArcFit, points).
 
+    The same chain as the loop's DepthCloudProcessor and ArcEstimator: the
+    extractor's pipeline, then perception.rod_fit.FitRodPoints with every
+    option of ``scenario.perception`` (loss, ransac with the scenario's
+    seed, min_points, normal_hint) and the rod's radius. A single frame has
+    no previous fit: it is fitted as the loop fits its first frame.
+
     Args:
+      scenario: the set-up (perception, rod radius, seed).
+      extractor: the rod-cloud pipeline (MakeRodCloudExtractor).
+      depth: the (H, W) z-depth image [m].
+      X_WC: the camera's pose in W.
+      X_WE: the grasp frame's pose in W (the gripper exclusion).
       where: what to say about the frame if it cannot be fitted (which
         robot configuration, which channel).
 
     Raises:
-      TargetError: the frame's rod points cannot be fitted.
+      TargetError: the frame's rod points cannot be fitted (too few, or
+        FitArc's reasons).
     """
     points = extractor.Extract(depth, X_WC, X_WE)
     try:
-        fit = FitArc(
+        fit = FitRodPoints(
             points,
+            scenario.perception,
             tube_radius=scenario.rod.radius,
-            normal_hint=np.asarray(scenario.perception.normal_hint),
-            loss=scenario.perception.loss,
+            seed=scenario.seed,
         )
     except ArcFitError as e:
         raise TargetError(
