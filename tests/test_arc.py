@@ -159,6 +159,44 @@ def test_too_straight():
     assert dut.curvature > 5 * dut.curvature_std
 
 
+def _StraightishRod(radius, seed=1):
+    """1 m of rod of the given radius, 200 points, 2 mm noise."""
+    rng = np.random.default_rng(seed)
+    th = np.linspace(-0.5, 0.5, 200) / radius
+    P = radius * np.stack((np.sin(th), 1 - np.cos(th), 0 * th), 1)
+    return P + 0.002 * rng.standard_normal(P.shape)
+
+
+def _CurvatureSnr(P):
+    """|k| / sigma_k of the fit, with the straightness test off."""
+    fit = FitArc(P, min_curvature_snr=0.0)
+    return abs(fit.curvature) / fit.curvature_std
+
+
+# The default straightness threshold (FitArc's min_curvature_snr).
+_SNR_THRESHOLD = 5.0
+
+
+def test_straightness_threshold_boundary():
+    # Clouds just on either side of the default threshold: a curvature
+    # 0.6x and 1.6x its required multiple of sigma_k. Any change of the
+    # threshold by a factor of 1.7 or more, either way, fails here.
+    below = _StraightishRod(85.0)
+    above = _StraightishRod(34.0)
+    snr_below, snr_above = _CurvatureSnr(below), _CurvatureSnr(above)
+    assert 0.55 * _SNR_THRESHOLD < snr_below < 0.65 * _SNR_THRESHOLD
+    assert 1.55 * _SNR_THRESHOLD < snr_above < 1.65 * _SNR_THRESHOLD
+    with pytest.raises(ArcFitError, match="too straight.*required 5 sigma"):
+        FitArc(below)
+    dut = FitArc(above)
+    assert dut.curvature / dut.curvature_std == pytest.approx(snr_above)
+    assert dut.radius == pytest.approx(34.0, rel=0.2)
+    # An explicit threshold moves the boundary accordingly.
+    FitArc(below, min_curvature_snr=0.5 * snr_below)
+    with pytest.raises(ArcFitError, match="too straight"):
+        FitArc(above, min_curvature_snr=1.2 * snr_above)
+
+
 def test_frozen():
     P, _ = _Arc(20, 90)
     dut = FitArc(P)

@@ -27,6 +27,25 @@ from drake_shapeservo.scenario.perception import (
 INTRINSICS = PinholeIntrinsics(
     width=160, height=120, fx=130.0, fy=130.0, cx=79.5, cy=59.5
 )
+# Non-square pixels and an off-centre principal point: fx != fy and
+# cx != cy catch a swapped focal length or centre.
+NON_SQUARE = PinholeIntrinsics(
+    width=160, height=120, fx=110.0, fy=150.0, cx=70.3, cy=64.8
+)
+
+
+def _PinholePoints(depth, K, X_WC, rows, cols):
+    """Independent deprojection: pixel (u, v) = (column, row) at depth z is
+    p_C = [(u - cx) z / fx, (v - cy) z / fy, z], then p_W = X_WC p_C, one
+    pixel at a time."""
+    out = []
+    for v in rows:
+        for u in cols:
+            z = float(depth[v, u])
+            if np.isfinite(z) and z > 0:
+                p_C = [(u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z]
+                out.append(X_WC.multiply(np.array(p_C)))
+    return np.array(out)
 
 
 def _Project(p_W, X_WC, K=INTRINSICS):
@@ -37,6 +56,7 @@ def _Project(p_W, X_WC, K=INTRINSICS):
     return u, v, p_C[:, 2]
 
 
+@pytest.mark.parametrize("K", [INTRINSICS, NON_SQUARE], ids=["sq", "nonsq"])
 @settings(max_examples=60, deadline=None)
 @given(
     rpy=st.tuples(*[st.floats(-np.pi, np.pi)] * 3),
@@ -44,7 +64,7 @@ def _Project(p_W, X_WC, K=INTRINSICS):
     half=st.tuples(*[st.floats(0.01, 0.5)] * 3),
     seed=st.integers(0, 1000),
 )
-def test_roi_contains_every_visible_box_point(rpy, center, half, seed):
+def test_roi_contains_every_visible_box_point(K, rpy, center, half, seed):
     # Independent check: sample points in the box; each one in front of the
     # near plane that projects into the image must fall in the ROI and the
     # ROI's depth range. Boxes may straddle or lie behind the camera.
@@ -52,23 +72,23 @@ def test_roi_contains_every_visible_box_point(rpy, center, half, seed):
     lo = np.array(center) - half
     hi = np.array(center) + half
     z_near = 0.05
-    roi = PixelRoiOfBox(lo, hi, INTRINSICS, X_WC, z_near=z_near)
+    roi = PixelRoiOfBox(lo, hi, K, X_WC, z_near=z_near)
     rng = np.random.default_rng(seed)
     p = lo + (hi - lo) * rng.random((4000, 3))
-    u, v, z = _Project(p, X_WC)
+    u, v, z = _Project(p, X_WC, K)
     seen = (
         (z >= z_near)
         & (np.rint(u) >= 0)
-        & (np.rint(u) < INTRINSICS.width)
+        & (np.rint(u) < K.width)
         & (np.rint(v) >= 0)
-        & (np.rint(v) < INTRINSICS.height)
+        & (np.rint(v) < K.height)
     )
     if roi is None:
         assert not seen.any()
         return
     v0, v1, u0, u1, z_lo, z_hi = roi
-    assert 0 <= u0 < u1 <= INTRINSICS.width
-    assert 0 <= v0 < v1 <= INTRINSICS.height
+    assert 0 <= u0 < u1 <= K.width
+    assert 0 <= v0 < v1 <= K.height
     ui, vi = np.rint(u[seen]), np.rint(v[seen])
     assert np.all((ui >= u0) & (ui < u1) & (vi >= v0) & (vi < v1))
     assert np.all((z[seen] >= z_lo - 1e-12) & (z[seen] <= z_hi + 1e-12))
@@ -98,6 +118,45 @@ def test_deproject_inverts_projection_and_drops_invalid():
     np.testing.assert_allclose(u, uu, atol=1e-9)
     np.testing.assert_allclose(v, vv, atol=1e-9)
     np.testing.assert_allclose(z, depth[vv, uu], rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "roi, stride",
+    [(None, 1), ((11, 53, 7, 101), 1), ((11, 53, 7, 101), 3)],
+    ids=["full", "roi", "roi-stride"],
+)
+def test_deproject_non_square_pixels_matches_pinhole(roi, stride):
+    rng = np.random.default_rng(8)
+    depth = (0.4 + rng.random((120, 160))).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.1] = 0.0
+    X_WC = RigidTransform(RollPitchYaw(0.4, 0.1, -0.7), [0.2, -0.1, 0.5])
+    dut = DeprojectPixels(depth, NON_SQUARE, X_WC, roi=roi, stride=stride)
+    v0, v1, u0, u1 = roi or (0, 120, 0, 160)
+    rows = [v for v in range(v0, v1) if v % stride == 0]
+    cols = [u for u in range(u0, u1) if u % stride == 0]
+    expected = _PinholePoints(depth, NON_SQUARE, X_WC, rows, cols)
+    assert len(expected) > 100
+    np.testing.assert_allclose(dut, expected, rtol=0, atol=1e-12)
+
+
+def test_splat_non_square_pixels_matches_pinhole():
+    X_WC = RigidTransform(RollPitchYaw(0.1, -0.2, 0.3), [0.0, 0.1, -0.2])
+    rng = np.random.default_rng(9)
+    # Points on the rays of chosen pixels, at chosen depths.
+    u = rng.integers(0, NON_SQUARE.width, 30)
+    v = rng.integers(0, NON_SQUARE.height, 30)
+    z = 0.5 + rng.random(30)
+    depth = np.zeros((NON_SQUARE.height, NON_SQUARE.width))
+    depth[v, u] = z
+    points = _PinholePoints(
+        depth,
+        NON_SQUARE,
+        X_WC,
+        range(NON_SQUARE.height),
+        range(NON_SQUARE.width),
+    )
+    dut = SplatPointsToDepth(points, NON_SQUARE, X_WC)
+    np.testing.assert_allclose(dut, depth, rtol=1e-6)
 
 
 def test_deproject_roi_matches_full_frame_subset():

@@ -157,6 +157,64 @@ def test_agrees_with_drake_depth_image_to_point_cloud(box):
     np.testing.assert_allclose(points, expected, atol=2e-6)
 
 
+def test_non_square_pixels_match_pinhole_and_drake():
+    # fx != fy and an off-centre principal point, as the public API
+    # allows: the processor must deproject each pixel with its own axis's
+    # focal length and centre.
+    info = CameraInfo(
+        width=200,
+        height=150,
+        focal_x=140.0,
+        focal_y=190.0,
+        center_x=95.5,
+        center_y=80.2,
+    )
+    rng = np.random.default_rng(12)
+    depth = (0.5 + rng.random((150, 200))).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.05] = 0.0
+    X_WC_tilted = RigidTransform(
+        RotationMatrix.MakeXRotation(0.3) @ RotationMatrix.MakeZRotation(-0.4),
+        [0.1, -0.2, 0.3],
+    )
+    everything = (np.full(3, -10.0), np.full(3, 10.0))
+    dut = DepthCloudProcessor(
+        info,
+        _Config(
+            everything,
+            outlier_method="none",
+            max_points=0,
+            pixel_stride=1,
+            fixture_radius=0.0,
+            gripper_radius=0.0,
+        ),
+        p_WF=[9.0, 9.0, 9.0],
+    )
+    context = dut.CreateDefaultContext()
+    image = ImageDepth32F(200, 150)
+    image.mutable_data[:, :, 0] = depth
+    dut.get_depth_image_input_port().FixValue(context, image)
+    dut.get_X_WC_input_port().FixValue(context, X_WC_tilted)
+    dut.get_X_WG_input_port().FixValue(context, _FAR_AWAY)
+    points = dut.get_rod_points_output_port().Eval(context)
+    # Independent pinhole deprojection, pixel by pixel, row-major.
+    vv, uu = np.nonzero(depth > 0)
+    z = depth[vv, uu].astype(float)
+    p_C = np.stack(
+        [(uu - 95.5) * z / 140.0, (vv - 80.2) * z / 190.0, z], axis=0
+    )
+    expected = X_WC_tilted.multiply(p_C).T
+    assert points.shape == expected.shape
+    np.testing.assert_allclose(points, expected, rtol=0, atol=1e-12)
+    # And Drake's own DepthImageToPointCloud agrees (float32).
+    drake = DepthImageToPointCloud(info, fields=BaseField.kXYZs)
+    drake_context = drake.CreateDefaultContext()
+    drake.depth_image_input_port().FixValue(drake_context, image)
+    drake.camera_pose_input_port().FixValue(drake_context, X_WC_tilted)
+    xyz = drake.point_cloud_output_port().Eval(drake_context).xyzs().T
+    xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+    np.testing.assert_allclose(points, xyz, atol=5e-6)
+
+
 def test_rod_points_fit_the_true_arc():
     dut = _MakeDut(outlier_method="statistical", max_points=3000)
     points = _Eval(dut, _Frame())
