@@ -1,4 +1,4 @@
-"""Arc-fit benchmark: FitArc against the paper's generic least squares.
+"""Arc-fit benchmark: FitArc against generic least squares, two baselines.
 
 Run by hand (not part of CI):
 
@@ -6,11 +6,18 @@ Run by hand (not part of CI):
 
 On identical seeded clouds in one run it measures
 
-* time per fit and RMS errors of FitArc and of a baseline that does what the
-  paper describes: scipy ``least_squares`` on the Eq. 1 residuals
-  ``f1 = n.(s - C)``, ``f2 = |s - C|^2 - r^2`` over ``y = [r, C, n]`` (7
-  parameters; n is normalised inside f1, otherwise n -> 0 zeroes f1), from a
-  generic start (centroid, mean distance to it, scatter-matrix normal);
+* time per fit and RMS errors of FitArc and of two baselines, both scipy
+  ``least_squares`` on the paper's Eq. 1 residuals ``f1 = n.(s - C)``,
+  ``f2 = |s - C|^2 - r^2`` over ``y = [r, C, n]`` (7 parameters; n is
+  normalised inside f1, otherwise n -> 0 zeroes f1):
+  - "paper-like": what the paper describes, from a generic start
+    (centroid, mean distance to it, scatter-matrix normal) with scipy's
+    default method ("trf");
+  - "careful": what a careful user would write, from FitArc's own
+    closed-form start (scatter-plane + Taubin circle, arc_fit.start) with
+    ``method="lm"`` (MINPACK's Levenberg-Marquardt).
+  The headline speed-up is against the faster of the two (``speedup``);
+  ``speedup_vs_paper`` is against the paper-like one;
 * the Cramer-Rao bound of radius and centre from the Fisher information of
   the orthogonal-distance model, ``sigma^2 (J^T J)^-1`` at the true circle
   and the sampled true points, averaged over the trials, and the ratio
@@ -36,6 +43,10 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from drake_shapeservo.perception.arc_fit import FitArc
+from drake_shapeservo.perception.arc_fit.start import (
+    CentredScatter,
+    ClosedFormStart,
+)
 
 RADIUS = 0.2
 SIGMA = 0.002
@@ -82,20 +93,40 @@ def _Crb(P_true, R, C, radius=RADIUS, sigma=SIGMA):
     return cov[0, 0], float(np.trace(cov[1:4, 1:4]))
 
 
-def _Baseline(P):
-    """The paper's fit: least_squares on Eq. 1 over y = [r, C, n]."""
-    c0 = P.mean(axis=0)
-    Q = P - c0
-    r0 = float(np.mean(np.linalg.norm(Q, axis=1)))
-    n0 = np.linalg.eigh(Q.T @ Q)[1][:, 0]
+def _Eq1Residuals(P):
+    """The paper's Eq. 1 residuals of points P (N, 3) as a function of
+    y = [r, C, n] (n normalised inside)."""
 
     def F(y):
         S = P - y[1:4]
         n = y[4:7] / np.linalg.norm(y[4:7])
         return np.concatenate((S @ n, np.einsum("ij,ij->i", S, S) - y[0] ** 2))
 
-    sol = least_squares(F, np.concatenate(([r0], c0, n0)))
+    return F
+
+
+def _Baseline(P):
+    """The paper's fit: least_squares on Eq. 1 over y = [r, C, n], from
+    a generic start, scipy's default method (trf)."""
+    c0 = P.mean(axis=0)
+    Q = P - c0
+    r0 = float(np.mean(np.linalg.norm(Q, axis=1)))
+    n0 = np.linalg.eigh(Q.T @ Q)[1][:, 0]
+    sol = least_squares(_Eq1Residuals(P), np.concatenate(([r0], c0, n0)))
     return sol.x[0], sol.x[1:4]
+
+
+def _CarefulBaseline(P):
+    """A careful user's fit: FitArc's closed-form start (scatter plane,
+    Taubin circle), then least_squares(method="lm") on the same Eq. 1
+    residuals. The start is timed with the solve."""
+    PT, origin, evals, evecs = CentredScatter(P)
+    start = ClosedFormStart(PT, evals, evecs)
+    y0 = np.concatenate(
+        ([1.0 / abs(start.k)], origin + start.Center(), start.Normal())
+    )
+    sol = least_squares(_Eq1Residuals(P), y0, method="lm")
+    return abs(sol.x[0]), sol.x[1:4]
 
 
 def _Time(fn, reps):
@@ -105,23 +136,64 @@ def _Time(fn, reps):
     return (time.perf_counter() - t) / reps, out
 
 
-def Main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", help="write the results to this file")
-    parser.add_argument("--quick", action="store_true", help="fewer trials")
-    args = parser.parse_args()
-    q = 5 if args.quick else 1
-    rng = np.random.default_rng(20240611)
-    results = {"gaussian": [], "outliers": [], "tube": []}
+def _GaussianRow(rng, n, sweep, trials, base_trials):
+    """One row of the Gaussian-noise table: FitArc on ``trials`` clouds,
+    both baselines on the first ``base_trials`` of them."""
+    er, ec, crb_r, crb_c, t_fit = [], [], [], [], []
+    base = {m: dict(er=[], ec=[], t=[]) for m in ("base", "careful")}
+    for i in range(trials):
+        R, C = _Pose(rng)
+        Pt = _CleanArc(rng, n, sweep, R, C)
+        P = Pt + SIGMA * rng.standard_normal(Pt.shape)
+        dt, fit = _Time(lambda P=P: FitArc(P), 1)
+        t_fit.append(dt)
+        er.append(fit.radius - RADIUS)
+        ec.append(np.sum((fit.center - C) ** 2))
+        cr, cc = _Crb(Pt, R, C)
+        crb_r.append(cr)
+        crb_c.append(cc)
+        if i >= base_trials:
+            continue
+        for mode, fn in (("base", _Baseline), ("careful", _CarefulBaseline)):
+            dt, (rb, cb) = _Time(lambda P=P, fn=fn: fn(P), 1)
+            base[mode]["t"].append(dt)
+            base[mode]["er"].append(rb - RADIUS)
+            base[mode]["ec"].append(np.sum((cb - C) ** 2))
+    row = dict(
+        n=n,
+        sweep_deg=sweep,
+        trials=trials,
+        fit_ms=1e3 * float(np.median(t_fit)),
+        r_rms_mm=1e3 * math.sqrt(np.mean(np.square(er))),
+        c_rms_mm=1e3 * math.sqrt(np.mean(ec)),
+        r_crb_ratio=math.sqrt(np.mean(np.square(er)) / np.mean(crb_r)),
+        c_crb_ratio=math.sqrt(np.mean(ec) / np.mean(crb_c)),
+    )
+    for mode, b in base.items():
+        row[f"{mode}_ms"] = 1e3 * float(np.median(b["t"]))
+        row[f"{mode}_r_rms_mm"] = 1e3 * math.sqrt(np.mean(np.square(b["er"])))
+        row[f"{mode}_c_rms_mm"] = 1e3 * math.sqrt(np.mean(b["ec"]))
+    row["speedup"] = min(row["base_ms"], row["careful_ms"]) / row["fit_ms"]
+    row["speedup_vs_paper"] = row["base_ms"] / row["fit_ms"]
+    return row
 
+
+def _GaussianTable(rng, q):
+    """Gaussian noise: FitArc, both baselines and the CRB; q divides the
+    trial counts."""
+    rows = []
     print(
-        "Gaussian noise sigma = 2 mm, r = 0.2 m. Times per fit; errors RMS "
-        "over trials; ratio = RMS / sqrt(CRB)."
+        "Gaussian noise sigma = 2 mm, r = 0.2 m. Times per fit (median); "
+        "errors RMS over trials; ratio = RMS / sqrt(CRB). Baselines: trf = "
+        "paper-like (centroid start, trf), lm = careful (FitArc's closed-"
+        "form start, lm), both on Eq. 1; speedup = against the faster of "
+        "the two, vs trf = against the paper-like one."
     )
     hdr = (
         f"{'N':>6} {'sweep':>5} {'trials':>6} | {'FitArc ms':>9} "
-        f"{'base ms':>9} {'speedup':>7} | {'r RMS mm':>8} {'r/CRB':>6} "
-        f"{'C RMS mm':>8} {'C/CRB':>6} | {'base r mm':>9} {'base C mm':>9}"
+        f"{'trf ms':>8} {'lm ms':>8} {'speedup':>7} {'vs trf':>6} | "
+        f"{'r RMS mm':>8} {'r/CRB':>6} {'C RMS mm':>8} {'C/CRB':>6} | "
+        f"{'trf r mm':>8} {'trf C mm':>8} {'lm r mm':>8} {'lm C mm':>8}"
     )
     print(hdr)
     print("-" * len(hdr))
@@ -130,47 +202,24 @@ def Main():
     for n in (200, 2000, 20000):
         for sweep in (60, 120, 180):
             trials = max(trial_counts[n] // q, 20)
-            er, ec, crb_r, crb_c, t_fit = [], [], [], [], []
-            eb_r, eb_c, t_base = [], [], []
-            for i in range(trials):
-                R, C = _Pose(rng)
-                Pt = _CleanArc(rng, n, sweep, R, C)
-                P = Pt + SIGMA * rng.standard_normal(Pt.shape)
-                dt, fit = _Time(lambda P=P: FitArc(P), 1)
-                t_fit.append(dt)
-                er.append(fit.radius - RADIUS)
-                ec.append(np.sum((fit.center - C) ** 2))
-                cr, cc = _Crb(Pt, R, C)
-                crb_r.append(cr)
-                crb_c.append(cc)
-                if i < base_counts[n]:
-                    dt, (rb, cb) = _Time(lambda P=P: _Baseline(P), 1)
-                    t_base.append(dt)
-                    eb_r.append(rb - RADIUS)
-                    eb_c.append(np.sum((cb - C) ** 2))
-            row = dict(
-                n=n,
-                sweep_deg=sweep,
-                trials=trials,
-                fit_ms=1e3 * float(np.median(t_fit)),
-                base_ms=1e3 * float(np.median(t_base)),
-                r_rms_mm=1e3 * math.sqrt(np.mean(np.square(er))),
-                c_rms_mm=1e3 * math.sqrt(np.mean(ec)),
-                r_crb_ratio=math.sqrt(np.mean(np.square(er)) / np.mean(crb_r)),
-                c_crb_ratio=math.sqrt(np.mean(ec) / np.mean(crb_c)),
-                base_r_rms_mm=1e3 * math.sqrt(np.mean(np.square(eb_r))),
-                base_c_rms_mm=1e3 * math.sqrt(np.mean(eb_c)),
-            )
-            row["speedup"] = row["base_ms"] / row["fit_ms"]
-            results["gaussian"].append(row)
+            row = _GaussianRow(rng, n, sweep, trials, base_counts[n])
+            rows.append(row)
             print(
                 f"{n:>6} {sweep:>5} {trials:>6} | {row['fit_ms']:>9.3f} "
-                f"{row['base_ms']:>9.2f} {row['speedup']:>7.1f} | "
+                f"{row['base_ms']:>8.2f} {row['careful_ms']:>8.2f} "
+                f"{row['speedup']:>7.1f} {row['speedup_vs_paper']:>6.1f} | "
                 f"{row['r_rms_mm']:>8.3f} {row['r_crb_ratio']:>6.3f} "
                 f"{row['c_rms_mm']:>8.3f} {row['c_crb_ratio']:>6.3f} | "
-                f"{row['base_r_rms_mm']:>9.3f} {row['base_c_rms_mm']:>9.3f}"
+                f"{row['base_r_rms_mm']:>8.3f} {row['base_c_rms_mm']:>8.3f} "
+                f"{row['careful_r_rms_mm']:>8.3f} "
+                f"{row['careful_c_rms_mm']:>8.3f}"
             )
+    return rows
 
+
+def _OutlierTable(rng, q):
+    """20 % outliers: RANSAC and Cauchy against the CRB."""
+    rows = []
     print("\n20 % uniform outliers (box around the arc + 5 cm), N = 2000:")
     hdr = (
         f"{'sweep':>5} {'trials':>6} | {'mode':>12} {'ms':>7} "
@@ -217,13 +266,18 @@ def Main():
                 c_crb_ratio=math.sqrt(np.mean(s["ec"]) / np.mean(crb_c)),
                 outliers_kept=float(np.mean(s["kept"])),
             )
-            results["outliers"].append(row)
+            rows.append(row)
             print(
                 f"{sweep:>5} {trials:>6} | {mode:>12} {row['fit_ms']:>7.2f} "
                 f"{row['r_crb_ratio']:>6.3f} {row['c_crb_ratio']:>6.3f} "
                 f"{row['outliers_kept']:>10.3f}"
             )
+    return rows
 
+
+def _TubeTable(rng, quick):
+    """The tube fit's centre bias, with and without the noise correction."""
+    rows = []
     print(
         "\nTube: rod radius 1 cm, r = 0.2 m, surface points on the camera-"
         "facing half, N = 2000. Centre bias (mean error, arc frame): |plain| "
@@ -241,7 +295,7 @@ def Main():
     rho = 0.01
     for sweep in (60, 120, 180):
         for sigma in (0.0005, 0.002):
-            trials = 100 if args.quick else 1000
+            trials = 100 if quick else 1000
             errs = {m: [] for m in ("plain", "tube", "corrected")}
             for _ in range(trials):
                 R, C = _Pose(rng)
@@ -266,7 +320,7 @@ def Main():
             row["tube_c_rms_mm"] = math.sqrt(
                 float(np.mean(np.sum(e["tube"] ** 2, 1)))
             )
-            results["tube"].append(row)
+            rows.append(row)
             print(
                 f"{sweep:>5} {1e3 * sigma:>8.1f} {trials:>6} | "
                 f"{row['plain_bias_mm']:>10.3f} "
@@ -279,6 +333,35 @@ def Main():
                 f"{row['predicted_bias_mm']:>7.3f} | "
                 f"{row['tube_c_rms_mm']:>10.3f}"
             )
+    return rows
+
+
+def _Headline(rows):
+    """The speed-up per cloud size against the stronger baseline."""
+    print("\nSpeed-up of FitArc (median over sweeps):")
+    for n in sorted({r["n"] for r in rows}):
+        at_n = [r for r in rows if r["n"] == n]
+        strong = np.median([r["speedup"] for r in at_n])
+        paper = np.median([r["speedup_vs_paper"] for r in at_n])
+        lm_vs_trf = np.median([r["base_ms"] / r["careful_ms"] for r in at_n])
+        print(
+            f"  N = {n:>5}: {strong:5.1f}x against the stronger baseline, "
+            f"{paper:5.1f}x against the paper-like one (careful lm is "
+            f"{lm_vs_trf:.1f}x faster than paper-like trf)"
+        )
+
+
+def Main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", help="write the results to this file")
+    parser.add_argument("--quick", action="store_true", help="fewer trials")
+    args = parser.parse_args()
+    q = 5 if args.quick else 1
+    rng = np.random.default_rng(20240611)
+    results = {"gaussian": _GaussianTable(rng, q)}
+    results["outliers"] = _OutlierTable(rng, q)
+    results["tube"] = _TubeTable(rng, args.quick)
+    _Headline(results["gaussian"])
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
