@@ -270,21 +270,41 @@ def _BinaryPcdProblem(fmt: str) -> str:
 
 
 def _ParsePly(path: Path, lines: list[str]) -> np.ndarray:
+    elements, end_header = _ParsePlyHeader(path, lines)
+    count, names, start = _PlyVertexElement(path, elements)
+    body = [(i + 1, line) for i, line in enumerate(lines) if i > end_header]
+    body = [(n, line) for n, line in body if line.strip()]
+    rows = body[start : start + count]
+    if len(rows) < count:
+        raise PointCloudFileError(
+            path,
+            f"PLY header declares {count} vertices but the file has only "
+            f"{len(rows)} vertex lines.",
+        )
+    columns = [names.index(axis) for axis in "xyz"]
+    return _XyzRows(path, rows, columns, len(names), "vertex properties")
+
+
+def _ParsePlyHeader(path: Path, lines: list[str]) -> tuple[list, int]:
+    """The elements ``[name, count, [(property, is_list), ...]]`` of an
+    ASCII PLY header and the index of its ``end_header`` line."""
     if not lines or lines[0].strip() != "ply":
         raise PointCloudFileError(
             path, "not a PLY file (first line must be 'ply')."
         )
-    elements: list[list] = []  # [name, count, [(prop, is_list), ...]]
+    elements: list[list] = []
     fmt = None
-    end_header = None
     for i, raw in enumerate(lines[1:], start=1):
         words = raw.split()
         if not words or words[0] in ("comment", "obj_info"):
             continue
         keyword = words[0]
         if keyword == "end_header":
-            end_header = i
-            break
+            if fmt is None:
+                raise PointCloudFileError(
+                    path, "PLY header has no 'format' line."
+                )
+            return elements, i
         if keyword == "format":
             if len(words) < 2:
                 raise PointCloudFileError(
@@ -301,30 +321,32 @@ def _ParsePly(path: Path, lines: list[str]) -> np.ndarray:
                 )
             elements.append([words[1], int(words[2]), []])
         elif keyword == "property":
-            if not elements:
-                raise PointCloudFileError(
-                    path, f"line {i + 1}: property before any element."
-                )
-            is_list = len(words) >= 2 and words[1] == "list"
-            if (is_list and len(words) != 5) or (
-                not is_list and len(words) != 3
-            ):
-                raise PointCloudFileError(
-                    path,
-                    f"line {i + 1}: malformed property line {raw.strip()!r}.",
-                )
-            elements[-1][2].append((words[-1], is_list))
+            elements[-1][2].append(_PlyProperty(path, elements, i, raw))
         else:
             raise PointCloudFileError(
                 path, f"line {i + 1}: unknown PLY header keyword {keyword!r}."
             )
-    if end_header is None:
-        raise PointCloudFileError(path, "PLY header has no 'end_header'.")
-    if fmt is None:
-        raise PointCloudFileError(path, "PLY header has no 'format' line.")
+    raise PointCloudFileError(path, "PLY header has no 'end_header'.")
 
-    body = [(i + 1, line) for i, line in enumerate(lines) if i > end_header]
-    body = [(n, line) for n, line in body if line.strip()]
+
+def _PlyProperty(path: Path, elements: list, i: int, raw: str):
+    """``(name, is_list)`` of the PLY property line ``raw`` (line i)."""
+    words = raw.split()
+    if not elements:
+        raise PointCloudFileError(
+            path, f"line {i + 1}: property before any element."
+        )
+    is_list = len(words) >= 2 and words[1] == "list"
+    if (is_list and len(words) != 5) or (not is_list and len(words) != 3):
+        raise PointCloudFileError(
+            path,
+            f"line {i + 1}: malformed property line {raw.strip()!r}.",
+        )
+    return words[-1], is_list
+
+
+def _PlyVertexElement(path: Path, elements: list) -> tuple[int, list, int]:
+    """The vertex element's count, property names and first body row."""
     start = 0
     vertex = None
     for name, count, props in elements:
@@ -349,22 +371,22 @@ def _ParsePly(path: Path, lines: list[str]) -> np.ndarray:
         )
     if count == 0:
         raise PointCloudFileError(path, "contains no points.")
-    rows = body[start : start + count]
-    if len(rows) < count:
-        raise PointCloudFileError(
-            path,
-            f"PLY header declares {count} vertices but the file has only "
-            f"{len(rows)} vertex lines.",
-        )
-    columns = [names.index(axis) for axis in "xyz"]
-    points = np.empty((count, 3))
+    return count, names, start
+
+
+def _XyzRows(
+    path: Path, rows: list, columns: list[int], width: int, what: str
+) -> np.ndarray:
+    """The (N, 3) points of the data rows ``(line number, text)``: each
+    row has ``width`` numbers (``what`` names them in the error), x, y, z
+    at ``columns``."""
+    points = np.empty((len(rows), 3))
     for k, (lineno, line) in enumerate(rows):
         fields = line.split()
-        if len(fields) != len(names):
+        if len(fields) != width:
             raise PointCloudFileError(
                 path,
-                f"line {lineno}: expected {len(names)} vertex properties, "
-                f"got {len(fields)}.",
+                f"line {lineno}: expected {width} {what}, got {len(fields)}.",
             )
         values = _ParseFloats(path, fields, lineno)
         points[k] = [values[c] for c in columns]
@@ -386,6 +408,46 @@ _PCD_KEYS = (
 
 
 def _ParsePcd(path: Path, lines: list[str]) -> np.ndarray:
+    header, data_line = _ParsePcdHeader(path, lines)
+    fields = header["FIELDS"]
+    counts = _PcdCounts(path, header)
+    missing = [axis for axis in "xyz" if axis not in fields]
+    if missing:
+        raise PointCloudFileError(
+            path,
+            f"PCD FIELDS lack {', '.join(missing)} (has {' '.join(fields)}).",
+        )
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    columns = [int(offsets[fields.index(axis)]) for axis in "xyz"]
+    expected = None
+    if "POINTS" in header:
+        try:
+            (expected,) = [int(v) for v in header["POINTS"]]
+        except ValueError:
+            raise PointCloudFileError(
+                path,
+                f"PCD POINTS must be one integer, got {header['POINTS']}.",
+            ) from None
+    rows = [
+        (i + 1, line)
+        for i, line in enumerate(lines)
+        if i > data_line and line.strip()
+    ]
+    if expected is not None and len(rows) != expected:
+        raise PointCloudFileError(
+            path,
+            f"PCD header declares POINTS {expected} but the file has "
+            f"{len(rows)} data lines.",
+        )
+    if not rows:
+        raise PointCloudFileError(path, "contains no points.")
+    what = f"values for FIELDS {' '.join(fields)}"
+    return _XyzRows(path, rows, columns, int(offsets[-1]), what)
+
+
+def _ParsePcdHeader(path: Path, lines: list[str]) -> tuple[dict, int]:
+    """The entries of an ASCII PCD header (with FIELDS) and the index of
+    its DATA line."""
     header: dict[str, list[str]] = {}
     data_line = None
     for i, raw in enumerate(lines):
@@ -413,6 +475,12 @@ def _ParsePcd(path: Path, lines: list[str]) -> np.ndarray:
     fields = header.get("FIELDS")
     if not fields:
         raise PointCloudFileError(path, "PCD header has no FIELDS.")
+    return header, data_line
+
+
+def _PcdCounts(path: Path, header: dict) -> list[int]:
+    """The number of values of each PCD field (COUNT, default 1 each)."""
+    fields = header["FIELDS"]
     counts_text = header.get("COUNT", ["1"] * len(fields))
     try:
         counts = [int(c) for c in counts_text]
@@ -425,49 +493,7 @@ def _ParsePcd(path: Path, lines: list[str]) -> np.ndarray:
             path,
             f"PCD COUNT has {len(counts)} entries for {len(fields)} FIELDS.",
         )
-    missing = [axis for axis in "xyz" if axis not in fields]
-    if missing:
-        raise PointCloudFileError(
-            path,
-            f"PCD FIELDS lack {', '.join(missing)} (has {' '.join(fields)}).",
-        )
-    offsets = np.concatenate([[0], np.cumsum(counts)])
-    columns = [int(offsets[fields.index(axis)]) for axis in "xyz"]
-    width = int(offsets[-1])
-    expected = None
-    if "POINTS" in header:
-        try:
-            (expected,) = [int(v) for v in header["POINTS"]]
-        except ValueError:
-            raise PointCloudFileError(
-                path,
-                f"PCD POINTS must be one integer, got {header['POINTS']}.",
-            ) from None
-    rows = [
-        (i + 1, line)
-        for i, line in enumerate(lines)
-        if i > data_line and line.strip()
-    ]
-    if expected is not None and len(rows) != expected:
-        raise PointCloudFileError(
-            path,
-            f"PCD header declares POINTS {expected} but the file has "
-            f"{len(rows)} data lines.",
-        )
-    if not rows:
-        raise PointCloudFileError(path, "contains no points.")
-    points = np.empty((len(rows), 3))
-    for k, (lineno, line) in enumerate(rows):
-        values_text = line.split()
-        if len(values_text) != width:
-            raise PointCloudFileError(
-                path,
-                f"line {lineno}: expected {width} values for FIELDS "
-                f"{' '.join(fields)}, got {len(values_text)}.",
-            )
-        values = _ParseFloats(path, values_text, lineno)
-        points[k] = [values[c] for c in columns]
-    return points
+    return counts
 
 
 def SavePointCloud(path: _PathLike, points: np.ndarray) -> None:
