@@ -131,16 +131,7 @@ def FitArc(
     )
     PT, origin, evals, evecs = CentredScatter(P)
     length_scale = math.sqrt(float(evals.sum()) / P.shape[0])
-    if initial is not None:
-        PlaneChecks(evals)
-        state = StartFromCircle(
-            PT,
-            np.asarray(initial.center, dtype=float) - origin,
-            float(initial.radius),
-            np.asarray(initial.normal, dtype=float),
-        )
-    else:
-        state = ClosedFormStart(PT, evals, evecs)
+    state = _Start(PT, origin, evals, evecs, initial)
     refine = dict(
         tube=tube,
         loss=loss,
@@ -214,6 +205,24 @@ def _CheckInputs(points, tube_radius, loss, normal_hint, initial):
     if initial is not None:
         return P, tube, np.asarray(initial.normal, dtype=float)
     return P, tube, None
+
+
+def _Start(PT, origin, evals, evecs, initial) -> CircleState:
+    """The closed-form start, or the ``initial`` fit's circle (warm start);
+    either way the points' plane is checked first.
+
+    Raises:
+        ArcFitError: the points coincide or are collinear.
+    """
+    if initial is None:
+        return ClosedFormStart(PT, evals, evecs)
+    PlaneChecks(evals)
+    return StartFromCircle(
+        PT,
+        np.asarray(initial.center, dtype=float) - origin,
+        float(initial.radius),
+        np.asarray(initial.normal, dtype=float),
+    )
 
 
 def _NoiseCorrection(fit: Refinement, PT, refine: dict) -> Refinement:
