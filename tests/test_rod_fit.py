@@ -195,6 +195,19 @@ def _LoopFit(scenario, image, X_WC):
     return np.array(y), status, X_WE
 
 
+def _FrameFit(scenario, image, X_WC, X_WE):
+    """FitRodFrame's (fit, points) of the frame, as a taught target, identify
+    and measure fit it."""
+    return FitRodFrame(
+        scenario,
+        MakeRodCloudExtractor(scenario),
+        np.asarray(image.data).squeeze(),
+        X_WC,
+        X_WE,
+        where="the synthetic frame",
+    )
+
+
 @pytest.mark.parametrize(
     "perception",
     [
@@ -213,14 +226,7 @@ def test_fit_rod_frame_and_the_loop_give_the_same_y(
     )
     y_loop, status, X_WE = _LoopFit(dut_scenario, image, X_WC)
     assert status.valid, status.message
-    fit, points = FitRodFrame(
-        dut_scenario,
-        MakeRodCloudExtractor(dut_scenario),
-        np.asarray(image.data).squeeze(),
-        X_WC,
-        X_WE,
-        where="the synthetic frame",
-    )
+    fit, points = _FrameFit(dut_scenario, image, X_WC, X_WE)
     assert status.num_points == len(points) > 1000
     np.testing.assert_array_equal(fit.y, y_loop)
     # The frame is the rod's U: the check compares real fits.
@@ -242,11 +248,4 @@ def test_too_few_points_refused_by_both(scenario, frame):
     assert status.code == FitStatusCode.TOO_FEW_POINTS
     assert np.all(np.isnan(y))
     with pytest.raises(TargetError, match="need at least 1000000"):
-        FitRodFrame(
-            strict,
-            MakeRodCloudExtractor(strict),
-            np.asarray(image.data).squeeze(),
-            X_WC,
-            X_WE,
-            where="the synthetic frame",
-        )
+        _FrameFit(strict, image, X_WC, X_WE)

@@ -33,6 +33,17 @@ class PerceptionConfigError(ShapeServoError, ValueError):
     """An invalid PerceptionConfig field (the message names it)."""
 
 
+def _FieldCheck(config, prefix: str, error: type[Exception]):
+    """``need(cond, field, msg)``: raises ``error`` naming the field of
+    ``config`` (after ``prefix``), its value and ``msg`` unless cond."""
+
+    def need(cond: bool, field: str, msg: str) -> None:
+        if not cond:
+            raise error(f"{prefix}{field}={getattr(config, field)!r}: {msg}")
+
+    return need
+
+
 @dataclasses.dataclass
 class CloudFilterParams:
     """Parameters of the rod-cloud pipeline; loadable with yaml_load_typed.
@@ -86,12 +97,7 @@ class CloudFilterParams:
 
     def Validate(self) -> None:
         """Raises CloudProcessingError naming the first invalid field."""
-
-        def need(cond: bool, field: str, msg: str) -> None:
-            if not cond:
-                raise CloudProcessingError(
-                    f"CloudFilterParams.{field}={getattr(self, field)!r}: {msg}"
-                )
+        need = _FieldCheck(self, "CloudFilterParams.", CloudProcessingError)
 
         need(
             0.0 <= self.z_near < self.z_far,
@@ -182,12 +188,7 @@ class PerceptionConfig:
         (``perception.loss: ...``).
         """
 
-        def need(cond: bool, field: str, msg: str) -> None:
-            if not cond:
-                raise PerceptionConfigError(
-                    f"perception.{field}={getattr(self, field)!r}: {msg}"
-                )
-
+        need = _FieldCheck(self, "perception.", PerceptionConfigError)
         for name in ("box_min", "box_max", "normal_hint"):
             value = np.asarray(getattr(self, name), dtype=float).reshape(-1)
             need(
