@@ -167,9 +167,10 @@ class PerceptionConfig:
       min_points: fewer rod points than this make the estimate invalid
         (>= MIN_ROD_POINTS).
 
-    These are the values the loop, the taught and measured targets and
-    ``identify`` all use (drake_shapeservo.perception.rod_fit): nothing
-    else holds a default for them.
+    The loop's systems and targets.shapes.FitRodFrame (taught targets,
+    ``measure`` over LCM, the frames of ``identify``) take this dataclass
+    and fit through drake_shapeservo.perception.rod_fit.FitRodPoints:
+    nothing else holds a default for these options.
     """
 
     box_min: list[float] = dc.field(default_factory=lambda: [-1.0, -1.0, -1.0])
@@ -184,10 +185,9 @@ class PerceptionConfig:
     def Validate(self) -> None:
         """Raises PerceptionConfigError naming the first invalid field.
 
-        The message starts with the field's path in a scenario
-        (``perception.loss: ...``).
+        The message starts with the field's path in a scenario and its
+        value (``perception.loss='l1': ...``).
         """
-
         need = _FieldCheck(self, "perception.", PerceptionConfigError)
         for name in ("box_min", "box_max", "normal_hint"):
             value = np.asarray(getattr(self, name), dtype=float).reshape(-1)
