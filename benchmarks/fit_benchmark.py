@@ -17,7 +17,8 @@ On identical seeded clouds in one run it measures
     closed-form start (scatter-plane + Taubin circle, arc_fit.start) with
     ``method="lm"`` (MINPACK's Levenberg-Marquardt).
   The headline speed-up is against the faster of the two (``speedup``);
-  ``speedup_vs_paper`` is against the paper-like one;
+  ``speedup_vs_paper`` is against the paper-like one; both compare with
+  FitArc's median time on the same clouds (``fit_paired_ms``);
 * the Cramer-Rao bound of radius and centre from the Fisher information of
   the orthogonal-distance model, ``sigma^2 (J^T J)^-1`` at the true circle
   and the sampled true points, averaged over the trials, and the ratio
@@ -173,8 +174,12 @@ def _GaussianRow(rng, n, sweep, trials, base_trials):
         row[f"{mode}_ms"] = 1e3 * float(np.median(b["t"]))
         row[f"{mode}_r_rms_mm"] = 1e3 * math.sqrt(np.mean(np.square(b["er"])))
         row[f"{mode}_c_rms_mm"] = 1e3 * math.sqrt(np.mean(b["ec"]))
-    row["speedup"] = min(row["base_ms"], row["careful_ms"]) / row["fit_ms"]
-    row["speedup_vs_paper"] = row["base_ms"] / row["fit_ms"]
+    # Speed-ups against FitArc on the same clouds as the baselines, timed
+    # next to them (the load of the machine then cancels).
+    row["fit_paired_ms"] = 1e3 * float(np.median(t_fit[:base_trials]))
+    fastest = min(row["base_ms"], row["careful_ms"])
+    row["speedup"] = fastest / row["fit_paired_ms"]
+    row["speedup_vs_paper"] = row["base_ms"] / row["fit_paired_ms"]
     return row
 
 
@@ -186,8 +191,9 @@ def _GaussianTable(rng, q):
         "Gaussian noise sigma = 2 mm, r = 0.2 m. Times per fit (median); "
         "errors RMS over trials; ratio = RMS / sqrt(CRB). Baselines: trf = "
         "paper-like (centroid start, trf), lm = careful (FitArc's closed-"
-        "form start, lm), both on Eq. 1; speedup = against the faster of "
-        "the two, vs trf = against the paper-like one."
+        "form start, lm), both on Eq. 1, on the first trials only; speedup "
+        "= against the faster of the two, vs trf = against the paper-like "
+        "one, both with FitArc's time on those same trials."
     )
     hdr = (
         f"{'N':>6} {'sweep':>5} {'trials':>6} | {'FitArc ms':>9} "
