@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from cli_testing import AssertOneLineError, RunJson, RunMain
 
-from drake_shapeservo.cli.options import ARC_FIT_LOSSES
+from drake_shapeservo.common.choices import ARC_FIT_LOSSES
 from drake_shapeservo.perception.arc_fit import FitArc
 from drake_shapeservo.perception.cloud_io import LoadPointCloud, SavePointCloud
 

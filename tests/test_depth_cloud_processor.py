@@ -25,6 +25,7 @@ from drake_shapeservo.scenario.camera import CameraPoseLookingAt
 from drake_shapeservo.scenario.perception import (
     CloudFilterParams,
     CloudProcessingError,
+    PerceptionConfig,
 )
 
 # A rod arc in the plane y = 0 (normal +y), seen by a camera 0.6 m away
@@ -74,15 +75,20 @@ def _Image(depth):
     return image
 
 
+def _Config(box=BOX, **params):
+    """A PerceptionConfig with this crop box and filter parameters."""
+    return PerceptionConfig(
+        box_min=list(box[0]),
+        box_max=list(box[1]),
+        filters=CloudFilterParams(**params),
+    )
+
+
 def _MakeDut(**params):
     defaults = dict(outlier_method="none", max_points=0, pixel_stride=1)
     defaults.update(params)
     return DepthCloudProcessor(
-        INFO,
-        p_W_box_min=BOX[0],
-        p_W_box_max=BOX[1],
-        p_WF=_ArcPoint(np.array([PHI[0]]))[0][0],
-        params=CloudFilterParams(**defaults),
+        INFO, _Config(**defaults), p_WF=_ArcPoint(np.array([PHI[0]]))[0][0]
     )
 
 
@@ -136,20 +142,77 @@ def test_agrees_with_drake_depth_image_to_point_cloud(box):
     assert len(expected) > 1000
     dut = DepthCloudProcessor(
         INFO,
-        p_W_box_min=box[0],
-        p_W_box_max=box[1],
-        p_WF=[9.0, 9.0, 9.0],
-        params=CloudFilterParams(
+        _Config(
+            box,
             outlier_method="none",
             max_points=0,
             gripper_radius=0.0,
             pixel_stride=1,
         ),
+        p_WF=[9.0, 9.0, 9.0],
     )
     points = _Eval(dut, depth)
     # Same row-major order; float32 (Drake) vs float64 arithmetic.
     assert points.shape == expected.shape
     np.testing.assert_allclose(points, expected, atol=2e-6)
+
+
+def test_non_square_pixels_match_pinhole_and_drake():
+    # fx != fy and an off-centre principal point, as the public API
+    # allows: the processor must deproject each pixel with its own axis's
+    # focal length and centre.
+    info = CameraInfo(
+        width=200,
+        height=150,
+        focal_x=140.0,
+        focal_y=190.0,
+        center_x=95.5,
+        center_y=80.2,
+    )
+    rng = np.random.default_rng(12)
+    depth = (0.5 + rng.random((150, 200))).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.05] = 0.0
+    X_WC_tilted = RigidTransform(
+        RotationMatrix.MakeXRotation(0.3) @ RotationMatrix.MakeZRotation(-0.4),
+        [0.1, -0.2, 0.3],
+    )
+    everything = (np.full(3, -10.0), np.full(3, 10.0))
+    dut = DepthCloudProcessor(
+        info,
+        _Config(
+            everything,
+            outlier_method="none",
+            max_points=0,
+            pixel_stride=1,
+            fixture_radius=0.0,
+            gripper_radius=0.0,
+        ),
+        p_WF=[9.0, 9.0, 9.0],
+    )
+    context = dut.CreateDefaultContext()
+    image = ImageDepth32F(200, 150)
+    image.mutable_data[:, :, 0] = depth
+    dut.get_depth_image_input_port().FixValue(context, image)
+    dut.get_X_WC_input_port().FixValue(context, X_WC_tilted)
+    dut.get_X_WG_input_port().FixValue(context, _FAR_AWAY)
+    points = dut.get_rod_points_output_port().Eval(context)
+    # Independent pinhole deprojection, pixel by pixel, row-major.
+    vv, uu = np.nonzero(depth > 0)
+    z = depth[vv, uu].astype(float)
+    p_C = np.stack(
+        [(uu - 95.5) * z / 140.0, (vv - 80.2) * z / 190.0, z], axis=0
+    )
+    expected = X_WC_tilted.multiply(p_C).T
+    assert points.shape == expected.shape
+    np.testing.assert_allclose(points, expected, rtol=0, atol=1e-12)
+    # And Drake's own DepthImageToPointCloud agrees (float32).
+    drake = DepthImageToPointCloud(info, fields=BaseField.kXYZs)
+    drake_context = drake.CreateDefaultContext()
+    drake.depth_image_input_port().FixValue(drake_context, image)
+    drake.camera_pose_input_port().FixValue(drake_context, X_WC_tilted)
+    xyz = drake.point_cloud_output_port().Eval(drake_context).xyzs().T
+    xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+    np.testing.assert_allclose(points, xyz, atol=5e-6)
 
 
 def test_rod_points_fit_the_true_arc():
@@ -190,12 +253,13 @@ def test_crop_box():
     # A box holding only x < 0.4 keeps only that half.
     half = DepthCloudProcessor(
         INFO,
-        p_W_box_min=BOX[0],
-        p_W_box_max=[0.4, 0.05, 0.35],
-        p_WF=[9, 9, 9],
-        params=CloudFilterParams(
-            outlier_method="none", max_points=0, pixel_stride=1
+        _Config(
+            (BOX[0], [0.4, 0.05, 0.35]),
+            outlier_method="none",
+            max_points=0,
+            pixel_stride=1,
         ),
+        p_WF=[9, 9, 9],
     )
     left = _Eval(half, _Frame())
     assert np.all(left[:, 0] <= 0.4)
@@ -203,12 +267,8 @@ def test_crop_box():
 
 
 def test_box_out_of_view_gives_empty_cloud():
-    dut = DepthCloudProcessor(
-        INFO,
-        p_W_box_min=[0.2, -2.0, 0.1],
-        p_W_box_max=[0.6, -1.0, 0.3],  # behind the camera
-        p_WF=[9, 9, 9],
-    )
+    behind_the_camera = ([0.2, -2.0, 0.1], [0.6, -1.0, 0.3])
+    dut = DepthCloudProcessor(INFO, _Config(behind_the_camera), p_WF=[9, 9, 9])
     points = _Eval(dut, _Frame())
     assert points.shape == (0, 3)
 
@@ -306,7 +366,7 @@ def test_empty_image_is_no_data():
     builder = DiagramBuilder()
     processor = builder.AddSystem(_MakeDut())
     estimator = builder.AddSystem(
-        ArcEstimator(tube_radius=RHO, period=0.1, min_points=20)
+        ArcEstimator(PerceptionConfig(), tube_radius=RHO, period=0.1, seed=0)
     )
     builder.Connect(
         processor.get_rod_points_output_port(),

@@ -14,7 +14,6 @@ import numpy as np
 
 from drake_shapeservo.cli.errors import CommandLineError
 from drake_shapeservo.cli.options import (
-    ARC_FIT_LOSSES,
     AddJsonArgument,
     FiniteFloat,
     FormatVector,
@@ -22,6 +21,7 @@ from drake_shapeservo.cli.options import (
     PositiveMetres,
     Subcommand,
 )
+from drake_shapeservo.common.choices import ARC_FIT_LOSSES
 
 
 def _AddArguments(parser: argparse.ArgumentParser) -> None:

@@ -15,12 +15,6 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 
-#: The arc fit's losses, the choices of ``fit --loss``. The values of
-#: ``perception.arc_fit.FitArc``'s ``loss`` today, kept here once for the
-#: command line; at the merge of issue 8 this becomes
-#: ``drake_shapeservo.scenario.perception.ARC_FIT_LOSSES``.
-ARC_FIT_LOSSES = ("linear", "huber", "cauchy")
-
 
 @dataclasses.dataclass(frozen=True)
 class Subcommand:

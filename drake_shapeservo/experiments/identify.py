@@ -41,6 +41,7 @@ from drake_shapeservo.analysis.plots import PlotArcFits
 from drake_shapeservo.analysis.tables import FormatTable, MetricsToJson
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.perception.arc_fit import ArcFitError, FitArc
+from drake_shapeservo.perception.rod_fit import FitRodPoints
 from drake_shapeservo.robot.ur3 import (
     GRASP_FRAME_NAME,
     UR3_JOINT_POSITION_LIMITS,
@@ -237,11 +238,17 @@ def _AsConfigurations(configurations) -> list[RodConfiguration]:
     return result
 
 
-def _TimedFit(points, **kwargs):
+def _TimedFit(scenario: Scenario, points: np.ndarray):
+    # The loop's own fit of a frame (every perception option), timed.
     times = []
     for _ in range(_TIMING_REPEATS):
         start = time.perf_counter()
-        fit = FitArc(points, **kwargs)
+        fit = FitRodPoints(
+            points,
+            scenario.perception,
+            tube_radius=scenario.rod.radius,
+            seed=scenario.seed,
+        )
         times.append(time.perf_counter() - start)
     return fit, float(np.median(times))
 
@@ -253,12 +260,7 @@ def _IdentifyOne(scenario: Scenario, config: RodConfiguration) -> dict:
         raise IdentificationError(str(e)) from e
     hint = np.asarray(scenario.perception.normal_hint, dtype=float)
     try:
-        fit, seconds = _TimedFit(
-            shape.points,
-            tube_radius=scenario.rod.radius,
-            normal_hint=hint,
-            loss=scenario.perception.loss,
-        )
+        fit, seconds = _TimedFit(scenario, shape.points)
         truth = FitArc(shape.centerline, normal_hint=hint)
     except ArcFitError as e:
         raise IdentificationError(
