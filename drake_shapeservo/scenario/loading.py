@@ -1,19 +1,9 @@
 """Loading and validating scenarios: named, from a file or from a string.
 
-A scenario is a tree of dataclasses loaded from YAML with Drake's
-``yaml_load_typed``. Files key scenarios by name; YAML anchors make
-variants::
-
-    paper_bend: &paper_bend
-      seed: 7
-      robot: {q0: [...]}
-    paper_bend_soft:
-      <<: *paper_bend
-      rod: {youngs_modulus: 2.0e7}
-
-Unknown keys and values of the wrong type are errors that name the key
-(``ScenarioError``). Frames: W is the world frame, which is the UR3 base frame
-unless ``robot.X_WBase`` says otherwise.
+Files key scenarios by name (the YAML format is described in the package
+docstring, :mod:`drake_shapeservo.scenario`). Unknown keys and values of the
+wrong type are ScenarioErrors that name the key; ValidateScenario checks what
+the schema cannot (sizes, ranges, choices, the robot's limits).
 """
 
 import dataclasses as dc
