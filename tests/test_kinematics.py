@@ -125,3 +125,40 @@ def test_errors():
     dut.get_position_measured_input_port().FixValue(context, q)
     with pytest.raises(NonFiniteJointPositionError, match="not finite"):
         dut.get_X_WE_output_port().Eval(context)
+
+
+def test_plant_context_lives_in_each_context():
+    # Two contexts of one system, evaluated alternately, keep their own
+    # plant context: a plant context kept on the system would be shared.
+    dut = GripperPoseFromJoints(controller_plant=_PLANT)
+    q = [UR3_HOME_Q, UR3_HOME_Q + 0.2]
+    contexts = [dut.CreateDefaultContext() for _ in q]
+    for _ in range(2):
+        for context, q_i in zip(contexts, q, strict=True):
+            dut.get_position_measured_input_port().FixValue(context, q_i)
+            _AssertPoseClose(
+                dut.get_X_WE_output_port().Eval(context), _ExpectedX_WE(q_i)
+            )
+    for context, q_i in zip(contexts, q, strict=True):
+        np.testing.assert_array_equal(
+            _PLANT.GetPositions(dut.EvalPlantContext(context)), q_i
+        )
+    assert dut.EvalPlantContext(contexts[0]) is not dut.EvalPlantContext(
+        contexts[1]
+    )
+
+
+def test_cloned_context_has_its_own_plant_context():
+    dut = GripperPoseFromJoints(controller_plant=_PLANT)
+    context = dut.CreateDefaultContext()
+    dut.get_position_measured_input_port().FixValue(context, UR3_HOME_Q)
+    X = dut.get_X_WE_output_port().Eval(context)
+    clone = context.Clone()
+    _AssertPoseClose(dut.get_X_WE_output_port().Eval(clone), X)
+    q = UR3_HOME_Q - 0.3
+    dut.get_position_measured_input_port().FixValue(clone, q)
+    _AssertPoseClose(dut.get_X_WE_output_port().Eval(clone), _ExpectedX_WE(q))
+    np.testing.assert_array_equal(
+        _PLANT.GetPositions(dut.EvalPlantContext(context)), UR3_HOME_Q
+    )
+    _AssertPoseClose(dut.get_X_WE_output_port().Eval(context), X)

@@ -14,7 +14,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import Frame
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.systems.framework import Context, LeafSystem, ValueProducer
 
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.robot.ur3 import GRASP_FRAME_NAME
@@ -87,6 +87,11 @@ class GripperPoseFromJoints(LeafSystem):
     ``X_WBase``). The output is direct feedthrough of the joint positions;
     it has no state.
 
+    The controller plant's Context lives in a cache entry of this system's
+    Context (set to the measured joints, recomputed when they change), not
+    on the system: every Context of this system, and every clone, has its
+    own.
+
     .. pydrake_system::
         name: GripperPoseFromJoints
         input_ports:
@@ -113,15 +118,28 @@ class GripperPoseFromJoints(LeafSystem):
         super().__init__()
         self._plant = controller_plant
         self._frame_E = ResolveGripperFrame(controller_plant, frame_E)
-        self._nq = controller_plant.num_positions()
-        self._scratch = controller_plant.CreateDefaultContext()
         self._q_port = self.DeclareVectorInputPort(
-            "ur3.position_measured", self._nq
+            "ur3.position_measured", controller_plant.num_positions()
+        )
+        # Allocated once per Context (a clone deep-copies it), so evaluation
+        # allocates nothing: 0.3 ms saved per evaluation at 130 Hz.
+        self._plant_context_cache = self.DeclareCacheEntry(
+            description="controller plant context at ur3.position_measured",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(
+                    controller_plant.CreateDefaultContext()
+                ),
+                calc=self._CalcPlantContext,
+            ),
+            prerequisites_of_calc={
+                self.input_port_ticket(self._q_port.get_index())
+            },
         )
         self._X_port = self.DeclareAbstractOutputPort(
             "X_WE",
             alloc=lambda: AbstractValue.Make(RigidTransform()),
             calc=self._CalcX_WE,
+            prerequisites_of_calc={self._plant_context_cache.ticket()},
         )
 
     def get_position_measured_input_port(self):
@@ -136,32 +154,28 @@ class GripperPoseFromJoints(LeafSystem):
         """Returns the gripper frame E of the controller plant."""
         return self._frame_E
 
-    def CalcGripperPose(self, q: np.ndarray) -> RigidTransform:
-        """Returns X_WE for joint positions q (rad), using the plant.
+    def EvalPlantContext(self, context: Context) -> Context:
+        """Returns the controller plant's Context at the measured joints.
+
+        It belongs to ``context`` (a cache entry): read it, do not change
+        it.
 
         Raises:
-            NonFiniteJointPositionError: If q holds a NaN or an infinity.
-            KinematicsConfigurationError: If q has the wrong size.
+            NonFiniteJointPositionError: If the joints hold a NaN or an
+                infinity.
         """
-        q = np.asarray(q, dtype=float).reshape(-1)
-        if q.shape != (self._nq,):
-            raise KinematicsConfigurationError(
-                f"Expected {self._nq} joint positions, got {q.size}."
-            )
+        return self._plant_context_cache.Eval(context)
+
+    def _CalcPlantContext(self, context: Context, value: AbstractValue) -> None:
+        q = np.asarray(self._q_port.Eval(context), dtype=float)
         if not np.all(np.isfinite(q)):
             raise NonFiniteJointPositionError(
                 f"ur3.position_measured is not finite: {q}. Check the robot "
                 "status stream (a dropped LCM message decodes as NaN?)."
             )
-        # A scratch plant context: not state (the output is a pure function
-        # of q, recomputed whenever q changes), but it saves allocating a
-        # context per evaluation (0.3 ms in the loop, at 130 Hz). Like
-        # Drake's own scratch, it makes one system instance unsafe to
-        # evaluate from two threads at once.
-        plant_context = self._scratch
-        self._plant.SetPositions(plant_context, q)
-        return self._frame_E.CalcPoseInWorld(plant_context)
+        self._plant.SetPositions(value.get_mutable_value(), q)
 
     def _CalcX_WE(self, context: Context, output: AbstractValue) -> None:
-        q = self._q_port.Eval(context)
-        output.set_value(self.CalcGripperPose(q))
+        output.set_value(
+            self._frame_E.CalcPoseInWorld(self.EvalPlantContext(context))
+        )
