@@ -21,7 +21,6 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from drake_shapeservo.control.controller import ShapeServoController
 from drake_shapeservo.control.kinematics import GripperPoseFromJoints
-from drake_shapeservo.control.law import ServoGains, ServoLimits
 from drake_shapeservo.control.pose_integrator import (
     AddGripperPoseController,
     PoseIntegrator,
@@ -226,23 +225,9 @@ def BuildShapeServoDiagram(
     X_WE_port = gripper_pose.get_output_port()
     p_WF = scenario.X_WF.GetDeterministicValue().translation()
 
-    c = scenario.controller
     controller = builder.AddNamedSystem(
         "shape_servo_controller",
-        ShapeServoController(
-            period=c.period,
-            p_WF=p_WF,
-            gains=ServoGains(K=np.asarray(c.gains, dtype=float)),
-            limits=ServoLimits(
-                max_linear_speed=c.max_linear_speed,
-                max_angular_speed=c.max_angular_speed,
-            ),
-            parametrization=c.parametrization,
-            coupling=c.coupling,
-            damping=c.damping,
-            project_admissible=c.project_admissible,
-            stale_timeout=c.stale_timeout,
-        ),
+        ShapeServoController(scenario.controller, p_WF=p_WF),
     )
     y_d_source = builder.AddNamedSystem(
         "shape_feature_desired", ConstantVectorSource(y_desired)
@@ -261,7 +246,7 @@ def BuildShapeServoDiagram(
         builder.Connect(port, controller.GetInputPort(name))
 
     integrator = builder.AddNamedSystem(
-        "pose_integrator", PoseIntegrator(period=c.period)
+        "pose_integrator", PoseIntegrator(scenario.controller)
     )
     builder.Connect(
         controller.GetOutputPort("V_WE_commanded"),
@@ -272,8 +257,8 @@ def BuildShapeServoDiagram(
     diff_ik = AddGripperPoseController(
         builder,
         controller_plant=controller_plant,
-        time_step=c.period,
-        joint_position_limits=scenario.robot.JointLimits(),
+        robot=scenario.robot,
+        controller=scenario.controller,
     )
     builder.Connect(
         integrator.GetOutputPort("X_WE_desired"), diff_ik.X_WE_desired

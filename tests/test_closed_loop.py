@@ -9,7 +9,6 @@ from pydrake.systems.analysis import Simulator
 
 from drake_shapeservo.closed_loop import RunClosedLoop
 from drake_shapeservo.control.controller import ShapeServoController
-from drake_shapeservo.control.law import ServoGains, ServoLimits
 from drake_shapeservo.diagram import BuildShapeServoDiagram
 from drake_shapeservo.perception.arc_estimator import (
     ArcEstimator,
@@ -17,6 +16,7 @@ from drake_shapeservo.perception.arc_estimator import (
     FitStatusCode,
 )
 from drake_shapeservo.scenario import LoadScenario
+from drake_shapeservo.scenario.controller import ControllerConfig
 from drake_shapeservo.sim.faults import DepthFault, WithDepthFault
 from drake_shapeservo.sim.station import MakeSimulatedStation
 from drake_shapeservo.targets.shapes import (
@@ -235,10 +235,7 @@ def test_straight_rod_gives_an_invalid_estimate_and_a_hold(shapes):
     assert "straight" in status.message
 
     controller = ShapeServoController(
-        period=0.01,
-        p_WF=np.array([-0.368, 0.3, 0.0]),
-        gains=ServoGains(K=np.full(7, 2.0)),
-        limits=ServoLimits(max_linear_speed=0.05, max_angular_speed=0.5),
+        ControllerConfig(period=0.01), p_WF=np.array([-0.368, 0.3, 0.0])
     )
     ctx = controller.CreateDefaultContext()
     controller.GetInputPort("shape_feature").FixValue(ctx, initial.y)

@@ -12,7 +12,9 @@ from drake_shapeservo.control.law import (
     ServoGains,
     ServoInputError,
     ServoLimits,
+    SpeedLimitScale,
 )
+from drake_shapeservo.scenario.controller import ControllerConfig
 
 # Relative slack for "the cap holds": one scaled norm may exceed the cap by
 # rounding only.
@@ -39,6 +41,8 @@ def _Reference(y, y_desired, ydot_desired, J_S, K, P=None):
 
 
 _BIG_LIMITS = ServoLimits(max_linear_speed=1e6, max_angular_speed=1e6)
+_GAINS = ServoGains.Uniform(0.5)
+_LIMITS = ServoLimits(max_linear_speed=0.05, max_angular_speed=0.5)
 
 
 def test_gains_validation():
@@ -63,9 +67,8 @@ def test_gains_validation():
 
 
 def test_limits_validation():
-    dut = ServoLimits()
-    assert 0 < dut.max_linear_speed <= 0.1  # well below 0.25 m/s
-    assert dut.max_angular_speed > 0
+    dut = ServoLimits(max_linear_speed=0.03, max_angular_speed=0.4)
+    assert (dut.max_linear_speed, dut.max_angular_speed) == (0.03, 0.4)
     for kwargs in (
         dict(max_linear_speed=0.0),
         dict(max_linear_speed=-0.1),
@@ -75,9 +78,11 @@ def test_limits_validation():
     ):
         (field,) = kwargs
         with pytest.raises(ServoInputError, match=field):
-            ServoLimits(**kwargs)
+            ServoLimits(
+                **{"max_linear_speed": 0.05, "max_angular_speed": 0.5, **kwargs}
+            )
     with pytest.raises(ServoInputError, match="real number"):
-        ServoLimits(max_linear_speed="fast")
+        ServoLimits(max_linear_speed="fast", max_angular_speed=0.5)
     with pytest.raises(dataclasses.FrozenInstanceError):
         dut.max_linear_speed = 1.0
 
@@ -130,8 +135,8 @@ def test_at_goal_with_zero_feedforward_is_zero_motion():
         y_desired=y,
         ydot_desired=np.zeros(7),
         J_S=np.ones((6, 7)),
-        gains=ServoGains(),
-        limits=ServoLimits(),
+        gains=_GAINS,
+        limits=_LIMITS,
     )
     assert not dut.held
     np.testing.assert_array_equal(dut.V_WE, np.zeros(6))
@@ -174,7 +179,7 @@ def test_angular_limit():
         y_desired=np.zeros(7),
         ydot_desired=ydot_desired,
         J_S=J_S,
-        gains=ServoGains(),
+        gains=_GAINS,
         limits=limits,
     )
     assert dut.saturated
@@ -195,7 +200,7 @@ def test_both_limits_the_tighter_one_wins():
         y_desired=np.zeros(7),
         ydot_desired=ydot_desired,
         J_S=J_S,
-        gains=ServoGains(),
+        gains=_GAINS,
         limits=limits,
     )
     np.testing.assert_allclose(dut.scale, 0.05, rtol=1e-12)
@@ -207,7 +212,7 @@ def test_both_limits_the_tighter_one_wins():
         y_desired=np.zeros(7),
         ydot_desired=ydot_desired,
         J_S=J_S,
-        gains=ServoGains(),
+        gains=_GAINS,
         limits=ServoLimits(max_linear_speed=0.9, max_angular_speed=0.2),
     )
     np.testing.assert_allclose(dut.scale, 0.1, rtol=1e-12)
@@ -217,7 +222,7 @@ def test_both_limits_the_tighter_one_wins():
 def test_hold_when_invalid():
     inputs = _RandomInputs(3)
     dut = ComputeServoVelocity(
-        **inputs, gains=ServoGains(), limits=ServoLimits(), valid=False
+        **inputs, gains=_GAINS, limits=_LIMITS, valid=False
     )
     assert dut.held and not dut.saturated
     assert dut.reason == "invalid_estimate"
@@ -234,9 +239,7 @@ def test_hold_when_non_finite(name, bad):
     key = "projector" if name == "P" else name
     inputs[key] = np.array(inputs[key], dtype=float)
     inputs[key].flat[3] = bad
-    dut = ComputeServoVelocity(
-        **inputs, gains=ServoGains(), limits=ServoLimits()
-    )
+    dut = ComputeServoVelocity(**inputs, gains=_GAINS, limits=_LIMITS)
     assert dut.held
     assert dut.reason == "non_finite_input"
     np.testing.assert_array_equal(dut.V_WE, np.zeros(6))
@@ -247,9 +250,7 @@ def test_hold_when_product_overflows():
     inputs = _RandomInputs(5)
     inputs["J_S"] = np.full((6, 7), 1e300)
     inputs["ydot_desired"] = np.full(7, 1e300)
-    dut = ComputeServoVelocity(
-        **inputs, gains=ServoGains(), limits=ServoLimits()
-    )
+    dut = ComputeServoVelocity(**inputs, gains=_GAINS, limits=_LIMITS)
     assert dut.held
     assert dut.reason == "non_finite_output"
     np.testing.assert_array_equal(dut.V_WE, np.zeros(6))
@@ -259,7 +260,7 @@ def test_hold_reason_invalid_takes_precedence_over_nan():
     inputs = _RandomInputs(6)
     inputs["y"][0] = np.nan
     dut = ComputeServoVelocity(
-        **inputs, gains=ServoGains(), limits=ServoLimits(), valid=False
+        **inputs, gains=_GAINS, limits=_LIMITS, valid=False
     )
     assert dut.reason == "invalid_estimate"
 
@@ -279,27 +280,25 @@ def test_wrong_shapes_raise(key, value, match):
     inputs = _RandomInputs(7)
     inputs[key] = value
     with pytest.raises(ServoInputError, match=match):
-        ComputeServoVelocity(**inputs, gains=ServoGains(), limits=ServoLimits())
+        ComputeServoVelocity(**inputs, gains=_GAINS, limits=_LIMITS)
     # Shapes are checked even when the estimate is invalid.
     with pytest.raises(ServoInputError, match=match):
         ComputeServoVelocity(
-            **inputs, gains=ServoGains(), limits=ServoLimits(), valid=False
+            **inputs, gains=_GAINS, limits=_LIMITS, valid=False
         )
 
 
 def test_wrong_config_types_raise():
     inputs = _RandomInputs(8)
     with pytest.raises(ServoInputError, match="gains must be a ServoGains"):
-        ComputeServoVelocity(**inputs, gains=np.ones(7), limits=ServoLimits())
+        ComputeServoVelocity(**inputs, gains=np.ones(7), limits=_LIMITS)
     with pytest.raises(ServoInputError, match="limits must be a ServoLimits"):
-        ComputeServoVelocity(**inputs, gains=ServoGains(), limits=(0.1, 0.1))
+        ComputeServoVelocity(**inputs, gains=_GAINS, limits=(0.1, 0.1))
     assert issubclass(ServoInputError, ValueError)
 
 
 def test_command_arrays_are_read_only():
-    dut = ComputeServoVelocity(
-        **_RandomInputs(9), gains=ServoGains(), limits=ServoLimits()
-    )
+    dut = ComputeServoVelocity(**_RandomInputs(9), gains=_GAINS, limits=_LIMITS)
     with pytest.raises(ValueError):
         dut.V_WE[0] = 1.0
     with pytest.raises(ValueError):
@@ -309,7 +308,7 @@ def test_command_arrays_are_read_only():
 def test_inputs_are_not_modified():
     inputs = _RandomInputs(10, scale=100.0)
     before = {k: np.copy(v) for k, v in inputs.items()}
-    ComputeServoVelocity(**inputs, gains=ServoGains(), limits=ServoLimits())
+    ComputeServoVelocity(**inputs, gains=_GAINS, limits=_LIMITS)
     for key, value in inputs.items():
         np.testing.assert_array_equal(value, before[key])
 
@@ -378,8 +377,102 @@ def test_property_feedback_opposes_error(y, y_desired, J_S, k):
         ydot_desired=np.zeros(7),
         J_S=J_S,
         gains=ServoGains.Uniform(k),
-        limits=ServoLimits(),
+        limits=_LIMITS,
     )
     e = y - y_desired
     np.testing.assert_allclose(dut.shape_velocity_command, -k * e, rtol=1e-12)
     assert float(dut.shape_velocity_command @ e) <= 0.0
+
+
+def test_gains_and_limits_come_from_the_config_only():
+    # No second copy of the loop's defaults: both need their values.
+    with pytest.raises(TypeError):
+        ServoGains()
+    with pytest.raises(TypeError):
+        ServoLimits()
+    config = ControllerConfig(
+        gains=[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0],
+        max_linear_speed=0.03,
+        max_angular_speed=0.4,
+    )
+    assert ServoGains.FromConfig(config).K == (
+        1.0,
+        2.0,
+        3.0,
+        4.0,
+        5.0,
+        6.0,
+        7.0,
+    )
+    limits = ServoLimits.FromConfig(config)
+    assert limits.max_linear_speed == 0.03
+    assert limits.max_angular_speed == 0.4
+    default = ServoLimits.FromConfig(ControllerConfig())
+    assert (default.max_linear_speed, default.max_angular_speed) == (0.05, 0.5)
+    assert ServoGains.FromConfig(ControllerConfig()).K == (2.0,) * 7
+
+
+@pytest.mark.parametrize("axis", range(6))
+def test_each_axis_counts_towards_its_cap(axis):
+    # A cap on |w| or |v| must see all three components of its part.
+    limits = ServoLimits(max_linear_speed=0.05, max_angular_speed=0.5)
+    cap = limits.max_angular_speed if axis < 3 else limits.max_linear_speed
+    V = np.zeros(6)
+    V[axis] = -4.0 * cap
+    assert SpeedLimitScale(V, limits) == pytest.approx(0.25, rel=1e-15)
+    # The other part's cap does not apply to this axis.
+    other = ServoLimits(
+        max_linear_speed=1e-6 if axis < 3 else 10.0,
+        max_angular_speed=10.0 if axis < 3 else 1e-6,
+    )
+    V[axis] = 0.5
+    assert SpeedLimitScale(V, other) == 1.0
+
+
+def test_speed_limit_boundaries():
+    limits = ServoLimits(max_linear_speed=0.05, max_angular_speed=0.5)
+    assert SpeedLimitScale(np.zeros(6), limits) == 1.0
+    # Exactly at both caps: no scaling, not saturated.
+    V = np.array([0.3, 0.4, 0.0, 0.0, 0.03, -0.04])
+    assert SpeedLimitScale(V, limits) == 1.0
+    J_S = np.zeros((6, 7))
+    J_S[:, 1:7] = np.eye(6)
+    dut = ComputeServoVelocity(
+        y=np.zeros(7),
+        y_desired=np.zeros(7),
+        ydot_desired=np.r_[0.0, V],
+        J_S=J_S,
+        gains=_GAINS,
+        limits=limits,
+    )
+    assert not dut.saturated and dut.scale == 1.0
+    np.testing.assert_array_equal(dut.V_WE, V)
+    # Just above one cap: saturated, by the ratio.
+    dut = ComputeServoVelocity(
+        y=np.zeros(7),
+        y_desired=np.zeros(7),
+        ydot_desired=np.r_[0.0, 1.25 * V[:3], V[3:]],
+        J_S=J_S,
+        gains=_GAINS,
+        limits=limits,
+    )
+    assert dut.saturated and dut.scale == pytest.approx(0.8, rel=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(dut.V_WE[:3]), 0.5, rtol=1e-15)
+
+
+@pytest.mark.parametrize("part", [slice(0, 3), slice(3, 6)])
+def test_hold_when_a_norm_overflows(part):
+    # Finite entries whose norm overflows: no cap can scale that safely.
+    J_S = np.zeros((6, 7))
+    J_S[part, 1:4] = 1e200 * np.eye(3)
+    dut = ComputeServoVelocity(
+        y=np.zeros(7),
+        y_desired=np.zeros(7),
+        ydot_desired=np.r_[0.0, 1e110, 1e110, 0.0, 0.0, 0.0, 0.0],
+        J_S=J_S,
+        gains=_GAINS,
+        limits=_LIMITS,
+    )
+    assert dut.held and dut.reason == "non_finite_output"
+    np.testing.assert_array_equal(dut.V_WE, 0.0)
+    assert dut.scale == 0.0

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
@@ -10,6 +10,7 @@ from drake_shapeservo.control.kinematics import GripperPoseFromJoints
 from drake_shapeservo.control.pose_integrator import (
     AddGripperPoseController,
     IntegratePose,
+    MakeUr3DiffIkParameters,
     PoseIntegrator,
     PoseIntegratorError,
 )
@@ -21,6 +22,11 @@ from drake_shapeservo.robot.ur3 import (
     Ur3DhForwardKinematics,
     X_Tool0Grasp,
 )
+from drake_shapeservo.scenario.controller import (
+    ControllerConfig,
+    ControllerConfigError,
+)
+from drake_shapeservo.scenario.robot import RobotConfig
 
 _PLANT = MakeUr3ControllerPlant()
 _X0 = RigidTransform(RotationMatrix.MakeYRotation(0.4), [0.3, -0.2, 0.3])
@@ -43,22 +49,28 @@ def _PoseError(X, Y):
 
 
 def _MakeIntegrator(**kwargs):
-    dut = PoseIntegrator(period=0.1, **kwargs)
+    dut = PoseIntegrator(ControllerConfig(period=0.1), **kwargs)
     context = dut.CreateDefaultContext()
     dut.get_X_WE_measured_input_port().FixValue(context, _X0)
     return dut, context
 
 
 def test_ports():
-    dut = PoseIntegrator(period=0.01)
+    dut = PoseIntegrator(ControllerConfig(period=0.01))
+    assert dut.period == 0.01
+    assert PoseIntegrator(ControllerConfig()).period == 0.02
     assert dut.get_input_port(0).get_name() == "V_WE_commanded"
     assert dut.get_input_port(0).size() == 6
     assert dut.get_input_port(1).get_name() == "X_WE_measured"
     assert dut.get_output_port(0).get_name() == "X_WE_desired"
-    with pytest.raises(PoseIntegratorError, match="period"):
-        PoseIntegrator(period=-1.0)
+    with pytest.raises(ControllerConfigError, match="period"):
+        PoseIntegrator(ControllerConfig(period=-1.0))
+    with pytest.raises(PoseIntegratorError, match="ControllerConfig"):
+        PoseIntegrator(0.1)
     with pytest.raises(PoseIntegratorError, match="max_lead_distance"):
-        PoseIntegrator(period=0.1, max_lead_distance=0.0)
+        PoseIntegrator(ControllerConfig(), max_lead_distance=0.0)
+    with pytest.raises(PoseIntegratorError, match="max_lead_angle"):
+        PoseIntegrator(ControllerConfig(), max_lead_angle=np.inf)
 
 
 def test_first_update_initialises_from_measured():
@@ -83,6 +95,7 @@ def test_initialization_event_in_simulator():
 
 
 @settings(max_examples=25, deadline=None)
+@example(w=[0.0, 0.0, 1e-9], v=[0.0, 0.0, 0.0], steps=11)
 @given(
     w=st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3),
     v=st.lists(st.floats(-0.2, 0.2), min_size=3, max_size=3),
@@ -98,13 +111,15 @@ def test_constant_velocity_closed_form(w, v, steps):
     T = steps * 0.1
     w = np.asarray(w)
     # Closed form: constant w about a fixed world axis, G moves in a line.
+    # (Any w > 0 rotates: a cut-off at 1e-9 rad/s would hide up to 3e-9 rad.)
     angle = np.linalg.norm(w) * T
-    R_expected = (
-        RotationMatrix.MakeFromOneVector(w, 2)
-        @ RotationMatrix.MakeZRotation(angle)
-        @ RotationMatrix.MakeFromOneVector(w, 2).inverse()
-        if np.linalg.norm(w) > 1e-9
+    R_w = (
+        RotationMatrix.MakeFromOneVector(w / np.linalg.norm(w), 2)
+        if angle > 0.0
         else RotationMatrix()
+    )
+    R_expected = (
+        R_w @ RotationMatrix.MakeZRotation(angle) @ R_w.inverse()
     ) @ _X0.rotation()
     np.testing.assert_allclose(
         X.translation(), _X0.translation() + np.asarray(v) * T, atol=1e-12
@@ -157,11 +172,14 @@ def test_leash():
     assert angle == pytest.approx(0.12, abs=1e-12)
 
 
-def _IdealRobotDiagram(*, desired, q0, time_step=0.01, **kwargs):
+def _IdealRobotDiagram(*, desired, q0, time_step=0.01, robot=None):
     """DiffIK whose joint command is fed back as the measured position."""
     builder = DiagramBuilder()
     ports = AddGripperPoseController(
-        builder, controller_plant=_PLANT, time_step=time_step, **kwargs
+        builder,
+        controller_plant=_PLANT,
+        robot=RobotConfig() if robot is None else robot,
+        controller=ControllerConfig(period=time_step),
     )
     builder.Connect(ports.position_commanded, ports.position_measured)
     builder.ExportInput(ports.X_WE_desired, "X_WE_desired")
@@ -180,8 +198,12 @@ def _IdealRobotDiagram(*, desired, q0, time_step=0.01, **kwargs):
 def test_diff_ik_ports_and_initialisation():
     builder = DiagramBuilder()
     ports = AddGripperPoseController(
-        builder, controller_plant=_PLANT, time_step=0.01
+        builder,
+        controller_plant=_PLANT,
+        robot=RobotConfig(),
+        controller=ControllerConfig(period=0.01),
     )
+    assert ports.diff_ik.get_parameters().get_time_step() == 0.01
     assert ports.X_WE_desired.get_name() == "X_AE_desired"
     assert ports.position_commanded.size() == 6
     assert ports.position_measured.size() == 6
@@ -254,7 +276,7 @@ def test_diff_ik_respects_joint_position_limits():
         desired=desired,
         q0=UR3_HOME_Q,
         time_step=dt,
-        joint_position_limits=(lower, upper),
+        robot=RobotConfig(q_upper=list(upper)),
     )
     q_max = -np.inf
     for k in range(1, 60):
@@ -272,13 +294,16 @@ def test_integrator_and_diff_ik_follow_constant_velocity():
     builder = DiagramBuilder()
     dt = 0.01
     integrator = builder.AddNamedSystem(
-        "pose_integrator", PoseIntegrator(period=dt)
+        "pose_integrator", PoseIntegrator(ControllerConfig(period=dt))
     )
     fk = builder.AddNamedSystem(
         "fk", GripperPoseFromJoints(controller_plant=_PLANT)
     )
     ports = AddGripperPoseController(
-        builder, controller_plant=_PLANT, time_step=dt
+        builder,
+        controller_plant=_PLANT,
+        robot=RobotConfig(),
+        controller=ControllerConfig(period=dt),
     )
     builder.Connect(ports.position_commanded, ports.position_measured)
     builder.Connect(
@@ -321,3 +346,95 @@ def test_integrator_and_diff_ik_follow_constant_velocity():
     dist, angle = _PoseError(X, X_desired)
     assert dist <= 1.1 * np.linalg.norm(V[3:]) * dt
     assert angle <= 1.1 * 0.2 * dt
+
+
+def test_diff_ik_parameters_come_from_the_configs():
+    q_lower = [-1.0, -2.0, -2.5, -3.0, -3.0, -3.0]
+    q_upper = [1.0, 2.0, 2.5, 3.0, 3.0, 3.0]
+    params = MakeUr3DiffIkParameters(
+        controller_plant=_PLANT,
+        robot=RobotConfig(q_lower=q_lower, q_upper=q_upper),
+        controller=ControllerConfig(period=0.03),
+    )
+    assert params.get_time_step() == 0.03
+    lower, upper = params.get_joint_position_limits()
+    np.testing.assert_array_equal(lower, q_lower)
+    np.testing.assert_array_equal(upper, q_upper)
+    v_lower, v_upper = params.get_joint_velocity_limits()
+    np.testing.assert_array_equal(v_upper, UR3_JOINT_VELOCITY_LIMITS)
+    np.testing.assert_array_equal(v_lower, -UR3_JOINT_VELOCITY_LIMITS)
+    # The robot's defaults are the UR3's own limits; the period is 50 Hz.
+    params = MakeUr3DiffIkParameters(
+        controller_plant=_PLANT,
+        robot=RobotConfig(),
+        controller=ControllerConfig(),
+    )
+    assert params.get_time_step() == 0.02
+    for got, want in zip(
+        params.get_joint_position_limits(),
+        UR3_JOINT_POSITION_LIMITS,
+        strict=True,
+    ):
+        np.testing.assert_array_equal(got, want)
+    with pytest.raises(PoseIntegratorError, match="lower <= upper"):
+        MakeUr3DiffIkParameters(
+            controller_plant=_PLANT,
+            robot=RobotConfig(q_lower=[1.0] * 6, q_upper=[0.5] * 6),
+            controller=ControllerConfig(),
+        )
+    with pytest.raises(ControllerConfigError, match="period"):
+        MakeUr3DiffIkParameters(
+            controller_plant=_PLANT,
+            robot=RobotConfig(),
+            controller=ControllerConfig(period=0.0),
+        )
+
+
+def _StepWith(dut, context, V, X_measured):
+    dut.get_V_WE_commanded_input_port().FixValue(context, V)
+    dut.get_X_WE_measured_input_port().FixValue(context, X_measured)
+    return _Step(dut, context).GetAsMatrix4()
+
+
+def test_two_contexts_of_one_integrator_are_independent():
+    # Alternate steps on two contexts of one system equal two systems'.
+    V = [np.array([0.1, 0.0, 0.3, 0.01, 0.0, 0.0]), -np.ones(6) * 0.02]
+    X = [_X0, RigidTransform([0.1, 0.2, 0.3])]
+    dut = PoseIntegrator(ControllerConfig(period=0.1), max_lead_distance=0.03)
+    contexts = [dut.CreateDefaultContext() for _ in V]
+    references = [
+        PoseIntegrator(ControllerConfig(period=0.1), max_lead_distance=0.03)
+        for _ in V
+    ]
+    reference_contexts = [r.CreateDefaultContext() for r in references]
+    for _ in range(4):
+        for i in range(2):
+            np.testing.assert_array_equal(
+                _StepWith(dut, contexts[i], V[i], X[i]),
+                _StepWith(references[i], reference_contexts[i], V[i], X[i]),
+            )
+    assert not np.allclose(
+        dut.get_X_WE_desired_output_port().Eval(contexts[0]).GetAsMatrix4(),
+        dut.get_X_WE_desired_output_port().Eval(contexts[1]).GetAsMatrix4(),
+    )
+
+
+def test_cloned_integrator_context_is_independent():
+    dut, context = _MakeIntegrator()
+    V = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.05])
+    X1 = _StepWith(dut, context, V, _X0)  # Initialises.
+    X1 = _StepWith(dut, context, V, _X0)
+    clone = context.Clone()
+    np.testing.assert_array_equal(
+        dut.get_X_WE_desired_output_port().Eval(clone).GetAsMatrix4(), X1
+    )
+    assert dut.IsInitialized(clone)
+    np.testing.assert_array_equal(
+        _StepWith(dut, clone, V, _X0), _StepWith(dut, context, V, _X0)
+    )
+    _StepWith(dut, clone, -V, _X0)
+    _StepWith(dut, clone, -V, _X0)
+    assert not np.allclose(
+        dut.get_X_WE_desired_output_port().Eval(clone).GetAsMatrix4(),
+        dut.get_X_WE_desired_output_port().Eval(context).GetAsMatrix4(),
+    )

@@ -1,3 +1,4 @@
+import dataclasses as dc
 import math
 
 import numpy as np
@@ -24,10 +25,24 @@ from drake_shapeservo.control.law import (
     ServoGains,
     ServoLimits,
 )
+from drake_shapeservo.scenario.controller import (
+    ControllerConfig,
+    ControllerConfigError,
+)
 
 _GAINS = ServoGains(K=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1))
 # Generous caps so the law is not saturated unless a test wants it.
 _LIMITS = ServoLimits(max_linear_speed=10.0, max_angular_speed=100.0)
+# The tests' controller: projection on, no damping, a 0.5 s timeout.
+_CONFIG = ControllerConfig(
+    gains=list(_GAINS.K),
+    max_linear_speed=_LIMITS.max_linear_speed,
+    max_angular_speed=_LIMITS.max_angular_speed,
+    damping=0.0,
+    project_admissible=True,
+    stale_timeout=0.5,
+    period=0.1,
+)
 
 
 class _Scene:
@@ -74,16 +89,18 @@ def _Status(valid=True, last_valid_time=0.0):
     )
 
 
-def _MakeDut(scene, **kwargs):
-    kwargs.setdefault("period", 0.1)
-    kwargs.setdefault("gains", _GAINS)
-    kwargs.setdefault("limits", _LIMITS)
-    if "model" not in kwargs:
-        kwargs.setdefault("p_WF", scene.p_WF)
-    return ShapeServoController(**kwargs)
+def _MakeDut(scene, *, model=None, **config_fields):
+    """The controller with _CONFIG's fields, some replaced."""
+    return ShapeServoController(
+        dc.replace(_CONFIG, **config_fields),
+        p_WF=None if model is not None else scene.p_WF,
+        model=model,
+    )
 
 
-def _FixInputs(dut, context, scene, *, y=None, y_d=None, X_WE=None, **st):
+def _FixInputs(
+    dut, context, scene, *, y=None, y_d=None, ydot_d=None, X_WE=None, **st
+):
     dut.get_shape_feature_input_port().FixValue(
         context, scene.y if y is None else y
     )
@@ -93,7 +110,7 @@ def _FixInputs(dut, context, scene, *, y=None, y_d=None, X_WE=None, **st):
         context, scene.y_d if y_d is None else y_d
     )
     dut.get_shape_feature_rate_desired_input_port().FixValue(
-        context, scene.ydot_d
+        context, scene.ydot_d if ydot_d is None else ydot_d
     )
     dut.get_X_WE_measured_input_port().FixValue(
         context, scene.X_WE if X_WE is None else X_WE
@@ -172,6 +189,11 @@ def test_initialises_model_from_first_valid_frame_and_commands():
         np.linalg.norm(scene.y - scene.y_d)
     )
     assert status.radius_error == pytest.approx(abs(scene.y[0] - scene.y_d[0]))
+    assert status.center_error == pytest.approx(
+        np.linalg.norm(scene.y[1:4] - scene.y_d[1:4])
+    )
+    assert status.time == 0.0 and status.message == ""
+    assert status.scale == 1.0 and not status.saturated
     n, n_d = scene.y[4:], scene.y_d[4:]
     angle = np.arccos(n @ n_d / np.linalg.norm(n) / np.linalg.norm(n_d))
     assert status.normal_angle_error == pytest.approx(angle, abs=1e-7)
@@ -201,11 +223,12 @@ def test_zero_order_hold_between_updates():
         (dict(last_valid_time=math.nan), "stale_estimate"),
         (dict(y=np.full(7, np.nan)), "non_finite_input"),
         (dict(y_d=np.r_[np.inf, np.zeros(6)]), "non_finite_input"),
+        (dict(ydot_d=np.r_[np.zeros(6), -np.inf]), "non_finite_input"),
     ],
 )
 def test_holds(kwargs, reason):
     scene = _Scene()
-    dut = _MakeDut(scene, stale_timeout=0.5)
+    dut = _MakeDut(scene)
     context = dut.CreateDefaultContext()
     _FixInputs(dut, context, scene)
     V, _ = _Step(dut, context)
@@ -215,11 +238,13 @@ def test_holds(kwargs, reason):
     np.testing.assert_array_equal(V, 0.0)
     assert status.held and status.reason == reason
     assert status.model_initialized  # The model survives a hold.
+    assert status.scale == 0.0 and not status.saturated
+    assert status.V_WE == (0.0,) * 6
 
 
 def test_stale_boundary_and_nan_pose():
     scene = _Scene()
-    dut = _MakeDut(scene, stale_timeout=0.5)
+    dut = _MakeDut(scene)
     context = dut.CreateDefaultContext()
     context.SetTime(1.0)
     _FixInputs(dut, context, scene, last_valid_time=0.5)
@@ -337,7 +362,12 @@ def test_paper_coupling_and_damping_options():
 def test_saturation_and_no_projection():
     scene = _Scene()
     limits = ServoLimits(max_linear_speed=1e-4, max_angular_speed=100.0)
-    dut = _MakeDut(scene, limits=limits, project_admissible=False)
+    dut = _MakeDut(
+        scene,
+        max_linear_speed=1e-4,
+        max_angular_speed=100.0,
+        project_admissible=False,
+    )
     context = dut.CreateDefaultContext()
     _FixInputs(dut, context, scene)
     V, status = _Step(dut, context)
@@ -373,16 +403,163 @@ def test_periodic_update_in_simulator():
 def test_constructor_errors():
     scene = _Scene()
     with pytest.raises(ShapeServoControllerError, match="p_WF"):
-        ShapeServoController(period=0.1)
-    with pytest.raises(ShapeServoControllerError, match="period"):
-        ShapeServoController(period=0.0, p_WF=scene.p_WF)
-    with pytest.raises(ShapeServoControllerError, match="parametrization"):
-        ShapeServoController(period=0.1, p_WF=scene.p_WF, parametrization="xyz")
-    with pytest.raises(ShapeServoControllerError, match="coupling"):
-        ShapeServoController(period=0.1, p_WF=scene.p_WF, coupling="half")
+        ShapeServoController(_CONFIG)
+    with pytest.raises(ShapeServoControllerError, match="finite 3-vector"):
+        ShapeServoController(_CONFIG, p_WF=[np.nan, 0.0, 0.0])
     with pytest.raises(ShapeServoControllerError, match="differs"):
-        ShapeServoController(
-            period=0.1, p_WF=scene.p_WF + 0.1, model=scene.model
-        )
-    with pytest.raises(ShapeServoControllerError, match="damping"):
-        ShapeServoController(period=0.1, p_WF=scene.p_WF, damping=-1.0)
+        ShapeServoController(_CONFIG, p_WF=scene.p_WF + 0.1, model=scene.model)
+    with pytest.raises(ShapeServoControllerError, match="ArcShapeModel"):
+        ShapeServoController(_CONFIG, model="arc")
+    with pytest.raises(ShapeServoControllerError, match="ControllerConfig"):
+        ShapeServoController({"period": 0.1}, p_WF=scene.p_WF)
+    for field, value in (
+        ("period", 0.0),
+        ("stale_timeout", -1.0),
+        ("parametrization", "xyz"),
+        ("coupling", "half"),
+        ("damping", -1.0),
+        ("gains", [1.0] * 6),
+    ):
+        with pytest.raises(ControllerConfigError, match=field):
+            _MakeDut(scene, **{field: value})
+
+
+def test_hold_status_reports_time_and_errors():
+    scene = _Scene()
+    dut = _MakeDut(scene)
+    context = dut.CreateDefaultContext()
+    context.SetTime(0.3)
+    _FixInputs(dut, context, scene, valid=False)
+    _, status = _Step(dut, context)
+    assert status.held and status.time == 0.3
+    assert status.radius_error == pytest.approx(abs(scene.y[0] - scene.y_d[0]))
+    assert status.center_error == pytest.approx(
+        np.linalg.norm(scene.y[1:4] - scene.y_d[1:4])
+    )
+    assert status.shape_error_norm == pytest.approx(
+        np.linalg.norm(scene.y - scene.y_d)
+    )
+    # An unusable feature leaves the errors NaN rather than wrong.
+    _FixInputs(dut, context, scene, y=np.full(7, np.nan))
+    _, status = _Step(dut, context)
+    assert math.isnan(status.shape_error_norm)
+    assert math.isnan(status.center_error)
+
+
+@pytest.mark.parametrize("name", ["y_d", "ydot_d"])
+def test_non_finite_input_is_reported_before_a_jacobian_failure(name):
+    # At the Z-Y-Z singularity the Jacobian fails; a NaN target must still
+    # be reported as what it is (and no Jacobian be attempted for it).
+    scene = _Scene()
+    dut = _MakeDut(scene, parametrization="zyz", model=scene.model)
+    context = dut.CreateDefaultContext()
+    X = RigidTransform(RotationMatrix(), scene.X_WE.translation())
+    _FixInputs(dut, context, scene, X_WE=X, **{name: np.full(7, np.nan)})
+    V, status = _Step(dut, context)
+    assert status.reason == "non_finite_input"
+    np.testing.assert_array_equal(V, 0.0)
+
+
+def test_loop_defaults_are_controller_config_defaults():
+    # ControllerConfig() is the only source of the loop's defaults: 50 Hz,
+    # no projection, damping 1e-3, K = 2, 0.05 m/s and 0.5 rad/s, 0.2 s.
+    scene = _Scene()
+    config = ControllerConfig()
+    dut = ShapeServoController(config, model=scene.model)
+    assert dut.period == 0.02
+    context = dut.CreateDefaultContext()
+    _FixInputs(dut, context, scene)
+    V, status = _Step(dut, context)
+    expected = ComputeServoVelocity(
+        y=scene.y,
+        y_desired=scene.y_d,
+        ydot_desired=scene.ydot_d,
+        J_S=scene.model.PoseShapeJacobian(scene.y, scene.X_WE, damping=1e-3),
+        gains=ServoGains.Uniform(2.0),
+        limits=ServoLimits(max_linear_speed=0.05, max_angular_speed=0.5),
+    )
+    assert status.reason == "ok"
+    np.testing.assert_allclose(V, expected.V_WE, rtol=1e-9, atol=1e-15)
+    assert status.saturated == expected.saturated
+    # The 0.2 s staleness timeout: 0.25 s is stale, 0.1875 s fresh.
+    context.SetTime(10.0)
+    _FixInputs(dut, context, scene, last_valid_time=9.75)
+    _, status = _Step(dut, context)
+    assert status.reason == "stale_estimate"
+    _FixInputs(dut, context, scene, last_valid_time=9.8125)
+    _, status = _Step(dut, context)  # 10 - 9.8125 = 0.1875 < 0.2.
+    assert not status.held
+
+
+def test_config_is_copied_at_construction():
+    scene = _Scene()
+    config = dc.replace(_CONFIG, gains=list(_CONFIG.gains))
+    dut = _MakeDut(scene)
+    changed = ShapeServoController(config, p_WF=scene.p_WF)
+    config.gains[0] = 100.0
+    config.stale_timeout = 1e-6
+    config.project_admissible = False
+    results = []
+    for system in (dut, changed):
+        context = system.CreateDefaultContext()
+        _FixInputs(system, context, scene)
+        results.append(_Step(system, context))
+    np.testing.assert_array_equal(results[1][0], results[0][0])
+    assert results[1][1] == results[0][1]
+
+
+def _TwoScenes():
+    a = _Scene(sweep=2.0, s=1, seed=3)
+    b = _Scene(sweep=2.5, s=-1, seed=4)
+    return a, b
+
+
+def test_two_contexts_of_one_system_are_independent():
+    # One system, two contexts stepped alternately, must give exactly what
+    # two separate systems give: no memory may live on the system.
+    scenes = _TwoScenes()
+    dut = _MakeDut(scenes[0])  # Same p_WF for both scenes.
+    contexts = [dut.CreateDefaultContext() for _ in scenes]
+    references = [_MakeDut(scenes[0]) for _ in scenes]
+    reference_contexts = [r.CreateDefaultContext() for r in references]
+    for k in range(3):
+        for i, scene in enumerate(scenes):
+            for system, context in (
+                (dut, contexts[i]),
+                (references[i], reference_contexts[i]),
+            ):
+                context.SetTime(0.1 * k)
+                _FixInputs(system, context, scene, last_valid_time=0.1 * k)
+            V, status = _Step(dut, contexts[i])
+            V_ref, status_ref = _Step(references[i], reference_contexts[i])
+            np.testing.assert_array_equal(V, V_ref)
+            assert status == status_ref and not status.held
+    assert dut.GetModel(contexts[0]).direction() == 1
+    assert dut.GetModel(contexts[1]).direction() == -1
+
+
+def test_cloned_context_after_a_step_is_independent():
+    scene, other = _TwoScenes()
+    dut = _MakeDut(scene)
+    context = dut.CreateDefaultContext()
+    _FixInputs(dut, context, scene)
+    V, status = _Step(dut, context)
+    clone = context.Clone()
+    np.testing.assert_array_equal(
+        dut.get_V_WE_commanded_output_port().Eval(clone), V
+    )
+    assert dut.get_controller_status_output_port().Eval(clone) == status
+    # Stepping the clone on other inputs leaves the original untouched.
+    _FixInputs(dut, clone, other, valid=False)
+    _Step(dut, clone)
+    np.testing.assert_array_equal(
+        dut.get_V_WE_commanded_output_port().Eval(context), V
+    )
+    assert dut.GetStatus(context) == status
+    assert dut.GetStatus(clone).reason == "invalid_estimate"
+    # And the same step on both gives the same result.
+    twin = context.Clone()
+    V1, status1 = _Step(dut, context)
+    V2, status2 = _Step(dut, twin)
+    np.testing.assert_array_equal(V1, V2)
+    assert status1 == status2

@@ -20,8 +20,10 @@ construction.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -30,14 +32,12 @@ from pydrake.systems.framework import Context, LeafSystem, State
 
 from drake_shapeservo.common.arc_feature import (
     NUM_ARC_FEATURES,
+    NUM_TWIST,
     ArcFeatureErrors,
 )
-from drake_shapeservo.common.checks import CheckPositiveFinite
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus
 from drake_shapeservo.control.jacobian import (
-    COUPLINGS,
-    PARAMETRIZATIONS,
     ArcShapeModel,
     BranchDetectionError,
     ImplicitModelError,
@@ -52,9 +52,11 @@ from drake_shapeservo.control.law import (
     REASON_INVALID_ESTIMATE,
     REASON_NON_FINITE_INPUT,
     ComputeServoVelocity,
+    ServoCommand,
     ServoGains,
     ServoLimits,
 )
+from drake_shapeservo.scenario.controller import ControllerConfig
 
 #: Status reason before the first periodic update.
 REASON_NOT_STARTED = "not_started"
@@ -66,8 +68,6 @@ REASON_MODEL_INIT_FAILED = "model_init_failed"
 #: singularity, rank-deficient dh/dx, the paper's arccos singularity, or a
 #: malformed y such as r <= 0).
 REASON_JACOBIAN_FAILED = "jacobian_failed"
-
-_NUM_TWIST = 6
 
 # Exceptions of the jacobian module that a bad sample (not a bad wiring or
 # option) can raise: they make the controller hold, with the message kept.
@@ -86,7 +86,8 @@ _JACOBIAN_ERRORS = (
 
 
 class ShapeServoControllerError(ShapeServoError, ValueError):
-    """Invalid construction arguments of ShapeServoController."""
+    """Invalid construction arguments of ShapeServoController (besides the
+    config's own fields, which raise ControllerConfigError)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +124,7 @@ class ShapeServoControllerStatus:
     radius_error: float = math.nan
     center_error: float = math.nan
     normal_angle_error: float = math.nan
-    V_WE: tuple[float, ...] = (0.0,) * _NUM_TWIST
+    V_WE: tuple[float, ...] = (0.0,) * NUM_TWIST
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,6 +133,21 @@ class _Memory:
     # status of the latest update.
     model: ArcShapeModel | None
     status: ShapeServoControllerStatus
+
+
+@dataclasses.dataclass(frozen=True)
+class _Sample:
+    # What one update reads: the context time (s) and the input ports.
+    t: float
+    y: np.ndarray
+    y_d: np.ndarray
+    ydot_d: np.ndarray
+    fit_status: Any
+    X_WE: RigidTransform
+
+
+# A hold's (reason, message).
+_HoldReason = tuple[str, str]
 
 
 def _StatusErrors(y: np.ndarray, y_desired: np.ndarray) -> dict[str, float]:
@@ -182,22 +198,22 @@ def SpatialJacobianFromZyz(J_zyz: np.ndarray, R_WE) -> np.ndarray:
 class ShapeServoController(LeafSystem):
     """Shape error -> commanded gripper spatial velocity, sampled.
 
-    Every ``period`` (first update at t = 0) the controller evaluates its
-    inputs and stores ``V_WE_commanded`` in discrete state; between updates
-    the output holds. The command is an exact zero (``held``) when:
+    Every ``config.period`` (first update at t = 0) the controller evaluates
+    its inputs and stores ``V_WE_commanded`` in discrete state; between
+    updates the output holds. The command is an exact zero (``held``) when:
 
     - ``fit_status.valid`` is False (``"invalid_estimate"``);
-    - ``t - fit_status.last_valid_time > stale_timeout``
-      (``"stale_estimate"``);
+    - ``t - fit_status.last_valid_time > config.stale_timeout``
+      (``"stale_estimate"``; an age exactly at the timeout is fresh);
     - y, y_d, ydot_d or X_WE_measured holds a NaN or an infinity
       (``"non_finite_input"``);
     - there is no arc model yet and ``FromInitialState`` fails on this frame
       (``"model_init_failed"``; retried at the next update);
     - the Jacobian cannot be computed (``"jacobian_failed"``).
 
-    With ``parametrization="zyz"`` the Jacobian's Euler-rate rows are
-    converted to ``w_WE = E(x) xdot`` before the speed limits and the output
-    (see :func:`SpatialJacobianFromZyz`); it fails (holds) within
+    With ``config.parametrization == "zyz"`` the Jacobian's Euler-rate rows
+    are converted to ``w_WE = E(x) xdot`` before the speed limits and the
+    output (see :func:`SpatialJacobianFromZyz`); it fails (holds) within
     ``ZYZ_SINGULAR_SIN`` of sin(x2) = 0, a tool z-axis parallel to the world
     z-axis.
 
@@ -225,111 +241,43 @@ class ShapeServoController(LeafSystem):
     :class:`ShapeServoControllerStatus`.
 
     State: discrete (6,) the held command; abstract: the arc model and the
-    latest status.
+    latest status. The system itself keeps no memory: a copy of ``config``
+    taken at construction, ``p_WF`` and the gains and limits built from
+    ``config`` are read-only.
 
     Args:
-        period: update period, s (> 0).
+        config: gains, speed caps, Jacobian options, projection, staleness
+            and period (docs/design.md 2.4); its defaults are the loop's.
         p_WF: clamped end F in W (3,), m; needed unless ``model`` is given.
-        gains: the diagonal gain K (default ServoGains()).
-        limits: tool speed caps (default ServoLimits()).
-        parametrization: "angular_velocity" (default) or "zyz".
-        coupling: "full" (default, exact) or "paper".
-        damping: damped-least-squares factor (>= 0) for J_S.
-        project_admissible: project the shape-velocity command onto the
-            admissible directions (default True, docs/design.md 2.3).
-        stale_timeout: largest accepted age of the last valid estimate, s.
         model: a fixed ArcShapeModel; None builds one from the first valid
             frame.
 
     Raises:
-        ShapeServoControllerError: on invalid arguments.
+        ControllerConfigError: a field of ``config`` is invalid.
+        ShapeServoControllerError: p_WF or model are invalid.
     """
 
     def __init__(
         self,
+        config: ControllerConfig,
         *,
-        period: float,
         p_WF: np.ndarray | None = None,
-        gains: ServoGains | None = None,
-        limits: ServoLimits | None = None,
-        parametrization: str = "angular_velocity",
-        coupling: str = "full",
-        damping: float = 0.0,
-        project_admissible: bool = True,
-        stale_timeout: float = 0.5,
         model: ArcShapeModel | None = None,
     ) -> None:
         super().__init__()
-        self._period = _PositiveFinite("period", period)
-        self._stale_timeout = _PositiveFinite("stale_timeout", stale_timeout)
-        if parametrization not in PARAMETRIZATIONS:
+        if not isinstance(config, ControllerConfig):
             raise ShapeServoControllerError(
-                f"parametrization must be one of {PARAMETRIZATIONS}, got "
-                f"{parametrization!r}."
+                f"config must be a ControllerConfig, got "
+                f"{type(config).__name__}."
             )
-        if coupling not in COUPLINGS:
-            raise ShapeServoControllerError(
-                f"coupling must be one of {COUPLINGS}, got {coupling!r}."
-            )
-        damping = float(damping)
-        if not (math.isfinite(damping) and damping >= 0.0):
-            raise ShapeServoControllerError(
-                f"damping must be finite and >= 0, got {damping!r}."
-            )
-        gains = ServoGains() if gains is None else gains
-        limits = ServoLimits() if limits is None else limits
-        if not isinstance(gains, ServoGains):
-            raise ShapeServoControllerError("gains must be a ServoGains.")
-        if not isinstance(limits, ServoLimits):
-            raise ShapeServoControllerError("limits must be a ServoLimits.")
-        if model is not None and not isinstance(model, ArcShapeModel):
-            raise ShapeServoControllerError(
-                f"model must be an ArcShapeModel, got {type(model).__name__}."
-            )
-        if p_WF is None:
-            if model is None:
-                raise ShapeServoControllerError(
-                    "Pass p_WF (the clamped end in W) so the arc model can be "
-                    "initialised, or a fixed model=."
-                )
-            p_WF = model.p_WF()
-        p_WF = np.asarray(p_WF, dtype=float).reshape(-1)
-        if p_WF.shape != (3,) or not np.all(np.isfinite(p_WF)):
-            raise ShapeServoControllerError(
-                f"p_WF must be a finite 3-vector, got {p_WF}."
-            )
-        if model is not None and not np.allclose(model.p_WF(), p_WF):
-            raise ShapeServoControllerError(
-                f"p_WF {p_WF} differs from the fixed model's {model.p_WF()}."
-            )
-        self._p_WF = p_WF
-        self._gains = gains
-        self._limits = limits
-        self._parametrization = parametrization
-        self._coupling = coupling
-        self._damping = damping
-        self._project = bool(project_admissible)
-
-        self._y_port = self.DeclareVectorInputPort(
-            "shape_feature", NUM_ARC_FEATURES
-        )
-        self._status_in_port = self.DeclareAbstractInputPort(
-            "fit_status", AbstractValue.Make(FitStatus())
-        )
-        self._points_port = self.DeclareAbstractInputPort(
-            "rod_points", AbstractValue.Make(np.zeros((0, 3)))
-        )
-        self._y_d_port = self.DeclareVectorInputPort(
-            "shape_feature_desired", NUM_ARC_FEATURES
-        )
-        self._ydot_d_port = self.DeclareVectorInputPort(
-            "shape_feature_rate_desired", NUM_ARC_FEATURES
-        )
-        self._X_port = self.DeclareAbstractInputPort(
-            "X_WE_measured", AbstractValue.Make(RigidTransform())
-        )
-
-        self._command_index = self.DeclareDiscreteState(_NUM_TWIST)
+        config.Validate()
+        # A copy: the caller's dataclass stays theirs to change.
+        self._config = copy.deepcopy(config)
+        self._gains = ServoGains.FromConfig(config)
+        self._limits = ServoLimits.FromConfig(config)
+        self._p_WF = _CheckedClampedEnd(p_WF, model)
+        self._DeclarePorts()
+        self._command_index = self.DeclareDiscreteState(NUM_TWIST)
         self._memory_index = self.DeclareAbstractState(
             AbstractValue.Make(
                 _Memory(
@@ -352,16 +300,36 @@ class ShapeServoController(LeafSystem):
             },
         )
         self.DeclarePeriodicUnrestrictedUpdateEvent(
-            self._period, 0.0, self._Update
+            self._config.period, 0.0, self._Update
         )
         self.DeclareForcedUnrestrictedUpdateEvent(self._Update)
+
+    def _DeclarePorts(self) -> None:
+        self._y_port = self.DeclareVectorInputPort(
+            "shape_feature", NUM_ARC_FEATURES
+        )
+        self._status_in_port = self.DeclareAbstractInputPort(
+            "fit_status", AbstractValue.Make(FitStatus())
+        )
+        self._points_port = self.DeclareAbstractInputPort(
+            "rod_points", AbstractValue.Make(np.zeros((0, 3)))
+        )
+        self._y_d_port = self.DeclareVectorInputPort(
+            "shape_feature_desired", NUM_ARC_FEATURES
+        )
+        self._ydot_d_port = self.DeclareVectorInputPort(
+            "shape_feature_rate_desired", NUM_ARC_FEATURES
+        )
+        self._X_port = self.DeclareAbstractInputPort(
+            "X_WE_measured", AbstractValue.Make(RigidTransform())
+        )
 
     # --- Accessors -------------------------------------------------------
 
     @property
     def period(self) -> float:
         """Update period, s."""
-        return self._period
+        return self._config.period
 
     def get_shape_feature_input_port(self):
         return self._y_port
@@ -403,98 +371,49 @@ class ShapeServoController(LeafSystem):
     def _CalcStatus(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self._GetMemory(context).status)
 
-    def _Update(self, context: Context, state: State) -> None:
-        memory = self._GetMemory(context)
-        t = context.get_time()
-        y = np.array(self._y_port.Eval(context), dtype=float)
-        y_d = np.array(self._y_d_port.Eval(context), dtype=float)
-        ydot_d = np.array(self._ydot_d_port.Eval(context), dtype=float)
-        fit_status = self._status_in_port.Eval(context)
-        X_WE = self._X_port.Eval(context)
-        errors = _StatusErrors(y, y_d)
-        model = memory.model
-
-        def Hold(reason: str, message: str = "") -> None:
-            self._Store(
-                state,
-                model=model,
-                status=ShapeServoControllerStatus(
-                    held=True,
-                    reason=reason,
-                    message=message,
-                    time=t,
-                    model_initialized=model is not None,
-                    **errors,
-                ),
-                V_WE=np.zeros(_NUM_TWIST),
-            )
-
-        if not bool(fit_status.valid):
-            return Hold(REASON_INVALID_ESTIMATE)
-        age = t - float(fit_status.last_valid_time)
-        if not age <= self._stale_timeout:  # Also catches NaN.
-            return Hold(
-                REASON_STALE_ESTIMATE,
-                f"last valid estimate is {age:.3f} s old (timeout "
-                f"{self._stale_timeout} s)",
-            )
-        if not (
-            np.all(np.isfinite(y))
-            and np.all(np.isfinite(y_d))
-            and np.all(np.isfinite(ydot_d))
-            and np.all(np.isfinite(X_WE.GetAsMatrix34()))
-        ):
-            return Hold(REASON_NON_FINITE_INPUT)
-
-        if model is None:
-            points = np.asarray(self._points_port.Eval(context), dtype=float)
-            try:
-                model = ArcShapeModel.FromInitialState(
-                    points, y, X_WE, self._p_WF
-                )
-            except _MODEL_INIT_ERRORS as e:
-                return Hold(REASON_MODEL_INIT_FAILED, str(e))
-
-        try:
-            J_S = model.PoseShapeJacobian(
-                y,
-                X_WE,
-                parametrization=self._parametrization,
-                coupling=self._coupling,
-                damping=self._damping,
-            )
-            projector = model.AdmissibleProjector(y) if self._project else None
-        except _JACOBIAN_ERRORS as e:
-            return Hold(REASON_JACOBIAN_FAILED, str(e))
-        if self._parametrization == "zyz":
-            J_S = SpatialJacobianFromZyz(J_S, X_WE.rotation())
-
-        command = ComputeServoVelocity(
-            y=y,
-            y_desired=y_d,
-            ydot_desired=ydot_d,
-            J_S=J_S,
-            projector=projector,
-            gains=self._gains,
-            limits=self._limits,
+    def _ReadSample(self, context: Context) -> _Sample:
+        return _Sample(
+            t=context.get_time(),
+            y=np.array(self._y_port.Eval(context), dtype=float),
+            y_d=np.array(self._y_d_port.Eval(context), dtype=float),
+            ydot_d=np.array(self._ydot_d_port.Eval(context), dtype=float),
+            fit_status=self._status_in_port.Eval(context),
+            X_WE=self._X_port.Eval(context),
         )
-        self._Store(
-            state,
-            model=model,
-            status=ShapeServoControllerStatus(
+
+    def _Update(self, context: Context, state: State) -> None:
+        sample = self._ReadSample(context)
+        model = self._GetMemory(context).model
+        hold = self._InputHold(sample)
+        if hold is None and model is None:
+            model, hold = self._InitialModel(context, sample)
+        command = None
+        if hold is None:
+            command, hold = self._Command(model, sample)
+        errors = _StatusErrors(sample.y, sample.y_d)
+        if hold is not None:
+            reason, message = hold
+            status = ShapeServoControllerStatus(
+                held=True,
+                reason=reason,
+                message=message,
+                time=sample.t,
+                model_initialized=model is not None,
+                **errors,
+            )
+            V_WE = np.zeros(NUM_TWIST)
+        else:
+            status = ShapeServoControllerStatus(
                 held=command.held,
                 reason=command.reason,
-                time=t,
+                time=sample.t,
                 saturated=command.saturated,
                 scale=command.scale,
                 model_initialized=True,
                 V_WE=tuple(float(v) for v in command.V_WE),
                 **errors,
-            ),
-            V_WE=command.V_WE,
-        )
-
-    def _Store(self, state, *, model, status, V_WE) -> None:
+            )
+            V_WE = command.V_WE
         state.get_mutable_discrete_state().set_value(
             self._command_index, np.asarray(V_WE, dtype=float)
         )
@@ -502,9 +421,99 @@ class ShapeServoController(LeafSystem):
             _Memory(model=model, status=status)
         )
 
+    def _InputHold(self, sample: _Sample) -> _HoldReason | None:
+        """Why the sample's inputs forbid motion, or None if they do not."""
+        if not bool(sample.fit_status.valid):
+            return REASON_INVALID_ESTIMATE, ""
+        age = sample.t - float(sample.fit_status.last_valid_time)
+        timeout = self._config.stale_timeout
+        if not age <= timeout:  # Also catches NaN.
+            return (
+                REASON_STALE_ESTIMATE,
+                f"last valid estimate is {age:.3f} s old (timeout {timeout} s)",
+            )
+        if not (
+            np.all(np.isfinite(sample.y))
+            and np.all(np.isfinite(sample.y_d))
+            and np.all(np.isfinite(sample.ydot_d))
+            and np.all(np.isfinite(sample.X_WE.GetAsMatrix34()))
+        ):
+            return REASON_NON_FINITE_INPUT, ""
+        return None
 
-def _PositiveFinite(name: str, value: float) -> float:
-    return CheckPositiveFinite(name, value, ShapeServoControllerError)
+    def _InitialModel(
+        self, context: Context, sample: _Sample
+    ) -> tuple[ArcShapeModel | None, _HoldReason | None]:
+        """The arc model from this frame, or why it cannot be built."""
+        points = np.asarray(self._points_port.Eval(context), dtype=float)
+        try:
+            model = ArcShapeModel.FromInitialState(
+                points, sample.y, sample.X_WE, self._p_WF
+            )
+        except _MODEL_INIT_ERRORS as e:
+            return None, (REASON_MODEL_INIT_FAILED, str(e))
+        return model, None
+
+    def _Command(
+        self, model: ArcShapeModel, sample: _Sample
+    ) -> tuple[ServoCommand | None, _HoldReason | None]:
+        """The law's command for this sample, or why J_S failed."""
+        c = self._config
+        try:
+            J_S = model.PoseShapeJacobian(
+                sample.y,
+                sample.X_WE,
+                parametrization=c.parametrization,
+                coupling=c.coupling,
+                damping=c.damping,
+            )
+            projector = (
+                model.AdmissibleProjector(sample.y)
+                if c.project_admissible
+                else None
+            )
+        except _JACOBIAN_ERRORS as e:
+            return None, (REASON_JACOBIAN_FAILED, str(e))
+        if c.parametrization == "zyz":
+            J_S = SpatialJacobianFromZyz(J_S, sample.X_WE.rotation())
+        command = ComputeServoVelocity(
+            y=sample.y,
+            y_desired=sample.y_d,
+            ydot_desired=sample.ydot_d,
+            J_S=J_S,
+            projector=projector,
+            gains=self._gains,
+            limits=self._limits,
+        )
+        return command, None
+
+
+def _CheckedClampedEnd(
+    p_WF: np.ndarray | None, model: ArcShapeModel | None
+) -> np.ndarray:
+    """p_WF as a finite (3,) array, consistent with a fixed model."""
+    if model is not None and not isinstance(model, ArcShapeModel):
+        raise ShapeServoControllerError(
+            f"model must be an ArcShapeModel, got {type(model).__name__}."
+        )
+    if p_WF is None:
+        if model is None:
+            raise ShapeServoControllerError(
+                "Pass p_WF (the clamped end in W) so the arc model can be "
+                "initialised, or a fixed model=."
+            )
+        p_WF = model.p_WF()
+    p_WF = np.asarray(p_WF, dtype=float).reshape(-1)
+    if p_WF.shape != (3,) or not np.all(np.isfinite(p_WF)):
+        raise ShapeServoControllerError(
+            f"p_WF must be a finite 3-vector, got {p_WF}."
+        )
+    if model is not None and not np.allclose(model.p_WF(), p_WF):
+        raise ShapeServoControllerError(
+            f"p_WF {p_WF} differs from the fixed model's {model.p_WF()}."
+        )
+    p_WF.setflags(write=False)
+    return p_WF
 
 
 __all__ = [

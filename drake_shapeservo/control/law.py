@@ -35,6 +35,7 @@ import numpy as np
 
 from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES, NUM_TWIST
 from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.scenario.controller import ControllerConfig
 
 #: ServoCommand.reason when a motion command was computed.
 REASON_OK = "ok"
@@ -75,25 +76,30 @@ def _CheckPositiveFinite(name: str, value: float) -> float:
 class ServoGains:
     """Diagonal feedback gain K of the shape-servo law.
 
+    No default: the loop's gains are ``ControllerConfig.gains``
+    (:meth:`FromConfig`).
+
     Attributes:
         K: the 7 diagonal entries of K, one per feature of
             ``y = [r, p_C (3), n (3)]``, units 1/s. All must be positive and
             finite (K positive definite). Stored as a tuple of floats.
     """
 
-    K: tuple[float, ...] = (0.5,) * NUM_ARC_FEATURES
+    K: tuple[float, ...]
 
     def __post_init__(self):
         try:
             values = np.asarray(self.K, dtype=float)
         except (TypeError, ValueError) as e:
             raise ServoInputError(
-                f"ServoGains.K must be 7 real numbers, got {self.K!r}."
+                f"ServoGains.K must be {NUM_ARC_FEATURES} real numbers, got "
+                f"{self.K!r}."
             ) from e
         if values.shape != (NUM_ARC_FEATURES,):
             raise ServoInputError(
-                "ServoGains.K must hold exactly 7 diagonal gains (one per "
-                f"feature [r, p_C, n]), got shape {values.shape}."
+                f"ServoGains.K must hold exactly {NUM_ARC_FEATURES} diagonal "
+                f"gains (one per feature [r, p_C, n]), got shape "
+                f"{values.shape}."
             )
         for i, k in enumerate(values):
             _CheckPositiveFinite(f"ServoGains.K[{i}]", k)
@@ -104,6 +110,11 @@ class ServoGains:
         """Returns gains with the same value ``k`` (1/s) on every feature."""
         return cls(K=(_CheckPositiveFinite("k", k),) * NUM_ARC_FEATURES)
 
+    @classmethod
+    def FromConfig(cls, config: ControllerConfig) -> ServoGains:
+        """Returns ``config.gains`` as ServoGains."""
+        return cls(K=tuple(config.gains))
+
     def diagonal(self) -> np.ndarray:
         """Returns the diagonal of K as a new (7,) float array, 1/s."""
         return np.array(self.K, dtype=float)
@@ -113,15 +124,16 @@ class ServoGains:
 class ServoLimits:
     """Tool speed caps applied to the commanded gripper twist V_WE.
 
+    No defaults: the loop's caps are ``ControllerConfig.max_linear_speed``
+    and ``max_angular_speed`` (:meth:`FromConfig`).
+
     Attributes:
-        max_linear_speed: cap on ``|v_WE|``, m/s. The default 0.05 m/s is well
-            below the 0.25 m/s collaborative-speed figure for the UR3.
-        max_angular_speed: cap on ``|w_WE|``, rad/s. Default 0.5 rad/s
-            (about 29 deg/s).
+        max_linear_speed: cap on ``|v_WE|``, m/s.
+        max_angular_speed: cap on ``|w_WE|``, rad/s.
     """
 
-    max_linear_speed: float = 0.05
-    max_angular_speed: float = 0.5
+    max_linear_speed: float
+    max_angular_speed: float
 
     def __post_init__(self):
         for field in ("max_linear_speed", "max_angular_speed"):
@@ -129,6 +141,14 @@ class ServoLimits:
                 f"ServoLimits.{field}", getattr(self, field)
             )
             object.__setattr__(self, field, value)
+
+    @classmethod
+    def FromConfig(cls, config: ControllerConfig) -> ServoLimits:
+        """Returns the speed caps of ``config``."""
+        return cls(
+            max_linear_speed=config.max_linear_speed,
+            max_angular_speed=config.max_angular_speed,
+        )
 
 
 def _ReadOnly(array: np.ndarray) -> np.ndarray:
@@ -197,6 +217,50 @@ def _Hold(reason: str) -> ServoCommand:
     )
 
 
+def _CheckedInputs(
+    y, y_desired, ydot_desired, J_S, projector, gains, limits
+) -> list[np.ndarray | None]:
+    """The inputs as float arrays of the law's shapes, or ServoInputError."""
+    if not isinstance(gains, ServoGains):
+        raise ServoInputError(
+            f"gains must be a ServoGains, got {type(gains).__name__}."
+        )
+    if not isinstance(limits, ServoLimits):
+        raise ServoInputError(
+            f"limits must be a ServoLimits, got {type(limits).__name__}."
+        )
+    n = NUM_ARC_FEATURES
+    return [
+        _AsArray("y", y, (n,)),
+        _AsArray("y_desired", y_desired, (n,)),
+        _AsArray("ydot_desired", ydot_desired, (n,)),
+        _AsArray("J_S", J_S, (NUM_TWIST, n)),
+        None if projector is None else _AsArray("projector", projector, (n, n)),
+    ]
+
+
+def SpeedLimitScale(V_WE: np.ndarray, limits: ServoLimits) -> float:
+    """The largest factor in (0, 1] that brings V_WE within both caps.
+
+    Args:
+        V_WE: (6,) finite ``[w_WE (rad/s); v_WE (m/s)]``.
+        limits: the caps on ``|w_WE|`` and ``|v_WE|``.
+
+    Returns:
+        ``min(1, w_max / |w_WE|, v_max / |v_WE|)`` (a zero part imposes no
+        cap).
+    """
+    scale = 1.0
+    for part, cap in (
+        (V_WE[:3], limits.max_angular_speed),
+        (V_WE[3:], limits.max_linear_speed),
+    ):
+        norm = float(np.linalg.norm(part))
+        if norm > 0.0:
+            scale = min(scale, cap / norm)
+    return scale
+
+
 def ComputeServoVelocity(
     *,
     y: np.ndarray,
@@ -229,30 +293,16 @@ def ComputeServoVelocity(
         (reason ``"invalid_estimate"``), when any input value is NaN or
         infinite (``"non_finite_input"``) or when the product overflows
         (``"non_finite_output"``). Otherwise the twist ``J_S u`` is scaled by
-        ``min(1, v_max / |v|, w_max / |w|)``.
+        :func:`SpeedLimitScale`.
 
     Raises:
         ServoInputError: if an input has the wrong shape or is not numeric,
             or if gains/limits are not ServoGains/ServoLimits. Shapes are
             checked even when holding, so wiring errors surface at once.
     """
-    if not isinstance(gains, ServoGains):
-        raise ServoInputError(
-            f"gains must be a ServoGains, got {type(gains).__name__}."
-        )
-    if not isinstance(limits, ServoLimits):
-        raise ServoInputError(
-            f"limits must be a ServoLimits, got {type(limits).__name__}."
-        )
-    y = _AsArray("y", y, (NUM_ARC_FEATURES,))
-    y_desired = _AsArray("y_desired", y_desired, (NUM_ARC_FEATURES,))
-    ydot_desired = _AsArray("ydot_desired", ydot_desired, (NUM_ARC_FEATURES,))
-    J_S = _AsArray("J_S", J_S, (NUM_TWIST, NUM_ARC_FEATURES))
-    if projector is not None:
-        projector = _AsArray(
-            "projector", projector, (NUM_ARC_FEATURES, NUM_ARC_FEATURES)
-        )
-
+    y, y_desired, ydot_desired, J_S, projector = _CheckedInputs(
+        y, y_desired, ydot_desired, J_S, projector, gains, limits
+    )
     if not bool(valid):
         return _Hold(REASON_INVALID_ESTIMATE)
     inputs = [y, y_desired, ydot_desired, J_S]
@@ -266,18 +316,17 @@ def ComputeServoVelocity(
         if projector is not None:
             u = projector @ u
         V_WE = J_S @ u
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(V_WE))):
-            return _Hold(REASON_NON_FINITE_OUTPUT)
-        w_norm = float(np.linalg.norm(V_WE[:3]))
-        v_norm = float(np.linalg.norm(V_WE[3:]))
-    if not (math.isfinite(w_norm) and math.isfinite(v_norm)):
+        # A non-finite u makes V_WE non-finite too (inf * 0 is NaN). The
+        # norms can overflow on their own, from entries near 1e154 up.
+        finite = (
+            np.all(np.isfinite(V_WE))
+            and math.isfinite(float(np.linalg.norm(V_WE[:3])))
+            and math.isfinite(float(np.linalg.norm(V_WE[3:])))
+        )
+    if not finite:
         return _Hold(REASON_NON_FINITE_OUTPUT)
 
-    scale = 1.0
-    if w_norm > limits.max_angular_speed:
-        scale = min(scale, limits.max_angular_speed / w_norm)
-    if v_norm > limits.max_linear_speed:
-        scale = min(scale, limits.max_linear_speed / v_norm)
+    scale = SpeedLimitScale(V_WE, limits)
     saturated = scale < 1.0
     if saturated:
         V_WE = scale * V_WE

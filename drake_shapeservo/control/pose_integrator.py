@@ -51,15 +51,13 @@ from pydrake.systems.framework import (
 )
 from pydrake.systems.primitives import MatrixGain
 
+from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.checks import CheckPositiveFinite
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.control.kinematics import ResolveGripperFrame
-from drake_shapeservo.robot.ur3 import (
-    UR3_JOINT_POSITION_LIMITS,
-    UR3_JOINT_VELOCITY_LIMITS,
-)
-
-_NUM_TWIST = 6
+from drake_shapeservo.robot.ur3 import UR3_JOINT_VELOCITY_LIMITS
+from drake_shapeservo.scenario.controller import ControllerConfig
+from drake_shapeservo.scenario.robot import RobotConfig
 
 
 class PoseIntegratorError(ShapeServoError, ValueError):
@@ -107,14 +105,15 @@ def _VectorToPose(x: np.ndarray) -> RigidTransform:
 class PoseIntegrator(LeafSystem):
     """Integrates a commanded gripper velocity into a desired gripper pose.
 
-    Discrete state (updated every ``period`` from t = 0): the desired pose
+    Discrete state (updated every ``config.period`` from t = 0, the
+    controller's period): the desired pose
     ``[p_WE (3, m); quaternion w, x, y, z (4)]`` and an ``initialized`` flag.
     The pose is set to ``X_WE_measured`` by an initialization event
     (Simulator.Initialize) or, failing that, by the first update, which then
     does not integrate; afterwards each update applies :func:`IntegratePose`
-    with dt = period. A command with a NaN or infinity is treated as zero
-    (the pose is held) because the controller upstream already holds on bad
-    data and a desired pose must never become NaN.
+    with dt = config.period. A command with a NaN or infinity is treated as
+    zero (the pose is held) because the controller upstream already holds on
+    bad data and a desired pose must never become NaN.
 
     .. pydrake_system::
         name: PoseIntegrator
@@ -129,23 +128,26 @@ class PoseIntegrator(LeafSystem):
     gripper frame E in W.
 
     Args:
-        period: update period, s (> 0).
+        config: the controller's configuration; the integrator updates
+            every ``config.period`` seconds.
         max_lead_distance: position leash, m (None: off). See module docs.
         max_lead_angle: orientation leash, rad (None: off).
 
     Raises:
-        PoseIntegratorError: on invalid arguments.
+        ControllerConfigError: ``config`` is invalid.
+        PoseIntegratorError: a leash is not positive and finite.
     """
 
     def __init__(
         self,
+        config: ControllerConfig,
         *,
-        period: float,
         max_lead_distance: float | None = None,
         max_lead_angle: float | None = None,
     ) -> None:
         super().__init__()
-        self._period = _PositiveFinite("period", period)
+        _CheckControllerConfig(config)
+        self._period = float(config.period)
         self._max_lead_distance = (
             None
             if max_lead_distance is None
@@ -156,7 +158,7 @@ class PoseIntegrator(LeafSystem):
             if max_lead_angle is None
             else _PositiveFinite("max_lead_angle", max_lead_angle)
         )
-        self._V_port = self.DeclareVectorInputPort("V_WE_commanded", _NUM_TWIST)
+        self._V_port = self.DeclareVectorInputPort("V_WE_commanded", NUM_TWIST)
         self._X_measured_port = self.DeclareAbstractInputPort(
             "X_WE_measured", AbstractValue.Make(RigidTransform())
         )
@@ -266,57 +268,37 @@ class GripperPoseControllerPorts:
 def MakeUr3DiffIkParameters(
     *,
     controller_plant: MultibodyPlant,
-    time_step: float,
-    joint_position_limits: tuple[np.ndarray, np.ndarray] = (
-        UR3_JOINT_POSITION_LIMITS
-    ),
-    joint_velocity_limits: np.ndarray = UR3_JOINT_VELOCITY_LIMITS,
-    nominal_joint_position: np.ndarray | None = None,
-    joint_centering_gain: float = 0.0,
+    robot: RobotConfig,
+    controller: ControllerConfig,
 ) -> DifferentialInverseKinematicsParameters:
     """Returns DifferentialInverseKinematicsParameters with the UR3 limits.
 
+    The joint speed caps are the UR3's own (``UR3_JOINT_VELOCITY_LIMITS``,
+    rad/s); the position limits and the time step come from the configs.
+
     Args:
         controller_plant: the finalized controller plant.
-        time_step: the DiffIK time step, s.
-        joint_position_limits: (lower, upper), rad.
-        joint_velocity_limits: symmetric |qdot_i| caps, rad/s.
-        nominal_joint_position: posture for the joint-centering cost
-            (default zeros).
-        joint_centering_gain: scalar gain of that cost (0: off), 1/s.
+        robot: the joint position limits (``robot.JointLimits()``, rad).
+        controller: the time step (``controller.period``, s).
 
     Raises:
-        PoseIntegratorError: wrong sizes or non-positive speed caps.
+        ControllerConfigError: ``controller`` is invalid.
+        PoseIntegratorError: a lower joint limit above its upper one.
     """
+    _CheckControllerConfig(controller)
     nq = controller_plant.num_positions()
     nv = controller_plant.num_velocities()
-    lower, upper = (np.asarray(a, dtype=float) for a in joint_position_limits)
-    v_max = np.asarray(joint_velocity_limits, dtype=float)
-    if lower.shape != (nq,) or upper.shape != (nq,) or v_max.shape != (nv,):
-        raise PoseIntegratorError(
-            f"Joint limits must have {nq} (position) and {nv} (velocity) "
-            f"entries, got {lower.shape}, {upper.shape}, {v_max.shape}."
-        )
+    lower, upper = (np.asarray(a, dtype=float) for a in robot.JointLimits())
+    v_max = np.asarray(UR3_JOINT_VELOCITY_LIMITS, dtype=float)
     if not np.all(lower <= upper):
         raise PoseIntegratorError(
-            f"Joint position limits need lower <= upper: {lower}, {upper}."
-        )
-    if not (np.all(v_max > 0) and np.all(np.isfinite(v_max))):
-        raise PoseIntegratorError(
-            f"Joint velocity limits must be positive and finite: {v_max}."
+            f"Joint position limits need lower <= upper: {lower}, {upper}; "
+            "check RobotConfig.q_lower and q_upper."
         )
     params = DifferentialInverseKinematicsParameters(nq, nv)
-    params.set_time_step(_PositiveFinite("time_step", time_step))
+    params.set_time_step(controller.period)
     params.set_joint_position_limits((lower, upper))
     params.set_joint_velocity_limits((-v_max, v_max))
-    if nominal_joint_position is not None:
-        params.set_nominal_joint_position(
-            np.asarray(nominal_joint_position, dtype=float)
-        )
-    if joint_centering_gain:
-        params.set_joint_centering_gain(
-            float(joint_centering_gain) * np.eye(nv)
-        )
     return params
 
 
@@ -324,21 +306,17 @@ def AddGripperPoseController(
     builder: DiagramBuilder,
     *,
     controller_plant: MultibodyPlant,
+    robot: RobotConfig,
+    controller: ControllerConfig,
     frame_E: Frame | str | None = None,
-    time_step: float,
-    joint_position_limits: tuple[np.ndarray, np.ndarray] = (
-        UR3_JOINT_POSITION_LIMITS
-    ),
-    joint_velocity_limits: np.ndarray = UR3_JOINT_VELOCITY_LIMITS,
-    nominal_joint_position: np.ndarray | None = None,
-    joint_centering_gain: float = 0.0,
     name: str = "diff_ik",
 ) -> GripperPoseControllerPorts:
     """Adds differential IK from a desired gripper pose to joint commands.
 
     Drake's DifferentialInverseKinematicsIntegrator on the controller plant,
-    with frame E (default "grasp") and the UR3 joint position and velocity
-    limits. It integrates its own joint-position state open loop (the
+    with frame E (default "grasp"), the robot's joint position limits and
+    the UR3's joint speed limits, updated every ``controller.period``. It
+    integrates its own joint-position state open loop (the
     ``use_robot_state`` input is left unconnected: feeding measured
     positions back can make redundant joints oscillate, Drake #9773); the
     measured positions initialise that state when the Simulator initialises.
@@ -354,12 +332,9 @@ def AddGripperPoseController(
         builder: the diagram builder.
         controller_plant: finalized arm-only controller plant; it must
             outlive the diagram.
+        robot: the joint position limits (see MakeUr3DiffIkParameters).
+        controller: the time step.
         frame_E: the gripper frame (Frame, name or None for "grasp").
-        time_step: DiffIK update period, s.
-        joint_position_limits: (lower, upper), rad.
-        joint_velocity_limits: |qdot| caps, rad/s.
-        nominal_joint_position: posture for the centering cost.
-        joint_centering_gain: scalar centering gain (0: off).
         name: name of the DiffIK system.
 
     Returns:
@@ -367,17 +342,12 @@ def AddGripperPoseController(
     """
     frame = ResolveGripperFrame(controller_plant, frame_E)
     params = MakeUr3DiffIkParameters(
-        controller_plant=controller_plant,
-        time_step=time_step,
-        joint_position_limits=joint_position_limits,
-        joint_velocity_limits=joint_velocity_limits,
-        nominal_joint_position=nominal_joint_position,
-        joint_centering_gain=joint_centering_gain,
+        controller_plant=controller_plant, robot=robot, controller=controller
     )
     diff_ik = builder.AddNamedSystem(
         name,
         DifferentialInverseKinematicsIntegrator(
-            controller_plant, frame, time_step, params
+            controller_plant, frame, params.get_time_step(), params
         ),
     )
     nq = controller_plant.num_positions()
@@ -393,6 +363,14 @@ def AddGripperPoseController(
         position_commanded=diff_ik.GetOutputPort("joint_positions"),
         diff_ik=diff_ik,
     )
+
+
+def _CheckControllerConfig(config: ControllerConfig) -> None:
+    if not isinstance(config, ControllerConfig):
+        raise PoseIntegratorError(
+            f"config must be a ControllerConfig, got {type(config).__name__}."
+        )
+    config.Validate()
 
 
 def _PositiveFinite(name: str, value: float) -> float:

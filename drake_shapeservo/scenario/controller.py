@@ -1,21 +1,69 @@
-"""The controller section of a scenario: gains, limits and the Jacobian."""
+"""The controller section of a scenario: gains, limits and the Jacobian.
+
+The option sets are defined here once, as ``typing.Literal`` types for
+signatures and tuples for checks and command-line choices:
+
+- :data:`COUPLINGS` (:data:`Coupling`): how the pose-shape Jacobian couples
+  the orientation and position equations (docs/design.md 2.3);
+- :data:`PARAMETRIZATIONS` (:data:`Parametrization`): the rows of the
+  Jacobian's orientation block (docs/design.md 2.3, 2.4).
+"""
 
 # No `from __future__ import annotations`: yaml_load_typed needs real type
 # hints on the dataclasses.
 import dataclasses as dc
+import math
+import numbers
+import typing
+
+from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
+from drake_shapeservo.common.errors import ShapeServoError
+
+Coupling = typing.Literal["full", "paper"]
+"""``"full"``: all nine implicit equations solved together (exact);
+``"paper"``: the paper's decoupled form, for comparison."""
+
+COUPLINGS: tuple[str, ...] = typing.get_args(Coupling)
+"""The values of :data:`Coupling`, in order."""
+
+Parametrization = typing.Literal["angular_velocity", "zyz"]
+"""``"angular_velocity"``: orientation rows are w_WE in W (no singularity);
+``"zyz"``: the paper's Z-Y-Z Euler rates (singular at sin(x2) = 0)."""
+
+PARAMETRIZATIONS: tuple[str, ...] = typing.get_args(Parametrization)
+"""The values of :data:`Parametrization`, in order."""
+
+
+class ControllerConfigError(ShapeServoError, ValueError):
+    """A ControllerConfig field is out of range or not one of its options.
+
+    Attributes:
+      field: the name of the offending field, e.g. ``"gains"``.
+      problem: what is wrong with it and what to do.
+    """
+
+    def __init__(self, field: str, problem: str) -> None:
+        super().__init__(f"ControllerConfig.{field}: {problem}")
+        self.field = field
+        self.problem = problem
 
 
 @dc.dataclass
 class ControllerConfig:
     """The shape-servo controller (docs/design.md 2.4).
 
+    The controller, the pose integrator and the differential IK take this
+    dataclass itself, so each default below is the only one.
+
     Attributes:
       gains: diagonal of K (7,), 1/s, one per feature [r, p_C, n].
       max_linear_speed: cap on the commanded tool speed, m/s.
       max_angular_speed: cap on the commanded tool angular speed, rad/s.
       damping: damped-least-squares factor of the Jacobian's pseudo-inverse.
-      parametrization: "angular_velocity" (default) or "zyz" (the paper's).
-      coupling: "full" (exact) or "paper" (the paper's decoupled form).
+      parametrization: one of :data:`PARAMETRIZATIONS` ("angular_velocity",
+        the default, or the paper's "zyz").
+      coupling: one of :data:`COUPLINGS` ("full", exact, or "paper", the
+        paper's decoupled form).
       project_admissible: project the commanded shape velocity onto the
         admissible directions (|n| = 1, F on the arc) before J_S. Off by
         default: a clamped rod is an elastica, not an arc, so its reachable
@@ -36,8 +84,62 @@ class ControllerConfig:
     max_linear_speed: float = 0.05
     max_angular_speed: float = 0.5
     damping: float = 1e-3
+    # str, not the Literal: yaml_load_typed cannot read Literal types.
     parametrization: str = "angular_velocity"
     coupling: str = "full"
     project_admissible: bool = False
     stale_timeout: float = 0.2
     period: float = 0.02
+
+    def Validate(self) -> None:
+        """Checks every field's range and option.
+
+        Raises:
+          ControllerConfigError: naming the first bad field.
+        """
+        if len(self.gains) != NUM_ARC_FEATURES:
+            raise ControllerConfigError(
+                "gains",
+                f"needs {NUM_ARC_FEATURES} gains, one per feature "
+                f"[r, p_C (3), n (3)]; got {len(self.gains)}.",
+            )
+        if not all(_IsPositiveFinite(g) for g in self.gains):
+            raise ControllerConfigError(
+                "gains",
+                f"must all be finite and > 0 (K is positive definite); got "
+                f"{list(self.gains)}.",
+            )
+        for field in (
+            "max_linear_speed",
+            "max_angular_speed",
+            "stale_timeout",
+            "period",
+        ):
+            value = getattr(self, field)
+            if not _IsPositiveFinite(value):
+                raise ControllerConfigError(
+                    field, f"must be finite and > 0; got {value!r}."
+                )
+        if not (_IsReal(self.damping) and 0.0 <= self.damping < math.inf):
+            raise ControllerConfigError(
+                "damping", f"must be finite and >= 0; got {self.damping!r}."
+            )
+        for field, options in (
+            ("parametrization", PARAMETRIZATIONS),
+            ("coupling", COUPLINGS),
+        ):
+            value = getattr(self, field)
+            if value not in options:
+                raise ControllerConfigError(
+                    field,
+                    f"{value!r} is not one of "
+                    f"{', '.join(repr(o) for o in options)}.",
+                )
+
+
+def _IsReal(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _IsPositiveFinite(value) -> bool:
+    return _IsReal(value) and 0.0 < value < math.inf

@@ -24,6 +24,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 
 from drake_shapeservo.common.models import ModelsDir
+from drake_shapeservo.scenario.controller import ControllerConfigError
 from drake_shapeservo.scenario.schema import Scenario, ScenarioError
 
 DEFAULT_SCENARIO_NAME = "paper_bend"
@@ -142,30 +143,12 @@ def ValidateScenario(scenario: Scenario) -> None:
         f"lies outside the joint limits [{lo.round(3)}, {hi.round(3)}].",
     )
     need(scenario.duration > 0, "duration", "must be > 0 s.")
-    c = scenario.controller
-    need(len(c.gains) == 7, "controller.gains", "needs 7 gains.")
-    need(
-        all(g > 0 for g in c.gains),
-        "controller.gains",
-        "must all be > 0 (K is positive definite).",
-    )
-    need(c.max_linear_speed > 0, "controller.max_linear_speed", "must be > 0.")
-    need(
-        c.max_angular_speed > 0, "controller.max_angular_speed", "must be > 0."
-    )
-    need(c.damping >= 0, "controller.damping", "must be >= 0.")
-    need(
-        c.parametrization in ("angular_velocity", "zyz"),
-        "controller.parametrization",
-        f"'{c.parametrization}' is not 'angular_velocity' or 'zyz'.",
-    )
-    need(
-        c.coupling in ("full", "paper"),
-        "controller.coupling",
-        f"'{c.coupling}' is not 'full' or 'paper'.",
-    )
-    need(c.stale_timeout > 0, "controller.stale_timeout", "must be > 0 s.")
-    need(c.period > 0, "controller.period", "must be > 0 s.")
+    try:
+        scenario.controller.Validate()
+    except ControllerConfigError as e:
+        raise ScenarioError(
+            f"scenario '{scenario.name}': controller.{e.field}: {e.problem}"
+        ) from e
     t = scenario.target
     need(
         t.kind in ("initial", "explicit", "taught"),

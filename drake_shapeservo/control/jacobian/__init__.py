@@ -7,7 +7,6 @@ once; autodiff gives ``J1 = dh/dy``, ``J2 = dh/dx`` and
 """
 
 from drake_shapeservo.control.jacobian.arc_model import (
-    COUPLINGS,
     ArcShapeModel,
     BodyRotation,
     InfeasibleShapeError,
@@ -27,7 +26,6 @@ from drake_shapeservo.control.jacobian.branch import (
     WrapToPi,
 )
 from drake_shapeservo.control.jacobian.implicit import (
-    PARAMETRIZATIONS,
     ZYZ_SINGULAR_SIN,
     ZYZ_WARN_SIN,
     DampedPseudoInverse,
@@ -44,8 +42,6 @@ from drake_shapeservo.control.jacobian.implicit import (
 )
 
 __all__ = [
-    "COUPLINGS",
-    "PARAMETRIZATIONS",
     "ZYZ_SINGULAR_SIN",
     "ZYZ_WARN_SIN",
     "ArcShapeModel",

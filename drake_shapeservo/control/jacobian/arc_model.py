@@ -26,6 +26,12 @@ from __future__ import annotations
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix, acos
 
+from drake_shapeservo.common.arc_feature import (
+    CENTER,
+    NORMAL,
+    NUM_ARC_FEATURES,
+    RADIUS,
+)
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.control.jacobian.branch import (
     DetectDirection,
@@ -41,8 +47,11 @@ from drake_shapeservo.control.jacobian.implicit import (
     ImplicitShapeModel,
     SolvePoseShapeJacobian,
 )
-
-COUPLINGS = ("full", "paper")
+from drake_shapeservo.scenario.controller import (
+    COUPLINGS,
+    Coupling,
+    Parametrization,
+)
 
 # |eta| = |f . d_C| / r^2 above this makes the paper's arccos derivative
 # (1 / sqrt(1 - eta^2)) exceed ~7e3: treat it as the singularity it is.
@@ -63,15 +72,16 @@ class SingularBranchError(ShapeServoError, RuntimeError):
 
 def _CheckY(y) -> np.ndarray:
     y = np.asarray(y, dtype=float).reshape(-1)
-    if y.shape != (7,):
+    if y.shape != (NUM_ARC_FEATURES,):
         raise ShapeFeatureError(
-            f"y must be [r, p_C (3), n (3)] with 7 entries, got {y.size}."
+            "y must be [r, p_C (3), n (3)] with "
+            f"{NUM_ARC_FEATURES} entries, got {y.size}."
         )
     if not np.all(np.isfinite(y)):
         raise ShapeFeatureError(f"y has non-finite entries: {y}.")
-    if y[0] <= 0.0:
-        raise ShapeFeatureError(f"The arc radius must be > 0, got {y[0]}.")
-    if np.linalg.norm(y[4:7]) < 1e-12:
+    if y[RADIUS] <= 0.0:
+        raise ShapeFeatureError(f"The arc radius must be > 0, got {y[RADIUS]}.")
+    if np.linalg.norm(y[NORMAL]) < 1e-12:
         raise ShapeFeatureError("The arc normal n is zero.")
     return y
 
@@ -96,8 +106,8 @@ def BodyRotation(y: np.ndarray, p_WG: np.ndarray) -> RotationMatrix:
         ShapeFeatureError: y malformed or G on the normal through C.
     """
     y = _CheckY(y)
-    n = y[4:7] / np.linalg.norm(y[4:7])
-    d_C = np.asarray(p_WG, dtype=float) - y[1:4]
+    n = y[NORMAL] / np.linalg.norm(y[NORMAL])
+    d_C = np.asarray(p_WG, dtype=float) - y[CENTER]
     d_perp = d_C - (d_C @ n) * n
     norm = np.linalg.norm(d_perp)
     if norm < 1e-12:
@@ -222,7 +232,7 @@ class ArcShapeModel(ImplicitShapeModel):
         R_BE = R_WB0.inverse() @ X_WE0.rotation()
         return cls(
             p_WF=p_WF,
-            arc_length=y0[0] * sweep0,
+            arc_length=y0[RADIUS] * sweep0,
             direction=s,
             R_BE=R_BE,
             R_WB0=R_WB0,
@@ -233,14 +243,14 @@ class ArcShapeModel(ImplicitShapeModel):
     def h_orientation(self, y, R_WE, p_WE) -> np.ndarray:
         """h_O (6,): X_B - R_WE R_BE^T e_x and Z_B - R_WE R_BE^T e_z."""
         R_WB = np.asarray(R_WE) @ self._R_BE.T
-        X_B = (np.asarray(p_WE) - np.asarray(y[1:4])) / y[0]
+        X_B = (np.asarray(p_WE) - np.asarray(y[CENTER])) / y[RADIUS]
         return np.concatenate(
-            [X_B - R_WB[:, 0], np.asarray(y[4:7]) - R_WB[:, 2]]
+            [X_B - R_WB[:, 0], np.asarray(y[NORMAL]) - R_WB[:, 2]]
         )
 
     def h_position(self, y, R_WE, p_WE) -> np.ndarray:
         """h_P (3,): wrap(theta - s L / r), n . d_C, d_C . d_C - r^2."""
-        r, p_C, n = y[0], np.asarray(y[1:4]), np.asarray(y[4:7])
+        r, p_C, n = y[RADIUS], np.asarray(y[CENTER]), np.asarray(y[NORMAL])
         d_C = np.asarray(p_WE) - p_C
         theta = SignedSweptAngle(y, p_WE, p_WF=self._p_WF)
         return np.array(
@@ -262,17 +272,20 @@ class ArcShapeModel(ImplicitShapeModel):
 
     def _PaperOrientationResidual(self, R_left):
         def h_O(y, R_WE, p_WE):
-            X_B = (np.asarray(p_WE) - np.asarray(y[1:4])) / y[0]
+            X_B = (np.asarray(p_WE) - np.asarray(y[CENTER])) / y[RADIUS]
             R = np.asarray(R_WE)
             return np.concatenate(
-                [R_left @ X_B - R[:, 0], R_left @ np.asarray(y[4:7]) - R[:, 2]]
+                [
+                    R_left @ X_B - R[:, 0],
+                    R_left @ np.asarray(y[NORMAL]) - R[:, 2],
+                ]
             )
 
         return h_O
 
     def _PaperPositionResidual(self, case: int):
         def h_P(y, R_WE, p_WE):
-            r, p_C, n = y[0], np.asarray(y[1:4]), np.asarray(y[4:7])
+            r, p_C, n = y[RADIUS], np.asarray(y[CENTER]), np.asarray(y[NORMAL])
             f = self._p_WF - p_C
             d_C = np.asarray(p_WE) - p_C
             eta = np.dot(f, d_C) / (r * r)
@@ -295,8 +308,8 @@ class ArcShapeModel(ImplicitShapeModel):
         y: np.ndarray,
         X_WE: RigidTransform,
         *,
-        parametrization: str = "angular_velocity",
-        coupling: str = "full",
+        parametrization: Parametrization = "angular_velocity",
+        coupling: Coupling = "full",
         damping: float = 0.0,
     ) -> np.ndarray:
         """Returns J_S (6, 7), ``xdot = J_S ydot``.
@@ -344,8 +357,8 @@ class ArcShapeModel(ImplicitShapeModel):
             R_left = self._R_WB0 @ self._R_BE @ self._R_WB0.T
         else:
             R_left = R_WE @ BodyRotation(y, p_WG).matrix().T
-        f = self._p_WF - y[1:4]
-        eta = f @ (p_WG - y[1:4]) / y[0] ** 2
+        f = self._p_WF - y[CENTER]
+        eta = f @ (p_WG - y[CENTER]) / y[RADIUS] ** 2
         if abs(eta) > _PAPER_ETA_MAX:
             raise SingularBranchError(
                 f"The paper's arccos form is singular here (f.d_C/r^2 = "
@@ -359,7 +372,7 @@ class ArcShapeModel(ImplicitShapeModel):
             parametrization=parametrization,
         )
         _, J1_P, J2_P = EvalWithGradients(
-            self._PaperPositionResidual(self._PaperCase(y[0])),
+            self._PaperPositionResidual(self._PaperCase(y[RADIUS])),
             y,
             X_WE,
             parametrization=parametrization,
@@ -382,28 +395,28 @@ class ArcShapeModel(ImplicitShapeModel):
         term following from the case's theta).
         """
         y = _CheckY(y)
-        r, p_C, n = y[0], y[1:4], y[4:7]
+        r, p_C, n = y[RADIUS], y[CENTER], y[NORMAL]
         f = self._p_WF - p_C
         d = np.asarray(p_WG, dtype=float) - p_C
-        J1 = np.zeros((3, 7))
+        J1 = np.zeros((3, NUM_ARC_FEATURES))
         J2 = np.zeros((3, 3))
-        J1[1, 1:4], J1[1, 4:7], J2[1] = -n, d, n
-        J1[2, 0], J1[2, 1:4], J2[2] = -2.0 * r, -2.0 * d, 2.0 * d
+        J1[1, CENTER], J1[1, NORMAL], J2[1] = -n, d, n
+        J1[2, RADIUS], J1[2, CENTER], J2[2] = -2.0 * r, -2.0 * d, 2.0 * d
         if form == "signed":
             a, b = np.cross(f, d) @ n, f @ d
             q = a * a + b * b
-            J1[0, 0] = self._s * self._L / r**2
-            J1[0, 1:4] = (b * np.cross(n, d - f) + a * (f + d)) / q
-            J1[0, 4:7] = b * np.cross(f, d) / q
+            J1[0, RADIUS] = self._s * self._L / r**2
+            J1[0, CENTER] = (b * np.cross(n, d - f) + a * (f + d)) / q
+            J1[0, NORMAL] = b * np.cross(f, d) / q
             J2[0] = (b * np.cross(n, f) - a * f) / q
         elif form == "paper":
             eta = f @ d / r**2
             gamma = -1.0 / np.sqrt(1.0 - eta**2)
             minor = self._PaperCase(r) in (1, 3)
-            J1[0, 0] = (
+            J1[0, RADIUS] = (
                 -2.0 * r * gamma * eta + (1 if minor else -1) * self._L
             ) / r**2
-            J1[0, 1:4] = -gamma * (f + d) / r**2
+            J1[0, CENTER] = -gamma * (f + d) / r**2
             J2[0] = gamma * f / r**2
         else:
             raise ImplicitModelError(
@@ -424,8 +437,8 @@ class ArcShapeModel(ImplicitShapeModel):
             ShapeFeatureError: y malformed or F on the circle's axis.
         """
         y = _CheckY(y)
-        r, p_C = y[0], y[1:4]
-        n = y[4:7] / np.linalg.norm(y[4:7])
+        r, p_C = y[RADIUS], y[CENTER]
+        n = y[NORMAL] / np.linalg.norm(y[NORMAL])
         f = self._p_WF - p_C
         f_perp = f - (f @ n) * n
         norm = np.linalg.norm(f_perp)
@@ -440,19 +453,19 @@ class ArcShapeModel(ImplicitShapeModel):
     def ShapeConstraintResidual(self, y: np.ndarray) -> np.ndarray:
         """Returns [|n| - 1, n . f, |f| - r] (3,): zero on feasible shapes."""
         y = _CheckY(y)
-        n, f = y[4:7], self._p_WF - y[1:4]
+        n, f = y[NORMAL], self._p_WF - y[CENTER]
         return np.array(
-            [np.linalg.norm(n) - 1.0, n @ f, np.linalg.norm(f) - y[0]]
+            [np.linalg.norm(n) - 1.0, n @ f, np.linalg.norm(f) - y[RADIUS]]
         )
 
     def ShapeConstraintJacobian(self, y: np.ndarray) -> np.ndarray:
         """d(ShapeConstraintResidual)/dy (3, 7)."""
         y = _CheckY(y)
-        n, f = y[4:7], self._p_WF - y[1:4]
-        C = np.zeros((3, 7))
-        C[0, 4:7] = n / np.linalg.norm(n)
-        C[1, 1:4], C[1, 4:7] = -n, f
-        C[2, 0], C[2, 1:4] = -1.0, -f / np.linalg.norm(f)
+        n, f = y[NORMAL], self._p_WF - y[CENTER]
+        C = np.zeros((3, NUM_ARC_FEATURES))
+        C[0, NORMAL] = n / np.linalg.norm(n)
+        C[1, CENTER], C[1, NORMAL] = -n, f
+        C[2, RADIUS], C[2, CENTER] = -1.0, -f / np.linalg.norm(f)
         return C
 
     def AdmissibleProjector(self, y: np.ndarray) -> np.ndarray:
@@ -462,7 +475,7 @@ class ArcShapeModel(ImplicitShapeModel):
         keep |n| = 1 and F on the arc (to first order).
         """
         C = self.ShapeConstraintJacobian(y)
-        return np.eye(7) - np.linalg.pinv(C) @ C
+        return np.eye(NUM_ARC_FEATURES) - np.linalg.pinv(C) @ C
 
     def CheckTargetFeasible(
         self, y_d: np.ndarray, *, tol: float = 1e-3
@@ -480,7 +493,7 @@ class ArcShapeModel(ImplicitShapeModel):
                 length L cannot lie on the circle (L / r >= 2 pi).
         """
         y_d = _CheckY(y_d)
-        norm_n = np.linalg.norm(y_d[4:7])
+        norm_n = np.linalg.norm(y_d[NORMAL])
         if abs(norm_n - 1.0) > tol:
             raise InfeasibleShapeError(
                 f"Target normal has |n| = {norm_n:.6f}, not 1 (tol {tol}); "
@@ -492,27 +505,28 @@ class ArcShapeModel(ImplicitShapeModel):
                 f"The clamped end F is {dist:.4f} m from the target circle "
                 f"(tol {tol} m): choose a target arc through F."
             )
-        sweep = self._L / y_d[0]
+        r = y_d[RADIUS]
+        sweep = self._L / r
         if sweep >= 2.0 * np.pi:
             raise InfeasibleShapeError(
                 f"A rod of length L = {self._L:.4f} m does not fit on a "
-                f"circle of radius {y_d[0]:.4f} m (L/r = {sweep:.3f} >= 2 pi): "
+                f"circle of radius {r:.4f} m (L/r = {sweep:.3f} >= 2 pi): "
                 f"use r > {self._L / (2.0 * np.pi):.4f} m."
             )
 
 
 def _ClosestPointOnCircle(y: np.ndarray, p: np.ndarray) -> np.ndarray:
     """The point of the circle y nearest to p (p not on the axis)."""
-    r, p_C = y[0], y[1:4]
-    n = y[4:7] / np.linalg.norm(y[4:7])
+    r, p_C = y[RADIUS], y[CENTER]
+    n = y[NORMAL] / np.linalg.norm(y[NORMAL])
     v = p - p_C
     in_plane = v - (v @ n) * n
     return p_C + r * in_plane / np.linalg.norm(in_plane)
 
 
 def _DistanceToCircle(y: np.ndarray, p: np.ndarray) -> float:
-    r, p_C = y[0], y[1:4]
-    n = y[4:7] / np.linalg.norm(y[4:7])
+    r, p_C = y[RADIUS], y[CENTER]
+    n = y[NORMAL] / np.linalg.norm(y[NORMAL])
     v = p - p_C
     along = v @ n
     radial = np.linalg.norm(v - along * n)

@@ -27,6 +27,12 @@ import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.math import atan2, cos, sin
 
+from drake_shapeservo.common.arc_feature import (
+    CENTER,
+    NORMAL,
+    NUM_ARC_FEATURES,
+    RADIUS,
+)
 from drake_shapeservo.common.errors import ShapeServoError
 
 
@@ -47,7 +53,7 @@ def WrapToPi(angle):
 
 
 def _Unpack(y):
-    return y[0], np.asarray(y[1:4]), np.asarray(y[4:7])
+    return y[RADIUS], np.asarray(y[CENTER]), np.asarray(y[NORMAL])
 
 
 def SignedSweptAngle(y: np.ndarray, p_WG: np.ndarray, *, p_WF: np.ndarray):
@@ -69,11 +75,15 @@ def SignedSweptAngle(y: np.ndarray, p_WG: np.ndarray, *, p_WF: np.ndarray):
 
 def _Check(y, points_W=None):
     y = np.asarray(y, dtype=float).reshape(-1)
-    if y.shape != (7,) or not np.all(np.isfinite(y)) or y[0] <= 0.0:
+    if (
+        y.shape != (NUM_ARC_FEATURES,)
+        or not np.all(np.isfinite(y))
+        or y[RADIUS] <= 0.0
+    ):
         raise BranchDetectionError(
             f"y must be a finite [r > 0, p_C (3), n (3)], got {y}."
         )
-    if np.linalg.norm(y[4:7]) == 0.0:
+    if np.linalg.norm(y[NORMAL]) == 0.0:
         raise BranchDetectionError("The arc normal n is zero.")
     if points_W is None:
         return y
@@ -89,8 +99,8 @@ def _Check(y, points_W=None):
 
 def _CcwAngles(y, points, p_WF):
     """Angles in [0, 2 pi) of points about n, measured from F."""
-    p_C = y[1:4]
-    n = y[4:7] / np.linalg.norm(y[4:7])
+    p_C = y[CENTER]
+    n = y[NORMAL] / np.linalg.norm(y[NORMAL])
     f = np.asarray(p_WF, dtype=float) - p_C
     d = points - p_C
     a = np.arctan2(np.cross(f, d) @ n, d @ f)
@@ -188,8 +198,8 @@ def PaperBranchCounts(
         BranchDetectionError: CF and d_C antiparallel (a3 undefined).
     """
     y, P = _Check(y, points_W)
-    r, p_C = y[0], y[1:4]
-    n = y[4:7] / np.linalg.norm(y[4:7])
+    r, p_C = y[RADIUS], y[CENTER]
+    n = y[NORMAL] / np.linalg.norm(y[NORMAL])
     CF = np.asarray(p_WF, dtype=float) - p_C
     d_C = np.asarray(p_WG, dtype=float) - p_C
     # v has |v| = |CF| when CF is in the plane, so delta is an angle.

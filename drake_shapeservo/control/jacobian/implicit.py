@@ -42,9 +42,12 @@ from pydrake.autodiffutils import (
 )
 from pydrake.math import RigidTransform, cos, sin
 
+from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.errors import ShapeServoError
-
-PARAMETRIZATIONS = ("angular_velocity", "zyz")
+from drake_shapeservo.scenario.controller import (
+    PARAMETRIZATIONS,
+    Parametrization,
+)
 
 # Below this sin(x2) the Z-Y-Z angles themselves are undefined.
 ZYZ_SINGULAR_SIN = 1e-6
@@ -162,7 +165,7 @@ def DampedPseudoInverse(A: np.ndarray, *, damping: float = 0.0) -> np.ndarray:
     return (Vt.T * (sigma / (sigma**2 + damping**2))) @ U.T
 
 
-def _CheckParametrization(parametrization: str) -> None:
+def _CheckParametrization(parametrization: Parametrization) -> None:
     if parametrization not in PARAMETRIZATIONS:
         raise ImplicitModelError(
             f"Unknown parametrization {parametrization!r}; use one of "
@@ -193,7 +196,7 @@ def EvalWithGradients(
     y: np.ndarray,
     X_WE: RigidTransform,
     *,
-    parametrization: str = "angular_velocity",
+    parametrization: Parametrization = "angular_velocity",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Evaluates ``func(y, R_WE, p_WE)`` and its derivatives by autodiff.
 
@@ -235,10 +238,14 @@ def EvalWithGradients(
     )
     value = ExtractValue(h_ad).reshape(-1)
     grad = ExtractGradient(h_ad)
-    if grad.shape[1] != m + 6:  # Constant rows carry empty gradients.
+    # x holds 6 pose coordinates, as many as a twist has entries.
+    num_gradients = m + NUM_TWIST
+    if grad.shape[1] != num_gradients:  # Constant rows: empty gradients.
         grad = np.vstack(
             [
-                e.derivatives() if e.derivatives().size else np.zeros(m + 6)
+                e.derivatives()
+                if e.derivatives().size
+                else np.zeros(num_gradients)
                 for e in h_ad
             ]
         )
@@ -301,7 +308,7 @@ class ImplicitShapeModel(abc.ABC):
         y: np.ndarray,
         X_WE: RigidTransform,
         *,
-        parametrization: str = "angular_velocity",
+        parametrization: Parametrization = "angular_velocity",
     ) -> tuple[np.ndarray, np.ndarray]:
         """Returns (J1 = dh/dy (p, m), J2 = dh/dx (p, 6)) by autodiff."""
         _, J1, J2 = EvalWithGradients(
@@ -314,7 +321,7 @@ class ImplicitShapeModel(abc.ABC):
         y: np.ndarray,
         X_WE: RigidTransform,
         *,
-        parametrization: str = "angular_velocity",
+        parametrization: Parametrization = "angular_velocity",
         damping: float = 0.0,
     ) -> np.ndarray:
         """Returns ``J_S = -pinv(J2) J1`` (6, m), with ``xdot = J_S ydot``.
