@@ -1,4 +1,5 @@
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -60,6 +61,8 @@ def test_gains_validation():
         ServoGains(K=(1.0,) * 6 + (np.inf,))
     with pytest.raises(ServoInputError, match="positive and finite"):
         ServoGains.Uniform(np.nan)
+    with pytest.raises(ServoInputError, match="^k must be positive"):
+        ServoGains.Uniform(0.0)
     with pytest.raises(ServoInputError, match="real numbers"):
         ServoGains(K=("a",) * 7)
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -104,7 +107,7 @@ def test_plain_law_unsaturated(use_projector):
     )
     u_ref, V_ref = _Reference(**inputs, K=K, P=P)
     assert isinstance(dut, ServoCommand)
-    assert not dut.held and not dut.saturated
+    assert dut.held is False and dut.saturated is False
     assert dut.reason == "ok"
     assert dut.scale == 1.0
     np.testing.assert_allclose(dut.shape_velocity_command, u_ref, rtol=1e-12)
@@ -224,7 +227,7 @@ def test_hold_when_invalid():
     dut = ComputeServoVelocity(
         **inputs, gains=_GAINS, limits=_LIMITS, valid=False
     )
-    assert dut.held and not dut.saturated
+    assert dut.held is True and dut.saturated is False
     assert dut.reason == "invalid_estimate"
     assert dut.scale == 0.0
     np.testing.assert_array_equal(dut.V_WE, np.zeros(6))
@@ -250,8 +253,10 @@ def test_hold_when_product_overflows():
     inputs = _RandomInputs(5)
     inputs["J_S"] = np.full((6, 7), 1e300)
     inputs["ydot_desired"] = np.full(7, 1e300)
-    dut = ComputeServoVelocity(**inputs, gains=_GAINS, limits=_LIMITS)
-    assert dut.held
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # The overflow is expected: silent.
+        dut = ComputeServoVelocity(**inputs, gains=_GAINS, limits=_LIMITS)
+    assert dut.held is True and dut.saturated is False
     assert dut.reason == "non_finite_output"
     np.testing.assert_array_equal(dut.V_WE, np.zeros(6))
 
@@ -290,9 +295,13 @@ def test_wrong_shapes_raise(key, value, match):
 
 def test_wrong_config_types_raise():
     inputs = _RandomInputs(8)
-    with pytest.raises(ServoInputError, match="gains must be a ServoGains"):
+    with pytest.raises(
+        ServoInputError, match="gains must be a ServoGains, got ndarray"
+    ):
         ComputeServoVelocity(**inputs, gains=np.ones(7), limits=_LIMITS)
-    with pytest.raises(ServoInputError, match="limits must be a ServoLimits"):
+    with pytest.raises(
+        ServoInputError, match="limits must be a ServoLimits, got tuple"
+    ):
         ComputeServoVelocity(**inputs, gains=_GAINS, limits=(0.1, 0.1))
     assert issubclass(ServoInputError, ValueError)
 
@@ -460,19 +469,72 @@ def test_speed_limit_boundaries():
     np.testing.assert_allclose(np.linalg.norm(dut.V_WE[:3]), 0.5, rtol=1e-15)
 
 
-@pytest.mark.parametrize("part", [slice(0, 3), slice(3, 6)])
-def test_hold_when_a_norm_overflows(part):
-    # Finite entries whose norm overflows: no cap can scale that safely.
+def _CommandFor(V_WE, limits=_LIMITS):
+    """ComputeServoVelocity whose twist before the caps is exactly V_WE."""
     J_S = np.zeros((6, 7))
-    J_S[part, 1:4] = 1e200 * np.eye(3)
-    dut = ComputeServoVelocity(
-        y=np.zeros(7),
-        y_desired=np.zeros(7),
-        ydot_desired=np.r_[0.0, 1e110, 1e110, 0.0, 0.0, 0.0, 0.0],
-        J_S=J_S,
-        gains=_GAINS,
-        limits=_LIMITS,
-    )
+    J_S[:, 1:7] = np.eye(6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # Overflow is handled, not warned.
+        return ComputeServoVelocity(
+            y=np.zeros(7),
+            y_desired=np.zeros(7),
+            ydot_desired=np.r_[0.0, V_WE],
+            J_S=J_S,
+            gains=_GAINS,
+            limits=limits,
+        )
+
+
+@pytest.mark.parametrize("axis", range(6))
+def test_hold_when_a_norm_overflows(axis):
+    # A finite entry whose norm overflows: no cap can scale that safely.
+    V = np.zeros(6)
+    V[axis] = 1e200
+    dut = _CommandFor(V)
     assert dut.held and dut.reason == "non_finite_output"
     np.testing.assert_array_equal(dut.V_WE, 0.0)
     assert dut.scale == 0.0
+
+
+def test_huge_but_finite_parts_are_scaled_not_held():
+    # |w| and |v| of 1e154 each are finite: the caps scale them down (a
+    # norm over w and v_x together would overflow and wrongly hold).
+    dut = _CommandFor(np.array([1e154, 0.0, 0.0, 1e154, 0.0, 0.0]))
+    assert not dut.held and dut.saturated
+    np.testing.assert_allclose(dut.V_WE, [5e-2, 0, 0, 5e-2, 0, 0], rtol=1e-12)
+
+
+def test_hold_when_the_error_overflows():
+    # y - y_d overflows to -inf; J_S's zeros then make NaN (inf * 0): the
+    # law holds, quietly.
+    y = np.zeros(7)
+    y_desired = np.zeros(7)
+    y[1], y_desired[1] = -1e308, 1e308
+    J_S = np.zeros((6, 7))
+    J_S[3, 1] = 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        dut = ComputeServoVelocity(
+            y=y,
+            y_desired=y_desired,
+            ydot_desired=np.zeros(7),
+            J_S=J_S,
+            gains=_GAINS,
+            limits=_LIMITS,
+        )
+    assert dut.held and dut.reason == "non_finite_output"
+
+
+def test_command_arrays_are_float_copies():
+    V = [0, 1, 0, 0, 0, 2]
+    dut = ServoCommand(
+        V_WE=V,
+        held=False,
+        reason="ok",
+        saturated=False,
+        shape_velocity_command=[1] * 7,
+    )
+    assert dut.V_WE.dtype == np.float64
+    assert dut.shape_velocity_command.dtype == np.float64
+    V[1] = 5
+    assert dut.V_WE[1] == 1.0

@@ -163,8 +163,34 @@ def test_ports_and_default_output():
     np.testing.assert_array_equal(dut.get_output_port(0).Eval(context), 0.0)
     status = dut.get_output_port(1).Eval(context)
     assert status.held and status.reason == REASON_NOT_STARTED
-    assert not status.model_initialized
+    assert status.model_initialized is False
     assert dut.GetModel(context) is None
+    # Abstract ports carry their types (a RigidTransform port connects only
+    # to RigidTransform outputs).
+    assert isinstance(
+        dut.get_fit_status_input_port().Allocate().get_value(), FitStatus
+    )
+    assert dut.get_rod_points_input_port().Allocate().get_value().shape == (
+        0,
+        3,
+    )
+    assert isinstance(
+        dut.get_X_WE_measured_input_port().Allocate().get_value(),
+        RigidTransform,
+    )
+    assert isinstance(
+        dut.get_controller_status_output_port().Allocate().get_value(),
+        ShapeServoControllerStatus,
+    )
+    # Both outputs read only the state: no direct feedthrough, so the
+    # controller never closes an algebraic loop.
+    for i in range(dut.num_input_ports()):
+        for j in range(dut.num_output_ports()):
+            assert not dut.HasDirectFeedthrough(i, j)
+    # A fixed model is there from the start.
+    fixed = _MakeDut(scene, model=scene.model)
+    status = fixed.GetStatus(fixed.CreateDefaultContext())
+    assert status.model_initialized is True and status.held
 
 
 def test_initialises_model_from_first_valid_frame_and_commands():
@@ -181,7 +207,7 @@ def test_initialises_model_from_first_valid_frame_and_commands():
         model.R_BE().matrix(), scene.R_BE.matrix(), atol=1e-9
     )
     expected = _Expected(scene)
-    assert not status.held and status.reason == "ok"
+    assert status.held is False and status.reason == "ok"
     assert np.linalg.norm(expected.V_WE) > 1e-4
     np.testing.assert_allclose(V, expected.V_WE, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(status.V_WE, V)
@@ -240,6 +266,10 @@ def test_holds(kwargs, reason):
     assert status.model_initialized  # The model survives a hold.
     assert status.scale == 0.0 and not status.saturated
     assert status.V_WE == (0.0,) * 6
+    if reason == "stale_estimate":
+        assert "s old (timeout 0.5 s)" in status.message
+    else:
+        assert status.message == ""
 
 
 def test_stale_boundary_and_nan_pose():
@@ -402,15 +432,25 @@ def test_periodic_update_in_simulator():
 
 def test_constructor_errors():
     scene = _Scene()
-    with pytest.raises(ShapeServoControllerError, match="p_WF"):
+    with pytest.raises(
+        ShapeServoControllerError,
+        match=r"^Pass p_WF \(the clamped end in W\) so the arc model can be "
+        r"initialised, or a fixed model=\.$",
+    ):
         ShapeServoController(_CONFIG)
     with pytest.raises(ShapeServoControllerError, match="finite 3-vector"):
         ShapeServoController(_CONFIG, p_WF=[np.nan, 0.0, 0.0])
+    with pytest.raises(ShapeServoControllerError, match="finite 3-vector"):
+        ShapeServoController(_CONFIG, p_WF=scene.p_WF.reshape(3, 1))
     with pytest.raises(ShapeServoControllerError, match="differs"):
         ShapeServoController(_CONFIG, p_WF=scene.p_WF + 0.1, model=scene.model)
-    with pytest.raises(ShapeServoControllerError, match="ArcShapeModel"):
+    with pytest.raises(
+        ShapeServoControllerError, match="ArcShapeModel, got str"
+    ):
         ShapeServoController(_CONFIG, model="arc")
-    with pytest.raises(ShapeServoControllerError, match="ControllerConfig"):
+    with pytest.raises(
+        ShapeServoControllerError, match="ControllerConfig, got dict"
+    ):
         ShapeServoController({"period": 0.1}, p_WF=scene.p_WF)
     for field, value in (
         ("period", 0.0),

@@ -146,25 +146,17 @@ class _Sample:
     X_WE: RigidTransform
 
 
-# A hold's (reason, message).
-_HoldReason = tuple[str, str]
+class _HoldError(Exception):
+    # Raised inside an update when the command must be an exact zero; never
+    # leaves the update.
+    def __init__(self, reason: str, message: str = "") -> None:
+        self.reason = reason
+        self.message = message
 
 
 def _StatusErrors(y: np.ndarray, y_desired: np.ndarray) -> dict[str, float]:
     """The status's error fields between two (7,) features (NaN if unusable)."""
-    y = np.asarray(y, dtype=float).reshape(-1)
-    y_d = np.asarray(y_desired, dtype=float).reshape(-1)
-    if y.shape != (NUM_ARC_FEATURES,) or y_d.shape != (NUM_ARC_FEATURES,):
-        return dict.fromkeys(
-            (
-                "shape_error_norm",
-                "radius_error",
-                "center_error",
-                "normal_angle_error",
-            ),
-            math.nan,
-        )
-    errors = ArcFeatureErrors(y, y_d)
+    errors = ArcFeatureErrors(y, y_desired)
     return {
         "shape_error_norm": float(errors["norm"][0]),
         "radius_error": float(errors["radius_m"][0]),
@@ -190,7 +182,7 @@ def SpatialJacobianFromZyz(J_zyz: np.ndarray, R_WE) -> np.ndarray:
     Returns:
         (6, k) Jacobian with rows [w_WE (3); v_WE (3)] in W.
     """
-    J_zyz = np.asarray(J_zyz, dtype=float)
+    J_zyz = np.asarray(J_zyz)
     E = ZyzRateMatrix(ZyzFromRotationMatrix(R_WE))
     return np.vstack([E @ J_zyz[:3], J_zyz[3:]])
 
@@ -374,9 +366,9 @@ class ShapeServoController(LeafSystem):
     def _ReadSample(self, context: Context) -> _Sample:
         return _Sample(
             t=context.get_time(),
-            y=np.array(self._y_port.Eval(context), dtype=float),
-            y_d=np.array(self._y_d_port.Eval(context), dtype=float),
-            ydot_d=np.array(self._ydot_d_port.Eval(context), dtype=float),
+            y=self._y_port.Eval(context).copy(),
+            y_d=self._y_d_port.Eval(context).copy(),
+            ydot_d=self._ydot_d_port.Eval(context).copy(),
             fit_status=self._status_in_port.Eval(context),
             X_WE=self._X_port.Eval(context),
         )
@@ -384,19 +376,17 @@ class ShapeServoController(LeafSystem):
     def _Update(self, context: Context, state: State) -> None:
         sample = self._ReadSample(context)
         model = self._GetMemory(context).model
-        hold = self._InputHold(sample)
-        if hold is None and model is None:
-            model, hold = self._InitialModel(context, sample)
-        command = None
-        if hold is None:
-            command, hold = self._Command(model, sample)
         errors = _StatusErrors(sample.y, sample.y_d)
-        if hold is not None:
-            reason, message = hold
+        try:
+            self._CheckSample(sample)
+            if model is None:
+                model = self._InitialModel(context, sample)
+            command = self._Command(model, sample)
+        except _HoldError as hold:
             status = ShapeServoControllerStatus(
                 held=True,
-                reason=reason,
-                message=message,
+                reason=hold.reason,
+                message=hold.message,
                 time=sample.t,
                 model_initialized=model is not None,
                 **errors,
@@ -414,21 +404,21 @@ class ShapeServoController(LeafSystem):
                 **errors,
             )
             V_WE = command.V_WE
-        state.get_mutable_discrete_state().set_value(
-            self._command_index, np.asarray(V_WE, dtype=float)
+        state.get_mutable_discrete_state(self._command_index).SetFromVector(
+            V_WE
         )
         state.get_mutable_abstract_state(self._memory_index).set_value(
             _Memory(model=model, status=status)
         )
 
-    def _InputHold(self, sample: _Sample) -> _HoldReason | None:
-        """Why the sample's inputs forbid motion, or None if they do not."""
+    def _CheckSample(self, sample: _Sample) -> None:
+        """Raises _HoldError if the sample's inputs forbid motion."""
         if not bool(sample.fit_status.valid):
-            return REASON_INVALID_ESTIMATE, ""
+            raise _HoldError(REASON_INVALID_ESTIMATE)
         age = sample.t - float(sample.fit_status.last_valid_time)
         timeout = self._config.stale_timeout
         if not age <= timeout:  # Also catches NaN.
-            return (
+            raise _HoldError(
                 REASON_STALE_ESTIMATE,
                 f"last valid estimate is {age:.3f} s old (timeout {timeout} s)",
             )
@@ -438,26 +428,20 @@ class ShapeServoController(LeafSystem):
             and np.all(np.isfinite(sample.ydot_d))
             and np.all(np.isfinite(sample.X_WE.GetAsMatrix34()))
         ):
-            return REASON_NON_FINITE_INPUT, ""
-        return None
+            raise _HoldError(REASON_NON_FINITE_INPUT)
 
-    def _InitialModel(
-        self, context: Context, sample: _Sample
-    ) -> tuple[ArcShapeModel | None, _HoldReason | None]:
-        """The arc model from this frame, or why it cannot be built."""
-        points = np.asarray(self._points_port.Eval(context), dtype=float)
+    def _InitialModel(self, context: Context, sample: _Sample) -> ArcShapeModel:
+        """The arc model from this frame; raises _HoldError if impossible."""
+        points = self._points_port.Eval(context)
         try:
-            model = ArcShapeModel.FromInitialState(
+            return ArcShapeModel.FromInitialState(
                 points, sample.y, sample.X_WE, self._p_WF
             )
         except _MODEL_INIT_ERRORS as e:
-            return None, (REASON_MODEL_INIT_FAILED, str(e))
-        return model, None
+            raise _HoldError(REASON_MODEL_INIT_FAILED, str(e)) from e
 
-    def _Command(
-        self, model: ArcShapeModel, sample: _Sample
-    ) -> tuple[ServoCommand | None, _HoldReason | None]:
-        """The law's command for this sample, or why J_S failed."""
+    def _Command(self, model: ArcShapeModel, sample: _Sample) -> ServoCommand:
+        """The law's command for this sample; raises _HoldError if J_S fails."""
         c = self._config
         try:
             J_S = model.PoseShapeJacobian(
@@ -473,10 +457,10 @@ class ShapeServoController(LeafSystem):
                 else None
             )
         except _JACOBIAN_ERRORS as e:
-            return None, (REASON_JACOBIAN_FAILED, str(e))
+            raise _HoldError(REASON_JACOBIAN_FAILED, str(e)) from e
         if c.parametrization == "zyz":
             J_S = SpatialJacobianFromZyz(J_S, sample.X_WE.rotation())
-        command = ComputeServoVelocity(
+        return ComputeServoVelocity(
             y=sample.y,
             y_desired=sample.y_d,
             ydot_desired=sample.ydot_d,
@@ -485,7 +469,6 @@ class ShapeServoController(LeafSystem):
             gains=self._gains,
             limits=self._limits,
         )
-        return command, None
 
 
 def _CheckedClampedEnd(
@@ -503,7 +486,7 @@ def _CheckedClampedEnd(
                 "initialised, or a fixed model=."
             )
         p_WF = model.p_WF()
-    p_WF = np.asarray(p_WF, dtype=float).reshape(-1)
+    p_WF = np.array(p_WF, dtype=float)
     if p_WF.shape != (3,) or not np.all(np.isfinite(p_WF)):
         raise ShapeServoControllerError(
             f"p_WF must be a finite 3-vector, got {p_WF}."
@@ -512,7 +495,6 @@ def _CheckedClampedEnd(
         raise ShapeServoControllerError(
             f"p_WF {p_WF} differs from the fixed model's {model.p_WF()}."
         )
-    p_WF.setflags(write=False)
     return p_WF
 
 

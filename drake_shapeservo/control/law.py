@@ -117,7 +117,7 @@ class ServoGains:
 
     def diagonal(self) -> np.ndarray:
         """Returns the diagonal of K as a new (7,) float array, 1/s."""
-        return np.array(self.K, dtype=float)
+        return np.array(self.K)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -316,14 +316,12 @@ def ComputeServoVelocity(
         if projector is not None:
             u = projector @ u
         V_WE = J_S @ u
-        # A non-finite u makes V_WE non-finite too (inf * 0 is NaN). The
-        # norms can overflow on their own, from entries near 1e154 up.
-        finite = (
-            np.all(np.isfinite(V_WE))
-            and math.isfinite(float(np.linalg.norm(V_WE[:3])))
-            and math.isfinite(float(np.linalg.norm(V_WE[3:])))
-        )
-    if not finite:
+        # A non-finite u makes V_WE non-finite too (inf * 0 is NaN), and a
+        # non-finite entry a non-finite norm; the norms can also overflow
+        # on their own, from entries near 1e154 up.
+        w_norm = float(np.linalg.norm(V_WE[:3]))
+        v_norm = float(np.linalg.norm(V_WE[3:]))
+    if not (math.isfinite(w_norm) and math.isfinite(v_norm)):
         return _Hold(REASON_NON_FINITE_OUTPUT)
 
     scale = SpeedLimitScale(V_WE, limits)

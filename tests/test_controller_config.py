@@ -1,0 +1,130 @@
+"""Tests of the controller section of a scenario: option sets, validation."""
+
+import dataclasses as dc
+import math
+import typing
+
+import numpy as np
+import pytest
+
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.scenario import LoadScenarioFromString, ScenarioError
+from drake_shapeservo.scenario.controller import (
+    COUPLINGS,
+    PARAMETRIZATIONS,
+    ControllerConfig,
+    ControllerConfigError,
+    Coupling,
+    Parametrization,
+)
+
+
+def test_option_sets_are_the_literals():
+    assert COUPLINGS == ("full", "paper")
+    assert PARAMETRIZATIONS == ("angular_velocity", "zyz")
+    assert COUPLINGS == typing.get_args(Coupling)
+    assert PARAMETRIZATIONS == typing.get_args(Parametrization)
+    # The defaults are members of their sets.
+    dut = ControllerConfig()
+    assert dut.coupling in COUPLINGS
+    assert dut.parametrization in PARAMETRIZATIONS
+
+
+def test_the_jacobian_uses_the_same_option_sets():
+    from drake_shapeservo.control.jacobian import arc_model, implicit
+
+    assert arc_model.COUPLINGS is COUPLINGS
+    assert implicit.PARAMETRIZATIONS is PARAMETRIZATIONS
+
+
+def test_defaults_validate():
+    ControllerConfig().Validate()
+    for coupling in COUPLINGS:
+        for parametrization in PARAMETRIZATIONS:
+            ControllerConfig(
+                coupling=coupling, parametrization=parametrization
+            ).Validate()
+    # Boundaries that are allowed: no damping, numpy scalars.
+    ControllerConfig(damping=0.0).Validate()
+    ControllerConfig(
+        gains=list(np.full(7, 1.5)), period=np.float64(0.01)
+    ).Validate()
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("gains", [1.0] * 6),
+        ("gains", [1.0] * 8),
+        ("gains", [1.0] * 6 + [0.0]),
+        ("gains", [-1.0] + [1.0] * 6),
+        ("gains", [1.0] * 6 + [math.nan]),
+        ("gains", [1.0] * 6 + [math.inf]),
+        ("gains", [1.0] * 6 + [True]),
+        ("max_linear_speed", 0.0),
+        ("max_linear_speed", math.inf),
+        ("max_angular_speed", -0.5),
+        ("max_angular_speed", math.nan),
+        ("stale_timeout", 0.0),
+        ("stale_timeout", math.nan),
+        ("period", 0.0),
+        ("period", -0.02),
+        ("period", math.inf),
+        ("damping", -1e-9),
+        ("damping", math.inf),
+        ("damping", math.nan),
+        ("damping", "1e-3"),
+        ("parametrization", "euler"),
+        ("parametrization", "ZYZ"),
+        ("coupling", "half"),
+        ("coupling", ""),
+    ],
+)
+def test_invalid_fields_are_named(field, value):
+    dut = dc.replace(ControllerConfig(), **{field: value})
+    with pytest.raises(
+        ControllerConfigError, match=rf"ControllerConfig\.{field}:"
+    ):
+        dut.Validate()
+    try:
+        dut.Validate()
+    except ControllerConfigError as e:
+        assert e.field == field
+        assert isinstance(e, ShapeServoError) and isinstance(e, ValueError)
+        assert str(e) == f"ControllerConfig.{field}: {e.problem}"
+
+
+def test_option_errors_list_the_options():
+    with pytest.raises(ControllerConfigError, match="'full', 'paper'"):
+        ControllerConfig(coupling="half").Validate()
+    with pytest.raises(
+        ControllerConfigError, match="'angular_velocity', 'zyz'"
+    ):
+        ControllerConfig(parametrization="euler").Validate()
+
+
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ("controller: {period: 0}", "controller.period"),
+        ("controller: {stale_timeout: -1}", "controller.stale_timeout"),
+        ("controller: {damping: -0.1}", "controller.damping"),
+        ("controller: {max_linear_speed: 0}", "controller.max_linear_speed"),
+        ("controller: {max_angular_speed: 0}", "controller.max_angular_speed"),
+    ],
+)
+def test_scenario_errors_name_the_key(body, field):
+    with pytest.raises(
+        ScenarioError, match=rf"'s': {field.replace('.', '[.]')}:"
+    ):
+        LoadScenarioFromString(f"s: {{{body}}}", "s")
+
+
+def test_scenario_loads_the_option_strings():
+    dut = LoadScenarioFromString(
+        "s: {controller: {coupling: paper, parametrization: zyz}}", "s"
+    )
+    assert (dut.controller.coupling, dut.controller.parametrization) == (
+        "paper",
+        "zyz",
+    )
