@@ -20,6 +20,7 @@ from drake_shapeservo.scenario.camera import (
     DepthCameraConfigError,
     ValidateDepthCameraConfig,
 )
+from drake_shapeservo.scenario.controller import ControllerConfigError
 from drake_shapeservo.scenario.poses import ResolveGripperPoses
 from drake_shapeservo.scenario.robot import RobotConfig
 from drake_shapeservo.scenario.schema import Scenario, ScenarioError
@@ -120,30 +121,12 @@ def ValidateScenario(scenario: Scenario) -> None:
     )
     _ValidateRobot(scenario.robot, need)
     need(scenario.duration > 0, "duration", "must be > 0 s.")
-    c = scenario.controller
-    need(len(c.gains) == 7, "controller.gains", "needs 7 gains.")
-    need(
-        all(g > 0 for g in c.gains),
-        "controller.gains",
-        "must all be > 0 (K is positive definite).",
-    )
-    need(c.max_linear_speed > 0, "controller.max_linear_speed", "must be > 0.")
-    need(
-        c.max_angular_speed > 0, "controller.max_angular_speed", "must be > 0."
-    )
-    need(c.damping >= 0, "controller.damping", "must be >= 0.")
-    need(
-        c.parametrization in ("angular_velocity", "zyz"),
-        "controller.parametrization",
-        f"'{c.parametrization}' is not 'angular_velocity' or 'zyz'.",
-    )
-    need(
-        c.coupling in ("full", "paper"),
-        "controller.coupling",
-        f"'{c.coupling}' is not 'full' or 'paper'.",
-    )
-    need(c.stale_timeout > 0, "controller.stale_timeout", "must be > 0 s.")
-    need(c.period > 0, "controller.period", "must be > 0 s.")
+    try:
+        scenario.controller.Validate()
+    except ControllerConfigError as e:
+        raise ScenarioError(
+            f"scenario '{scenario.name}': controller.{e.field}: {e.problem}"
+        ) from e
     t = scenario.target
     need(
         t.kind in ("initial", "explicit", "taught"),
