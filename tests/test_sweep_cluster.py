@@ -7,6 +7,7 @@ worker process mid-task.
 
 import functools
 import os
+import time
 
 import pytest
 import sweep_tasks
@@ -45,9 +46,20 @@ def cluster():
 
 
 def _WorkerPids(cluster) -> set[int]:
+    # Right after a worker dies the scheduler may still list it until its
+    # heartbeat lapses, and a broadcast to it fails: ask again until both
+    # live workers answer.
+    deadline = time.monotonic() + 60.0
     with distributed.Client(cluster.scheduler_address) as client:
-        client.wait_for_workers(2, timeout=60)
-        return set(client.run(os.getpid).values())
+        while True:
+            client.wait_for_workers(2, timeout=60)
+            try:
+                pids = set(client.run(os.getpid).values())
+            except (distributed.comm.CommClosedError, OSError):
+                pids = set()
+            if len(pids) == 2 or time.monotonic() > deadline:
+                return pids
+            time.sleep(0.5)
 
 
 def test_a_dask_cluster_runs_the_sweep_and_retries_a_dead_workers_task(
