@@ -10,10 +10,15 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from drake_shapeservo.closed_loop.errors import ClosedLoopArgumentError
-from drake_shapeservo.closed_loop.run_log import AddRunLoggers, ReadRunLog
+from drake_shapeservo.closed_loop.run_log import (
+    CONTROLLER_REASONS,
+    AddRunLoggers,
+    ReadRunLog,
+)
 from drake_shapeservo.closed_loop.simulate import ProgressFrames, RunDuration
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
+from drake_shapeservo.control import controller, law
 from drake_shapeservo.control.controller import ShapeServoControllerStatus
 from drake_shapeservo.scenario import LoadScenario
 
@@ -21,13 +26,13 @@ FPS = 30.0
 X_WE = RigidTransform(RollPitchYaw(0.3, -0.2, 1.1), [0.1, -0.2, 0.3])
 
 
-def _StandInLoop(*, centerline: bool):
+def _StandInLoop(*, centerline: bool, reason: str = "jacobian_failed"):
     """A Diagram exporting the loop's signals, each a constant."""
     builder = DiagramBuilder()
     abstract = {
         "fit_status": FitStatus(valid=False, code=FitStatusCode.JUMP),
         "controller_status": ShapeServoControllerStatus(
-            held=False, saturated=True
+            held=False, saturated=True, reason=reason
         ),
         "X_WE_measured": X_WE,
     }
@@ -70,6 +75,7 @@ def test_the_log_decodes_every_signal_frame_by_frame(centerline):
     assert np.all(log.fit_code == FitStatusCode.JUMP)
     assert log.held.dtype == bool and not log.held.any()
     assert log.saturated.dtype == bool and log.saturated.all()
+    assert log.controller_reason.tolist() == ["jacobian_failed"] * 4
     for k in range(4):
         np.testing.assert_array_equal(log.p_WE[k], X_WE.translation())
         np.testing.assert_array_equal(log.R_WE[k], X_WE.rotation().matrix())
@@ -97,8 +103,33 @@ def test_the_log_decodes_every_signal_frame_by_frame(centerline):
         "q_commanded",
         "held",
         "saturated",
+        "controller_reason",
         "centerline",
     ]
+
+
+def _Reasons(module) -> set[str]:
+    return {
+        value
+        for name, value in vars(module).items()
+        if name.startswith("REASON_") and isinstance(value, str)
+    }
+
+
+def test_the_log_numbers_every_reason_the_controller_gives():
+    # The table must hold every reason of the law and the controller, or a
+    # run would stop on a reason it cannot log.
+    assert set(CONTROLLER_REASONS) == _Reasons(law) | _Reasons(controller)
+    assert len(set(CONTROLLER_REASONS)) == len(CONTROLLER_REASONS)
+    for reason in CONTROLLER_REASONS:
+        diagram, loggers = _StandInLoop(centerline=False, reason=reason)
+        simulator = Simulator(diagram)
+        simulator.AdvanceTo(2 / FPS)
+        log = ReadRunLog(loggers, simulator.get_context(), real_time_factor=1)
+        assert log.controller_reason.tolist() == [reason] * 2
+    diagram, loggers = _StandInLoop(centerline=False, reason="new_reason")
+    with pytest.raises(RuntimeError, match="'new_reason' is not in"):
+        Simulator(diagram).AdvanceTo(1 / FPS)
 
 
 def test_the_log_does_not_depend_on_how_the_run_is_advanced():

@@ -13,8 +13,9 @@ removed, because the loggers
 - sample at the exact publish times whatever steps the caller advances in
   (a sweep may advance a whole run in one call, a progress line in chunks),
 - record a hardware run exactly like a simulated one, and
-- give everything the metrics need: the fit's validity and code and the
-  controller's held/saturated flags (as vectors) and, in simulation, the
+- give everything the metrics need: the fit's validity and code, the
+  controller's held/saturated flags and its reason (as vectors; the reason
+  as its index in :data:`CONTROLLER_REASONS`) and, in simulation, the
   true rod centreline.
 
 Each logger publishes at ``k / fps`` (k = 0, 1, ...), with the values a
@@ -38,7 +39,32 @@ from pydrake.systems.framework import (
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from drake_shapeservo.common.fit_status import FitStatus
-from drake_shapeservo.control.controller import ShapeServoControllerStatus
+from drake_shapeservo.control.controller import (
+    REASON_JACOBIAN_FAILED,
+    REASON_MODEL_INIT_FAILED,
+    REASON_NOT_STARTED,
+    REASON_STALE_ESTIMATE,
+    ShapeServoControllerStatus,
+)
+from drake_shapeservo.control.law import (
+    REASON_INVALID_ESTIMATE,
+    REASON_NON_FINITE_INPUT,
+    REASON_NON_FINITE_OUTPUT,
+    REASON_OK,
+)
+
+#: Every ``ShapeServoControllerStatus.reason``, in the order that numbers
+#: them in the log (the logged code is the index here).
+CONTROLLER_REASONS = (
+    REASON_OK,
+    REASON_NOT_STARTED,
+    REASON_INVALID_ESTIMATE,
+    REASON_STALE_ESTIMATE,
+    REASON_NON_FINITE_INPUT,
+    REASON_MODEL_INIT_FAILED,
+    REASON_JACOBIAN_FAILED,
+    REASON_NON_FINITE_OUTPUT,
+)
 
 
 class SignalAsVector(LeafSystem):
@@ -81,7 +107,19 @@ def _FitStatusVector(status: FitStatus) -> np.ndarray:
 
 
 def _ControllerStatusVector(status: ShapeServoControllerStatus) -> np.ndarray:
-    return np.array([float(status.held), float(status.saturated)])
+    """[held, saturated, reason's index in CONTROLLER_REASONS]."""
+    try:
+        reason = CONTROLLER_REASONS.index(status.reason)
+    except ValueError:
+        # A reason added to the controller and not here is a bug of this
+        # table (tests/test_run_log.py checks it against the controller).
+        raise RuntimeError(
+            f"controller reason {status.reason!r} is not in "
+            "run_log.CONTROLLER_REASONS"
+        ) from None
+    return np.array(
+        [float(status.held), float(status.saturated), float(reason)]
+    )
 
 
 def _PoseVector(X: RigidTransform) -> np.ndarray:
@@ -94,7 +132,7 @@ _ABSTRACT_SIGNALS = {
     "fit_status": (FitStatus(), 2, _FitStatusVector),
     "controller_status": (
         ShapeServoControllerStatus(),
-        2,
+        3,
         _ControllerStatusVector,
     ),
     "X_WE_measured": (RigidTransform(), 12, _PoseVector),
@@ -163,6 +201,8 @@ class ClosedLoopLog:
       q: (K, 6) measured joint positions, rad.
       q_commanded: (K, 6) joint positions commanded to the station, rad.
       held, saturated: (K,) controller flags.
+      controller_reason: (K,) the controller's reason of the frame (a
+        string of CONTROLLER_REASONS: ``ok``, or why it held).
       centerline: (K, N+1, 3) true rod centreline (simulation only; an
         empty array over hardware).
       real_time_factor: simulated seconds per wall-clock second of the run
@@ -180,6 +220,7 @@ class ClosedLoopLog:
     q_commanded: np.ndarray
     held: np.ndarray
     saturated: np.ndarray
+    controller_reason: np.ndarray
     centerline: np.ndarray
     real_time_factor: float
 
@@ -217,7 +258,7 @@ def ReadRunLog(
     keep = times > 0.0
     rows = {name: values[keep] for name, values in data.items()}
     fit = rows["fit_status"]  # [valid, code]
-    ctl = rows["controller_status"]  # [held, saturated]
+    ctl = rows["controller_status"]  # [held, saturated, reason]
     X = rows["X_WE_measured"]  # [p (3), R (9, row-major)]
     num_frames = int(keep.sum())
     centerline = rows.get("rod.centerline")
@@ -233,6 +274,9 @@ def ReadRunLog(
         q_commanded=rows["ur3.position_commanded"],
         held=ctl[:, 0] > 0.5,
         saturated=ctl[:, 1] > 0.5,
+        controller_reason=np.asarray(CONTROLLER_REASONS)[
+            ctl[:, 2].astype(np.int64)
+        ],
         centerline=(
             np.asarray([])
             if centerline is None
