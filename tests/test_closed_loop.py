@@ -4,18 +4,22 @@ import copy
 import dataclasses as dc
 import io
 import json
+import re
 
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from drake_shapeservo.analysis.tables import MetricsToJson
 from drake_shapeservo.closed_loop import (
     BuildClosedLoop,
+    HardwareLinkLostError,
     MeasureClosedLoop,
     RunClosedLoop,
     SimulateClosedLoop,
     WriteClosedLoopOutputs,
 )
+from drake_shapeservo.closed_loop.run import RecordLinkLost
 from drake_shapeservo.closed_loop.run_log import ReadRunLog
 from drake_shapeservo.control.controller import ShapeServoController
 from drake_shapeservo.control.law import ServoGains, ServoLimits
@@ -61,6 +65,26 @@ def test_closed_loop_cuts_the_shape_error(scenario, tmp_path):
         assert key in metrics
     assert set(metrics["final_error"]) >= {"radius_m", "center_m", "normal_deg"}
     assert metrics["scenario"] == "paper_bend"
+    # 3 s is not enough for paper_bend (about 4.6 s): the run says so, and
+    # with the numbers that decide it.
+    assert list(metrics)[:2] == ["outcome", "outcome_description"]
+    assert metrics["outcome"] == "not_converged"
+    assert metrics["convergence_time_s"] is None
+    assert metrics["outcome_description"].startswith(
+        "NOT converged after 3.0 s: normalised error "
+    )
+    error = metrics["convergence_error"]
+    assert error["final"] > error["threshold"] > 0
+    assert error["threshold"] == pytest.approx(
+        0.05 * metrics["normalised_error"]["initial"]
+    )
+    assert metrics["run_time_s"] == pytest.approx(3.0)
+    # The controller holds only before its first update (not_started).
+    log = np.load(tmp_path / "log.npz")
+    held = log["held"]
+    assert sum(metrics["hold_reasons"].values()) == held.sum()
+    assert set(metrics["hold_reasons"]) <= {"not_started"}
+    assert set(log["controller_reason"][~held]) == {"ok"}
     assert metrics["valid_fraction"] == 1.0
     assert metrics["joint_limit_fraction"] == 0.0
     # At most 4 admissible shape directions (7 features - |n| = 1 - F on
@@ -82,7 +106,6 @@ def test_closed_loop_cuts_the_shape_error(scenario, tmp_path):
         "log.npz",
     ):
         assert (tmp_path / name).stat().st_size > 1000
-    log = np.load(tmp_path / "log.npz")
     assert log["y"].shape == (90, 7)
     np.testing.assert_allclose(log["y_desired"], result.y_desired)
 
@@ -132,6 +155,7 @@ def test_the_run_log_holds_what_the_loop_showed_at_each_frame(
         assert log.fit_code[k] == status.code
         assert log.held[k] == ctl.held
         assert log.saturated[k] == ctl.saturated
+        assert log.controller_reason[k] == ctl.reason
         np.testing.assert_array_equal(log.p_WE[k], X_WE.translation())
         np.testing.assert_array_equal(log.R_WE[k], X_WE.rotation().matrix())
         np.testing.assert_array_equal(log.V_WE[k], row["V_WE_commanded"])
@@ -156,15 +180,34 @@ def test_the_run_log_holds_what_the_loop_showed_at_each_frame(
             np.testing.assert_array_equal(
                 simulated.Arrays()[name], value, err_msg=name
             )
-    lines = stream.getvalue().splitlines()
-    assert len(lines) == 4 and lines[1].startswith("[" + "#" * 30 + "]")
-    assert "t =   0.5/0.5 s" in lines[1]
+    # Per run: the quantity's definition, the first and the last frame,
+    # the outcome (the same both times, but for the real-time factor).
+    lines = re.sub(r"rtf [0-9.]+", "rtf -", stream.getvalue()).splitlines()
+    assert len(lines) == 8 and lines[:4] == lines[4:]
+    assert lines[0].startswith("progress: normalised error = sqrt(")
+    assert "L = 0.5 m" in lines[0]
+    assert lines[2].startswith("[" + "#" * 20 + "]")
+    assert "t =   0.5/0.5 s" in lines[2]
+    assert "normalised error" in lines[2] and "converges <" in lines[2]
+    assert lines[3] == "outcome: NOT converged [not_converged]"
     # Build, simulate and measure write nothing; the write step does.
     metrics = MeasureClosedLoop(loop, simulated)
     assert metrics["num_frames"] == 15
     assert metrics["real_time_factor"] == simulated.real_time_factor
     np.testing.assert_array_equal(metrics["y_desired"], shapes[1])
     assert not list(tmp_path.iterdir())
+    # Over hardware, a run ended by a lost link is measured up to the loss
+    # and its metrics.json written (no figures: the process should end).
+    lost = HardwareLinkLostError("no robot status", log=simulated)
+    RecordLinkLost(loop, lost, tmp_path / "lost")
+    assert [f.name for f in (tmp_path / "lost").iterdir()] == ["metrics.json"]
+    recorded = json.loads((tmp_path / "lost" / "metrics.json").read_text())
+    assert recorded == json.loads(MetricsToJson(lost.metrics))
+    assert recorded["outcome"] == "link_lost"
+    assert recorded["outcome_description"].startswith(
+        "NOT converged: robot link lost after 0.5 s"
+    )
+    assert recorded["num_frames"] == 15
     files = WriteClosedLoopOutputs(tmp_path / "out", loop, simulated, metrics)
     assert [f.name for f in files] == [
         "metrics.json",

@@ -28,8 +28,9 @@ add a subcommand, write its module and list its ``COMMAND`` in
 Exit codes: 0 on success; 2 on a usage error or any ShapeServoError (a bad
 file, scenario or option, an unfittable cloud, an infeasible target), with
 one line on stderr naming the subcommand and the problem; 3 when the robot
-or camera link fails (no driver, link lost). Any other exception is a bug
-and keeps its traceback.
+or camera link fails (no driver, link lost); 4 when ``simulate`` ran and did
+not converge (``errors`` lists them). Any other exception is a bug and
+keeps its traceback.
 """
 
 from drake_shapeservo.cli.app import (
@@ -41,6 +42,8 @@ from drake_shapeservo.cli.app import (
 from drake_shapeservo.cli.errors import (
     EXIT_HARDWARE_ERROR,
     EXIT_INPUT_ERROR,
+    EXIT_NOT_CONVERGED,
+    EXIT_SUCCESS,
     PROG,
     CommandLineError,
     LinkFailureError,
@@ -49,6 +52,8 @@ from drake_shapeservo.cli.errors import (
 __all__ = [
     "EXIT_HARDWARE_ERROR",
     "EXIT_INPUT_ERROR",
+    "EXIT_NOT_CONVERGED",
+    "EXIT_SUCCESS",
     "PROG",
     "SUBCOMMANDS",
     "CommandLineError",

@@ -82,7 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns:
         0 on success; 2 (EXIT_INPUT_ERROR) on a usage error or a
         ShapeServoError; 3 (EXIT_HARDWARE_ERROR) when the robot or camera
-        link fails.
+        link fails; 4 (EXIT_NOT_CONVERGED) when ``simulate`` did not
+        converge (the subcommand's own code).
     """
     parser = MakeArgumentParser()
     try:

@@ -1,5 +1,14 @@
 """Exit codes of the command line and the errors its subcommands raise.
 
+Exit codes (``simulate --help`` lists them in its epilog):
+
+- 0 (:data:`EXIT_SUCCESS`): done; for ``simulate``, the run converged.
+- 2 (:data:`EXIT_INPUT_ERROR`): a usage error or an error the user can fix.
+- 3 (:data:`EXIT_HARDWARE_ERROR`): the robot or camera link failed.
+- 4 (:data:`EXIT_NOT_CONVERGED`): ``simulate`` ran to the end and did not
+  converge (outcome ``not_converged`` or ``held`` in metrics.json); the
+  outputs are written as for a converged run.
+
 The command line maps errors to exit codes in one place (``app.main``):
 
 - :class:`LinkFailureError`: the robot or camera link failed (no driver,
@@ -20,11 +29,18 @@ from drake_shapeservo.common.errors import ShapeServoError
 
 PROG = "drake-shapeservo"
 
+#: Exit code of a command that did its job (``simulate``: converged).
+EXIT_SUCCESS = 0
+
 #: Exit code for a usage error or unprocessable input (argparse's own code).
 EXIT_INPUT_ERROR = 2
 
 #: Exit code when the robot or camera link fails (no driver, link lost).
 EXIT_HARDWARE_ERROR = 3
+
+#: Exit code of ``simulate`` when the run ended without converging (outcome
+#: ``not_converged`` or ``held``).
+EXIT_NOT_CONVERGED = 4
 
 
 class CommandLineError(ShapeServoError, ValueError):

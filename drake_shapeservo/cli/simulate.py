@@ -3,18 +3,31 @@
 Runs ``closed_loop.RunClosedLoop`` from the scenario's initial shape to its
 target and writes metrics.json, plots and log.npz; with ``--hardware`` the
 same controller runs against drake-ur-driver (or ``sim-driver``) and a
-depth camera over LCM, in real time, and a lost link exits with code 3.
+depth camera over LCM, in real time.
+
+The summary's first line is the run's outcome in words (metrics.json's
+``outcome_description``), and the exit code follows the outcome
+(:data:`EPILOG`): 0 only when the run converged, 4 when it did not
+(``not_converged`` or ``held``), 3 when the robot link was lost (metrics.json
+then records ``link_lost``), 2 for what the user must fix.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
+import textwrap
 from pathlib import Path
 
 import numpy as np
 
-from drake_shapeservo.cli.errors import CommandLineError, LinkFailureError
+from drake_shapeservo.cli.errors import (
+    EXIT_HARDWARE_ERROR,
+    EXIT_INPUT_ERROR,
+    EXIT_NOT_CONVERGED,
+    EXIT_SUCCESS,
+    CommandLineError,
+    LinkFailureError,
+)
 from drake_shapeservo.cli.options import (
     AddDurationArgument,
     AddJsonArgument,
@@ -38,7 +51,56 @@ _HARDWARE_DESCRIPTION = (
 )
 
 
+_EXIT_CODES = (
+    (EXIT_SUCCESS, 'the run converged (metrics.json: "outcome": "converged")'),
+    (
+        EXIT_INPUT_ERROR,
+        "a usage error, or a bad file, scenario, option or target (one "
+        "line on stderr says what was wrong and what to do)",
+    ),
+    (
+        EXIT_HARDWARE_ERROR,
+        "the robot or camera link failed: no driver or camera at the start, "
+        'or the robot status stopped mid-run ("outcome": "link_lost" in '
+        "metrics.json, written with the frames before the loss)",
+    ),
+    (
+        EXIT_NOT_CONVERGED,
+        'the run ended without converging: "not_converged" (the error did '
+        'not stay below its threshold) or "held" (the controller held on '
+        "nearly every frame); all outputs are written and the summary's "
+        "first line says why",
+    ),
+)
+
+EPILOG = (
+    "exit codes:\n"
+    + "\n".join(
+        textwrap.fill(
+            text,
+            width=76,
+            initial_indent=f"  {code}  ",
+            subsequent_indent=" " * 5,
+        )
+        for code, text in _EXIT_CODES
+    )
+    + "\n\n"
+    + textwrap.fill(
+        "The progress line shows the error that decides convergence: the "
+        "normalised error sqrt((|r - r_d| / L)^2 + (|p_C - p_Cd| / L)^2 + "
+        "angle(n, n_d)^2) (L the rod length, the angle in rad; "
+        "dimensionless) after a trailing median over the last 0.2 s; the "
+        "run converges once it stays below 5% of its first value.",
+        width=78,
+    )
+)
+"""The ``simulate --help`` epilog: the exit codes and the progress line's
+quantity."""
+
+
 def _AddArguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = EPILOG
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     AddScenarioArguments(parser)
     AddDurationArgument(
         parser, help="simulated time in seconds (default: the scenario's)"
@@ -137,22 +199,29 @@ def _Run(args: argparse.Namespace) -> int:
             # None: the scenario's hardware.link_lost_timeout.
             link_lost_timeout=args.link_timeout,
         )
-    except (HardwareTimeoutError, HardwareLinkLostError) as e:
+    except HardwareTimeoutError as e:
         raise LinkFailureError(str(e)) from e
+    except HardwareLinkLostError as e:
+        recorded = (
+            ""
+            if e.metrics is None
+            else f" The frames before the loss are measured in {output}/"
+            "metrics.json (outcome link_lost)."
+        )
+        raise LinkFailureError(str(e) + recorded) from e
     _PrintMetrics(args, scenario.name, result.metrics, output)
-    return 0
+    return ExitCode(result.metrics["outcome"])
 
 
-def _Mm(metres) -> str:
-    if metres is None or not math.isfinite(metres):
-        return "n/a"
-    return f"{metres * 1e3:.2f} mm"
-
-
-def _Deg(degrees) -> str:
-    if degrees is None or not math.isfinite(degrees):
-        return "n/a"
-    return f"{degrees:.2f} deg"
+def ExitCode(outcome: str) -> int:
+    """The exit code of a run that ended with ``outcome`` (metrics.json's
+    ``outcome``): 0 converged, 3 link_lost, 4 not_converged or held."""
+    return {
+        "converged": EXIT_SUCCESS,
+        "not_converged": EXIT_NOT_CONVERGED,
+        "held": EXIT_NOT_CONVERGED,
+        "link_lost": EXIT_HARDWARE_ERROR,
+    }[outcome]
 
 
 def _PrintMetrics(
@@ -163,17 +232,17 @@ def _PrintMetrics(
 
         print(MetricsToJson(metrics, indent=None))
         return
-    final = metrics["final_error"]
     conv = metrics["convergence_time_s"]
+    print(metrics["outcome_description"])
     print(f"scenario          {name}")
-    print(
-        "final error       "
-        f"radius {_Mm(final['radius_m'])}, centre {_Mm(final['center_m'])}, "
-        f"normal {_Deg(final['normal_deg'])}"
-    )
     print(
         "convergence time  "
         + ("never (within the run)" if conv is None else f"{conv:.2f} s")
+    )
+    held = metrics["held_fraction"]
+    print(
+        f"held fraction     {held:.3f}"
+        + "".join(f", {r} {n}" for r, n in metrics["hold_reasons"].items())
     )
     print(f"valid fraction    {metrics['valid_fraction']:.3f}")
     print(f"real-time factor  {metrics['real_time_factor']:.2f}")

@@ -7,10 +7,13 @@ build, simulate and measure without writing anything:
   the target (taught, explicit or initial) and builds the Diagram with the
   run's loggers; returns a :class:`ClosedLoop` handle;
 - :func:`SimulateClosedLoop` (``simulate``): simulates it with a progress
-  line (sim time, real-time factor, shape error); returns the
+  line (sim time, real-time factor, the error that decides convergence)
+  that ends with the run's outcome; returns the
   :class:`ClosedLoopLog` that Drake's loggers recorded at every camera frame
   (``run_log`` says why those and not a per-frame Python loop);
-- :func:`MeasureClosedLoop` (``measure``): the metrics dict;
+- :func:`MeasureClosedLoop` (``measure``): the metrics dict, led by the
+  run's ``outcome`` (``converged``, ``not_converged``, ``held`` or
+  ``link_lost``, defined by ``outcome.RunOutcome``);
 - :func:`WriteClosedLoopOutputs` (``outputs``): writes to ``output_dir``
 
   - ``metrics.json``: ``final_error`` {``radius_m``, ``center_m``,

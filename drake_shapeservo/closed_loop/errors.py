@@ -8,4 +8,16 @@ class ClosedLoopArgumentError(ShapeServoError, ValueError):
 
 
 class HardwareLinkLostError(ShapeServoError, RuntimeError):
-    """The robot status stopped arriving during a hardware run."""
+    """The robot status stopped arriving during a hardware run.
+
+    Attributes:
+      log: the frames logged up to the loss (a ``run_log.ClosedLoopLog``),
+        or None.
+      metrics: the run's metrics up to the loss (outcome ``link_lost``) once
+        RunClosedLoop measured them, or None.
+    """
+
+    def __init__(self, message: str, *, log=None):
+        super().__init__(message)
+        self.log = log
+        self.metrics = None

@@ -1,34 +1,134 @@
 """Measuring a run: its log turned into the metrics dict (metrics.json).
 
 :func:`MeasureClosedLoop` is ``analysis.metrics.RunMetrics`` of the log
-with the scenario's gains and error scales, plus what only the closed loop
-knows: the shape subspace at the start (arc model), the target and initial
-shape, the joint-limit fraction, the controller options and, over hardware,
-the LCM channels.
+with the scenario's gains and the convergence metric's error scales, plus
+what only the closed loop knows: the outcome (``outcome``), the hold
+reasons, the shape subspace at the start (arc model), the target and
+initial shape, the joint-limit fraction, the controller options and, over
+hardware, the LCM channels.
+
+The convergence metric (docs/design.md 6) is defined here once, for the
+metrics and for the progress line: :func:`ConvergenceError` is the
+normalised error
+
+    e = sqrt((|r - r_d| / L)^2 + (|p_C - p_Cd| / L)^2 + angle(n, n_d)^2)
+
+(L the rod length in m, the angle in rad; dimensionless), after a trailing
+median over :data:`CONVERGENCE_SMOOTHING_S`; the run converges at the
+first frame from which it stays below :data:`CONVERGENCE_FRACTION` of its
+first valid value (:func:`ConvergenceThreshold`).
 """
 
 import numpy as np
 
-from drake_shapeservo.analysis.metrics import ErrorScales, RunMetrics
+from drake_shapeservo.analysis.convergence import TrailingMedian
+from drake_shapeservo.analysis.metrics import (
+    ErrorScales,
+    NormalisedError,
+    RunMetrics,
+)
 from drake_shapeservo.analysis.subspace import AchievableShapeSubspace
 from drake_shapeservo.closed_loop.build import ClosedLoop
+from drake_shapeservo.closed_loop.outcome import (
+    DescribeOutcome,
+    HoldReasonCounts,
+    RunOutcome,
+)
 from drake_shapeservo.closed_loop.run_log import ClosedLoopLog
 from drake_shapeservo.control.jacobian import ArcShapeModel
+from drake_shapeservo.scenario import Scenario
+
+CONVERGENCE_FRACTION = 0.05
+"""A run converges once its smoothed normalised error stays below this
+fraction of its first valid value."""
+
+CONVERGENCE_SMOOTHING_S = 0.2
+"""Window of the trailing median of the normalised error, s: a single
+noisy frame near the end cannot undo a convergence, a relapse longer than
+half the window does (analysis.convergence.TrailingMedian)."""
 
 
-def MeasureClosedLoop(loop: ClosedLoop, log: ClosedLoopLog) -> dict:
+def ConvergenceErrorScales(scenario: Scenario) -> ErrorScales:
+    """The convergence metric's scales: the rod length L for radius and
+    centre, 1 rad for the normal.
+
+    One length scale for radius and centre and the angle in radians (an
+    angle error of 1 cm / L rad counts like a 1 cm error): components that
+    start near their target are not inflated to dominate the convergence
+    test with their noise.
+    """
+    return ErrorScales.Uniform(scenario.rod.length)
+
+
+def ConvergenceError(
+    scenario: Scenario,
+    t: np.ndarray,
+    y: np.ndarray,
+    valid: np.ndarray,
+    y_desired: np.ndarray,
+) -> np.ndarray:
+    """The error that decides convergence, frame by frame (dimensionless).
+
+    The normalised error with :func:`ConvergenceErrorScales` (see the module
+    docstring) after a trailing median over CONVERGENCE_SMOOTHING_S: the
+    series whose ConvergenceTime with CONVERGENCE_FRACTION is the run's
+    ``convergence_time_s`` (plus t[0]), and the value the progress line
+    shows.
+
+    Args:
+      scenario: the set-up (the rod length).
+      t: (K,) frame times, s.
+      y: (K, 7) estimated features in W.
+      valid: (K,) bool, the frames whose fit was valid.
+      y_desired: (7,) the target.
+
+    Returns:
+      (K,) the smoothed normalised error; NaN where no valid frame is in
+      the window.
+    """
+    e = NormalisedError(
+        y, y_desired, scales=ConvergenceErrorScales(scenario), valid=valid
+    )
+    return TrailingMedian(t, e, window_s=CONVERGENCE_SMOOTHING_S)
+
+
+def ConvergenceThreshold(error: np.ndarray) -> float:
+    """The value under which ``error`` (ConvergenceError) must stay for the
+    run to converge: CONVERGENCE_FRACTION of its first finite value (NaN if
+    it has none)."""
+    finite = np.asarray(error, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    if finite.size == 0:
+        return float("nan")
+    return CONVERGENCE_FRACTION * float(finite[0])
+
+
+def MeasureClosedLoop(
+    loop: ClosedLoop, log: ClosedLoopLog, *, link_lost: bool = False
+) -> dict:
     """The metrics of a run (as written to metrics.json).
 
-    Keys: those of ``analysis.metrics.RunMetrics`` (``final_error``,
-    ``convergence_time_s``, ``real_time_factor``, ``valid_fraction``, ...),
-    then ``shape_subspace_at_start``, ``y_desired``, ``y_initial``,
-    ``hardware`` (over hardware only: LCM URL, channels, initial joints),
-    ``joint_limit_fraction`` and ``controller`` (parametrization, coupling,
-    project_admissible).
+    Keys: ``outcome`` (``converged``, ``not_converged``, ``held`` or
+    ``link_lost``; ``outcome.RunOutcome`` defines them),
+    ``outcome_description`` (the outcome in words), ``hold_reasons`` (the
+    held frames counted by the controller's reason, most first),
+    ``run_time_s`` (the time of the last frame, s) and
+    ``convergence_error`` {``final``: ConvergenceError at the last frame
+    (as the progress line's last value), ``threshold``: the value to stay
+    under}; those
+    of ``analysis.metrics.RunMetrics`` (``final_error``,
+    ``convergence_time_s``, ``real_time_factor``, ``valid_fraction``,
+    ``held_fraction``, ...), then ``shape_subspace_at_start``,
+    ``y_desired``, ``y_initial``, ``hardware`` (over hardware only: LCM
+    URL, channels, initial joints), ``joint_limit_fraction`` and
+    ``controller`` (parametrization, coupling, project_admissible).
 
     Args:
       loop: the loop that ran.
-      log: its log (SimulateClosedLoop).
+      log: its log (SimulateClosedLoop; over hardware, the frames up to a
+        lost link).
+      link_lost: the run was ended by a lost robot link (outcome
+        ``link_lost``).
 
     Raises:
       AnalysisInputError: the log has no valid frame.
@@ -46,12 +146,12 @@ def MeasureClosedLoop(loop: ClosedLoop, log: ClosedLoopLog) -> dict:
         held=log.held,
         saturated=log.saturated,
         gains=np.asarray(scenario.controller.gains, dtype=float),
-        # One length scale for radius and centre (the rod length L) and the
-        # angle in radians (an angle error of 1 cm / L rad counts like a
-        # 1 cm error): components that start near their target are not
-        # inflated to dominate the convergence test with their noise.
-        scales=ErrorScales.Uniform(scenario.rod.length),
+        scales=ConvergenceErrorScales(scenario),
+        fraction=CONVERGENCE_FRACTION,
+        smoothing_s=CONVERGENCE_SMOOTHING_S,
     )
+    # The outcome first: it is what a reader of metrics.json looks for.
+    metrics = {**_OutcomeMetrics(loop, log, metrics, link_lost), **metrics}
     metrics["shape_subspace_at_start"] = _ShapeSubspaceSummary(loop)
     metrics["y_desired"] = loop.y_desired.tolist()
     metrics["y_initial"] = loop.initial.y.tolist()
@@ -72,6 +172,38 @@ def MeasureClosedLoop(loop: ClosedLoop, log: ClosedLoopLog) -> dict:
         "project_admissible": scenario.controller.project_admissible,
     }
     return metrics
+
+
+def _OutcomeMetrics(
+    loop: ClosedLoop, log: ClosedLoopLog, metrics: dict, link_lost: bool
+) -> dict:
+    """``outcome``, ``outcome_description``, ``hold_reasons``,
+    ``run_time_s`` and ``convergence_error`` of a run whose RunMetrics are
+    ``metrics``."""
+    error = ConvergenceError(
+        loop.scenario, log.t, log.y, log.valid, loop.y_desired
+    )
+    outcome = {
+        "outcome": RunOutcome(
+            convergence_time_s=metrics["convergence_time_s"],
+            error=error,
+            valid=log.valid,
+            held=log.held,
+            link_lost=link_lost,
+        ),
+        "hold_reasons": HoldReasonCounts(log.held, log.controller_reason),
+        "run_time_s": float(log.t[-1]),
+        "convergence_error": {
+            "final": float(error[-1]),
+            "threshold": ConvergenceThreshold(error),
+        },
+    }
+    description = DescribeOutcome({**metrics, **outcome})
+    return {
+        "outcome": outcome.pop("outcome"),
+        "outcome_description": description,
+        **outcome,
+    }
 
 
 def _ShapeSubspaceSummary(loop: ClosedLoop) -> dict:

@@ -6,7 +6,9 @@ from pathlib import Path
 import numpy as np
 from pydrake.geometry import Meshcat
 
-from drake_shapeservo.closed_loop.build import BuildClosedLoop
+from drake_shapeservo.analysis.tables import MetricsToJson
+from drake_shapeservo.closed_loop.build import BuildClosedLoop, ClosedLoop
+from drake_shapeservo.closed_loop.errors import HardwareLinkLostError
 from drake_shapeservo.closed_loop.measure import MeasureClosedLoop
 from drake_shapeservo.closed_loop.outputs import WriteClosedLoopOutputs
 from drake_shapeservo.closed_loop.simulate import (
@@ -50,7 +52,11 @@ def RunClosedLoop(
     """Runs the closed loop from y0 to y_d, simulated or over LCM.
 
     BuildClosedLoop, SimulateClosedLoop, MeasureClosedLoop and (with an
-    ``output_dir``) WriteClosedLoopOutputs, in turn.
+    ``output_dir``) WriteClosedLoopOutputs, in turn. A run ended by a lost
+    robot link is measured up to the loss (outcome ``link_lost``, in the
+    error's ``metrics``) and, with an ``output_dir``, its metrics.json is
+    written before the error propagates (the figures and log.npz are not:
+    a controller whose driver died should end at once).
 
     Args:
       scenario: the set-up.
@@ -76,7 +82,9 @@ def RunClosedLoop(
       ClosedLoopArgumentError: duration or link_lost_timeout out of range.
       HardwareTimeoutError: over hardware, no status or image at the start.
       HardwareLinkLostError: over hardware, the status stopped mid-run
-        (the station held from ``hardware.status_timeout`` on).
+        (the station held from ``hardware.status_timeout`` on); its
+        ``metrics`` are those of the frames before (None if none was
+        valid).
       TargetError: the target cannot be measured or is infeasible.
     """
     # Checked before the (slow) build.
@@ -88,12 +96,16 @@ def RunClosedLoop(
         hardware=hardware,
         link_lost_timeout=link_lost_timeout,
     )
-    log = SimulateClosedLoop(
-        loop,
-        duration=duration,
-        progress=progress,
-        progress_stream=progress_stream,
-    )
+    try:
+        log = SimulateClosedLoop(
+            loop,
+            duration=duration,
+            progress=progress,
+            progress_stream=progress_stream,
+        )
+    except HardwareLinkLostError as lost:
+        RecordLinkLost(loop, lost, output_dir)
+        raise
     metrics = MeasureClosedLoop(loop, log)
     files = []
     if output_dir is not None:
@@ -105,3 +117,27 @@ def RunClosedLoop(
         y_initial=loop.initial.y,
         output_files=files,
     )
+
+
+def RecordLinkLost(
+    loop: ClosedLoop, lost: HardwareLinkLostError, output_dir
+) -> None:
+    """Measures the frames before a lost link into ``lost.metrics`` and
+    writes them as output_dir/metrics.json.
+
+    Nothing is measured without a valid frame (there is nothing to
+    measure), and nothing else is written: the figures take seconds, and a
+    controller whose driver died should end at once.
+
+    Args:
+      loop: the loop that ran.
+      lost: the error SimulateClosedLoop raised (its ``log``).
+      output_dir: where metrics.json goes (created); None writes nothing.
+    """
+    if lost.log is None or not lost.log.valid.any():
+        return
+    lost.metrics = MeasureClosedLoop(loop, lost.log, link_lost=True)
+    if output_dir is not None:
+        out = Path(output_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(MetricsToJson(lost.metrics) + "\n")

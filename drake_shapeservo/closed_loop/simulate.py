@@ -3,6 +3,18 @@
 :func:`SimulateClosedLoop` advances a :class:`~build.ClosedLoop` for the
 run's duration (in real time over hardware, ending the run if the robot
 status stops) and returns what the run's loggers recorded (``run_log``).
+
+The progress line shows the error that decides convergence
+(``measure.ConvergenceError``: the normalised error after its trailing
+median, dimensionless) next to the value it must stay under, and its last
+line the run's outcome (``outcome.RunOutcome``), e.g. (lines cut)::
+
+    progress: normalised error = sqrt((|r - r_d| / L)^2 + ...
+    [######..............] t =   4.5/15.0 s  rtf 1.10  normalised error ...
+        0.0123  (converges < 0.00943)
+    [####################] t =  15.0/15.0 s  rtf 1.12  normalised error ...
+        0.00105 (converges < 0.00943)
+    outcome: converged in 4.63 s [converged]
 """
 
 import sys
@@ -12,13 +24,20 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
+from drake_shapeservo.analysis.convergence import ConvergenceTime
 from drake_shapeservo.closed_loop.build import ClosedLoop
 from drake_shapeservo.closed_loop.errors import (
     ClosedLoopArgumentError,
     HardwareLinkLostError,
 )
+from drake_shapeservo.closed_loop.measure import (
+    CONVERGENCE_FRACTION,
+    CONVERGENCE_SMOOTHING_S,
+    ConvergenceError,
+    ConvergenceThreshold,
+)
+from drake_shapeservo.closed_loop.outcome import RunOutcome
 from drake_shapeservo.closed_loop.run_log import ClosedLoopLog, ReadRunLog
-from drake_shapeservo.common.arc_feature import CENTER, RADIUS
 from drake_shapeservo.hardware.ur_messages import WallClockMicroseconds
 from drake_shapeservo.scenario import HardwareConfig, Scenario
 
@@ -56,26 +75,121 @@ class _Progress:
         self._enabled = enabled
         self._tty = enabled and hasattr(stream, "isatty") and stream.isatty()
 
-    def Update(self, t: float, wall: float, error_mm: float) -> None:
+    def _Write(self, line: str, *, in_place: bool = False) -> None:
         if not self._enabled:
             return
-        frac = min(1.0, t / self._duration)
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
-        rtf = t / wall if wall > 0 else float("nan")
-        line = (
-            f"[{bar}] t = {t:5.1f}/{self._duration:.1f} s  "
-            f"rtf {rtf:4.2f}  |e| {error_mm:7.2f} mm"
-        )
-        if self._tty:
-            self._stream.write("\r" + line)
+        if self._tty and in_place:
+            # Clear to the end of the line: the previous one may be longer.
+            self._stream.write("\r" + line + "\x1b[K")
         else:
             self._stream.write(line + "\n")
         self._stream.flush()
 
-    def Close(self) -> None:
+    def Start(self, rod_length: float) -> None:
+        """Names the quantity the lines show."""
+        self._Write(
+            "progress: normalised error = sqrt((|r - r_d| / L)^2 + "
+            f"(|p_C - p_Cd| / L)^2 + angle(n, n_d)^2) (L = {rod_length:g} m,"
+            f" angle in rad; dimensionless), median over the last "
+            f"{CONVERGENCE_SMOOTHING_S:g} s; the run converges once it "
+            f"stays below {100 * CONVERGENCE_FRACTION:g}% of its first value"
+        )
+
+    def Update(
+        self, t: float, wall: float, error: float, threshold: float
+    ) -> None:
+        frac = min(1.0, t / self._duration)
+        bar = "#" * int(20 * frac) + "." * (20 - int(20 * frac))
+        rtf = t / wall if wall > 0 else float("nan")
+        self._Write(
+            f"[{bar}] t = {t:5.1f}/{self._duration:.1f} s  "
+            f"rtf {rtf:4.2f}  normalised error {_Number(error):<7} "
+            f"(converges < {_Number(threshold)})",
+            in_place=True,
+        )
+
+    def Finish(self, outcome: str) -> None:
+        """Ends the bar with the run's outcome (a few words)."""
         if self._tty:
             self._stream.write("\n")
-            self._stream.flush()
+        self._Write(f"outcome: {outcome}")
+
+
+def _Number(value: float) -> str:
+    return "n/a" if not np.isfinite(value) else f"{value:.3g}"
+
+
+def ProgressError(loop: ClosedLoop, log: ClosedLoopLog) -> tuple[float, float]:
+    """What the progress line shows after the last frame of ``log``.
+
+    Args:
+      loop: the loop being simulated.
+      log: its frames so far (ReadRunLog).
+
+    Returns:
+      ``(error, threshold)``: the error that decides convergence
+      (measure.ConvergenceError, dimensionless) at the last frame, and the
+      value it must stay under (measure.ConvergenceThreshold); NaN while
+      no valid frame is in the window, or before the first valid frame.
+    """
+    scenario, y_d = loop.scenario, loop.y_desired
+    if log.t.size == 0:
+        return float("nan"), float("nan")
+    # The trailing median needs only the frames in its window; the
+    # threshold only the first valid frame (there, the median is the
+    # frame's own error). Both are measure's functions of those frames.
+    tail = max(
+        0,
+        int(np.searchsorted(log.t, log.t[-1] - CONVERGENCE_SMOOTHING_S)) - 1,
+    )
+    error = ConvergenceError(
+        scenario, log.t[tail:], log.y[tail:], log.valid[tail:], y_d
+    )[-1]
+    if not log.valid.any():
+        return float(error), float("nan")
+    first = int(np.argmax(log.valid))
+    threshold = ConvergenceThreshold(
+        ConvergenceError(
+            scenario,
+            log.t[first : first + 1],
+            log.y[first : first + 1],
+            log.valid[first : first + 1],
+            y_d,
+        )
+    )
+    return float(error), threshold
+
+
+def ProgressOutcome(
+    loop: ClosedLoop, log: ClosedLoopLog, *, link_lost: bool = False
+) -> str:
+    """The progress line's last words: the run's outcome (RunOutcome, with
+    the convergence time of measure's convergence metric)."""
+    if log.t.size == 0:
+        return "link lost before the first frame" if link_lost else "no frame"
+    error = ConvergenceError(
+        loop.scenario, log.t, log.y, log.valid, loop.y_desired
+    )
+    t_conv = ConvergenceTime(log.t, error, fraction=CONVERGENCE_FRACTION)
+    convergence_time_s = None if t_conv is None else t_conv - log.t[0]
+    outcome = RunOutcome(
+        convergence_time_s=convergence_time_s,
+        error=error,
+        valid=log.valid,
+        held=log.held,
+        link_lost=link_lost,
+    )
+    words = {
+        "converged": "converged",
+        "not_converged": "NOT converged",
+        "held": "NOT converged (the controller held)",
+        "link_lost": "NOT converged: robot link lost",
+    }[outcome]
+    if outcome == "converged" and convergence_time_s is not None:
+        words += f" in {convergence_time_s:.2f} s"
+    elif outcome == "converged":
+        words += " (stayed at the target from the start)"
+    return f"{words} [{outcome}]"
 
 
 def _LinkMonitor(station, link_lost_timeout: float, lost: dict):
@@ -123,8 +237,9 @@ def SimulateClosedLoop(
     Args:
       loop: from BuildClosedLoop (each call simulates it afresh).
       duration: simulated time, s (default: scenario.duration).
-      progress: print a progress line (sim time, real-time factor and
-        |[r, p_C] - [r_d, p_Cd]| in mm).
+      progress: print a progress line (sim time, real-time factor, the
+        error that decides convergence and its threshold; ProgressError)
+        and at the end the outcome (ProgressOutcome).
       progress_stream: where progress goes (default stderr).
 
     Returns:
@@ -134,7 +249,8 @@ def SimulateClosedLoop(
     Raises:
       ClosedLoopArgumentError: duration not > 0.
       HardwareLinkLostError: over hardware, the status stopped mid-run (the
-        station held from ``hardware.status_timeout`` on).
+        station held from ``hardware.status_timeout`` on); its ``log`` holds
+        the frames up to then.
     """
     scenario = loop.scenario
     duration = RunDuration(scenario, duration)
@@ -150,9 +266,8 @@ def SimulateClosedLoop(
         loop.meshcat.StartRecording()
     simulator.Initialize()
 
-    y_port = loop.shape_servo.GetOutputPort("shape_feature")
-    loop_context = loop.shape_servo.GetMyContextFromRoot(context)
     bar = _Progress(duration, progress_stream or sys.stderr, progress)
+    bar.Start(scenario.rod.length)
     frame_period = 1.0 / scenario.camera.config.fps
     num_frames = int(np.floor(duration / frame_period + 1e-9))
     wall_start = time.perf_counter()
@@ -161,11 +276,16 @@ def SimulateClosedLoop(
         simulator.AdvanceTo(t)
         if lost:
             break
-        e = np.asarray(y_port.Eval(loop_context)) - loop.y_desired
-        error_mm = np.hypot(e[RADIUS], np.linalg.norm(e[CENTER])) * 1e3
-        bar.Update(t, time.perf_counter() - wall_start, error_mm)
+        if progress:
+            so_far = ReadRunLog(loop.loggers, context, real_time_factor=0.0)
+            error, threshold = ProgressError(loop, so_far)
+            bar.Update(t, time.perf_counter() - wall_start, error, threshold)
     wall = time.perf_counter() - wall_start
-    bar.Close()
+    # A lost link ends the run early: its factor is over the time it ran.
+    simulated = context.get_time() if lost else duration
+    log = ReadRunLog(loop.loggers, context, real_time_factor=simulated / wall)
+    if progress:
+        bar.Finish(ProgressOutcome(loop, log, link_lost=bool(lost)))
     if lost:
         raise HardwareLinkLostError(
             f"no robot status on '{scenario.hardware.status_channel}' for "
@@ -174,9 +294,10 @@ def SimulateClosedLoop(
             "station held (published no command) from "
             f"{scenario.hardware.status_timeout} s without status on; "
             "stopped the run. Check the driver and the network, then start "
-            "again."
+            "again.",
+            log=log,
         )
     if loop.meshcat is not None:
         loop.meshcat.StopRecording()
         loop.meshcat.PublishRecording()
-    return ReadRunLog(loop.loggers, context, real_time_factor=duration / wall)
+    return log
