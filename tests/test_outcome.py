@@ -396,3 +396,33 @@ def test_the_progress_shows_the_error_that_decides_convergence():
     assert ProgressOutcome(loop, log, link_lost=True) == (
         "NOT converged: robot link lost [link_lost]"
     )
+
+
+def test_a_run_whose_controller_holds_exits_4_and_says_why(capsys, tmp_path):
+    # The paper's Jacobian is singular at paper_bend's half circle: the
+    # controller holds on every frame with a model. Such a run used to
+    # print "convergence time never" and exit 0.
+    rc, out, err = RunMain(
+        capsys,
+        [
+            "simulate",
+            "--scenario",
+            "paper_bend_paper_jacobian",
+            "--duration",
+            1,
+            "--quiet",
+            "--output",
+            tmp_path,
+        ],
+    )
+    assert (rc, err) == (EXIT_NOT_CONVERGED, "")
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["outcome"] == "held"
+    assert set(metrics["hold_reasons"]) == {"jacobian_failed"}
+    assert metrics["hold_reasons"]["jacobian_failed"] >= 29
+    first = out.splitlines()[0]
+    assert first == metrics["outcome_description"]
+    assert first.startswith("NOT converged after 1.0 s: held on ")
+    assert "(reasons: jacobian_failed " in first
+    log = np.load(tmp_path / "log.npz")
+    assert set(log["controller_reason"][log["held"]]) == {"jacobian_failed"}
