@@ -5,6 +5,10 @@ import pytest
 
 from drake_shapeservo.analysis.metrics import ShapeErrors
 from drake_shapeservo.analysis.plots import (
+    GRIPPER_END_MARKER_SIZE,
+    GRIPPER_TRAJECTORY_ZORDER,
+    CircleAngles,
+    CirclePoints,
     MakeArcFitsFigure,
     MakeGripperTrajectoryFigure,
     MakeJacobianValidationFigure,
@@ -102,6 +106,48 @@ def test_gripper_trajectory_plot(tmp_path):
         )
     )
     _AssertPng(PlotGripperTrajectory(tmp_path / "t2.png", p_WE, y=Y0))
+
+
+def test_gripper_path_is_drawn_above_small_hollow_end_markers():
+    t, y = _Run(50)
+    p_WE = y[:, 1:4] + 0.01  # any path with gaps
+    dut = MakeGripperTrajectoryFigure(p_WE, y=y)
+    ax = dut.axes[0]
+    # mplot3d would sort the artists by depth and ignore zorder.
+    assert ax.computed_zorder is False
+    path = next(a for a in ax.lines if a.get_label() == "gripper path")
+    markers = ax.collections
+    assert [m.get_label() for m in markers] == ["start", "end"]
+    assert path.get_zorder() == GRIPPER_TRAJECTORY_ZORDER["path"]
+    assert all(path.get_zorder() > m.get_zorder() for m in markers)
+    fits = [a for a in ax.lines if a is not path]
+    assert all(m.get_zorder() > f.get_zorder() for m in markers for f in fits)
+    for m in markers:
+        np.testing.assert_array_equal(m.get_sizes(), [GRIPPER_END_MARKER_SIZE])
+        assert m.get_facecolor().size == 0 or np.all(
+            m.get_facecolor()[:, 3] == 0
+        )
+    # Start and end sit on the first and last finite samples (40-49 are
+    # gaps).
+    start = np.array(markers[0]._offsets3d).ravel()
+    np.testing.assert_allclose(start, p_WE[0])
+    end = np.array(markers[1]._offsets3d).ravel()
+    np.testing.assert_allclose(end, p_WE[39])
+
+
+def test_circle_points_and_angles_agree():
+    angles = np.array([-3.0, -1.0, 0.0, 0.5, 2.0, 3.1])
+    for y in (Y0, YD, np.array([0.1, 0, 0, 0, 1.0, 0, 0])):
+        points = np.vstack(
+            [CirclePoints(y, angles=(a, a), num=1) for a in angles]
+        )
+        np.testing.assert_allclose(
+            np.linalg.norm(points - y[1:4], axis=1), y[0]
+        )
+        np.testing.assert_allclose(CircleAngles(y, points), angles, atol=1e-12)
+        # Increasing angles run counter-clockwise about n.
+        d0, d1 = points[2] - y[1:4], points[3] - y[1:4]
+        assert np.cross(d0, d1) @ y[4:7] > 0
 
 
 def test_jacobian_validation_plot(tmp_path):

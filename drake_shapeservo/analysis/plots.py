@@ -41,6 +41,15 @@ POSE_INCREMENT_LABELS = (
     "z [m]",
 )
 
+#: Drawing order in the gripper-trajectory figure (higher is on top): the
+#: rods, the fitted arcs over them, the start and end markers, and the
+#: gripper's path above everything.
+GRIPPER_TRAJECTORY_ZORDER = {"rod": 1.0, "fit": 2.0, "ends": 3.0, "path": 4.0}
+
+#: Marker area of the gripper's start and end, points^2 (hollow markers,
+#: small enough that the path stays visible through them).
+GRIPPER_END_MARKER_SIZE = 25.0
+
 _FEATURE_LABELS = (
     "r [m]",
     "x_C [m]",
@@ -202,30 +211,61 @@ def PlotShapeFeatures(
     return _Save(MakeShapeFeaturesFigure(t, y, y_d, title=title), path)
 
 
-def _CirclePoints(y, *, angles=None, num: int = 200) -> np.ndarray:
-    """Points (num, 3) of the circle of feature y (or an arc of it)."""
-    r, p_C, n = y[0], y[1:4], y[4:7] / np.linalg.norm(y[4:7])
-    u = np.cross(n, [1.0, 0.0, 0.0])
-    if np.linalg.norm(u) < 1e-6:
-        u = np.cross(n, [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(n, u)
-    if angles is None:
-        angles = (0.0, 2.0 * math.pi)
-    s = np.linspace(angles[0], angles[1], num)
-    return p_C + r * (np.outer(np.cos(s), u) + np.outer(np.sin(s), v))
-
-
-def _ArcSpan(y, points) -> tuple[float, float] | None:
-    """Angle range, in _CirclePoints' parametrisation, spanned by points."""
+def _CircleBasis(y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(u, v, n): orthonormal, u and v in the circle's plane, u x v = n."""
     n = y[4:7] / np.linalg.norm(y[4:7])
     u = np.cross(n, [1.0, 0.0, 0.0])
     if np.linalg.norm(u) < 1e-6:
         u = np.cross(n, [0.0, 1.0, 0.0])
     u /= np.linalg.norm(u)
-    v = np.cross(n, u)
-    d = points - y[1:4]
-    angles = np.unwrap(np.arctan2(d @ v, d @ u))
+    return u, np.cross(n, u), n
+
+
+def CirclePoints(y, *, angles=None, num: int = 200) -> np.ndarray:
+    """Points on the circle of a feature y, or on an arc of it.
+
+    The circle is parametrised by the angle s about n (counter-clockwise
+    about n) from a fixed in-plane direction u:
+    ``p(s) = p_C + r (cos(s) u + sin(s) v)``; :func:`CircleAngles` gives
+    the s of given points, so an arc from point A to point B is
+    ``angles = (s_A, s_B)`` (s_B > s_A runs counter-clockwise about n).
+
+    Args:
+        y: feature [r, p_C (3), n (3)] in W, metres (n need not be unit).
+        angles: (start, end) angles, rad; default the whole circle.
+        num: number of points, start and end included.
+
+    Returns:
+        (num, 3) points in W, metres.
+    """
+    y = np.asarray(y, dtype=float)
+    u, v, _ = _CircleBasis(y)
+    if angles is None:
+        angles = (0.0, 2.0 * math.pi)
+    s = np.linspace(angles[0], angles[1], num)
+    return y[1:4] + y[0] * (np.outer(np.cos(s), u) + np.outer(np.sin(s), v))
+
+
+def CircleAngles(y, points) -> np.ndarray:
+    """Angles (rad, in (-pi, pi]) of points about n, as CirclePoints uses.
+
+    Args:
+        y: feature [r, p_C (3), n (3)] in W.
+        points: (N, 3) points in W (projected onto the circle's plane).
+
+    Returns:
+        (N,) angles s such that CirclePoints(y, angles=(s, s)) is the
+        point's projection onto the circle (for points off its centre).
+    """
+    y = np.asarray(y, dtype=float)
+    u, v, _ = _CircleBasis(y)
+    d = np.asarray(points, dtype=float).reshape(-1, 3) - y[1:4]
+    return np.arctan2(d @ v, d @ u)
+
+
+def _ArcSpan(y, points) -> tuple[float, float] | None:
+    """Angle range, in CirclePoints' parametrisation, spanned by points."""
+    angles = np.unwrap(CircleAngles(y, points))
     if angles.size < 2:
         return None
     return float(angles.min()), float(angles.max())
@@ -275,12 +315,35 @@ def MakeGripperTrajectoryFigure(
     p_WE = _Array("p_WE", p_WE, ndim=2, last=3)
     fig = Figure(figsize=(7, 6.5), layout="tight")
     ax = fig.add_subplot(projection="3d")
+    # Draw in the order of GRIPPER_TRAJECTORY_ZORDER, not by depth: the
+    # gripper's path is a few centimetres long and would otherwise vanish
+    # under its start and end markers.
+    ax.computed_zorder = False
     everything = [p_WE]
-    ax.plot(*p_WE.T, color="C0", lw=1.5, label="gripper path")
+    ax.plot(
+        *p_WE.T,
+        color="C0",
+        lw=2.0,
+        label="gripper path",
+        zorder=GRIPPER_TRAJECTORY_ZORDER["path"],
+    )
     ends = _FirstLastFinite(p_WE)
     if ends:
-        ax.scatter(*p_WE[ends[0]], color="C2", s=50, marker="o", label="start")
-        ax.scatter(*p_WE[ends[-1]], color="C3", s=60, marker="X", label="end")
+        for idx, (name, color, marker) in zip(
+            (ends[0], ends[-1]),
+            (("start", "C2", "o"), ("end", "C3", "s")),
+            strict=True,
+        ):
+            ax.scatter(
+                *p_WE[idx],
+                s=GRIPPER_END_MARKER_SIZE,
+                marker=marker,
+                facecolors="none",
+                edgecolors=color,
+                linewidths=1.2,
+                label=name,
+                zorder=GRIPPER_TRAJECTORY_ZORDER["ends"],
+            )
     lines = None
     if rod_centerlines is not None:
         lines = _Array("rod_centerlines", rod_centerlines, ndim=3, last=3)
@@ -293,6 +356,7 @@ def MakeGripperTrajectoryFigure(
                 ls=style,
                 lw=2.5,
                 label=("initial rod" if i == 0 else "final rod"),
+                zorder=GRIPPER_TRAJECTORY_ZORDER["rod"],
             )
             everything.append(lines[idx])
     if y is not None:
@@ -302,13 +366,14 @@ def MakeGripperTrajectoryFigure(
             if lines is not None and lines.shape[0] == y.shape[0]:
                 if np.all(np.isfinite(lines[idx])):
                     span, style = _ArcSpan(y[idx], lines[idx]), "-"
-            arc = _CirclePoints(y[idx], angles=span)
+            arc = CirclePoints(y[idx], angles=span)
             ax.plot(
                 *arc.T,
                 color="k" if i else "C1",
                 ls=style,
                 lw=1.0,
                 label=("initial fit" if i == 0 else "final fit"),
+                zorder=GRIPPER_TRAJECTORY_ZORDER["fit"],
             )
             everything.append(arc)
     _SetEqual3d(ax, np.vstack(everything))
@@ -466,7 +531,7 @@ def MakeArcFitsFigure(
         fit = _Array(f"fits[{k}]", fit, ndim=1, last=7)
         ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
         ax.scatter(*cloud.T, color="tab:green", s=4, alpha=0.6, label="cloud")
-        circle = _CirclePoints(fit)
+        circle = CirclePoints(fit)
         ax.plot(*circle.T, color="k", lw=1.5, label="fitted circle")
         r, p_C = fit[0], fit[1:4]
         n = fit[4:7] / np.linalg.norm(fit[4:7])
