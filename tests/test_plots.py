@@ -2,13 +2,18 @@ import math
 
 import numpy as np
 import pytest
+from matplotlib.colors import to_rgba
 
 from drake_shapeservo.analysis.metrics import ShapeErrors
 from drake_shapeservo.analysis.plots import (
     GRIPPER_END_MARKER_SIZE,
     GRIPPER_TRAJECTORY_ZORDER,
+    NOT_EXCITED_FACECOLOR,
+    NOT_EXCITED_FRACTION,
+    NOT_EXCITED_NOTE,
     CircleAngles,
     CirclePoints,
+    ExcitedAxes,
     MakeArcFitsFigure,
     MakeGripperTrajectoryFigure,
     MakeJacobianValidationFigure,
@@ -177,6 +182,60 @@ def test_jacobian_validation_plot(tmp_path):
     )
     with pytest.raises(PlotInputError):
         MakeJacobianValidationFigure(t, measured[:, :5], measured)
+
+
+def _Increments():
+    t = np.linspace(0.0, 10.0, 100)
+    # rad for the rotations, m for the translations: rot_z and y barely
+    # move (2% of their unit's largest), rot_y moves 10%.
+    amplitude = np.array([0.02, 0.002, 0.0004, 0.005, 1e-4, 0.004])
+    measured = amplitude * np.column_stack([np.sin(t + k) for k in range(6)])
+    return t, measured
+
+
+def test_excited_axes_are_judged_within_their_unit():
+    t, measured = _Increments()
+    assert ExcitedAxes(measured) == [0, 1, 3, 5]
+    assert ExcitedAxes(measured, fraction=0.15) == [0, 3, 5]
+    # The translations are not compared with the (larger) rotations.
+    measured[:, 3:] *= 1e-3
+    assert ExcitedAxes(measured) == [0, 1, 3, 5]
+    # NaN samples are skipped; an axis with no motion is not excited.
+    measured[::3] = np.nan
+    measured[:, 0] = 0.0
+    assert ExcitedAxes(measured) == [1, 2, 3, 5]
+    assert 0.0 < NOT_EXCITED_FRACTION < 0.1
+    with pytest.raises(PlotInputError):
+        ExcitedAxes(measured, fraction=1.0)
+
+
+def _GreyedRows(fig, columns):
+    greyed = []
+    for k, ax in enumerate(fig.axes):
+        grey = ax.get_facecolor() == to_rgba(NOT_EXCITED_FACECOLOR)
+        noted = any(x.get_text() == NOT_EXCITED_NOTE for x in ax.texts)
+        assert grey == noted
+        if grey:
+            greyed.append(divmod(k, columns))
+    return greyed
+
+
+def test_jacobian_validation_greys_the_axes_the_task_does_not_excite():
+    t, measured = _Increments()
+    dut = MakeJacobianValidationFigure(
+        t, {"exact": measured, "paper": 2 * measured}, measured
+    )
+    assert _GreyedRows(dut, 2) == [(2, 0), (2, 1), (4, 0), (4, 1)]
+    # The caller's own choice (the experiment's judged axes) wins.
+    dut = MakeJacobianValidationFigure(
+        t, measured, measured, excited=[0, 3, 4, 5]
+    )
+    assert _GreyedRows(dut, 1) == [(1, 0), (2, 0)]
+    dut = MakeJacobianValidationFigure(t, measured, measured, excited=range(6))
+    assert _GreyedRows(dut, 1) == []
+    for bad in ([6], [0, 0]):
+        with pytest.raises(PlotInputError, match="excited"):
+            MakeJacobianValidationFigure(t, measured, measured, excited=bad)
 
 
 def test_arc_fits_plot(tmp_path):

@@ -397,6 +397,57 @@ def PlotGripperTrajectory(
     )
 
 
+#: The pose-increment axes measured in one unit (rad, then m): an axis's
+#: excitation is judged against the others of its unit only.
+POSE_INCREMENT_UNIT_GROUPS = ((0, 1, 2), (3, 4, 5))
+
+#: An axis whose measured increments' RMS is below this fraction of the
+#: largest RMS among the axes of its unit is not excited: the fraction
+#: below which SignAgreement treats a measured increment as noise.
+NOT_EXCITED_FRACTION = SignAgreement.__kwdefaults__["relative_threshold"]
+
+#: The note on the panel of an axis the task does not excite.
+NOT_EXCITED_NOTE = "weakly excited: not judged"
+
+#: Background of the panels of axes the task does not excite.
+NOT_EXCITED_FACECOLOR = "0.88"
+
+
+def ExcitedAxes(
+    measured, *, fraction: float = NOT_EXCITED_FRACTION
+) -> list[int]:
+    """The pose-increment axes a task excites, judged by their spread.
+
+    Axis i is excited when the RMS of its finite measured increments is at
+    least ``fraction`` times the largest RMS among the axes of its unit
+    (:data:`POSE_INCREMENT_UNIT_GROUPS`: rotations in rad and translations
+    in m are not compared with each other).
+
+    Args:
+        measured: (K, 6) measured increments [rotation (3); translation
+            (3)]; NaN samples are skipped.
+        fraction: in [0, 1).
+
+    Returns:
+        The excited axes' indices, increasing.
+    """
+    measured = _Array("measured", measured, ndim=2, last=6)
+    if not 0.0 <= fraction < 1.0:
+        raise PlotInputError(f"fraction must be in [0, 1), got {fraction!r}.")
+    finite = np.isfinite(measured)
+    counts = finite.sum(axis=0)
+    squares = np.where(finite, measured, 0.0) ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.where(counts > 0, np.sqrt(squares.sum(axis=0) / counts), 0.0)
+    excited = []
+    for group in POSE_INCREMENT_UNIT_GROUPS:
+        largest = max(rms[i] for i in group)
+        excited += [
+            i for i in group if largest > 0 and rms[i] >= fraction * largest
+        ]
+    return sorted(excited)
+
+
 def MakeJacobianValidationFigure(
     t,
     computed,
@@ -404,13 +455,16 @@ def MakeJacobianValidationFigure(
     *,
     labels: Sequence[str] = POSE_INCREMENT_LABELS,
     title: str | None = None,
+    excited: Sequence[int] | None = None,
 ) -> Figure:
     """Computed vs measured pose increments, 6 rows x one column per J.
 
     Each panel shows the measured increment (thick blue) and the computed
     one (thin red), as the paper does, and is annotated with the sign
     agreement and Pearson correlation from :mod:`analysis` (default
-    threshold: 5% of the axis's largest |measured|).
+    threshold: 5% of the axis's largest |measured|). The rows of the axes
+    the task does not excite are greyed and noted :data:`NOT_EXCITED_NOTE`:
+    their agreement says little about the Jacobian.
 
     Args:
         t: (K,) times, seconds.
@@ -421,9 +475,12 @@ def MakeJacobianValidationFigure(
             (3)].
         labels: 6 axis names with units.
         title: optional title.
+        excited: the indices (0 to 5) of the axes the task excites;
+            default :func:`ExcitedAxes` of ``measured``.
     """
     measured = _Array("measured", measured, ndim=2, last=6)
     t = _Times(t, measured.shape[0])
+    excited = _ExcitedIndices(measured, excited)
     if not isinstance(computed, Mapping):
         computed = {"computed": computed}
     if not computed:
@@ -462,12 +519,40 @@ def MakeJacobianValidationFigure(
             )
             if j == 0:
                 ax.set_ylabel(labels[i])
+            if i not in excited:
+                _GreyNotExcited(ax)
         axes[0, j].set_title(name)
         axes[-1, j].set_xlabel("t [s]")
     axes[0, -1].legend(loc="upper right", fontsize="small")
     if title:
         fig.suptitle(title)
     return fig
+
+
+def _ExcitedIndices(measured: np.ndarray, excited) -> set[int]:
+    if excited is None:
+        return set(ExcitedAxes(measured))
+    indices = {int(i) for i in excited}
+    if not indices <= set(range(6)) or len(indices) != len(list(excited)):
+        raise PlotInputError(
+            f"excited must name distinct axes 0 to 5, got {list(excited)}."
+        )
+    return indices
+
+
+def _GreyNotExcited(ax) -> None:
+    ax.set_facecolor(NOT_EXCITED_FACECOLOR)
+    ax.text(
+        0.99,
+        0.03,
+        NOT_EXCITED_NOTE,
+        transform=ax.transAxes,
+        ha="right",
+        va="bottom",
+        fontsize="small",
+        style="italic",
+        color="0.3",
+    )
 
 
 def _Pct(value: float) -> str:
@@ -486,11 +571,17 @@ def PlotJacobianValidation(
     *,
     labels: Sequence[str] = POSE_INCREMENT_LABELS,
     title: str | None = None,
+    excited: Sequence[int] | None = None,
 ) -> pathlib.Path:
     """Saves :func:`MakeJacobianValidationFigure`; returns the path."""
     return _Save(
         MakeJacobianValidationFigure(
-            t, computed, measured, labels=labels, title=title
+            t,
+            computed,
+            measured,
+            labels=labels,
+            title=title,
+            excited=excited,
         ),
         path,
     )

@@ -475,6 +475,8 @@ def _WriteOutputs(out, scenario, result, motion, computed, measured):
             f"{scenario.name}: pose increments over {step} frames "
             f"({1e3 * result['step_s']:.0f} ms), computed J_S dy vs measured"
         ),
+        # The plot greys the axes the summary does not judge.
+        excited=[AXES.index(a) for a in result["excited_axes"]],
     )
     log = out / "jacobian_validation_log.npz"
     np.savez_compressed(
