@@ -15,6 +15,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from drake_shapeservo.closed_loop.errors import ClosedLoopArgumentError
+from drake_shapeservo.closed_loop.replay import DrawReplayScene
 from drake_shapeservo.closed_loop.run_log import AddRunLoggers, RunLoggers
 from drake_shapeservo.diagram import BuildShapeServoDiagram, ShapeServoSystems
 from drake_shapeservo.hardware.lcm_connection import MakeDrakeLcm
@@ -74,7 +75,8 @@ def BuildClosedLoop(
 
     Args:
       scenario: the set-up.
-      meshcat: draw the simulated scene there (not over hardware).
+      meshcat: draw the simulated scene there (not over hardware), framed
+        on the rod, with the target arc (closed_loop.replay).
       y_desired: override the scenario's target (over hardware: required
         for a taught target).
       hardware: build against the LCM hardware station; the initial shape
@@ -103,6 +105,8 @@ def BuildClosedLoop(
         loop, systems = BuildShapeServoDiagram(
             scenario, np.asarray(y_desired, dtype=float), meshcat=meshcat
         )
+        if meshcat is not None:
+            DrawReplayScene(meshcat, scenario, initial, y_desired)
     builder = DiagramBuilder()
     builder.AddNamedSystem("shape_servo", loop)
     loggers = AddRunLoggers(builder, loop, 1.0 / scenario.camera.config.fps)

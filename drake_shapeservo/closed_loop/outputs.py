@@ -12,6 +12,7 @@ from drake_shapeservo.analysis.plots import (
 )
 from drake_shapeservo.analysis.tables import MetricsToJson
 from drake_shapeservo.closed_loop.build import ClosedLoop
+from drake_shapeservo.closed_loop.replay import AddFittedArcsToReplay
 from drake_shapeservo.closed_loop.run_log import ClosedLoopLog
 
 
@@ -26,7 +27,9 @@ def WriteClosedLoopOutputs(
     ``metrics.json`` (the metrics, strict JSON), ``shape_errors.png``,
     ``shape_features.png``, ``gripper_trajectory.png``, ``log.npz`` (the
     per-frame arrays of the log and ``y_desired``) and, when the loop drew
-    to a Meshcat, ``replay.html`` (a standalone replay of its recording).
+    to a Meshcat, ``replay.html`` (a standalone replay of its recording,
+    framed on the rod, with the target arc and the fitted arc animated;
+    closed_loop.replay).
 
     Args:
       output_dir: created if missing.
@@ -75,6 +78,7 @@ def WriteClosedLoopOutputs(
     np.savez_compressed(path, y_desired=loop.y_desired, **log.Arrays())
     files.append(path)
     if loop.meshcat is not None:
+        AddFittedArcsToReplay(loop.meshcat, loop, log)
         path = out / "replay.html"
         path.write_text(loop.meshcat.StaticHtml())
         files.append(path)
