@@ -2,9 +2,18 @@ import math
 
 import numpy as np
 import pytest
+from matplotlib.colors import to_rgba
 
 from drake_shapeservo.analysis.metrics import ShapeErrors
 from drake_shapeservo.analysis.plots import (
+    GRIPPER_END_MARKER_SIZE,
+    GRIPPER_TRAJECTORY_ZORDER,
+    NOT_EXCITED_FACECOLOR,
+    NOT_EXCITED_FRACTION,
+    NOT_EXCITED_NOTE,
+    CircleAngles,
+    CirclePoints,
+    ExcitedAxes,
     MakeArcFitsFigure,
     MakeGripperTrajectoryFigure,
     MakeJacobianValidationFigure,
@@ -104,6 +113,48 @@ def test_gripper_trajectory_plot(tmp_path):
     _AssertPng(PlotGripperTrajectory(tmp_path / "t2.png", p_WE, y=Y0))
 
 
+def test_gripper_path_is_drawn_above_small_hollow_end_markers():
+    t, y = _Run(50)
+    p_WE = y[:, 1:4] + 0.01  # any path with gaps
+    dut = MakeGripperTrajectoryFigure(p_WE, y=y)
+    ax = dut.axes[0]
+    # mplot3d would sort the artists by depth and ignore zorder.
+    assert ax.computed_zorder is False
+    path = next(a for a in ax.lines if a.get_label() == "gripper path")
+    markers = ax.collections
+    assert [m.get_label() for m in markers] == ["start", "end"]
+    assert path.get_zorder() == GRIPPER_TRAJECTORY_ZORDER["path"]
+    assert all(path.get_zorder() > m.get_zorder() for m in markers)
+    fits = [a for a in ax.lines if a is not path]
+    assert all(m.get_zorder() > f.get_zorder() for m in markers for f in fits)
+    for m in markers:
+        np.testing.assert_array_equal(m.get_sizes(), [GRIPPER_END_MARKER_SIZE])
+        assert m.get_facecolor().size == 0 or np.all(
+            m.get_facecolor()[:, 3] == 0
+        )
+    # Start and end sit on the first and last finite samples (40-49 are
+    # gaps).
+    start = np.array(markers[0]._offsets3d).ravel()
+    np.testing.assert_allclose(start, p_WE[0])
+    end = np.array(markers[1]._offsets3d).ravel()
+    np.testing.assert_allclose(end, p_WE[39])
+
+
+def test_circle_points_and_angles_agree():
+    angles = np.array([-3.0, -1.0, 0.0, 0.5, 2.0, 3.1])
+    for y in (Y0, YD, np.array([0.1, 0, 0, 0, 1.0, 0, 0])):
+        points = np.vstack(
+            [CirclePoints(y, angles=(a, a), num=1) for a in angles]
+        )
+        np.testing.assert_allclose(
+            np.linalg.norm(points - y[1:4], axis=1), y[0]
+        )
+        np.testing.assert_allclose(CircleAngles(y, points), angles, atol=1e-12)
+        # Increasing angles run counter-clockwise about n.
+        d0, d1 = points[2] - y[1:4], points[3] - y[1:4]
+        assert np.cross(d0, d1) @ y[4:7] > 0
+
+
 def test_jacobian_validation_plot(tmp_path):
     t = np.linspace(0.0, 10.0, 100)
     measured = np.column_stack([np.sin(t + k) for k in range(6)])
@@ -131,6 +182,60 @@ def test_jacobian_validation_plot(tmp_path):
     )
     with pytest.raises(PlotInputError):
         MakeJacobianValidationFigure(t, measured[:, :5], measured)
+
+
+def _Increments():
+    t = np.linspace(0.0, 10.0, 100)
+    # rad for the rotations, m for the translations: rot_z and y barely
+    # move (2% of their unit's largest), rot_y moves 10%.
+    amplitude = np.array([0.02, 0.002, 0.0004, 0.005, 1e-4, 0.004])
+    measured = amplitude * np.column_stack([np.sin(t + k) for k in range(6)])
+    return t, measured
+
+
+def test_excited_axes_are_judged_within_their_unit():
+    t, measured = _Increments()
+    assert ExcitedAxes(measured) == [0, 1, 3, 5]
+    assert ExcitedAxes(measured, fraction=0.15) == [0, 3, 5]
+    # The translations are not compared with the (larger) rotations.
+    measured[:, 3:] *= 1e-3
+    assert ExcitedAxes(measured) == [0, 1, 3, 5]
+    # NaN samples are skipped; an axis with no motion is not excited.
+    measured[::3] = np.nan
+    measured[:, 0] = 0.0
+    assert ExcitedAxes(measured) == [1, 2, 3, 5]
+    assert 0.0 < NOT_EXCITED_FRACTION < 0.1
+    with pytest.raises(PlotInputError):
+        ExcitedAxes(measured, fraction=1.0)
+
+
+def _GreyedRows(fig, columns):
+    greyed = []
+    for k, ax in enumerate(fig.axes):
+        grey = ax.get_facecolor() == to_rgba(NOT_EXCITED_FACECOLOR)
+        noted = any(x.get_text() == NOT_EXCITED_NOTE for x in ax.texts)
+        assert grey == noted
+        if grey:
+            greyed.append(divmod(k, columns))
+    return greyed
+
+
+def test_jacobian_validation_greys_the_axes_the_task_does_not_excite():
+    t, measured = _Increments()
+    dut = MakeJacobianValidationFigure(
+        t, {"exact": measured, "paper": 2 * measured}, measured
+    )
+    assert _GreyedRows(dut, 2) == [(2, 0), (2, 1), (4, 0), (4, 1)]
+    # The caller's own choice (the experiment's judged axes) wins.
+    dut = MakeJacobianValidationFigure(
+        t, measured, measured, excited=[0, 3, 4, 5]
+    )
+    assert _GreyedRows(dut, 1) == [(1, 0), (2, 0)]
+    dut = MakeJacobianValidationFigure(t, measured, measured, excited=range(6))
+    assert _GreyedRows(dut, 1) == []
+    for bad in ([6], [0, 0]):
+        with pytest.raises(PlotInputError, match="excited"):
+            MakeJacobianValidationFigure(t, measured, measured, excited=bad)
 
 
 def test_arc_fits_plot(tmp_path):

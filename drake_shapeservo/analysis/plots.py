@@ -41,6 +41,15 @@ POSE_INCREMENT_LABELS = (
     "z [m]",
 )
 
+#: Drawing order in the gripper-trajectory figure (higher is on top): the
+#: rods, the fitted arcs over them, the start and end markers, and the
+#: gripper's path above everything.
+GRIPPER_TRAJECTORY_ZORDER = {"rod": 1.0, "fit": 2.0, "ends": 3.0, "path": 4.0}
+
+#: Marker area of the gripper's start and end, points^2 (hollow markers,
+#: small enough that the path stays visible through them).
+GRIPPER_END_MARKER_SIZE = 25.0
+
 _FEATURE_LABELS = (
     "r [m]",
     "x_C [m]",
@@ -202,30 +211,61 @@ def PlotShapeFeatures(
     return _Save(MakeShapeFeaturesFigure(t, y, y_d, title=title), path)
 
 
-def _CirclePoints(y, *, angles=None, num: int = 200) -> np.ndarray:
-    """Points (num, 3) of the circle of feature y (or an arc of it)."""
-    r, p_C, n = y[0], y[1:4], y[4:7] / np.linalg.norm(y[4:7])
-    u = np.cross(n, [1.0, 0.0, 0.0])
-    if np.linalg.norm(u) < 1e-6:
-        u = np.cross(n, [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(n, u)
-    if angles is None:
-        angles = (0.0, 2.0 * math.pi)
-    s = np.linspace(angles[0], angles[1], num)
-    return p_C + r * (np.outer(np.cos(s), u) + np.outer(np.sin(s), v))
-
-
-def _ArcSpan(y, points) -> tuple[float, float] | None:
-    """Angle range, in _CirclePoints' parametrisation, spanned by points."""
+def _CircleBasis(y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(u, v, n): orthonormal, u and v in the circle's plane, u x v = n."""
     n = y[4:7] / np.linalg.norm(y[4:7])
     u = np.cross(n, [1.0, 0.0, 0.0])
     if np.linalg.norm(u) < 1e-6:
         u = np.cross(n, [0.0, 1.0, 0.0])
     u /= np.linalg.norm(u)
-    v = np.cross(n, u)
-    d = points - y[1:4]
-    angles = np.unwrap(np.arctan2(d @ v, d @ u))
+    return u, np.cross(n, u), n
+
+
+def CirclePoints(y, *, angles=None, num: int = 200) -> np.ndarray:
+    """Points on the circle of a feature y, or on an arc of it.
+
+    The circle is parametrised by the angle s about n (counter-clockwise
+    about n) from a fixed in-plane direction u:
+    ``p(s) = p_C + r (cos(s) u + sin(s) v)``; :func:`CircleAngles` gives
+    the s of given points, so an arc from point A to point B is
+    ``angles = (s_A, s_B)`` (s_B > s_A runs counter-clockwise about n).
+
+    Args:
+        y: feature [r, p_C (3), n (3)] in W, metres (n need not be unit).
+        angles: (start, end) angles, rad; default the whole circle.
+        num: number of points, start and end included.
+
+    Returns:
+        (num, 3) points in W, metres.
+    """
+    y = np.asarray(y, dtype=float)
+    u, v, _ = _CircleBasis(y)
+    if angles is None:
+        angles = (0.0, 2.0 * math.pi)
+    s = np.linspace(angles[0], angles[1], num)
+    return y[1:4] + y[0] * (np.outer(np.cos(s), u) + np.outer(np.sin(s), v))
+
+
+def CircleAngles(y, points) -> np.ndarray:
+    """Angles (rad, in (-pi, pi]) of points about n, as CirclePoints uses.
+
+    Args:
+        y: feature [r, p_C (3), n (3)] in W.
+        points: (N, 3) points in W (projected onto the circle's plane).
+
+    Returns:
+        (N,) angles s such that CirclePoints(y, angles=(s, s)) is the
+        point's projection onto the circle (for points off its centre).
+    """
+    y = np.asarray(y, dtype=float)
+    u, v, _ = _CircleBasis(y)
+    d = np.asarray(points, dtype=float).reshape(-1, 3) - y[1:4]
+    return np.arctan2(d @ v, d @ u)
+
+
+def _ArcSpan(y, points) -> tuple[float, float] | None:
+    """Angle range, in CirclePoints' parametrisation, spanned by points."""
+    angles = np.unwrap(CircleAngles(y, points))
     if angles.size < 2:
         return None
     return float(angles.min()), float(angles.max())
@@ -275,12 +315,35 @@ def MakeGripperTrajectoryFigure(
     p_WE = _Array("p_WE", p_WE, ndim=2, last=3)
     fig = Figure(figsize=(7, 6.5), layout="tight")
     ax = fig.add_subplot(projection="3d")
+    # Draw in the order of GRIPPER_TRAJECTORY_ZORDER, not by depth: the
+    # gripper's path is a few centimetres long and would otherwise vanish
+    # under its start and end markers.
+    ax.computed_zorder = False
     everything = [p_WE]
-    ax.plot(*p_WE.T, color="C0", lw=1.5, label="gripper path")
+    ax.plot(
+        *p_WE.T,
+        color="C0",
+        lw=2.0,
+        label="gripper path",
+        zorder=GRIPPER_TRAJECTORY_ZORDER["path"],
+    )
     ends = _FirstLastFinite(p_WE)
     if ends:
-        ax.scatter(*p_WE[ends[0]], color="C2", s=50, marker="o", label="start")
-        ax.scatter(*p_WE[ends[-1]], color="C3", s=60, marker="X", label="end")
+        for idx, (name, color, marker) in zip(
+            (ends[0], ends[-1]),
+            (("start", "C2", "o"), ("end", "C3", "s")),
+            strict=True,
+        ):
+            ax.scatter(
+                *p_WE[idx],
+                s=GRIPPER_END_MARKER_SIZE,
+                marker=marker,
+                facecolors="none",
+                edgecolors=color,
+                linewidths=1.2,
+                label=name,
+                zorder=GRIPPER_TRAJECTORY_ZORDER["ends"],
+            )
     lines = None
     if rod_centerlines is not None:
         lines = _Array("rod_centerlines", rod_centerlines, ndim=3, last=3)
@@ -293,6 +356,7 @@ def MakeGripperTrajectoryFigure(
                 ls=style,
                 lw=2.5,
                 label=("initial rod" if i == 0 else "final rod"),
+                zorder=GRIPPER_TRAJECTORY_ZORDER["rod"],
             )
             everything.append(lines[idx])
     if y is not None:
@@ -302,13 +366,14 @@ def MakeGripperTrajectoryFigure(
             if lines is not None and lines.shape[0] == y.shape[0]:
                 if np.all(np.isfinite(lines[idx])):
                     span, style = _ArcSpan(y[idx], lines[idx]), "-"
-            arc = _CirclePoints(y[idx], angles=span)
+            arc = CirclePoints(y[idx], angles=span)
             ax.plot(
                 *arc.T,
                 color="k" if i else "C1",
                 ls=style,
                 lw=1.0,
                 label=("initial fit" if i == 0 else "final fit"),
+                zorder=GRIPPER_TRAJECTORY_ZORDER["fit"],
             )
             everything.append(arc)
     _SetEqual3d(ax, np.vstack(everything))
@@ -332,6 +397,57 @@ def PlotGripperTrajectory(
     )
 
 
+#: The pose-increment axes measured in one unit (rad, then m): an axis's
+#: excitation is judged against the others of its unit only.
+POSE_INCREMENT_UNIT_GROUPS = ((0, 1, 2), (3, 4, 5))
+
+#: An axis whose measured increments' RMS is below this fraction of the
+#: largest RMS among the axes of its unit is not excited: the fraction
+#: below which SignAgreement treats a measured increment as noise.
+NOT_EXCITED_FRACTION = SignAgreement.__kwdefaults__["relative_threshold"]
+
+#: The note on the panel of an axis the task does not excite.
+NOT_EXCITED_NOTE = "weakly excited: not judged"
+
+#: Background of the panels of axes the task does not excite.
+NOT_EXCITED_FACECOLOR = "0.88"
+
+
+def ExcitedAxes(
+    measured, *, fraction: float = NOT_EXCITED_FRACTION
+) -> list[int]:
+    """The pose-increment axes a task excites, judged by their spread.
+
+    Axis i is excited when the RMS of its finite measured increments is at
+    least ``fraction`` times the largest RMS among the axes of its unit
+    (:data:`POSE_INCREMENT_UNIT_GROUPS`: rotations in rad and translations
+    in m are not compared with each other).
+
+    Args:
+        measured: (K, 6) measured increments [rotation (3); translation
+            (3)]; NaN samples are skipped.
+        fraction: in [0, 1).
+
+    Returns:
+        The excited axes' indices, increasing.
+    """
+    measured = _Array("measured", measured, ndim=2, last=6)
+    if not 0.0 <= fraction < 1.0:
+        raise PlotInputError(f"fraction must be in [0, 1), got {fraction!r}.")
+    finite = np.isfinite(measured)
+    counts = finite.sum(axis=0)
+    squares = np.where(finite, measured, 0.0) ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.where(counts > 0, np.sqrt(squares.sum(axis=0) / counts), 0.0)
+    excited = []
+    for group in POSE_INCREMENT_UNIT_GROUPS:
+        largest = max(rms[i] for i in group)
+        excited += [
+            i for i in group if largest > 0 and rms[i] >= fraction * largest
+        ]
+    return sorted(excited)
+
+
 def MakeJacobianValidationFigure(
     t,
     computed,
@@ -339,13 +455,16 @@ def MakeJacobianValidationFigure(
     *,
     labels: Sequence[str] = POSE_INCREMENT_LABELS,
     title: str | None = None,
+    excited: Sequence[int] | None = None,
 ) -> Figure:
     """Computed vs measured pose increments, 6 rows x one column per J.
 
     Each panel shows the measured increment (thick blue) and the computed
     one (thin red), as the paper does, and is annotated with the sign
     agreement and Pearson correlation from :mod:`analysis` (default
-    threshold: 5% of the axis's largest |measured|).
+    threshold: 5% of the axis's largest |measured|). The rows of the axes
+    the task does not excite are greyed and noted :data:`NOT_EXCITED_NOTE`:
+    their agreement says little about the Jacobian.
 
     Args:
         t: (K,) times, seconds.
@@ -356,9 +475,12 @@ def MakeJacobianValidationFigure(
             (3)].
         labels: 6 axis names with units.
         title: optional title.
+        excited: the indices (0 to 5) of the axes the task excites;
+            default :func:`ExcitedAxes` of ``measured``.
     """
     measured = _Array("measured", measured, ndim=2, last=6)
     t = _Times(t, measured.shape[0])
+    excited = _ExcitedIndices(measured, excited)
     if not isinstance(computed, Mapping):
         computed = {"computed": computed}
     if not computed:
@@ -397,12 +519,40 @@ def MakeJacobianValidationFigure(
             )
             if j == 0:
                 ax.set_ylabel(labels[i])
+            if i not in excited:
+                _GreyNotExcited(ax)
         axes[0, j].set_title(name)
         axes[-1, j].set_xlabel("t [s]")
     axes[0, -1].legend(loc="upper right", fontsize="small")
     if title:
         fig.suptitle(title)
     return fig
+
+
+def _ExcitedIndices(measured: np.ndarray, excited) -> set[int]:
+    if excited is None:
+        return set(ExcitedAxes(measured))
+    indices = {int(i) for i in excited}
+    if not indices <= set(range(6)) or len(indices) != len(list(excited)):
+        raise PlotInputError(
+            f"excited must name distinct axes 0 to 5, got {list(excited)}."
+        )
+    return indices
+
+
+def _GreyNotExcited(ax) -> None:
+    ax.set_facecolor(NOT_EXCITED_FACECOLOR)
+    ax.text(
+        0.99,
+        0.03,
+        NOT_EXCITED_NOTE,
+        transform=ax.transAxes,
+        ha="right",
+        va="bottom",
+        fontsize="small",
+        style="italic",
+        color="0.3",
+    )
 
 
 def _Pct(value: float) -> str:
@@ -421,11 +571,17 @@ def PlotJacobianValidation(
     *,
     labels: Sequence[str] = POSE_INCREMENT_LABELS,
     title: str | None = None,
+    excited: Sequence[int] | None = None,
 ) -> pathlib.Path:
     """Saves :func:`MakeJacobianValidationFigure`; returns the path."""
     return _Save(
         MakeJacobianValidationFigure(
-            t, computed, measured, labels=labels, title=title
+            t,
+            computed,
+            measured,
+            labels=labels,
+            title=title,
+            excited=excited,
         ),
         path,
     )
@@ -466,7 +622,7 @@ def MakeArcFitsFigure(
         fit = _Array(f"fits[{k}]", fit, ndim=1, last=7)
         ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
         ax.scatter(*cloud.T, color="tab:green", s=4, alpha=0.6, label="cloud")
-        circle = _CirclePoints(fit)
+        circle = CirclePoints(fit)
         ax.plot(*circle.T, color="k", lw=1.5, label="fitted circle")
         r, p_C = fit[0], fit[1:4]
         n = fit[4:7] / np.linalg.norm(fit[4:7])
