@@ -136,7 +136,7 @@ def AddPerception(
         station.GetOutputPort("camera0.X_WC"), processor.GetInputPort("X_WC")
     )
     builder.Connect(
-        gripper_pose.get_output_port(), processor.GetInputPort("X_WG")
+        gripper_pose.get_output_port(), processor.GetInputPort("X_WE")
     )
     camera = scenario.camera.config
     estimator = builder.AddNamedSystem(

@@ -99,7 +99,7 @@ def _Eval(dut, depth, X_WG=_FAR_AWAY):
     context = dut.CreateDefaultContext()
     dut.get_depth_image_input_port().FixValue(context, _Image(depth))
     dut.get_X_WC_input_port().FixValue(context, X_WC)
-    dut.get_X_WG_input_port().FixValue(context, X_WG)
+    dut.get_X_WE_input_port().FixValue(context, X_WG)
     points = dut.get_rod_points_output_port().Eval(context)
     n = dut.get_num_points_output_port().Eval(context)
     assert n[0] == len(points)
@@ -112,7 +112,7 @@ def test_ports():
     assert dut.num_output_ports() == 2
     assert dut.get_depth_image_input_port().get_name() == "depth_image"
     assert dut.get_X_WC_input_port().get_name() == "X_WC"
-    assert dut.get_X_WG_input_port().get_name() == "X_WG"
+    assert dut.get_X_WE_input_port().get_name() == "X_WE"
     assert dut.get_rod_points_output_port().get_name() == "rod_points"
     assert dut.get_num_points_output_port().size() == 1
     assert dut.GetOutputPort("rod_points") is not None
@@ -194,7 +194,7 @@ def test_non_square_pixels_match_pinhole_and_drake():
     image.mutable_data[:, :, 0] = depth
     dut.get_depth_image_input_port().FixValue(context, image)
     dut.get_X_WC_input_port().FixValue(context, X_WC_tilted)
-    dut.get_X_WG_input_port().FixValue(context, _FAR_AWAY)
+    dut.get_X_WE_input_port().FixValue(context, _FAR_AWAY)
     points = dut.get_rod_points_output_port().Eval(context)
     # Independent pinhole deprojection, pixel by pixel, row-major.
     vv, uu = np.nonzero(depth > 0)
@@ -355,7 +355,7 @@ def test_wrong_image_size_raises():
         context, AbstractValue.Make(ImageDepth32F(10, 10, 1.0))
     )
     dut.get_X_WC_input_port().FixValue(context, X_WC)
-    dut.get_X_WG_input_port().FixValue(context, RigidTransform())
+    dut.get_X_WE_input_port().FixValue(context, RigidTransform())
     with pytest.raises(CloudProcessingError, match="CameraInfo"):
         dut.get_rod_points_output_port().Eval(context)
 
@@ -374,12 +374,12 @@ def test_empty_image_is_no_data():
     )
     builder.ExportInput(processor.get_depth_image_input_port(), "depth_image")
     builder.ExportInput(processor.get_X_WC_input_port(), "X_WC")
-    builder.ExportInput(processor.get_X_WG_input_port(), "X_WG")
+    builder.ExportInput(processor.get_X_WE_input_port(), "X_WE")
     diagram = builder.Build()
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     diagram.GetInputPort("X_WC").FixValue(context, X_WC)
-    diagram.GetInputPort("X_WG").FixValue(context, _FAR_AWAY)
+    diagram.GetInputPort("X_WE").FixValue(context, _FAR_AWAY)
     image_port = diagram.GetInputPort("depth_image")
     dut_context = processor.GetMyContextFromRoot(context)
 

@@ -51,7 +51,7 @@ class DepthCloudProcessor(LeafSystem):
         input_ports:
         - depth_image
         - X_WC
-        - X_WG
+        - X_WE
         output_ports:
         - rod_points
         - num_points
@@ -64,8 +64,9 @@ class DepthCloudProcessor(LeafSystem):
             and so what a hardware station can hold at start-up.) Any other
             size than camera_info's raises CloudProcessingError.
         X_WC: RigidTransform, pose of the camera frame C in W.
-        X_WG: RigidTransform, pose of the grasp frame G in W (origin at
-            the grasped rod end, gripper along +z). Must be connected or
+        X_WE: RigidTransform, pose of the gripper frame E in W, as
+            GripperPoseFromJoints outputs it (the grasp frame: origin at the
+            grasped rod end G, gripper along +z). Must be connected or
             fixed unless the gripper exclusion is disabled
             (``config.filters.gripper_radius == 0``).
 
@@ -113,8 +114,8 @@ class DepthCloudProcessor(LeafSystem):
         self._X_WC_port = self.DeclareAbstractInputPort(
             "X_WC", AbstractValue.Make(RigidTransform())
         )
-        self._X_WG_port = self.DeclareAbstractInputPort(
-            "X_WG", AbstractValue.Make(RigidTransform())
+        self._X_WE_port = self.DeclareAbstractInputPort(
+            "X_WE", AbstractValue.Make(RigidTransform())
         )
         self._points_port = self.DeclareAbstractOutputPort(
             "rod_points",
@@ -139,8 +140,8 @@ class DepthCloudProcessor(LeafSystem):
     def get_X_WC_input_port(self) -> InputPort:
         return self._X_WC_port
 
-    def get_X_WG_input_port(self) -> InputPort:
-        return self._X_WG_port
+    def get_X_WE_input_port(self) -> InputPort:
+        return self._X_WE_port
 
     def get_rod_points_output_port(self) -> OutputPort:
         return self._points_port
@@ -154,8 +155,8 @@ class DepthCloudProcessor(LeafSystem):
             output.set_value(np.zeros((0, 3)))
             return
         X_WC = self._X_WC_port.Eval(context)
-        X_WG = self._X_WG_port.Eval(context) if self._use_gripper else None
-        output.set_value(self._extractor.Extract(image.data, X_WC, X_WG))
+        X_WE = self._X_WE_port.Eval(context) if self._use_gripper else None
+        output.set_value(self._extractor.Extract(image.data, X_WC, X_WE))
 
     def _CalcNumPoints(self, context: Context, output: BasicVector) -> None:
         output.SetAtIndex(0, len(self._points_port.Eval(context)))
