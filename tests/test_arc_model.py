@@ -304,3 +304,303 @@ def test_input_errors():
         ArcShapeModel(
             p_WF=np.zeros(3), arc_length=1.0, direction=1, R_BE=2 * np.eye(3)
         )
+
+
+def _Skew(a):
+    return np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+
+
+def _PaperOrientationBlock(y, X_WE, R_left, damping):
+    """The paper's orientation rows from its formula, independently.
+
+    h_O = [R_left X_B - R_WE e_x; R_left n - R_WE e_z], X_B = (p_G - p_C)/r,
+    p_G held fixed; dh_O/dw = [[R_WE e_x]x; [R_WE e_z]x]; dh_O/dy by
+    central differences.
+    """
+    R = X_WE.rotation().matrix()
+    p_G = X_WE.translation()
+
+    def h_O(y):
+        X_B = (p_G - y[1:4]) / y[0]
+        return np.concatenate(
+            [R_left @ X_B - R[:, 0], R_left @ y[4:7] - R[:, 2]]
+        )
+
+    J1 = np.zeros((6, 7))
+    for i in range(7):
+        e = np.zeros(7)
+        e[i] = 1e-7
+        J1[:, i] = (h_O(y + e) - h_O(y - e)) / 2e-7
+    J2 = np.vstack([_Skew(R[:, 0]), _Skew(R[:, 2])])
+    return -np.linalg.solve(J2.T @ J2 + damping**2 * np.eye(3), J2.T @ J1)
+
+
+@pytest.mark.parametrize("damping", [0.0, 0.3])
+def test_paper_coupling_follows_its_formula(damping):
+    truth, y0, _ = _Setup(14, 2.2, -1)
+    X_WE0 = truth.PoseFromShape(y0)
+    R_WB0 = BodyRotation(y0, X_WE0.translation()).matrix()
+    with_offset = ArcShapeModel(
+        p_WF=truth.p_WF(),
+        arc_length=truth.arc_length(),
+        direction=-1,
+        R_BE=truth.R_BE(),
+        R_WB0=R_WB0,
+    )
+    # A later state: another feasible shape and its pose.
+    y1 = y0 + truth.AdmissibleProjector(y0) @ (
+        0.02 * np.random.default_rng(15).normal(size=7)
+    )
+    y1[4:7] /= np.linalg.norm(y1[4:7])
+    X_WE1 = truth.PoseFromShape(y1)
+    R_WE1 = X_WE1.rotation().matrix()
+    for dut, R_left in (
+        (with_offset, R_WB0 @ truth.R_BE().matrix() @ R_WB0.T),
+        (truth, R_WE1 @ BodyRotation(y1, X_WE1.translation()).matrix().T),
+    ):
+        J = dut.PoseShapeJacobian(y1, X_WE1, coupling="paper", damping=damping)
+        np.testing.assert_allclose(
+            J[:3],
+            _PaperOrientationBlock(y1, X_WE1, R_left, damping),
+            rtol=1e-6,
+            atol=1e-8,
+        )
+    # The offset matters away from the initial state, and damping matters.
+    J_offset = with_offset.PoseShapeJacobian(y1, X_WE1, coupling="paper")
+    J_here = truth.PoseShapeJacobian(y1, X_WE1, coupling="paper")
+    assert not np.allclose(J_offset[:3], J_here[:3], atol=1e-3)
+    J_damped = truth.PoseShapeJacobian(y1, X_WE1, coupling="paper", damping=0.3)
+    assert not np.allclose(J_damped[3:], J_here[3:], rtol=1e-3)
+    # Z-Y-Z rows are the same block in Euler rates.
+    x = ZyzFromRotationMatrix(X_WE1.rotation())
+    J_zyz = truth.PoseShapeJacobian(
+        y1, X_WE1, coupling="paper", parametrization="zyz"
+    )
+    np.testing.assert_allclose(
+        ZyzRateMatrix(x) @ J_zyz[:3], J_here[:3], rtol=1e-8, atol=1e-10
+    )
+    np.testing.assert_allclose(J_zyz[3:], J_here[3:], rtol=1e-10)
+
+
+def test_initial_state_model_keeps_its_initial_body_rotation():
+    truth, y0, _ = _Setup(16, 2.0, 1)
+    X_WE0 = truth.PoseFromShape(y0)
+    r, p_C, n = y0[0], y0[1:4], y0[4:7]
+    u = (truth.p_WF() - p_C) / r
+    phis = np.linspace(0.0, 2.0, 52)[1:-1]
+    points = p_C + r * (
+        np.cos(phis)[:, None] * u + np.sin(phis)[:, None] * np.cross(n, u)
+    )
+    dut = ArcShapeModel.FromInitialState(points, y0, X_WE0, truth.p_WF())
+    explicit = ArcShapeModel(
+        p_WF=truth.p_WF(),
+        arc_length=truth.arc_length(),
+        direction=1,
+        R_BE=truth.R_BE(),
+        R_WB0=BodyRotation(y0, X_WE0.translation()),
+    )
+    y1 = y0 + truth.AdmissibleProjector(y0) @ (
+        0.03 * np.random.default_rng(17).normal(size=7)
+    )
+    X_WE1 = truth.PoseFromShape(y1)
+    np.testing.assert_allclose(
+        dut.PoseShapeJacobian(y1, X_WE1, coupling="paper"),
+        explicit.PoseShapeJacobian(y1, X_WE1, coupling="paper"),
+        rtol=1e-7,
+        atol=1e-9,
+    )
+    # min_fraction reaches the direction test: 48 of 50 points is 96%.
+    extra = p_C + r * (np.cos(4.0) * u + np.sin(4.0) * np.cross(n, u))
+    few_off = np.vstack([points[:48], [extra, extra]])
+    ArcShapeModel.FromInitialState(
+        few_off, y0, X_WE0, truth.p_WF(), min_fraction=0.96
+    )
+    with pytest.raises(BranchDetectionError, match="need 97%"):
+        ArcShapeModel.FromInitialState(
+            few_off, y0, X_WE0, truth.p_WF(), min_fraction=0.97
+        )
+
+
+def _PlanarModel(**kwargs):
+    """Unit circle about z through F = (1, 0, 0); G at 2 rad ccw."""
+    kwargs.setdefault("p_WF", [1.0, 0.0, 0.0])
+    kwargs.setdefault("arc_length", 2.0)
+    kwargs.setdefault("direction", 1)
+    kwargs.setdefault("R_BE", np.eye(3))
+    return ArcShapeModel(**kwargs)
+
+
+_Y_UNIT = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+
+
+def test_initial_state_tolerance_boundaries():
+    # F off the circle along n by exactly tol is accepted (and projected
+    # onto the circle); by more it is refused and named.
+    truth = _PlanarModel()
+    X_WE0 = truth.PoseFromShape(_Y_UNIT)
+    phis = np.linspace(0.0, 2.0, 52)[1:-1]
+    points = np.column_stack([np.cos(phis), np.sin(phis), np.zeros(50)])
+    p_WF = np.array([1.0, 0.0, 0.5])
+    dut = ArcShapeModel.FromInitialState(points, _Y_UNIT, X_WE0, p_WF, tol=0.5)
+    np.testing.assert_allclose(dut.p_WF(), [1.0, 0.0, 0.0], atol=1e-15)
+    with pytest.raises(
+        InfeasibleShapeError,
+        match=r"^F is 0\.5000 m from the fitted circle \(tol 0\.4999 m\): "
+        r"the initial fit does not match the rod ends\.$",
+    ):
+        ArcShapeModel.FromInitialState(points, _Y_UNIT, X_WE0, p_WF, tol=0.4999)
+    # Off the plane and off the radius: the distance is their hypotenuse.
+    p_WF = np.array([1.3, 0.0, 0.4])
+    ArcShapeModel.FromInitialState(points, _Y_UNIT, X_WE0, p_WF, tol=0.5001)
+    with pytest.raises(InfeasibleShapeError, match="F is 0.5000 m"):
+        ArcShapeModel.FromInitialState(points, _Y_UNIT, X_WE0, p_WF, tol=0.4999)
+
+
+def test_a_non_unit_normal_is_normalised():
+    dut, y, _ = _Setup(18, 2.4, -1)
+    long_n = y.copy()
+    long_n[4:7] *= 3.0
+    X = dut.PoseFromShape(y)
+    assert dut.PoseFromShape(long_n).IsNearlyEqualTo(X, 1e-12)
+    np.testing.assert_allclose(
+        BodyRotation(long_n, X.translation()).matrix(),
+        BodyRotation(y, X.translation()).matrix(),
+        atol=1e-12,
+    )
+    # The constraint Jacobian is exact off |n| = 1 too.
+    C = dut.ShapeConstraintJacobian(long_n)
+    for i in range(7):
+        e = np.zeros(7)
+        e[i] = 1e-7
+        fd = (
+            dut.ShapeConstraintResidual(long_n + e)
+            - dut.ShapeConstraintResidual(long_n - e)
+        ) / 2e-7
+        np.testing.assert_allclose(C[:, i], fd, atol=1e-7)
+    # FromInitialState reads the same circle.
+    r, p_C, n = y[0], y[1:4], y[4:7]
+    u = (dut.p_WF() - p_C) / r
+    phis = -np.linspace(0.0, 2.4, 52)[1:-1]
+    points = p_C + r * (
+        np.cos(phis)[:, None] * u + np.sin(phis)[:, None] * np.cross(n, u)
+    )
+    model = ArcShapeModel.FromInitialState(points, long_n, X, dut.p_WF())
+    assert model.direction() == -1
+    np.testing.assert_allclose(model.arc_length(), dut.arc_length(), rtol=1e-9)
+    np.testing.assert_allclose(model.p_WF(), dut.p_WF(), atol=1e-12)
+
+
+def test_points_off_the_plane_are_projected():
+    # G above the plane: X_B is its in-plane direction.
+    X_B = BodyRotation(_Y_UNIT, [0.0, 2.0, 0.7]).matrix()
+    np.testing.assert_allclose(
+        X_B, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15
+    )
+    # F above the plane: the pose is that of F projected onto the circle.
+    lifted = _PlanarModel(p_WF=[2.0, 0.0, -0.6])
+    assert lifted.PoseFromShape(_Y_UNIT).IsNearlyEqualTo(
+        _PlanarModel().PoseFromShape(_Y_UNIT), 1e-15
+    )
+
+
+def test_target_feasibility_boundaries():
+    dut = _PlanarModel()
+    # |n| - 1 and the distance of F exactly at tol are feasible.
+    dut.CheckTargetFeasible(np.r_[_Y_UNIT[:4], 0.0, 0.0, 1.5], tol=0.5)
+    dut.CheckTargetFeasible(np.r_[_Y_UNIT[:3], -0.5, 0.0, 0.0, 1.0], tol=0.5)
+    with pytest.raises(
+        InfeasibleShapeError,
+        match=r"^Target normal has \|n\| = 0\.400000, not 1 \(tol 0\.5\); "
+        r"normalise n\.$",
+    ):
+        dut.CheckTargetFeasible(np.r_[_Y_UNIT[:4], 0.0, 0.0, 0.4], tol=0.5)
+    with pytest.raises(
+        InfeasibleShapeError,
+        match=r"^The clamped end F is 0\.5000 m from the target circle \(tol "
+        r"0\.4 m\): choose a target arc through F\.$",
+    ):
+        dut.CheckTargetFeasible(
+            np.r_[_Y_UNIT[:3], -0.5, 0.0, 0.0, 1.0], tol=0.4
+        )
+    # L / r just below 2 pi fits; exactly 2 pi does not.
+    full = _PlanarModel(arc_length=2.0 * np.pi)
+    _PlanarModel(arc_length=6.2).CheckTargetFeasible(_Y_UNIT)
+    with pytest.raises(
+        InfeasibleShapeError,
+        match=r"^A rod of length L = 6\.2832 m does not fit on a circle of "
+        r"radius 1\.0000 m \(L/r = 6\.283 >= 2 pi\): use r > 1\.0000 m\.$",
+    ):
+        full.CheckTargetFeasible(_Y_UNIT)
+    with pytest.raises(InfeasibleShapeError, match=r"use r > 0\.5000 m\.$"):
+        _PlanarModel(arc_length=np.pi).CheckTargetFeasible(
+            np.r_[0.45, 0.55, 0.0, 0.0, 0.0, 0.0, 1.0]
+        )
+
+
+@pytest.mark.parametrize(
+    "y, message",
+    [
+        (
+            np.zeros(6),
+            r"^y must be \[r, p_C \(3\), n \(3\)\] with 7 entries, "
+            r"got 6\.$",
+        ),
+        (np.r_[np.nan, _Y_UNIT[1:]], r"^y has non-finite entries: "),
+        (np.r_[0.0, _Y_UNIT[1:]], r"^The arc radius must be > 0, got 0\.0\.$"),
+        (np.r_[_Y_UNIT[:4], 0.0, 0.0, 0.0], r"^The arc normal n is zero\.$"),
+    ],
+)
+def test_feature_errors_say_what_is_wrong(y, message):
+    dut = _PlanarModel()
+    with pytest.raises(ShapeFeatureError, match=message):
+        dut.PoseShapeJacobian(y, RigidTransform())
+    # A column is a feature too.
+    dut.PoseShapeJacobian(_Y_UNIT.reshape(7, 1), dut.PoseFromShape(_Y_UNIT))
+
+
+def test_model_errors_say_what_is_wrong():
+    with pytest.raises(
+        ImplicitModelError, match=r"^p_WF must be a finite 3-vector: "
+    ):
+        _PlanarModel(p_WF=[np.nan, 0.0, 0.0])
+    with pytest.raises(ImplicitModelError, match="3-vector"):
+        _PlanarModel(p_WF=[1.0, 0.0])
+    assert _PlanarModel(p_WF=[[1.0], [0.0], [0.0]]).p_WF().shape == (3,)
+    shear = np.array([[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    with pytest.raises(
+        ImplicitModelError, match=r"^R_BE must be a 3x3 rotation matrix\.$"
+    ):
+        _PlanarModel(R_BE=shear)
+    # Nearly orthonormal (5e-9 off) is still refused.
+    almost = np.eye(3)
+    almost[0, 1] = 5e-9
+    with pytest.raises(ImplicitModelError, match="R_BE must be"):
+        _PlanarModel(R_BE=almost)
+    with pytest.raises(
+        ImplicitModelError,
+        match=r"^R_WB0 must be a proper rotation \(det 1\)\.$",
+    ):
+        _PlanarModel(R_WB0=np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(
+        ShapeFeatureError, match=r"^G lies on the arc axis: X_B is undefined\.$"
+    ):
+        BodyRotation(_Y_UNIT, [0.0, 0.0, 0.3])
+    with pytest.raises(
+        ShapeFeatureError, match=r"^F lies on the arc axis: no arc to follow\.$"
+    ):
+        _PlanarModel(p_WF=[0.0, 0.0, 0.2]).PoseFromShape(_Y_UNIT)
+    with pytest.raises(
+        ImplicitModelError, match=r"^form must be 'signed' or 'paper': arccos$"
+    ):
+        _PlanarModel().CalcPositionJacobiansClosedForm(
+            _Y_UNIT, [0.0, 1.0, 0.0], form="arccos"
+        )
+    half = _PlanarModel(arc_length=np.pi)
+    with pytest.raises(
+        SingularBranchError,
+        match=r"\(f\.d_C/r\^2 = -1\.000000000, theta = 0 or pi, e\.g\. a half "
+        r"circle\)\. Use coupling='full'\.$",
+    ):
+        half.PoseShapeJacobian(
+            _Y_UNIT, half.PoseFromShape(_Y_UNIT), coupling="paper"
+        )

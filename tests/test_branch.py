@@ -161,3 +161,147 @@ def test_detection_errors():
         DetectDirection(points, -y, p_WF=p_F, p_WG=p_G)
     # (3, N) input is accepted too.
     assert DetectDirection(points.T, y, p_WF=p_F, p_WG=p_G) == 1
+
+
+def _UnitCircleAt(*angles):
+    """Points of the unit circle about z at the given angles (rad)."""
+    return np.array([[np.cos(a), np.sin(a), 0.0] for a in angles])
+
+
+def test_detection_fraction_boundaries():
+    # Unit circle about z, F at angle 0, G at 2 rad: the ccw side is (0, 2).
+    y = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    (p_F, p_G) = _UnitCircleAt(0.0, 2.0)
+    three_ccw = _UnitCircleAt(0.5, 1.0, 1.5, 4.0)
+    assert DetectDirection(three_ccw, y, p_WF=p_F, p_WG=p_G) == 1
+    with pytest.raises(BranchDetectionError, match="75% of 4 points"):
+        DetectDirection(three_ccw, y, p_WF=p_F, p_WG=p_G, min_fraction=0.76)
+    three_cw = _UnitCircleAt(0.5, 3.0, 4.0, 5.0)
+    assert DetectDirection(three_cw, y, p_WF=p_F, p_WG=p_G) == -1
+    with pytest.raises(BranchDetectionError, match="Ambiguous"):
+        DetectDirection(three_cw, y, p_WF=p_F, p_WG=p_G, min_fraction=0.76)
+    # Points exactly at F or G lie on neither open side's ccw part.
+    for end in (0.0, 2.0):
+        points = _UnitCircleAt(0.5, 1.0, end, 4.0)
+        with pytest.raises(BranchDetectionError, match="50% of 4 points"):
+            DetectDirection(points, y, p_WF=p_F, p_WG=p_G)
+    # G must be apart from F by more than 1e-6 rad.
+    assert (
+        DetectDirection(
+            _UnitCircleAt(1e-6, 2e-6, 3e-6),
+            y,
+            p_WF=p_F,
+            p_WG=_UnitCircleAt(4e-6)[0],
+        )
+        == 1
+    )
+    with pytest.raises(BranchDetectionError, match="coincides"):
+        DetectDirection(three_ccw, y, p_WF=p_F, p_WG=_UnitCircleAt(5e-7)[0])
+    with pytest.raises(BranchDetectionError, match="coincides"):
+        DetectDirection(three_ccw, y, p_WF=p_F, p_WG=_UnitCircleAt(-5e-7)[0])
+
+
+def test_wrap_to_pi_returns_a_python_float_for_scalars():
+    assert type(WrapToPi(7.0)) is float
+    assert type(WrapToPi(np.float64(7.0))) is float
+    assert isinstance(WrapToPi(np.zeros(2)), np.ndarray)
+
+
+def test_sweep_angle_normalises_n_and_refuses_a_full_turn():
+    y = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    (p_F, p_G) = _UnitCircleAt(0.0, 2.0)
+    long_n = np.r_[y[:4], 0.0, 0.0, 3.0]
+    assert SweepAngle(long_n, p_G, p_WF=p_F, direction=1) == pytest.approx(
+        2.0, abs=1e-15
+    )
+    assert SweepAngle(long_n, p_G, p_WF=p_F, direction=-1) == pytest.approx(
+        2.0 * np.pi - 2.0, abs=1e-15
+    )
+    np.testing.assert_array_equal(long_n[4:], [0.0, 0.0, 3.0])  # Unchanged.
+    for angle in (1e-10, -1e-10):
+        for s in (1, -1):
+            with pytest.raises(
+                BranchDetectionError,
+                match=r"^G coincides with F: no arc to sweep\.$",
+            ):
+                SweepAngle(y, _UnitCircleAt(angle)[0], p_WF=p_F, direction=s)
+    assert SweepAngle(y, _UnitCircleAt(1e-8)[0], p_WF=p_F, direction=1) > 0
+
+
+def test_paper_counts_default_cone_and_unit_normal():
+    y, p_F, p_G, points = _Arc(6, 2.0, 1, num_points=400)
+    counts = PaperBranchCounts(points, y, p_WF=p_F, p_WG=p_G)
+    assert counts == PaperBranchCounts(points, y, p_WF=p_F, p_WG=p_G, delta=0.1)
+    assert counts != PaperBranchCounts(points, y, p_WF=p_F, p_WG=p_G, delta=0.3)
+    long_n = np.r_[y[:4], 4.0 * y[4:]]
+    assert PaperBranchCounts(points, long_n, p_WF=p_F, p_WG=p_G) == counts
+    assert DetectDirection(points, long_n, p_WF=p_F, p_WG=p_G) == 1
+
+
+def test_paper_table_edges():
+    # A half circle is not a minor arc.
+    assert PaperCaseFromDirection(1, np.pi) == 2
+    assert PaperCaseFromDirection(-1, np.pi) == 4
+    assert PaperCaseFromDirection(1, np.pi - 1e-9) == 1
+    # Rounding may push cos just outside [-1, 1]: clipped, not NaN.
+    assert PaperTableArcLength(1, r0=0.5, cos_angle0=1.0 + 1e-9) == 0.0
+    assert PaperTableArcLength(2, r0=0.5, cos_angle0=1.0 + 1e-9) == (
+        pytest.approx(np.pi)
+    )
+    assert PaperTableArcLength(3, r0=0.5, cos_angle0=-1.0 - 1e-9) == (
+        pytest.approx(0.5 * np.pi)
+    )
+
+
+def test_input_messages():
+    y, p_F, p_G, points = _Arc(7, 2.0, 1)
+    with pytest.raises(
+        BranchDetectionError,
+        match=r"^y must be a finite \[r > 0, p_C \(3\), n \(3\)\], got ",
+    ):
+        DetectDirection(points, y[:6], p_WF=p_F, p_WG=p_G)
+    with pytest.raises(BranchDetectionError, match="r > 0"):
+        DetectDirection(points, np.r_[0.0, y[1:]], p_WF=p_F, p_WG=p_G)
+    with pytest.raises(BranchDetectionError, match="r > 0"):
+        DetectDirection(points, np.r_[y[:6], np.nan], p_WF=p_F, p_WG=p_G)
+    with pytest.raises(
+        BranchDetectionError, match=r"^The arc normal n is zero\.$"
+    ):
+        DetectDirection(points, np.r_[y[:4], 0, 0, 0], p_WF=p_F, p_WG=p_G)
+    with pytest.raises(
+        BranchDetectionError,
+        match=r"^points_W must be \(N, 3\) or \(3, N\), got shape \(5, 4\)\.$",
+    ):
+        DetectDirection(np.zeros((5, 4)), y, p_WF=p_F, p_WG=p_G)
+    with pytest.raises(BranchDetectionError, match="got shape"):
+        DetectDirection(np.zeros(3), y, p_WF=p_F, p_WG=p_G)
+    # A column y is a feature too.
+    assert DetectDirection(points, y.reshape(7, 1), p_WF=p_F, p_WG=p_G) == 1
+    with pytest.raises(
+        BranchDetectionError, match=r"^No finite points to detect direction\.$"
+    ):
+        DetectDirection(np.zeros((0, 3)), y, p_WF=p_F, p_WG=p_G)
+    with pytest.raises(
+        BranchDetectionError,
+        match=r"^G coincides with F in angle: the arc direction is "
+        r"undefined\.$",
+    ):
+        DetectDirection(points, y, p_WF=p_F, p_WG=p_F)
+    half, p_F, p_G, points = _Arc(4, np.pi, 1)
+    with pytest.raises(
+        BranchDetectionError,
+        match=r"^CF and CG are antiparallel \(half circle\): the paper's a3 = "
+        r"CF \+ d_C vanishes and its Table 2 is undefined\.$",
+    ):
+        PaperBranchCounts(points, half, p_WF=p_F, p_WG=p_G)
+    with pytest.raises(
+        BranchDetectionError,
+        match=r"counter-clockwise from F to G and the rest clockwise \(need "
+        r"75%\)\. Check the fit, F and G\.$",
+    ):
+        DetectDirection(
+            _UnitCircleAt(0.5, 4.0),
+            np.array([1.0, 0, 0, 0, 0, 0, 1.0]),
+            p_WF=_UnitCircleAt(0.0)[0],
+            p_WG=_UnitCircleAt(2.0)[0],
+        )

@@ -201,3 +201,84 @@ def test_rank_deficient_J2():
     np.testing.assert_allclose(
         SolvePoseShapeJacobian(J1, J2, damping=1e-3), J_S, atol=1e-15
     )
+
+
+class _ConstantRowFeature(ImplicitShapeModel):
+    """h = [y0 - p_x, 2]: the second row does not depend on y or the pose."""
+
+    def h(self, y, R_WE, p_WE):
+        return [y[0] - p_WE[0], 2.0]
+
+
+def test_constant_rows_get_zero_gradients():
+    y = np.array([0.4])
+    X_WE = RigidTransform([0.1, 0.2, 0.3])
+    value, J1, J2 = EvalWithGradients(_ConstantRowFeature().h, y, X_WE)
+    np.testing.assert_allclose(value, [0.3, 2.0])
+    np.testing.assert_array_equal(J1, [[1.0], [0.0]])
+    np.testing.assert_array_equal(J2, [[0, 0, 0, -1, 0, 0], [0, 0, 0, 0, 0, 0]])
+
+
+def test_value_and_array_like_features():
+    # The value is h itself; y may be a list or a column.
+    rng = np.random.default_rng(4)
+    dut = _FrameFeature()
+    X_WE = RigidTransform(_RandomRotation(rng), rng.normal(size=3))
+    y = rng.normal(size=9)
+    value, J1, J2 = EvalWithGradients(dut.h, y, X_WE)
+    np.testing.assert_allclose(value, dut.CalcResidual(y, X_WE), atol=1e-15)
+    for like in (list(y), y.reshape(9, 1)):
+        got = EvalWithGradients(dut.h, like, X_WE)
+        for a, b in zip(got, (value, J1, J2), strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(dut.CalcResidual(like, X_WE), value)
+    assert dut.CalcResidual(y, X_WE).dtype == np.float64
+
+
+def test_solve_is_undamped_by_default_and_relative():
+    rng = np.random.default_rng(5)
+    J1 = rng.normal(size=(9, 7))
+    U, _, Vt = np.linalg.svd(rng.normal(size=(9, 6)), full_matrices=False)
+    # A well-conditioned J2 at a tiny scale is not singular: the rank test
+    # is relative to the largest singular value.
+    J2 = 1e-12 * rng.normal(size=(9, 6))
+    np.testing.assert_allclose(
+        SolvePoseShapeJacobian(J1, J2), -np.linalg.pinv(J2) @ J1, rtol=1e-9
+    )
+    # Condition number 1e11 (1e6 down to 1e-5): rank deficient.
+    J2 = (U * np.array([1e6, 1.0, 1.0, 1.0, 1.0, 1e-5])) @ Vt
+    with pytest.raises(
+        SingularJacobianError,
+        match=r"^dh/dx is rank deficient \(singular values \[1\.e\+06 .*\]\): "
+        r"the pose is not determined by the implicit model here\. Check the "
+        r"shape feature or pass damping > 0\.$",
+    ):
+        SolvePoseShapeJacobian(J1, J2)
+    # Condition number 1e9: solved.
+    J2 = (U * np.array([1e6, 1.0, 1.0, 1.0, 1.0, 1e-3])) @ Vt
+    np.testing.assert_allclose(
+        SolvePoseShapeJacobian(J1, J2),
+        -np.linalg.pinv(J2) @ J1,
+        rtol=1e-6,
+    )
+
+
+def test_zyz_messages():
+    dut = _FrameFeature()
+    y = np.zeros(9)
+    down = RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0, 0, 0.3])
+    with pytest.raises(
+        EulerSingularityError,
+        match=r"^Z-Y-Z Euler angles are singular here \(sin\(x2\) = .*\): the "
+        r"tool z-axis is parallel to the world z-axis \(e\.g\. a gripper "
+        r"pointing straight down\)\. Use parametrization='angular_velocity'\.$",
+    ):
+        dut.PoseShapeJacobian(y, down, parametrization="zyz")
+    near = RigidTransform(RotationMatrix.MakeYRotation(0.04), [0, 0, 0.3])
+    with pytest.warns(
+        EulerSingularityWarning,
+        match=r"^Z-Y-Z Euler rates near their singularity \(sin\(x2\) = "
+        r"0\.040\): rates amplified by ~25x\. Prefer "
+        r"parametrization='angular_velocity'\.$",
+    ):
+        dut.PoseShapeJacobian(y, near, parametrization="zyz")

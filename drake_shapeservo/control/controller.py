@@ -265,8 +265,8 @@ class ShapeServoController(LeafSystem):
         config.Validate()
         # A copy: the caller's dataclass stays theirs to change.
         self._config = copy.deepcopy(config)
-        self._gains = ServoGains.FromConfig(config)
-        self._limits = ServoLimits.FromConfig(config)
+        self._gains = ServoGains.FromConfig(self._config)
+        self._limits = ServoLimits.FromConfig(self._config)
         self._p_WF = _CheckedClampedEnd(p_WF, model)
         self._DeclarePorts()
         self._command_index = self.DeclareDiscreteState(NUM_TWIST)

@@ -217,7 +217,7 @@ class ArcShapeModel(ImplicitShapeModel):
         p_WG0 = X_WE0.translation()
         p_WF = np.asarray(p_WF, dtype=float)
         for name, p in (("F", p_WF), ("G", p_WG0)):
-            dist = _DistanceToCircle(y0, np.asarray(p, dtype=float))
+            dist = _DistanceToCircle(y0, p)
             if dist > tol:
                 raise InfeasibleShapeError(
                     f"{name} is {dist:.4f} m from the fitted circle (tol "

@@ -163,12 +163,16 @@ def SweepAngle(
 ) -> float:
     """Returns the angle in (0, 2 pi) from F to G travelled in direction s.
 
+    n need not be a unit vector: it is normalised here (the signed angle's
+    atan2 would otherwise scale its sine by |n|).
+
     Raises:
         BranchDetectionError: direction not +-1, or G at F.
     """
     if direction not in (1, -1):
         raise BranchDetectionError(f"direction must be +1 or -1: {direction}")
-    y = _Check(y)
+    y = _Check(y).copy()
+    y[NORMAL] /= np.linalg.norm(y[NORMAL])
     theta = float(SignedSweptAngle(y, p_WG, p_WF=p_WF))
     sweep = float(np.mod(direction * theta, 2.0 * np.pi))
     if min(sweep, 2.0 * np.pi - sweep) < 1e-9:

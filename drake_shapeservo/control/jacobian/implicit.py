@@ -77,11 +77,12 @@ class EulerSingularityWarning(RuntimeWarning):
 
 
 def _Skew(w: np.ndarray) -> np.ndarray:
+    # Float zeros mix with AutoDiffXd entries in an object array.
     return np.array(
         [
-            [0.0 * w[0], -w[2], w[1]],
-            [w[2], 0.0 * w[0], -w[0]],
-            [-w[1], w[0], 0.0 * w[0]],
+            [0.0, -w[2], w[1]],
+            [w[2], 0.0, -w[0]],
+            [-w[1], w[0], 0.0],
         ]
     )
 
