@@ -529,10 +529,25 @@ class RodEquilibriumSolution:
         orientation_error: Angle of R_WG_desired^T R_WG [rad] (0 if free).
         force_residual: Max |generalized force| left after the end
             constraint's reaction is removed [N m] (the static residual).
-        force_scale: Max |spring torque| at equilibrium [N m], the scale
-            the residual is small against.
+        force_scale: The load scale [N m] of the joint whose residual is
+            largest against its own scale (see `relative_residual`).
+        relative_residual: max over the joints of |residual| / load scale,
+            the number `SolveRodEquilibrium` compares with its tolerance.
+            A joint's load scale is what the rod itself puts through it:
+            the bending moment scale EI / L, plus the moment of the
+            weight of the rod beyond the joint (m' g l', m' the mass and
+            l' the length of the rod beyond it; with gravity), plus the
+            moment of the end reaction about the joint's node
+            (|torque| + |force| times the node's distance from G).
+        lowest_stiffness: The rod's lowest stiffness at the rest shape
+            [N m/rad]: the smallest eigenvalue of the potential energy's
+            Hessian over the joint-angle changes that keep the end pose
+            (with the constraint's curvature). Positive: the rest shape is
+            stable.
         end_wrench: Constraint reaction [torque (3) N m, force (3) N] in W
-            at G, holding the rod end (zero for a free end).
+            at G, holding the rod end (zero for a free end): the wrench
+            the grasp applies to the rod; the rod pushes back on the grasp
+            with -end_wrench.
     """
 
     q: np.ndarray
@@ -542,6 +557,8 @@ class RodEquilibriumSolution:
     orientation_error: float
     force_residual: float
     force_scale: float
+    relative_residual: float
+    lowest_stiffness: float
     end_wrench: np.ndarray
 
 
@@ -550,6 +567,8 @@ class _RodStatics:
     continuous plant, as functions of the rod joint angles."""
 
     def __init__(self, config: RodConfig, X_WF: RigidTransform, gravity: bool):
+        self.config = config
+        self.gravity = gravity
         self.plant = MultibodyPlant(0.0)
         self.rod = AddRod(self.plant, config, X_PF=X_WF)
         if not gravity:
@@ -637,6 +656,17 @@ def _HermiteGuess(config, X_WF, X_WG):
     )
 
 
+DEFAULT_EQUILIBRIUM_TOLERANCE = 1e-6
+"""Static residual accepted by `SolveRodEquilibrium`, relative to each
+joint's own load scale (`RodEquilibriumSolution.relative_residual`).
+
+Converged solves leave 1e-9 to 3e-8 of the load scale (SLSQP's floor with
+ftol = 1e-15, measured over the property test's rods); a solve stopped
+early leaves 1e-5 and more. A residual of 1e-6 of EI / L would turn the
+rod by about 1e-6 rad and move it by about 1e-6 L: far below anything the
+camera or the plant resolves."""
+
+
 def SolveRodEquilibrium(
     config: RodConfig,
     X_WF: RigidTransform,
@@ -644,20 +674,26 @@ def SolveRodEquilibrium(
     *,
     gravity: bool = True,
     q_guess: np.ndarray | None = None,
-    tolerance: float = 1e-7,
+    tolerance: float = DEFAULT_EQUILIBRIUM_TOLERANCE,
+    exclusion_radius: float | None = None,
 ) -> RodEquilibriumSolution:
     """Static rest shape of the rod with F clamped and G clamped or free.
 
     Minimizes the potential energy of the same Drake model `AddRod` builds
     (springs + gravity, from MultibodyPlant.CalcPotentialEnergy, analytic
     gradient K q - tau_g) over the joint angles. With X_WG, the end frame
-    is constrained to X_WG (position, and the skew part of R_WG*^T R_WG
-    for orientation) and SLSQP solves the constrained problem; with
-    X_WG = None (free end) BFGS solves the unconstrained one. The result is
-    then verified: the end constraint must hold to 1e-9 m / 1e-8 rad, and
-    the generalized force left after removing the best-fit end reaction
-    (least squares over the constraint Jacobian) must be below
-    `tolerance` times the largest spring torque.
+    is constrained to X_WG (position, and the Gibbs vector tan(theta / 2) k
+    of R_WG*^T R_WG for orientation, which vanishes only at the target:
+    the skew part sin(theta) k would also vanish a half turn away) and
+    SLSQP solves the constrained problem; with X_WG = None (free end) BFGS
+    solves the unconstrained one. The result is then verified: the end
+    constraint must hold to 1e-9 m / 1e-8 rad, and at every joint the
+    generalized force left after removing the best-fit end reaction (least
+    squares over the constraint Jacobian) must be below `tolerance` times
+    that joint's load scale (see `RodEquilibriumSolution`). The rest shape
+    must also be stable (positive `lowest_stiffness`): a solve that ends on
+    an unstable equilibrium restarts from it, displaced along its softest
+    direction.
 
     Args:
         config: The rod.
@@ -667,30 +703,64 @@ def SolveRodEquilibrium(
         gravity: Whether gravity (0, 0, -9.81) m/s^2 in W acts.
         q_guess: Initial joint angles (default: a Hermite curve between the
             end poses, or straight for a free end).
-        tolerance: Relative static residual accepted.
+        tolerance: Static residual accepted, relative to each joint's load
+            scale.
+        exclusion_radius: Radius [m] of the sphere about the clamp point F
+            that the grasp point G must stay out of (default: the rod's
+            diameter 2 rho, inside which the rod's two end sections would
+            overlap). Ignored for a free end.
 
     Returns:
         The verified equilibrium.
 
     Raises:
-        RodEquilibriumError: The end pose is unreachable or the solve did
-            not reach a verified equilibrium.
+        RodEquilibriumError: The grasp is out of the rod's reach (as far
+            from the clamp as the rod is long, or inside the exclusion
+            sphere), or the solve did not reach a verified, stable
+            equilibrium.
     """
     config.Validate()
-    statics = _RodStatics(config, X_WF, gravity)
     if X_WG is not None:
-        distance = np.linalg.norm(X_WG.translation() - X_WF.translation())
-        if distance >= config.length:
-            raise RodEquilibriumError(
-                f"The ends are {distance:.4g} m apart but the rod is "
-                f"{config.length} m long; move the grasp closer to the clamp."
-            )
+        _CheckEndGap(config, X_WF, X_WG, exclusion_radius)
+    statics = _RodStatics(config, X_WF, gravity)
     q_guess = _InitialGuess(
         config, X_WF, X_WG, q_guess, statics.rod.num_joint_positions()
     )
+    minimize = _Minimizer(statics, X_WG)
+    result = minimize(q_guess)
+    # A solve can end on an unstable equilibrium, e.g. a planar S that a
+    # planar guess and the problem's symmetry keep in its plane although
+    # it would buckle out of it: step along the softest direction and
+    # solve again until the rest shape is stable.
+    lowest, direction = _LowestStiffness(statics, result.x, X_WG)
+    for _ in range(_MAX_UNSTABLE_RESTARTS):
+        if lowest >= -_UNSTABLE_STIFFNESS * config.BendingStiffness():
+            break
+        result = minimize(
+            result.x + _RESTART_STEP * direction / np.abs(direction).max()
+        )
+        lowest, direction = _LowestStiffness(statics, result.x, X_WG)
+    return _VerifyEquilibrium(
+        statics, result.x, X_WG, tolerance, result.message, lowest
+    )
+
+
+# The stability check of SolveRodEquilibrium: an equilibrium whose lowest
+# stiffness is below -_UNSTABLE_STIFFNESS k_b is unstable (the forward
+# differences that estimate it err by ~1e-7 k_b); the solve restarts from
+# it _RESTART_STEP rad (largest joint change) along the softest direction,
+# at most _MAX_UNSTABLE_RESTARTS times.
+_UNSTABLE_STIFFNESS = 1e-5
+_RESTART_STEP = 0.05
+_MAX_UNSTABLE_RESTARTS = 4
+
+
+def _Minimizer(statics: _RodStatics, X_WG: RigidTransform | None):
+    """A function q_start -> scipy result minimizing the potential energy,
+    under the end pose constraint (SLSQP) or with a free end (BFGS)."""
     # Energies are O(1) J; scale so that the solvers' absolute tolerances
     # mean the same thing for any material.
-    scale = 1.0 / max(config.BendingStiffness(), 1e-300)
+    scale = 1.0 / max(statics.config.BendingStiffness(), 1e-300)
 
     def f(q):
         return scale * statics.Energy(q)
@@ -699,21 +769,80 @@ def SolveRodEquilibrium(
         return scale * statics.Gradient(q)
 
     if X_WG is None:
-        result = scipy.optimize.minimize(
-            f, q_guess, jac=g, method="BFGS", options={"gtol": 1e-12}
+        return lambda q0: scipy.optimize.minimize(
+            f, q0, jac=g, method="BFGS", options={"gtol": 1e-12}
         )
+    c, c_jac = _EndPoseConstraint(statics, X_WG)
+    return lambda q0: scipy.optimize.minimize(
+        f,
+        q0,
+        jac=g,
+        method="SLSQP",
+        constraints=[{"type": "eq", "fun": c, "jac": c_jac}],
+        options={"ftol": 1e-15, "maxiter": 1000},
+    )
+
+
+def _LowestStiffness(
+    statics: _RodStatics, q: np.ndarray, X_WG: RigidTransform | None
+) -> tuple[float, np.ndarray]:
+    """The lowest stiffness [N m/rad] of the rod at the equilibrium q and
+    its direction (unit joint-angle vector): the smallest eigenvalue of the
+    Hessian of the Lagrangian V(q) - lambda . c(q), restricted to the
+    directions that keep the end constraint (all directions for a free
+    end). Negative: the equilibrium is unstable. The Hessian comes from
+    forward differences of the Lagrangian's gradient."""
+    n = len(q)
+    if X_WG is None:
+
+        def grad_L(x):
+            return statics.Gradient(x)
+
+        Z = np.eye(n)
     else:
-        c, c_jac = _EndPoseConstraint(statics, X_WG)
-        result = scipy.optimize.minimize(
-            f,
-            q_guess,
-            jac=g,
-            method="SLSQP",
-            constraints=[{"type": "eq", "fun": c, "jac": c_jac}],
-            options={"ftol": 1e-15, "maxiter": 1000},
+        _, c_jac = _EndPoseConstraint(statics, X_WG)
+        C = c_jac(q)
+        multipliers, *_ = np.linalg.lstsq(C.T, statics.Gradient(q), rcond=None)
+
+        def grad_L(x):
+            return statics.Gradient(x) - c_jac(x).T @ multipliers
+
+        # Orthonormal basis of the null space of the constraint Jacobian.
+        Z = np.linalg.svd(C)[2][C.shape[0] :].T
+    h = 1e-7
+    g0 = grad_L(q)
+    H = np.column_stack([(grad_L(q + h * e) - g0) / h for e in np.eye(n)])
+    H = 0.5 * (H + H.T)
+    eigenvalues, eigenvectors = np.linalg.eigh(Z.T @ H @ Z)
+    return float(eigenvalues[0]), Z @ eigenvectors[:, 0]
+
+
+def _CheckEndGap(
+    config: RodConfig,
+    X_WF: RigidTransform,
+    X_WG: RigidTransform,
+    exclusion_radius: float | None,
+) -> None:
+    """Refuses end poses no rest shape can join: G as far from F as the rod
+    is long, or G inside the exclusion sphere about F."""
+    gap = float(np.linalg.norm(X_WG.translation() - X_WF.translation()))
+    if gap >= config.length:
+        raise RodEquilibriumError(
+            f"The ends are {gap:.4g} m apart but the rod is "
+            f"{config.length} m long: the grasp is out of the rod's reach. "
+            "Move the grasp closer to the clamp."
         )
-    q = result.x
-    return _VerifyEquilibrium(statics, q, X_WG, tolerance, result.message)
+    if exclusion_radius is None:
+        exclusion_radius = 2.0 * config.radius
+        why = "the rod's diameter: the rod's two ends would overlap"
+    else:
+        why = "exclusion_radius"
+    if gap < exclusion_radius:
+        raise RodEquilibriumError(
+            f"The ends are {gap:.4g} m apart: the clamp F is inside the "
+            f"grasp's exclusion sphere of radius {exclusion_radius:.4g} m "
+            f"({why}). Move the grasp away from the clamp."
+        )
 
 
 def _InitialGuess(
@@ -745,31 +874,43 @@ def _InitialGuess(
 
 def _EndPoseConstraint(statics: _RodStatics, X_WG: RigidTransform):
     """The equality constraint c(q) = 0 holding frame G at X_WG, and its
-    Jacobian: [p_WG(q) - p_target; vee of the skew part of Rt^T R_WG(q)]
-    (6,), Jacobian (6, n)."""
+    Jacobian: [p_WG(q) - p_target; Gibbs vector of A = Rt^T R_WG(q)] (6,),
+    Jacobian (6, n). The Gibbs vector vee(A - A^T) / (1 + tr A) =
+    tan(theta / 2) k is zero only at A = I; the skew part alone,
+    vee(A - A^T) / 2 = sin(theta) k, is also zero at theta = pi, and SLSQP
+    did converge there (end orientation error 3.14 rad) for S-shaped
+    grasps."""
     p_target = X_WG.translation()
     R_target = X_WG.rotation().matrix()
 
     def c(q):
         X = statics.EndPose(q)
         A = R_target.T @ X.rotation().matrix()
-        return np.concatenate([X.translation() - p_target, 0.5 * _Vee(A - A.T)])
+        gibbs = _Vee(A - A.T) / (1.0 + np.trace(A))
+        return np.concatenate([X.translation() - p_target, gibbs])
 
     def c_jac(q):
         X = statics.EndPose(q)
         R = X.rotation().matrix()
+        A = R_target.T @ R
         J = statics.EndJacobian(q)
         w = J[:3]
-        # d/dt (Rt^T R) = Rt^T [w] R; derivative of vee(skew part).
-        dR = np.einsum("ij,jkn,kl->iln", R_target.T, _SkewStack(w), R)
-        d_orient = 0.5 * np.stack(
+        # d/dt (Rt^T R) = Rt^T [w] R, one (3, 3) slice per joint angle.
+        dA = np.einsum("ij,jkn,kl->iln", R_target.T, _SkewStack(w), R)
+        skew = _Vee(A - A.T)
+        d_skew = np.stack(
             [
-                dR[2, 1] - dR[1, 2],
-                dR[0, 2] - dR[2, 0],
-                dR[1, 0] - dR[0, 1],
+                dA[2, 1] - dA[1, 2],
+                dA[0, 2] - dA[2, 0],
+                dA[1, 0] - dA[0, 1],
             ]
         )
-        return np.vstack([J[3:], d_orient])
+        denominator = 1.0 + np.trace(A)
+        d_trace = np.einsum("iin->n", dA)
+        d_gibbs = (
+            d_skew / denominator - np.outer(skew, d_trace) / denominator**2
+        )
+        return np.vstack([J[3:], d_gibbs])
 
     return c, c_jac
 
@@ -783,7 +924,28 @@ def _SkewStack(w: np.ndarray) -> np.ndarray:
     return S
 
 
-def _VerifyEquilibrium(statics, q, X_WG, tolerance, message):
+def _LoadScales(statics: _RodStatics, reaction: np.ndarray) -> np.ndarray:
+    """The load scale [N m] of every rod joint, `RodModel.joints` order.
+
+    At node i (arc length s_i = i L / N from F): the bending moment scale
+    EI / L, plus the weight of the rod beyond the node times the length
+    beyond it, mu g (L - s_i)^2 (with gravity; a bound on its moment), plus
+    the end reaction's moment about the node, |torque| + |force| |p_G -
+    p_Ni|. The node's three joints share it.
+    """
+    config = statics.config
+    N, L = config.num_segments, config.length
+    nodes = statics.rod.CalcCenterline(statics.plant, statics.context)
+    beyond = L * (1.0 - np.arange(N + 1) / N)
+    weight = config.MassPerLength() * 9.81 * beyond**2
+    lever = np.linalg.norm(nodes[-1] - nodes, axis=1)
+    moment = np.linalg.norm(reaction[:3]) + np.linalg.norm(reaction[3:]) * lever
+    bending = config.youngs_modulus * config.SecondMomentOfArea() / L
+    node_scale = bending + (weight if statics.gravity else 0.0) + moment
+    return np.repeat(node_scale, 3)
+
+
+def _VerifyEquilibrium(statics, q, X_WG, tolerance, message, lowest):
     grad = statics.Gradient(q)
     X = statics.EndPose(q)
     if X_WG is None:
@@ -801,22 +963,35 @@ def _VerifyEquilibrium(statics, q, X_WG, tolerance, message):
         orientation_error = float(
             (X_WG.rotation().inverse() @ X.rotation()).ToAngleAxis().angle()
         )
-    force_residual = float(np.max(np.abs(residual)))
-    force_scale = float(np.max(np.abs(statics.stiffness * q)))
-    force_scale = max(force_scale, float(np.max(np.abs(grad))), 1e-12)
-    if (
-        position_error > 1e-9
-        or orientation_error > 1e-8
-        or force_residual > tolerance * force_scale
-    ):
+    scales = _LoadScales(statics, reaction)
+    ratios = np.abs(residual) / scales
+    worst = int(np.argmax(ratios))
+    relative_residual = float(ratios[worst])
+    if position_error > 1e-9 or orientation_error > 1e-8:
         raise RodEquilibriumError(
-            "Rod equilibrium not reached: end position error "
-            f"{position_error:.3g} m, orientation error "
-            f"{orientation_error:.3g} rad, static residual "
-            f"{force_residual:.3g} N m (scale {force_scale:.3g} N m); "
-            f"optimizer: {message}. Try a better q_guess or check that the "
-            "end pose is reachable without kinking the rod."
+            "Rod equilibrium not reached: the rod's end is "
+            f"{position_error:.3g} m and {orientation_error:.3g} rad from "
+            f"the grasp pose (optimizer: {message}). Try a better q_guess "
+            "or check that the grasp is reachable without kinking the rod."
         )
+    if not relative_residual <= tolerance:
+        joint = statics.rod.joints[worst].name()
+        raise RodEquilibriumError(
+            "Rod equilibrium not reached: the shape found is not at rest; "
+            f"joint {joint} is left with an unbalanced torque of "
+            f"{abs(residual[worst]):.3g} N m, {relative_residual:.2g} of the "
+            f"load it carries ({scales[worst]:.3g} N m: bending, weight and "
+            f"grasp reaction), above the tolerance {tolerance:.2g} "
+            f"(optimizer: {message}). Try a better q_guess."
+        )
+    if lowest < -_UNSTABLE_STIFFNESS * statics.config.BendingStiffness():
+        raise RodEquilibriumError(
+            "Rod equilibrium not stable: every rest shape found for this "
+            f"grasp is unstable (lowest stiffness {lowest:.3g} N m/rad): the "
+            "rod would buckle or snap out of it. Try a q_guess near the "
+            "shape you expect, or move the grasp."
+        )
+    statics.Set(q)
     centerline = statics.rod.CalcCenterline(statics.plant, statics.context)
     return RodEquilibriumSolution(
         q=np.array(q),
@@ -824,8 +999,10 @@ def _VerifyEquilibrium(statics, q, X_WG, tolerance, message):
         X_WG=X,
         position_error=position_error,
         orientation_error=orientation_error,
-        force_residual=force_residual,
-        force_scale=force_scale,
+        force_residual=float(np.max(np.abs(residual))),
+        force_scale=float(scales[worst]),
+        relative_residual=relative_residual,
+        lowest_stiffness=lowest,
         end_wrench=reaction,
     )
 
