@@ -163,6 +163,24 @@ def test_whole_arm_centre_of_mass_matches_the_dh_table():
     np.testing.assert_allclose(dut, expected, atol=1e-12)
 
 
+def test_effort_limits_are_the_ur3_ratings():
+    # UR3 (CB3) user manual and ur_description/config/ur3/joint_limits.yaml:
+    # size 3 joints (base, shoulder) 56 N m, size 2 (elbow) 28 N m, size 1
+    # (wrists) 12 N m. The model's actuators, which clamp the PD servos,
+    # carry exactly these, with and without the gripper.
+    np.testing.assert_array_equal(
+        UR3_JOINT_EFFORT_LIMITS, [56.0, 56.0, 28.0, 12.0, 12.0, 12.0]
+    )
+    for plant in (_PLANT, MakeUr3ControllerPlant(with_gripper=False)):
+        actuators = map(
+            plant.get_joint_actuator, plant.GetJointActuatorIndices()
+        )
+        by_joint = {a.joint().name(): a.effort_limit() for a in actuators}
+        assert by_joint == dict(
+            zip(UR3_JOINT_NAMES, UR3_JOINT_EFFORT_LIMITS, strict=True)
+        )
+
+
 def test_limits_actuators_and_damping():
     dut = _PLANT
     assert dut.num_positions() == 6
@@ -186,6 +204,9 @@ def test_limits_actuators_and_damping():
     )
     np.testing.assert_allclose(
         dut.GetEffortUpperLimits(), UR3_JOINT_EFFORT_LIMITS
+    )
+    np.testing.assert_allclose(
+        dut.GetEffortLowerLimits(), -UR3_JOINT_EFFORT_LIMITS
     )
     for k, joint_name in enumerate(UR3_JOINT_NAMES):
         joint = dut.GetJointByName(joint_name, _INSTANCE)

@@ -97,8 +97,15 @@ UR3_JOINT_VELOCITY_LIMITS = np.deg2rad([180.0, 180.0, 180.0, 360, 360, 360])
 """Symmetric joint speed limits |qdot_i| <= v_i, rad/s."""
 UR3_JOINT_VELOCITY_LIMITS.setflags(write=False)
 
-UR3_JOINT_EFFORT_LIMITS = np.array([56.0, 56.0, 56.0, 28.0, 28.0, 28.0])
-"""Actuator effort limits, N m."""
+UR3_JOINT_EFFORT_LIMITS = np.array([56.0, 56.0, 28.0, 12.0, 12.0, 12.0])
+"""The joints' rated torques, N m: the actuator effort limits of the model
+(models/ur3/ur3.urdf carries the same numbers; tests/test_ur3.py checks the
+parsed plant against these). The UR3 (CB3) user manual rates the base and
+shoulder joints (size 3) at 56 N m, the elbow (size 2) at 28 N m and the
+three wrist joints (size 1) at 12 N m, as does Universal Robots' ROS
+description (ur_description/config/ur3/joint_limits.yaml, max_effort).
+The PD servos' torques are clamped to these; `sim.holding_torque` refuses
+poses that need more to stand still."""
 UR3_JOINT_EFFORT_LIMITS.setflags(write=False)
 
 UR3_POSITION_KP = np.array([1e4, 1e4, 5e3, 1e3, 1e3, 5e2])

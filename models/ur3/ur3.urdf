@@ -219,7 +219,7 @@
     <origin xyz="-0.24365 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.283185307179586" upper="6.283185307179586"
-           effort="56" velocity="3.141592653589793"/>
+           effort="28" velocity="3.141592653589793"/>
     <dynamics damping="0.1"/>
   </joint>
   <joint name="wrist_1_joint" type="revolute">
@@ -228,7 +228,7 @@
     <origin xyz="-0.21325 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.283185307179586" upper="6.283185307179586"
-           effort="28" velocity="6.283185307179586"/>
+           effort="12" velocity="6.283185307179586"/>
     <dynamics damping="0.1"/>
   </joint>
   <joint name="wrist_2_joint" type="revolute">
@@ -237,7 +237,7 @@
     <origin xyz="0 0 0.11235" rpy="1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.283185307179586" upper="6.283185307179586"
-           effort="28" velocity="6.283185307179586"/>
+           effort="12" velocity="6.283185307179586"/>
     <dynamics damping="0.1"/>
   </joint>
   <joint name="wrist_3_joint" type="revolute">
@@ -246,7 +246,7 @@
     <origin xyz="0 0 0.08535" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.283185307179586" upper="6.283185307179586"
-           effort="28" velocity="6.283185307179586"/>
+           effort="12" velocity="6.283185307179586"/>
     <dynamics damping="0.1"/>
   </joint>
 
