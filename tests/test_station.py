@@ -1,5 +1,7 @@
 """Tests of the simulated station (plant + rod + camera)."""
 
+import dataclasses as dc
+
 import numpy as np
 import pytest
 from pydrake.common.schema import Transform
@@ -16,6 +18,10 @@ from drake_shapeservo.robot.ur3 import (
 )
 from drake_shapeservo.scenario import LoadScenario, LoadScenarioFromString
 from drake_shapeservo.scenario.rod import RodConfig
+from drake_shapeservo.sim.holding_torque import (
+    CalcHoldingTorques,
+    HoldingTorqueError,
+)
 from drake_shapeservo.sim.rod import AddRod
 from drake_shapeservo.sim.station import (
     GraspPoseAt,
@@ -73,6 +79,28 @@ def test_initial_state_is_at_rest_with_the_rod_in_the_grasp(scenario, built):
     # paper_bend is a half circle of radius ~ L / pi.
     fit = FitArc(nodes)
     assert fit.radius == pytest.approx(scenario.rod.length / np.pi, rel=0.03)
+
+
+def test_station_records_the_holding_torque_ratio(scenario, built):
+    _, parts = built
+    expected = CalcHoldingTorques(scenario, scenario.robot.q0).max_ratio()
+    assert parts.holding_torque_ratio == pytest.approx(expected, rel=1e-6)
+    assert 0.2 < parts.holding_torque_ratio < 1.0
+
+
+def test_station_refuses_a_rod_the_ur3_cannot_hold(scenario):
+    # A stiff, thick rod bent into paper_bend's U (r = 0.16 m): the wrist
+    # must apply ~51 N m, rated 12 N m. Refused before anything is built.
+    stiff = dc.replace(
+        scenario,
+        rod=dc.replace(scenario.rod, youngs_modulus=5e8, radius=0.012),
+    )
+    with pytest.raises(
+        HoldingTorqueError,
+        match=r"holding the arm at robot\.q0 needs 4\d\.\d N m at "
+        r"wrist_2_joint, rated 12 N m",
+    ):
+        MakeSimulatedStation(stiff)
 
 
 def test_holding_still_keeps_rod_and_arm_still(scenario, built):

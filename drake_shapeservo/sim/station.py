@@ -25,6 +25,9 @@ is for analysis and must never be used by a controller.
 The initial state (the station's default context) has the UR3 at
 ``scenario.robot.q0`` and the rod at rest: its static equilibrium for the
 clamp pose X_WF and the grasp pose X_WE(q0), so simulations start quiet.
+The build refuses a q0 at which a UR3 joint would need more than its rated
+torque to stand still, holding the arm's weight and the rod's push
+(sim/holding_torque.py), before anything is simulated.
 """
 
 import dataclasses as dc
@@ -63,10 +66,12 @@ from drake_shapeservo.sim.camera import (
     AddDepthCamera,
     CameraIntrinsicsFromConfig,
 )
+from drake_shapeservo.sim.holding_torque import CheckHoldingTorques
 from drake_shapeservo.sim.rod import (
     AddRod,
     AddRodGraspWeld,
     RodEquilibriumError,
+    RodEquilibriumSolution,
     RodModel,
     SolveRodEquilibrium,
 )
@@ -89,6 +94,9 @@ class StationParts:
       rod: handles to the rod's bodies and joints.
       initial_rod_positions: the rod's joint angles at the start (rest).
       X_WE0: the grasp frame's initial pose in W.
+      holding_torque_ratio: the largest ratio, over the UR3's joints, of
+        the torque that holds the arm at q0 (its weight and the rod's push)
+        to the joint's rated torque (sim/holding_torque.py); at most 1.
     """
 
     plant: MultibodyPlant
@@ -96,6 +104,7 @@ class StationParts:
     rod: RodModel
     initial_rod_positions: np.ndarray
     X_WE0: RigidTransform
+    holding_torque_ratio: float
 
 
 class RodCenterlineOutput(LeafSystem):
@@ -160,6 +169,15 @@ def RestRodPositions(
       StationBuildError: the rod cannot reach the grasp, or the rod has no
         verified rest shape there.
     """
+    solution, X_WE = _RestRod(scenario, q_ur3)
+    return solution.q, X_WE
+
+
+def _RestRod(
+    scenario: Scenario, q_ur3: np.ndarray
+) -> tuple[RodEquilibriumSolution, RigidTransform]:
+    """The rod's rest shape with the UR3 at q_ur3, and the grasp pose X_WE;
+    raises as RestRodPositions."""
     X_WF = scenario.X_WF.GetDeterministicValue()
     X_WE = GraspPoseAt(scenario, q_ur3)
     _CheckReach(scenario, X_WF, X_WE)
@@ -175,7 +193,7 @@ def RestRodPositions(
             f"gripper's grasp pose: the rod has no rest shape that meets it "
             f"({e}). Change robot.q0 or X_WF."
         ) from e
-    return solution.q, X_WE
+    return solution, X_WE
 
 
 def _CheckReach(scenario: Scenario, X_WF, X_WE) -> None:
@@ -253,9 +271,15 @@ def MakeSimulatedStation(
 
     Raises:
       StationBuildError: the scenario cannot work (reach, grasp, camera).
+      HoldingTorqueError: a UR3 joint would need more than its rated
+        torque to hold the arm at q0 (its weight and the rod's push).
     """
     q0 = _CheckedInitialJoints(scenario)
-    rod_q0, X_WE0 = RestRodPositions(scenario, q0)
+    rest, X_WE0 = _RestRod(scenario, q0)
+    rod_q0 = rest.q
+    holding_torque_ratio = CheckHoldingTorques(
+        scenario, q0, end_wrench=rest.end_wrench, where="robot.q0"
+    )
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
@@ -281,6 +305,7 @@ def MakeSimulatedStation(
         rod=rod,
         initial_rod_positions=rod_q0,
         X_WE0=X_WE0,
+        holding_torque_ratio=holding_torque_ratio,
     )
     return station, parts
 
