@@ -89,6 +89,7 @@ _SEGMENTS = (12, 16, 20, 24)
 _TIME_STEP = 0.002
 _DAMPING_TIME_CONSTANT = 4.8e-3
 _HOLD_DURATION = 2.0  # s
+_SETTLE = 1.0  # s: the rod has followed the weld's give by then
 _MAX_DRIFT = 1e-3  # m
 
 
@@ -250,9 +251,40 @@ def test_every_setup_rests_or_is_refused_for_a_physical_reason(p):
     _CheckOutcome(setup, outcome, result)
 
 
+# A planar S without gravity: the chord is 0.75 L with parallel tangents,
+# so the rod is compressed and buckles out of its plane. The planar guess
+# and the problem's mirror symmetry keep SLSQP in the plane, on an unstable
+# equilibrium (found by hypothesis: the plant let it go by 17 cm).
+_PLANAR_S_CASE = {
+    **_HALF_TURN_CASE,
+    "length": 0.5,
+    "radius": 0.0078125,
+    "log10_youngs_modulus": 7.0,
+    "num_segments": 12,
+    "elevation": 0.0,
+    "heading": 0.0,
+    "roll": 0.0,
+    "u": 0.0,
+    "s_chord": 0.75,
+    "s_side": 0.25,
+    "out_of_plane": 0.0,
+    "tilt": 0.0,
+    "twist": 0.0,
+}
+
+
 def _HoldInPlant(setup: _Setup, q: np.ndarray) -> dict:
     """Simulates the SAP plant (grasp welded to the world) from the rest
-    shape q for _HOLD_DURATION; returns the drifts [m] and end state."""
+    shape q for _HOLD_DURATION.
+
+    Returns:
+        drift: the largest node displacement from q's centreline [m];
+        creep: the largest node displacement after _SETTLE [m], once the
+            rod has followed the weld's give;
+        weld_give: the largest distance of the rod end from the grasp [m];
+        centerline, X_WG: the rod's nodes and end pose at the end;
+        max_speed: the largest joint rate at the end [rad/s].
+    """
     config = dataclasses.replace(
         setup.config,
         joint_damping=_DAMPING_TIME_CONSTANT * setup.config.BendingStiffness(),
@@ -276,41 +308,41 @@ def _HoldInPlant(setup: _Setup, q: np.ndarray) -> dict:
     context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
     rod.SetPositions(plant, context, q)
     start = rod.CalcCenterline(plant, context)
-    drift = give = 0.0
-    for t in np.linspace(0.1, _HOLD_DURATION, 20):
+    simulator.AdvanceTo(_SETTLE)
+    settled = rod.CalcCenterline(plant, context)
+    drift = np.linalg.norm(settled - start, axis=1).max()
+    give = np.linalg.norm(settled[-1] - setup.X_WG.translation())
+    creep = 0.0
+    for t in np.linspace(_SETTLE, _HOLD_DURATION, 20)[1:]:
         simulator.AdvanceTo(t)
         nodes = rod.CalcCenterline(plant, context)
         drift = max(drift, np.linalg.norm(nodes - start, axis=1).max())
+        creep = max(creep, np.linalg.norm(nodes - settled, axis=1).max())
         give = max(give, np.linalg.norm(nodes[-1] - setup.X_WG.translation()))
     return {
-        "drift": drift,
-        "weld_give": give,
+        "drift": float(drift),
+        "creep": float(creep),
+        "weld_give": float(give),
         "centerline": nodes,
         "X_WG": rod.CalcEndPose(plant, context),
         "max_speed": float(np.abs(plant.GetVelocities(context)).max()),
     }
 
 
-@settings(
-    max_examples=4,
-    deadline=None,
-    derandomize=True,
-    suppress_health_check=[HealthCheck.too_slow],
-)
-@given(_SetupParameters())
-def test_the_plant_holds_every_rest_shape(p):
-    setup = _MakeSetup(p)
-    outcome, solution = _Solve(setup)
-    _CheckOutcome(setup, outcome, solution)
-    if outcome != "rest":
-        return
+def _CheckHeld(setup: _Setup, solution) -> dict:
+    """Asserts that the plant holds the rest shape; returns _HoldInPlant's
+    numbers and off_rest [m], the largest distance of the plant's nodes
+    from the rest shape for the end pose its weld holds."""
     held = _HoldInPlant(setup, solution.q)
-    # SAP's weld is a regularised constraint: under the end reaction it
-    # gives by ~12 um per N at h = 2 ms (not the statics' doing), and the
-    # rod follows its end. The rest shape is held if nothing moves beyond
-    # that give, and the plant's rod is the rest shape for the end pose the
-    # weld holds.
-    assert held["drift"] < _MAX_DRIFT + held["weld_give"]
+    # SAP's weld is a regularised constraint: within the first 10 ms it
+    # gives under the end reaction (0.24 to 6.1 mm over 40 sampled rest
+    # shapes at h = 2 ms: the light rod end sets the regularisation, not
+    # the statics), and the rod follows its end, more and more slowly
+    # where it is soft (a near-taut planar S: 0.64 mm at G, 2.8 mm along
+    # the rod, settling over ~1 s). So the rest shape is held if, once the
+    # rod has followed that give, it moves by less than 1 mm, comes to
+    # rest, and is the rest shape for the end pose the weld holds.
+    assert held["creep"] < _MAX_DRIFT
     assert held["max_speed"] < 1e-3
     at_held_end = SolveRodEquilibrium(
         setup.config,
@@ -319,9 +351,40 @@ def test_the_plant_holds_every_rest_shape(p):
         gravity=setup.gravity,
         q_guess=solution.q,
     )
-    np.testing.assert_allclose(
-        held["centerline"], at_held_end.centerline, atol=_MAX_DRIFT / 10
+    held["off_rest"] = float(
+        np.linalg.norm(
+            held["centerline"] - at_held_end.centerline, axis=1
+        ).max()
     )
+    assert held["off_rest"] < _MAX_DRIFT / 10
+    return held
+
+
+@settings(
+    max_examples=3,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(_SetupParameters())
+# Found by hypothesis: a near-taut planar S, soft (lowest stiffness
+# 0.06 k_b), where the weld's give moves the rod by 2.8 mm.
+@example(
+    p={
+        **_PLANAR_S_CASE,
+        "length": 0.5792,
+        "radius": 0.007318,
+        "s_chord": 0.9524,
+        "s_side": 0.35,
+    }
+)
+def test_the_plant_holds_every_rest_shape(p):
+    setup = _MakeSetup(p)
+    outcome, solution = _Solve(setup)
+    _CheckOutcome(setup, outcome, solution)
+    if outcome != "rest":
+        return
+    _CheckHeld(setup, solution)
 
 
 def test_issue_thin_soft_long_rod_has_a_rest_shape():
@@ -461,28 +524,6 @@ def test_physical_refusals_say_which():
         )
 
 
-# A planar S without gravity: the chord is 0.75 L with parallel tangents,
-# so the rod is compressed and buckles out of its plane. The planar guess
-# and the problem's mirror symmetry keep SLSQP in the plane, on an unstable
-# equilibrium (found by hypothesis: the plant let it go by 17 cm).
-_PLANAR_S_CASE = {
-    **_HALF_TURN_CASE,
-    "length": 0.5,
-    "radius": 0.0078125,
-    "log10_youngs_modulus": 7.0,
-    "num_segments": 12,
-    "elevation": 0.0,
-    "heading": 0.0,
-    "roll": 0.0,
-    "u": 0.0,
-    "s_chord": 0.75,
-    "s_side": 0.25,
-    "out_of_plane": 0.0,
-    "tilt": 0.0,
-    "twist": 0.0,
-}
-
-
 def _EnergyAlong(statics, X_WG, q, direction, step):
     """Potential energy [J] at q + step direction, projected back onto the
     end constraint (Gauss-Newton, minimum-norm corrections)."""
@@ -533,7 +574,7 @@ def _FormerRuleRefuses(setup: _Setup, solution) -> bool:
     grad = statics.Gradient(solution.q)
     k_q = RodJointStiffnesses(setup.config) * solution.q
     scale = max(np.abs(k_q).max(), np.abs(grad).max(), 1e-12)
-    return solution.force_residual > 1e-7 * scale
+    return bool(solution.force_residual > 1e-7 * scale)
 
 
 def _Main(num_cases: int, seed: int, num_held: int) -> None:
@@ -557,13 +598,18 @@ def _Main(num_cases: int, seed: int, num_held: int) -> None:
             line += f" |f_G| {np.linalg.norm(result.end_wrench[3:]):.3g} N"
             line += " (former rule: refused)" if former else ""
             if counts["held"] + counts["not held"] < num_held:
-                held = _HoldInPlant(setup, result.q)
-                ok = held["drift"] < _MAX_DRIFT + held["weld_give"]
-                counts["held" if ok else "not held"] += 1
-                line += (
-                    f" drift {1e3 * held['drift']:.3f} mm (weld give "
-                    f"{1e3 * held['weld_give']:.3f} mm)"
-                )
+                try:
+                    held = _CheckHeld(setup, result)
+                    counts["held"] += 1
+                    line += (
+                        f" held: drift {1e3 * held['drift']:.3f} mm (weld "
+                        f"give {1e3 * held['weld_give']:.3f} mm), creep "
+                        f"{1e3 * held['creep']:.3f} mm, off the rest shape "
+                        f"{1e6 * held['off_rest']:.1f} um"
+                    )
+                except AssertionError as e:
+                    counts["not held"] += 1
+                    line += f" NOT HELD: {e}"
         else:
             line += f" {str(result)[:100]}"
         print(f"{line} {time.perf_counter() - start:.2f} s", flush=True)
@@ -571,9 +617,5 @@ def _Main(num_cases: int, seed: int, num_held: int) -> None:
 
 
 if __name__ == "__main__":
-    _Main(
-        *(
-            int(a)
-            for a in (sys.argv[1:] + ["100", "0", "0"][len(sys.argv) - 1 :])
-        )
-    )
+    _ARGS = [int(a) for a in sys.argv[1:]]
+    _Main(*(_ARGS + [100, 0, 0][len(_ARGS) :]))
