@@ -156,8 +156,8 @@ def test_a_stiff_thick_rod_bent_tight_is_refused_naming_the_joint(scenario):
     assert e.joint == "wrist_2_joint" and e.rating == 12.0
     assert abs(e.torque) == pytest.approx(abs(dut.torques[4]))
     assert (
-        f"holding the arm at robot.q0 needs {abs(dut.torques[4]):.1f} N m "
-        "at wrist_2_joint, rated 12 N m"
+        f"holding the arm at robot.q0 = {np.round(q, 3).tolist()} rad needs "
+        f"{abs(dut.torques[4]):.1f} N m at wrist_2_joint, rated 12 N m"
     ) in str(e)
     assert "A UR3 cannot hold this pose" in str(e)
 

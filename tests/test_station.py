@@ -97,8 +97,8 @@ def test_station_refuses_a_rod_the_ur3_cannot_hold(scenario):
     )
     with pytest.raises(
         HoldingTorqueError,
-        match=r"holding the arm at robot\.q0 needs 4\d\.\d N m at "
-        r"wrist_2_joint, rated 12 N m",
+        match=r"holding the arm at robot\.q0 = \[.*\] rad needs 4\d\.\d N m "
+        r"at wrist_2_joint, rated 12 N m",
     ):
         MakeSimulatedStation(stiff)
 

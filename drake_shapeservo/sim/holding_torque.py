@@ -178,8 +178,9 @@ def CheckHoldingTorques(
     joint, torque = UR3_JOINT_NAMES[k], float(dut.torques[k])
     rating = float(UR3_JOINT_EFFORT_LIMITS[k])
     raise HoldingTorqueError(
-        f"scenario '{scenario.name}': holding the arm at {where} needs "
-        f"{abs(torque):.1f} N m at {joint}, rated {rating:g} N m "
+        f"scenario '{scenario.name}': holding the arm at {where} = "
+        f"{np.round(dut.q, 3).tolist()} rad needs {abs(torque):.1f} N m at "
+        f"{joint}, rated {rating:g} N m "
         f"({dut.ratios[k]:.2f} times its rating; the rod's push "
         f"{abs(dut.rod[k]):.1f} N m, the arm's weight "
         f"{abs(dut.gravity[k]):.1f} N m). A UR3 cannot hold this pose: use "
