@@ -34,6 +34,7 @@ from drake_shapeservo.perception.depth_cloud_processor import (
 from drake_shapeservo.robot.ur3 import MakeUr3ControllerPlant
 from drake_shapeservo.scenario import Scenario
 from drake_shapeservo.sim.camera import CameraIntrinsicsFromConfig
+from drake_shapeservo.sim.faults import WithImageFaults
 from drake_shapeservo.sim.station import MakeSimulatedStation
 
 
@@ -92,7 +93,9 @@ def MakeShapeServoStation(
       meshcat: if given (simulation), the scene is drawn there.
 
     Returns:
-      The Diagram named ``station``.
+      The Diagram named ``station``; in simulation, its images go through
+      sim.faults.WithImageFaults when ``scenario.faults`` has latency or
+      dropped frames (the hardware station ignores the faults).
 
     Raises:
       StationBuildError: the scenario cannot work (reach, grasp, camera).
@@ -100,6 +103,13 @@ def MakeShapeServoStation(
     if hardware:
         return MakeHardwareStation(scenario)
     station, _ = MakeSimulatedStation(scenario, meshcat=meshcat)
+    if scenario.faults.HasImageFaults():
+        station = WithImageFaults(
+            station,
+            scenario.faults,
+            camera=scenario.camera.config,
+            seed=scenario.seed,
+        )
     return station
 
 

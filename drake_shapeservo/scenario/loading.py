@@ -30,6 +30,11 @@ from drake_shapeservo.scenario.camera import (
     DepthCameraConfigError,
     ValidateDepthCameraConfig,
 )
+from drake_shapeservo.scenario.faults import (
+    MAX_DROPPED_FRAME_FRACTION,
+    MAX_IMAGE_LATENCY,
+    CellFaultsConfig,
+)
 from drake_shapeservo.scenario.robot import RobotConfig
 from drake_shapeservo.scenario.schema import Scenario, ScenarioError
 
@@ -171,6 +176,7 @@ def ValidateScenario(scenario: Scenario) -> None:
         )
     cam = scenario.camera
     _ValidateCamera(scenario, need)
+    _ValidateFaults(scenario.faults, need)
     pc = scenario.perception
     need(len(pc.box_min) == 3, "perception.box_min", "needs 3 numbers.")
     need(len(pc.box_max) == 3, "perception.box_max", "needs 3 numbers.")
@@ -270,6 +276,30 @@ def _ValidateCamera(scenario: Scenario, need) -> None:
             raise ScenarioError(
                 f"scenario '{scenario.name}': camera: {e}"
             ) from e
+
+
+def _ValidateFaults(faults: CellFaultsConfig, need) -> None:
+    for field in (
+        "camera_translation_error",
+        "camera_rpy_error_deg",
+        "clamp_position_error",
+    ):
+        value = getattr(faults, field)
+        need(
+            len(value) == 3 and all(math.isfinite(v) for v in value),
+            f"faults.{field}",
+            f"needs 3 finite numbers; got {value}.",
+        )
+    for field, top, unit in (
+        ("image_latency", MAX_IMAGE_LATENCY, " s"),
+        ("dropped_frame_fraction", MAX_DROPPED_FRAME_FRACTION, ""),
+    ):
+        value = getattr(faults, field)
+        need(
+            0.0 <= value <= top,
+            f"faults.{field}",
+            f"{value} must lie in [0, {top}]{unit} (0: no fault).",
+        )
 
 
 def _LoadRaw(path: Path) -> dict:

@@ -10,6 +10,7 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.scenario.camera import CameraSection
 from drake_shapeservo.scenario.controller import ControllerConfig
+from drake_shapeservo.scenario.faults import CellFaultsConfig
 from drake_shapeservo.scenario.hardware import HardwareConfig
 from drake_shapeservo.scenario.perception import PerceptionConfig
 from drake_shapeservo.scenario.robot import RobotConfig
@@ -50,6 +51,8 @@ class Scenario:
       controller: the shape-servo controller.
       target: the desired shape.
       hardware: the LCM interface used when running against hardware.
+      faults: the faults of a real cell the simulation adds (camera and
+        clamp pose errors, image latency, dropped frames); none by default.
     """
 
     name: str = ""
@@ -68,3 +71,4 @@ class Scenario:
     controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
     target: TargetConfig = dc.field(default_factory=TargetConfig)
     hardware: HardwareConfig = dc.field(default_factory=HardwareConfig)
+    faults: CellFaultsConfig = dc.field(default_factory=CellFaultsConfig)

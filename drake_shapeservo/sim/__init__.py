@@ -6,7 +6,8 @@
 - ``elastica``: the planar Kirchhoff rod as a boundary-value problem, the
   independent reference the rod model is tested against;
 - ``camera``, ``depth_noise``: the D415-like depth camera and its noise;
-- ``faults``: injected depth-image faults (occlusion, NaN pixels).
+- ``faults``: injected depth-image faults (occlusion, NaN pixels) and a
+  real cell's (camera and clamp pose errors, image latency, dropped frames).
 
 Nothing here talks LCM; ``hardware.sim_driver`` serves this station over LCM.
 """

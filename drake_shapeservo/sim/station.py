@@ -20,7 +20,10 @@ for simulation and hardware (``hardware=True``, see hardware_station.py):
 ``ur3.position`` is the commanded joint position (6, rad); the servo's
 desired velocity is zero. ``rod.centerline`` is the ground-truth rod
 centreline (3 (N+1), node positions in W stacked [x0, y0, z0, x1, ...]); it
-is for analysis and must never be used by a controller.
+is for analysis and must never be used by a controller. With a camera pose
+fault (``scenario.faults``) the camera renders from its true pose and
+``camera0.X_WC`` is still the calibrated one; with a clamp fault the rod is
+clamped at the true clamp pose (sim.faults.TrueCameraPose, TrueClampPose).
 
 The initial state (the station's default context) has the UR3 at
 ``scenario.robot.q0`` and the rod at rest: its static equilibrium for the
@@ -44,7 +47,11 @@ from pydrake.systems.framework import (
     DiagramBuilder,
     LeafSystem,
 )
-from pydrake.systems.primitives import Demultiplexer, MatrixGain
+from pydrake.systems.primitives import (
+    ConstantValueSource,
+    Demultiplexer,
+    MatrixGain,
+)
 
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.models import MakeParser
@@ -63,6 +70,7 @@ from drake_shapeservo.sim.camera import (
     AddDepthCamera,
     CameraIntrinsicsFromConfig,
 )
+from drake_shapeservo.sim.faults import TrueCameraPose, TrueClampPose
 from drake_shapeservo.sim.rod import (
     AddRod,
     AddRodGraspWeld,
@@ -160,7 +168,7 @@ def RestRodPositions(
       StationBuildError: the rod cannot reach the grasp, or the rod has no
         verified rest shape there.
     """
-    X_WF = scenario.X_WF.GetDeterministicValue()
+    X_WF = TrueClampPose(scenario)
     X_WE = GraspPoseAt(scenario, q_ur3)
     _CheckReach(scenario, X_WF, X_WE)
     try:
@@ -215,7 +223,7 @@ def CheckCameraSeesRod(scenario: Scenario, centerline_W: np.ndarray) -> float:
       StationBuildError: fewer than 90% of the nodes are visible.
     """
     info = CameraIntrinsicsFromConfig(scenario.camera.config)
-    X_CW = scenario.camera.CalcX_WC().inverse()
+    X_CW = TrueCameraPose(scenario).inverse()
     p_C = (X_CW.rotation().matrix() @ centerline_W.T).T + X_CW.translation()
     z = p_C[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -348,12 +356,29 @@ def _ExportCameraPorts(
         builder,
         scene_graph,
         config=scenario.camera.config,
-        X_PC=scenario.camera.CalcX_WC(),
+        X_PC=TrueCameraPose(scenario),
         seed=scenario.seed,
         name="camera0",
     )
     builder.ExportOutput(camera.depth_image, "camera0.depth_image")
-    builder.ExportOutput(camera.X_WC, "camera0.X_WC")
+    builder.ExportOutput(
+        _CalibratedX_WC(builder, scenario, camera), "camera0.X_WC"
+    )
+
+
+def _CalibratedX_WC(builder: DiagramBuilder, scenario: Scenario, camera):
+    """The X_WC the controller reads: the calibration, not the true pose.
+
+    Without a camera pose fault (scenario.faults) the two agree and this is
+    the sensor's own pose output.
+    """
+    if not scenario.faults.HasCameraPoseError():
+        return camera.X_WC
+    calibration = builder.AddNamedSystem(
+        "camera0.X_WC_calibrated",
+        ConstantValueSource(AbstractValue.Make(scenario.camera.CalcX_WC())),
+    )
+    return calibration.get_output_port()
 
 
 def _ExportRodCenterline(
@@ -402,8 +427,8 @@ def _AddScene(plant: MultibodyPlant, scenario: Scenario):
             BASE_FRAME_NAME,
             scenario.robot.X_WBase.GetDeterministicValue(),
         ),
-        ("rod_clamp", "F", scenario.X_WF.GetDeterministicValue()),
-        ("camera0_mount", "C", scenario.camera.CalcX_WC()),
+        ("rod_clamp", "F", TrueClampPose(scenario)),
+        ("camera0_mount", "C", TrueCameraPose(scenario)),
     ]
     frames = {}
     for model, frame, X_WP in placements:
