@@ -307,6 +307,32 @@ def test_unreachable_or_invalid_samples_are_refused_at_sampling(tmp_path):
             "conflicts with start_grasp",
         ),
         ("num_tasks: 0", "num_tasks: must be >= 1"),
+        ("draws: 0", "draws: must be >= 1"),
+        (
+            "rod_limits: {max_bending_moment: -1.0}",
+            "rod_limits.max_bending_moment: -1.0 must be a finite number > 0",
+        ),
+        (
+            "vary: {rod.joint_damping: 0.1}\n"
+            "rod_limits: {damping_time_constant: 0.005}",
+            "vary.rod.joint_damping: conflicts with rod_limits",
+        ),
+        (
+            "poses: {X_WF: {}}\nclamp: {}",
+            "clamp: conflicts with poses.X_WF",
+        ),
+        ("clamp: {rpy_deg: [0, 180]}", "clamp.rpy_deg: needs 3 elements"),
+        (
+            "clamp: {offset_per_length: !UniformVector {min: [0], max: [1]}}",
+            "clamp.offset_per_length: needs 3 elements",
+        ),
+        (
+            "vary: {camera.look_at: !UniformVector {min: [0, 0, 0], "
+            "max: [1, 1, 1]}}\ncamera_cap: {}",
+            "vary.camera.look_at: conflicts with camera_cap",
+        ),
+        ("camera_cap: {axis: [0, 0, 0]}", "camera_cap.axis: needs 3 numbers"),
+        ("camera_cap: {max_angle_deg: 90}", "camera_cap.max_angle_deg"),
         ("seeds: 3", "not a valid sweep spec"),
     ],
 )
@@ -368,3 +394,203 @@ def test_the_package_docstrings_example_spec_loads_and_samples(tmp_path):
         "start_grasp",
         "target_grasp",
     }
+
+
+_PLACEMENT_SPEC = """
+base_scenario: paper_bend
+num_tasks: 40
+seed: 9
+vary:
+  rod.length: !Uniform {min: 0.35, max: 0.7}
+start_grasp:
+  translation: !UniformVector {min: [-0.01, -0.01, -0.01],
+                               max: [0.01, 0.01, 0.01]}
+clamp:
+  offset_per_length: !UniformVector
+    {min: [-0.68, -0.01, -0.05], max: [-0.58, 0.01, 0.05]}
+  rpy_deg: !UniformVector {min: [-2, 178, -2], max: [2, 182, 2]}
+camera_cap:
+  axis: [0.0, 2.0, 1.0]
+  max_angle_deg: 25.0
+  distance_per_length: !Uniform {min: 1.2, max: 1.4}
+  depth_per_length: 0.2
+"""
+
+
+@pytest.fixture(scope="module")
+def placed(tmp_path_factory):
+    """The tasks of _PLACEMENT_SPEC, their scenarios and grasp poses."""
+    sampler = _Sampler(tmp_path_factory.mktemp("placed"), _PLACEMENT_SPEC)
+    base = LoadScenario("paper_bend")
+    ik = _Ik(base)
+    tasks = [sampler.Sample(k) for k in range(40)]
+    assert all(t.refusal is None for t in tasks)
+    scenarios = []
+    for task in tasks:
+        path = tmp_path_factory.mktemp("task") / "task.yaml"
+        path.write_text(task.scenario_yaml)
+        scenarios.append(LoadScenario(filename=path))
+    grasps = [ik.GraspPose(s.robot.q0) for s in scenarios]
+    return tasks, scenarios, grasps
+
+
+def test_clamp_is_placed_from_the_start_grasp_in_rod_lengths(placed):
+    tasks, scenarios, grasps = placed
+    for task, scenario, X_WGs in zip(tasks, scenarios, grasps, strict=True):
+        p = task.parameters["clamp"]
+        L = scenario.rod.length
+        assert L == task.parameters["rod.length"]
+        X_WF = scenario.X_WF.GetDeterministicValue()
+        p_GsF_W = X_WF.translation() - X_WGs.translation()
+        np.testing.assert_allclose(
+            p_GsF_W, L * np.asarray(p["offset_per_length"]), atol=5e-6
+        )
+        assert p["distance_m"] == pytest.approx(np.linalg.norm(p_GsF_W), 1e-4)
+        # The chord is between 0.58 L and 0.68 L (2 L / pi = 0.64 L: a half
+        # circle), whatever L.
+        assert 0.58 <= np.linalg.norm(p_GsF_W) / L <= 0.69
+        np.testing.assert_allclose(
+            X_WF.rotation().matrix(),
+            RollPitchYaw(np.deg2rad(p["rpy_deg"])).ToRotationMatrix().matrix(),
+            atol=1e-12,
+        )
+        assert abs(p["rpy_deg"][1] - 180.0) <= 2.0
+    # The clamp follows the length: long rods have their clamp farther away.
+    lengths = [s.rod.length for s in scenarios]
+    chords = [t.parameters["clamp"]["distance_m"] for t in tasks]
+    assert np.corrcoef(lengths, chords)[0, 1] > 0.9
+
+
+def test_camera_cap_looks_at_the_rods_middle_from_around_it(placed):
+    tasks, scenarios, grasps = placed
+    axis = np.array([0.0, 2.0, 1.0]) / np.sqrt(5.0)
+    cosines = []
+    for task, scenario, X_WGs in zip(tasks, scenarios, grasps, strict=True):
+        p = task.parameters["camera_cap"]
+        L = scenario.rod.length
+        p_WF = scenario.X_WF.GetDeterministicValue().translation()
+        p_WM = 0.5 * (p_WF + X_WGs.translation()) - [0.0, 0.0, 0.2 * L]
+        np.testing.assert_allclose(scenario.camera.look_at, p_WM, atol=5e-6)
+        sight = np.subtract(scenario.camera.look_from, p_WM)
+        distance = np.linalg.norm(sight)
+        assert 1.2 * L - 1e-6 <= distance <= 1.4 * L + 1e-6
+        assert distance == pytest.approx(p["distance_m"], abs=1e-5)
+        cosine = sight @ axis / distance
+        assert np.rad2deg(np.arccos(min(1.0, cosine))) == pytest.approx(
+            p["angle_deg"], abs=1e-3
+        )
+        assert p["angle_deg"] <= 25.0
+        cosines.append(cosine)
+        # The camera looks at the middle: it is on the optical axis.
+        X_WC = scenario.camera.CalcX_WC()
+        p_CM = X_WC.inverse().multiply(p_WM)
+        np.testing.assert_allclose(p_CM[:2], 0.0, atol=5e-6)
+    # Uniform over the cap's area: cos(angle) uniform in [cos 25 deg, 1].
+    cos_max = np.cos(np.deg2rad(25.0))
+    assert np.mean(cosines) == pytest.approx((1 + cos_max) / 2, abs=0.015)
+    azimuths = [t.parameters["camera_cap"]["azimuth_deg"] for t in tasks]
+    assert np.histogram(azimuths, bins=4, range=(0, 360))[0].min() >= 4
+
+
+def _FarTargetSpec(y_min: float, y_max: float, draws: int) -> str:
+    # Targets up to y_max out of the rod's plane: the UR3 reaches about
+    # 0.15 m of it (G0 is 0.34 m from its shoulder, its reach 0.5 m).
+    return f"""
+base_scenario: paper_bend
+num_tasks: 12
+seed: 5
+draws: {draws}
+target_grasp:
+  translation: !UniformVector {{min: [0, {y_min}, 0], max: [0, {y_max}, 0]}}
+"""
+
+
+def test_unreachable_grasps_are_drawn_again(tmp_path):
+    once = _Sampler(tmp_path, _FarTargetSpec(0.0, 0.4, 1))
+    again = _Sampler(tmp_path, _FarTargetSpec(0.0, 0.4, 20))
+    refused = 0
+    for k in range(12):
+        first, redrawn = once.Sample(k), again.Sample(k)
+        assert redrawn.refusal is None, redrawn.refusal
+        draws = redrawn.parameters["target_grasp"].pop("draws")
+        assert "draws" not in first.parameters["target_grasp"]
+        if first.refusal is None:
+            # A reachable first draw is kept: the same task as without.
+            assert draws == 1
+            assert redrawn.scenario_yaml == first.scenario_yaml
+            assert redrawn.parameters == first.parameters
+        else:
+            refused += 1
+            assert first.refusal_type == "GraspUnreachableError"
+            assert draws > 1
+            assert redrawn.parameters["target_grasp"]["distance_m"] < 0.2
+    assert 2 <= refused < 12
+    never = _Sampler(tmp_path, _FarTargetSpec(0.4, 0.5, 3)).Sample(0)
+    assert never.refusal_type == "GraspUnreachableError"
+    assert "target_grasp: none of 3 draws was reachable" in never.refusal
+
+
+_ROD_SPEC = """
+base_scenario: paper_bend
+num_tasks: 30
+seed: 2
+draws: {draws}
+vary:
+  rod.length: !Uniform {{min: 0.35, max: 0.7}}
+  rod.radius: !Uniform {{min: 0.004, max: 0.012}}
+  rod.youngs_modulus: !Uniform {{min: 3.0e+7, max: 5.0e+8}}
+  duration: 3.0
+{limits}"""
+
+
+def test_rod_limits_draw_stiff_rods_again_and_damp_every_rod(tmp_path):
+    limits = (
+        "rod_limits: {max_bending_moment: 5.0, damping_time_constant: 0.004}"
+    )
+    free = _Sampler(tmp_path, _ROD_SPEC.format(draws=1, limits=""))
+    dut = _Sampler(tmp_path, _ROD_SPEC.format(draws=12, limits=limits))
+    redrawn = 0
+    for k in range(30):
+        first, task = free.Sample(k), dut.Sample(k)
+        assert task.refusal is None, task.refusal
+        path = tmp_path / "task.yaml"
+        path.write_text(task.scenario_yaml)
+        rod = LoadScenario(filename=path).rod
+        moment = np.pi * rod.youngs_modulus * rod.SecondMomentOfArea()
+        moment /= rod.length
+        limited = task.parameters["rod_limits"]
+        assert limited["bending_moment_Nm"] == pytest.approx(moment)
+        assert moment <= 5.0
+        # Every rod has the same damping time constant.
+        assert rod.DampingTimeConstant() == pytest.approx(0.004)
+        assert task.parameters["rod.joint_damping"] == rod.joint_damping
+        keys = ("rod.length", "rod.radius", "rod.youngs_modulus")
+        L, radius, E = (first.parameters[k] for k in keys)
+        first_moment = np.pi * E * (np.pi * radius**4 / 4) / L
+        if limited["draws"] == 1:
+            # A rod within the limit at once is the rod drawn without one.
+            assert all(task.parameters[k] == first.parameters[k] for k in keys)
+            assert first_moment <= 5
+        else:
+            redrawn += 1
+            assert first_moment > 5
+            # Only the rod is drawn again.
+            assert task.parameters["duration"] == 3.0
+    # About 40% of this box needs more than 5 N m.
+    assert 5 <= redrawn <= 20
+    refused = [
+        t
+        for t in (
+            _Sampler(
+                tmp_path,
+                _ROD_SPEC.format(
+                    draws=1, limits="rod_limits: {max_bending_moment: 0.5}"
+                ),
+            ).Sample(k)
+            for k in range(5)
+        )
+        if t.refusal is not None
+    ]
+    assert refused
+    assert {t.refusal_type for t in refused} == {"RodBeyondLimitsError"}
+    assert "rod_limits.max_bending_moment 0.5 N m" in refused[0].refusal

@@ -53,6 +53,15 @@ here. Grasp poses are solved to ``robot.q0`` and a taught target's
 ``q_taught`` by inverse kinematics (``grasp.GraspIk``); see
 ``spec.SweepSpec`` for the frames.
 
+What depends on other sampled values has sections of its own (see
+``spec``): ``clamp`` places X_WF from the start grasp in units of the
+sampled rod length, so that rods of any length rest as the same U;
+``camera_cap`` puts the camera on a spherical cap around the rod's middle,
+looking at it; ``rod_limits`` damps every rod with one time constant and
+draws a rod again while it needs more than a given moment to bend; and
+``draws`` says how often a rod or an unreachable grasp is drawn again
+before its task is refused. ``benchmarks/random-100.yaml`` uses them all.
+
 Tasks and records
 -----------------
 Task k is drawn from (seed, k) alone with Drake's ``RandomGenerator`` (one

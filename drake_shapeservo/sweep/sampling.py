@@ -1,8 +1,9 @@
 """Sampling task k of a sweep: a plain deterministic scenario from (seed, k).
 
 Each sampled quantity (a ``vary`` or ``poses`` key, ``start_grasp``,
-``target_grasp``, the scenario's own noise seed) has its own Drake
-``RandomGenerator``, seeded with :func:`TaskSeed` of (spec seed, k, key).
+``target_grasp``, ``clamp``, ``camera_cap``, the scenario's own noise seed)
+has its own Drake ``RandomGenerator``, seeded with :func:`TaskSeed` of
+(spec seed, k, key).
 Task k therefore depends on the spec's seed and k only, never on the other
 tasks, and adding a key to a spec leaves the values of the others as they
 were (the same rods, with a fault added, say).
@@ -12,6 +13,11 @@ explicit), keyed by the task's name, so ``drake-shapeservo simulate
 --scenario-file task_0007/scenario.yaml`` reruns it. :func:`TaskHash` of
 that text, the code version and the task function identifies a task's
 record.
+
+Order within a task: the ``vary`` keys (the rod drawn again while beyond
+``rod_limits``), the ``poses``, the start grasp, the clamp (from the start
+grasp and the sampled rod length), the target grasp, then the camera
+(around the rod between clamp and start grasp).
 """
 
 import copy
@@ -19,22 +25,30 @@ import dataclasses as dc
 import hashlib
 import importlib.metadata
 import json
+import math
 
 import numpy as np
 from pydrake.common import RandomGenerator
-from pydrake.common.schema import Transform
+from pydrake.common.schema import Transform, Uniform
 from pydrake.common.yaml import yaml_dump_typed
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 import drake_shapeservo
 from drake_shapeservo.common.errors import ShapeServoError
-from drake_shapeservo.scenario import Scenario, ValidateScenario
-from drake_shapeservo.sweep.grasp import GraspIk
+from drake_shapeservo.scenario import RodConfig, Scenario, ValidateScenario
+from drake_shapeservo.sweep.grasp import GraspIk, GraspUnreachableError
 from drake_shapeservo.sweep.spec import (
+    CameraCap,
+    ClampPlacement,
     ResolveFieldPath,
-    ScalarDistribution,
     SweepSpec,
+    SweepSpecError,
 )
+
+
+class RodBeyondLimitsError(ShapeServoError, ValueError):
+    """No rod drawn for a task was within the spec's rod_limits."""
+
 
 SCENARIO_SEED_KEY = "seed"
 """Key of the scenario's noise seed in TaskSeed (overridden by a ``vary``
@@ -128,14 +142,18 @@ class TaskSampler:
         scenario.seed = TaskSeed(self._spec.seed, index, SCENARIO_SEED_KEY)
         parameters = {}
         try:
+            generators = {}
             for key, value in self._spec.vary.items():
-                parameters[key] = self._SampleValue(index, key, value)
+                generators[key] = self._Generator(index, key)
+                parameters[key] = self._SampleValue(key, value, generators[key])
                 _SetField(scenario, key, parameters[key])
+            if self._spec.rod_limits is not None:
+                self._LimitRod(scenario, parameters, generators)
             for key, value in self._spec.poses.items():
                 X = value.Sample(self._Generator(index, key))
                 parameters[key] = _PoseParameters(X)
                 _SetField(scenario, key, Transform(X))
-            self._SampleGrasps(index, scenario, parameters)
+            self._SamplePlacements(index, scenario, parameters)
             ValidateScenario(scenario)
         except ShapeServoError as e:
             return SweepTask(
@@ -156,12 +174,12 @@ class TaskSampler:
     def _Generator(self, index: int, key: str) -> RandomGenerator:
         return RandomGenerator(TaskSeed(self._spec.seed, index, key))
 
-    def _SampleValue(self, index: int, key: str, value: ScalarDistribution):
+    def _SampleValue(self, key: str, value, generator: RandomGenerator):
         field = self._fields[key]
         if isinstance(value, float):
             sample = value
         else:
-            sample = value.Sample(self._Generator(index, key))
+            sample = value.Sample(generator)
         if field.kind == "vector":
             return [float(v) for v in np.asarray(sample).reshape(-1)]
         if field.kind == "bool":
@@ -170,9 +188,54 @@ class TaskSampler:
             return int(round(float(sample)))
         return float(sample)
 
-    def _SampleGrasps(self, index, scenario, parameters) -> None:
+    def _LimitRod(self, scenario, parameters, generators) -> None:
+        """Draws the rod again until it is within rod_limits; damps it.
+
+        Raises:
+          RodBeyondLimitsError: no draw was within max_bending_moment.
+        """
+        limits = self._spec.rod_limits
+        rod_keys = [k for k in self._spec.vary if k.startswith("rod.")]
+        for draw in range(1, self._spec.draws + 1):
+            moment = BendingMoment(scenario.rod)
+            parameters["rod_limits"] = {"bending_moment_Nm": moment}
+            if self._spec.draws > 1:
+                parameters["rod_limits"]["draws"] = draw
+            within = (
+                limits.max_bending_moment is None
+                or moment <= limits.max_bending_moment
+            )
+            if within or draw == self._spec.draws:
+                break
+            for key in rod_keys:
+                value = self._spec.vary[key]
+                parameters[key] = self._SampleValue(key, value, generators[key])
+                _SetField(scenario, key, parameters[key])
+        if not within:
+            rod = scenario.rod
+            raise RodBeyondLimitsError(
+                f"the rod (L {rod.length:.3f} m, radius {rod.radius:.4f} m, "
+                f"E {rod.youngs_modulus:.3g} Pa) needs {moment:.2f} N m to "
+                "bend into its start U, above rod_limits.max_bending_moment "
+                f"{limits.max_bending_moment} N m, in all {self._spec.draws} "
+                "draws; raise draws or the limit."
+            )
+        if limits.damping_time_constant is not None:
+            scenario.rod.joint_damping = (
+                limits.damping_time_constant * scenario.rod.BendingStiffness()
+            )
+            parameters["rod.joint_damping"] = scenario.rod.joint_damping
+
+    def _SamplePlacements(self, index, scenario, parameters) -> None:
+        """The grasps (by IK), the clamp and the camera, in that order."""
         spec = self._spec
-        if spec.start_grasp is None and spec.target_grasp is None:
+        placements = (
+            spec.start_grasp,
+            spec.target_grasp,
+            spec.clamp,
+            spec.camera_cap,
+        )
+        if all(p is None for p in placements):
             return
         lo, hi = scenario.robot.JointLimits()
         ik = GraspIk(
@@ -182,22 +245,152 @@ class TaskSampler:
         )
         q_base = np.asarray(self._base.robot.q0, dtype=float)
         X_WG0 = ik.GraspPose(q_base)
-        X_WGs = X_WG0
+        # The start grasp: where the task's q0 puts the grasp frame, unless
+        # sampled (and then solved to q0).
+        X_WGs = ik.GraspPose(np.asarray(scenario.robot.q0, dtype=float))
         if spec.start_grasp is not None:
-            X = spec.start_grasp.Sample(self._Generator(index, "start_grasp"))
-            world = spec.start_grasp.base_frame == "world"
-            X_WGs = X if world else X_WG0.multiply(X)
-            parameters["start_grasp"] = _GraspParameters(X, X_WG0, X_WGs)
-            scenario.robot.q0 = ik.Solve(X_WGs, q_base).tolist()
+            X_WGs, q0 = self._SolveGrasp(
+                index, "start_grasp", ik, X_WG0, q_base, parameters
+            )
+            scenario.robot.q0 = q0.tolist()
+        if spec.clamp is not None:
+            scenario.X_WF = Transform(
+                self._SampleClamp(
+                    index, spec.clamp, scenario, X_WGs, parameters
+                )
+            )
         if spec.target_grasp is not None:
-            X = spec.target_grasp.Sample(self._Generator(index, "target_grasp"))
-            world = spec.target_grasp.base_frame == "world"
-            X_WGt = X if world else X_WGs.multiply(X)
-            parameters["target_grasp"] = _GraspParameters(X, X_WGs, X_WGt)
             q_start = np.asarray(scenario.robot.q0, dtype=float)
+            _, q_taught = self._SolveGrasp(
+                index, "target_grasp", ik, X_WGs, q_start, parameters
+            )
             scenario.target.kind = "taught"
             scenario.target.y_desired = []
-            scenario.target.q_taught = ik.Solve(X_WGt, q_start).tolist()
+            scenario.target.q_taught = q_taught.tolist()
+        if spec.camera_cap is not None:
+            self._SampleCamera(
+                index, spec.camera_cap, scenario, X_WGs, parameters
+            )
+
+    def _SolveGrasp(self, index, key, ik, X_WRef, q_seed, parameters):
+        """Draws grasp ``key`` and solves it to joints, nearest ``q_seed``.
+
+        A pose the IK cannot reach is drawn again, up to spec.draws
+        times in all, from the same generator.
+
+        Returns:
+          (X_WG, q).
+
+        Raises:
+          GraspUnreachableError: no draw was reachable.
+        """
+        grasp = getattr(self._spec, key)
+        draws = self._spec.draws
+        generator = self._Generator(index, key)
+        for draw in range(1, draws + 1):
+            X = grasp.Sample(generator)
+            X_WG = X if grasp.base_frame == "world" else X_WRef.multiply(X)
+            parameters[key] = _GraspParameters(X, X_WRef, X_WG)
+            if draws > 1:
+                parameters[key]["draws"] = draw
+            try:
+                return X_WG, ik.Solve(X_WG, q_seed)
+            except GraspUnreachableError as e:
+                unreachable = e
+        if draws == 1:
+            raise unreachable
+        raise GraspUnreachableError(
+            f"{key}: none of {draws} draws was reachable; the last: "
+            f"{unreachable}"
+        ) from unreachable
+
+    def _SampleClamp(
+        self,
+        index: int,
+        clamp: ClampPlacement,
+        scenario: Scenario,
+        X_WGs: RigidTransform,
+        parameters: dict,
+    ) -> RigidTransform:
+        """X_WF = (R_WF, p_WGs + L offset_per_length); see ClampPlacement."""
+        generator = self._Generator(index, "clamp")
+        offset = _SampleVector(clamp.offset_per_length, generator)
+        rpy_deg = _SampleVector(clamp.rpy_deg, generator)
+        L = scenario.rod.length
+        p_WF = X_WGs.translation() + L * offset
+        parameters["clamp"] = {
+            "offset_per_length": offset.tolist(),
+            "rpy_deg": rpy_deg.tolist(),
+            "distance_m": float(L * np.linalg.norm(offset)),
+            "distance_per_length": float(np.linalg.norm(offset)),
+        }
+        return RigidTransform(RollPitchYaw(np.deg2rad(rpy_deg)), p_WF)
+
+    def _SampleCamera(
+        self,
+        index: int,
+        cap: CameraCap,
+        scenario: Scenario,
+        X_WGs: RigidTransform,
+        parameters: dict,
+    ) -> None:
+        """Sets camera.look_from and look_at on the cap; see CameraCap."""
+        generator = self._Generator(index, "camera_cap")
+        # Uniform over the cap's area: cos(angle) uniform, azimuth uniform.
+        cos_max = np.cos(np.deg2rad(cap.max_angle_deg))
+        cos_angle = Uniform(min=cos_max, max=1.0).Sample(generator)
+        azimuth = Uniform(min=0.0, max=2.0 * np.pi).Sample(generator)
+        ratio = _SampleScalar(cap.distance_per_length, generator)
+        if not ratio > 0.0:
+            raise SweepSpecError(
+                f"camera_cap.distance_per_length sampled {ratio}; the camera "
+                "must lie away from the rod: keep the distribution above 0."
+            )
+        L = scenario.rod.length
+        p_WF = scenario.X_WF.GetDeterministicValue().translation()
+        p_WM = 0.5 * (p_WF + X_WGs.translation())
+        p_WM[2] -= cap.depth_per_length * L
+        sin_angle = np.sqrt(max(0.0, 1.0 - cos_angle**2))
+        u_A = [
+            sin_angle * np.cos(azimuth),
+            sin_angle * np.sin(azimuth),
+            cos_angle,
+        ]
+        # Any frame A whose z is the axis: the azimuth is uniform anyway.
+        axis = np.asarray(cap.axis, dtype=float)
+        R_WA = RotationMatrix.MakeFromOneVector(axis / np.linalg.norm(axis), 2)
+        p_WEye = p_WM + ratio * L * (R_WA.matrix() @ u_A)
+        scenario.camera.look_at = p_WM.tolist()
+        scenario.camera.look_from = p_WEye.tolist()
+        parameters["camera_cap"] = {
+            "look_from": scenario.camera.look_from,
+            "look_at": scenario.camera.look_at,
+            "distance_m": float(ratio * L),
+            "distance_per_length": float(ratio),
+            "angle_deg": float(np.rad2deg(np.arccos(min(1.0, cos_angle)))),
+            "azimuth_deg": float(np.rad2deg(azimuth)),
+        }
+
+
+def BendingMoment(rod: RodConfig) -> float:
+    """pi E I / L, N m: the moment that bends a rod into a half circle.
+
+    The moment at the ends of a U that is a half circle of length L (radius
+    L / pi), without gravity: rod_limits.max_bending_moment's measure.
+    """
+    return math.pi * rod.youngs_modulus * rod.SecondMomentOfArea() / rod.length
+
+
+def _SampleVector(value, generator: RandomGenerator) -> np.ndarray:
+    if isinstance(value, list):
+        return np.asarray(value, dtype=float)
+    return np.asarray(value.Sample(generator), dtype=float).reshape(-1)
+
+
+def _SampleScalar(value, generator: RandomGenerator) -> float:
+    if isinstance(value, float):
+        return value
+    return float(value.Sample(generator))
 
 
 def _SetField(scenario: Scenario, key: str, value) -> None:

@@ -42,6 +42,9 @@ VectorDistribution = DeterministicVectorX | GaussianVectorX | UniformVectorX
 
 _SCALAR_TYPES = (float, Deterministic, Gaussian, Uniform, UniformDiscrete)
 
+Vector = list[float] | VectorDistribution
+"""A list of numbers or a vector distribution."""
+
 START_GRASP_FRAMES = ("base_grasp", "world")
 """Values of ``start_grasp.base_frame`` (None means the first)."""
 TARGET_GRASP_FRAMES = ("start_grasp", "world")
@@ -50,6 +53,83 @@ TARGET_GRASP_FRAMES = ("start_grasp", "world")
 
 class SweepSpecError(ShapeServoError, ValueError):
     """A sweep spec is malformed or names fields the scenario lacks."""
+
+
+@dc.dataclass
+class RodLimits:
+    """Rods the cell can simulate and the UR3 can bend, for a sweep.
+
+    The ``rod.*`` keys of ``vary`` draw each rod property on its own; these
+    limits act on their combination.
+
+    Attributes:
+      damping_time_constant: if set, s: each task's ``rod.joint_damping`` is
+        this times its rod's bending joint stiffness k_b
+        (RodConfig.BendingStiffness), so every rod has this damping time
+        constant (RodConfig.DampingTimeConstant; paper_bend's is 4.8 ms).
+        One joint_damping for rods whose stiffness spans three orders of
+        magnitude leaves the stiff ones' below half the plant step (the
+        station refuses them: the simulation would diverge) and the soft
+        ones' up to 200 times paper_bend's.
+      max_bending_moment: if set, N m: a rod whose start U needs a larger
+        moment at its ends than this, pi E I / L (a half circle of length
+        L), is drawn again (every ``rod.*`` key of ``vary`` anew, from its
+        generator), up to ``draws`` times in all, then its task is refused.
+        A rod the UR3's wrists (12 N m each) cannot hold bent is not one a
+        lab would servo with it.
+    """
+
+    damping_time_constant: float | None = None
+    max_bending_moment: float | None = None
+
+
+@dc.dataclass
+class ClampPlacement:
+    """The clamp F placed from the start grasp, scaled by the rod's length.
+
+    p_WF = p_WGs + L offset_per_length and R_WF from ``rpy_deg``, where G_s
+    is the start grasp (robot.q0 once ``start_grasp`` is solved) and L the
+    task's sampled ``rod.length``: a rod of any length then hangs between
+    F and G_s as the same U (a half circle when the offset is 2 / pi along
+    the chord).
+
+    Attributes:
+      offset_per_length: p_GsF_W / L, from the start grasp's origin to F in
+        W, in rod lengths (3 numbers or a vector distribution).
+      rpy_deg: R_WF as roll-pitch-yaw, deg (3 numbers or a vector
+        distribution).
+    """
+
+    offset_per_length: Vector = dc.field(
+        default_factory=lambda: [-2.0 / np.pi, 0.0, 0.0]
+    )
+    rpy_deg: Vector = dc.field(default_factory=lambda: [0.0, 180.0, 0.0])
+
+
+@dc.dataclass
+class CameraCap:
+    """The camera on a spherical cap around the rod's middle, looking at it.
+
+    The rod's middle M is the midpoint of F and the start grasp's origin,
+    ``depth_per_length`` L lower (-z of W): the middle of a U hanging
+    between them (for a half circle, 1 / (2 pi) of L below its chord).
+    ``camera.look_at`` = M and ``camera.look_from`` = M + d u, d = L
+    ``distance_per_length`` and u a unit direction drawn uniformly over
+    the cap's area: within ``max_angle_deg`` of ``axis``. The scenario's
+    ``camera.up`` stays.
+
+    Attributes:
+      axis: the cap's centre direction from M, in W (3, need not be unit).
+      max_angle_deg: the cap's half-angle, deg, in [0, 90).
+      distance_per_length: d / L (a number or a scalar distribution).
+      depth_per_length: how far M lies below the chord's midpoint, in rod
+        lengths.
+    """
+
+    axis: list[float] = dc.field(default_factory=lambda: [0.0, 1.0, 0.0])
+    max_angle_deg: float = 0.0
+    distance_per_length: ScalarDistribution = 1.3
+    depth_per_length: float = 1.0 / (2.0 * np.pi)
 
 
 @dc.dataclass
@@ -85,6 +165,17 @@ class SweepSpec:
         (``target.kind: taught``, ``q_taught`` nearest to the start q0).
         With ``base_frame`` unset or ``start_grasp`` it is X_GsGt, relative
         to the start grasp (expressed in G_s); with ``world`` it is X_WGt.
+      draws: how many times a grasp pose (start or target) the UR3 cannot
+        reach, or a rod beyond ``rod_limits``, is drawn before its task is
+        refused, >= 1. Draws after the first sample the part of the
+        distribution the UR3 reaches (or can bend); each comes from the
+        key's own generator, so task k still depends on (seed, k) alone.
+      rod_limits: what every task's rod must satisfy beyond the ranges of
+        its ``rod.*`` keys (RodLimits).
+      clamp: X_WF placed from the start grasp and the sampled rod length
+        (ClampPlacement), so that every rod rests; replaces ``poses.X_WF``.
+      camera_cap: the camera placed around the rod's middle (CameraCap);
+        sets ``camera.look_from`` and ``camera.look_at``.
     """
 
     base_scenario: str = DEFAULT_SCENARIO_NAME
@@ -97,6 +188,10 @@ class SweepSpec:
     poses: dict[str, Transform] = dc.field(default_factory=dict)
     start_grasp: Transform | None = None
     target_grasp: Transform | None = None
+    draws: int = 1
+    rod_limits: RodLimits | None = None
+    clamp: ClampPlacement | None = None
+    camera_cap: CameraCap | None = None
 
 
 @dc.dataclass(frozen=True)
@@ -157,6 +252,7 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
 
     need(spec.num_tasks >= 1, "num_tasks", "must be >= 1.")
     need(spec.seed >= 0, "seed", "must be >= 0.")
+    need(spec.draws >= 1, "draws", "must be >= 1.")
     for key, value in spec.vary.items():
         field = ResolveFieldPath(base, key, where=where)
         need(
@@ -197,6 +293,8 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
                 f"{key}.base_frame",
                 f"'{value.base_frame}' is not one of {', '.join(frames)}.",
             )
+    _CheckPlacements(spec, need)
+    _CheckRodLimits(spec, need)
     for key in ("robot.q0", "target.q_taught", "target.kind"):
         grasp = "start_grasp" if key == "robot.q0" else "target_grasp"
         need(
@@ -204,6 +302,67 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
             f"vary.{key}",
             f"conflicts with {grasp}, which sets it.",
         )
+
+
+def _CheckRodLimits(spec: SweepSpec, need) -> None:
+    """Checks ``rod_limits`` (see CheckSweepSpec)."""
+    limits = spec.rod_limits
+    if limits is None:
+        return
+    for field in ("damping_time_constant", "max_bending_moment"):
+        value = getattr(limits, field)
+        need(
+            value is None or (np.isfinite(value) and value > 0),
+            f"rod_limits.{field}",
+            f"{value} must be a finite number > 0 (or unset).",
+        )
+    need(
+        limits.damping_time_constant is None
+        or "rod.joint_damping" not in spec.vary,
+        "vary.rod.joint_damping",
+        "conflicts with rod_limits.damping_time_constant, which sets it.",
+    )
+
+
+def _CheckPlacements(spec: SweepSpec, need) -> None:
+    """Checks ``clamp`` and ``camera_cap`` (see CheckSweepSpec)."""
+    if spec.clamp is not None:
+        need(
+            "X_WF" not in spec.poses,
+            "clamp",
+            "conflicts with poses.X_WF, which it sets.",
+        )
+        for field in ("offset_per_length", "rpy_deg"):
+            value = getattr(spec.clamp, field)
+            need(
+                _VectorSize(value) == 3,
+                f"clamp.{field}",
+                f"needs 3 elements; got {_VectorSize(value)}.",
+            )
+    cap = spec.camera_cap
+    if cap is None:
+        return
+    for key in ("camera.look_from", "camera.look_at"):
+        need(
+            key not in spec.vary,
+            f"vary.{key}",
+            "conflicts with camera_cap, which sets it.",
+        )
+    need(
+        "camera.X_WC" not in spec.poses,
+        "poses.camera.X_WC",
+        "conflicts with camera_cap, which places the camera.",
+    )
+    need(
+        len(cap.axis) == 3 and np.linalg.norm(cap.axis) > 0,
+        "camera_cap.axis",
+        f"needs 3 numbers, not all zero; got {cap.axis}.",
+    )
+    need(
+        0.0 <= cap.max_angle_deg < 90.0,
+        "camera_cap.max_angle_deg",
+        f"{cap.max_angle_deg} must lie in [0, 90) deg.",
+    )
 
 
 def ResolveFieldPath(base: Scenario, key: str, *, where: str) -> FieldPath:
@@ -311,6 +470,8 @@ def _DiscreteValues(value) -> list[float] | None:
 
 
 def _VectorSize(value) -> int:
+    if isinstance(value, list):
+        return len(value)
     if isinstance(value, DeterministicVectorX):
         return int(np.size(value.value))
     if isinstance(value, GaussianVectorX):
