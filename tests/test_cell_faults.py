@@ -224,6 +224,37 @@ def test_the_state_lives_in_the_context():
     assert _Captured(dut, fresh) is None
 
 
+def _Pixels(value: float) -> bytes:
+    return np.full((_CAMERA.height, _CAMERA.width), value, np.float32).tobytes()
+
+
+def test_outputs_read_the_state_in_the_context():
+    drops = FrameDrops(0.5, seed=4, camera=_CAMERA)
+    j = next(j for j in range(100) if drops.IsDropped(j))
+    context = drops.CreateDefaultContext()
+    drops.get_input_port().FixValue(context, ImageDepth32F(4, 3, 9.0))
+    image = drops.get_output_port()
+    np.testing.assert_array_equal(image.Eval(context).data, 9.0)
+    # The input now holds dropped frame j: the output is the held image.
+    held = dc.replace(drops.GetDelivery(context), count=j + 1, held=_Pixels(2))
+    context.SetAbstractState(0, held)
+    np.testing.assert_array_equal(image.Eval(context).data, 2.0)
+
+    latency = ImageLatency(0.05, camera=_CAMERA)
+    context = latency.CreateDefaultContext()
+    latency.get_input_port().FixValue(context, ImageDepth32F(4, 3, 9.0))
+    ring = latency.GetRing(context)
+    frames = (_Pixels(5), _Pixels(6), _Pixels(7))
+    assert len(ring.frames) == len(frames)
+    # Frames 0 to 2 stored, the input holds frame 3; at 0.11 s frame 1
+    # (captured at 0.053 s, arrived at 0.103 s) is the newest arrived.
+    context.SetAbstractState(0, dc.replace(ring, count=4, frames=frames))
+    context.SetTime(0.11)
+    np.testing.assert_array_equal(
+        latency.get_output_port().Eval(context).data, 6.0
+    )
+
+
 @pytest.mark.parametrize(
     "make, match",
     [

@@ -206,11 +206,34 @@ def _WriteImage(output, width: int, height: int, pixels) -> None:
     out.mutable_data[:, :, 0] = pixels
 
 
-def _DeclareImagePorts(system: LeafSystem, config: DepthCameraConfig, calc):
-    """Declares the ``depth_image`` ports; returns the input port."""
+def _DeclareImagePorts(
+    system: LeafSystem,
+    config: DepthCameraConfig,
+    calc,
+    *,
+    state_index,
+    uses_time: bool,
+):
+    """Declares the ``depth_image`` ports; returns the input port.
+
+    The output depends on the input, the abstract state ``state_index`` and
+    (if ``uses_time``) the time, and on nothing else: downstream caches (the
+    cloud processor's) stay valid between frames when time does not count.
+    """
     model = AbstractValue.Make(ImageDepth32F(config.width, config.height, 0.0))
     input_port = system.DeclareAbstractInputPort("depth_image", model)
-    system.DeclareAbstractOutputPort("depth_image", model.Clone, calc)
+    prerequisites = {
+        system.input_port_ticket(input_port.get_index()),
+        system.abstract_state_ticket(state_index),
+    }
+    if uses_time:
+        prerequisites.add(system.time_ticket())
+    system.DeclareAbstractOutputPort(
+        "depth_image",
+        model.Clone,
+        calc,
+        prerequisites_of_calc=prerequisites,
+    )
     return input_port
 
 
@@ -260,7 +283,14 @@ class ImageLatency(LeafSystem):
         self._ring_index = self.DeclareAbstractState(
             AbstractValue.Make(_Ring(count=0, frames=(None,) * capacity))
         )
-        self._input = _DeclareImagePorts(self, camera, self._CalcImage)
+        self._input = _DeclareImagePorts(
+            self,
+            camera,
+            self._CalcImage,
+            state_index=self._ring_index,
+            # Without latency the output is the input at every time.
+            uses_time=self._latency > 0.0,
+        )
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             self._period, self._offset, self._Store
         )
@@ -346,7 +376,13 @@ class FrameDrops(LeafSystem):
         self._delivery_index = self.DeclareAbstractState(
             AbstractValue.Make(_Delivery(count=0, held=no_data.tobytes()))
         )
-        self._input = _DeclareImagePorts(self, camera, self._CalcImage)
+        self._input = _DeclareImagePorts(
+            self,
+            camera,
+            self._CalcImage,
+            state_index=self._delivery_index,
+            uses_time=False,
+        )
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             1.0 / camera.fps, camera.capture_offset, self._Deliver
         )
