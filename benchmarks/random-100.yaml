@@ -40,8 +40,15 @@
 #   controller believes it, images 0 to 100 ms late, 0 to 10% of the frames
 #   dropped.
 #
-# Each task runs 25 s. The perception crop box is wider than paper_bend's
-# below and behind the clamp, for the longest rods.
+# Each task runs 25 s, or less: stop_when_converged_for ends a task's
+# simulation once it has converged and stayed within half its convergence
+# threshold for 3 s (closed_loop.SimulateClosedLoop's early stop), so a
+# task that converges in 3 s simulates about 7 s, not 25; its convergence
+# time, outcome and final errors are those of the full 25 s run. Tasks
+# that do not converge run the whole 25 s. A task's scenario.yaml, rerun
+# with `simulate --scenario-file`, runs the full 25 s. The perception crop
+# box is wider than paper_bend's below and behind the clamp, for the
+# longest rods.
 base_scenario: paper_bend
 num_tasks: 100
 seed: 100
@@ -79,6 +86,7 @@ clamp:
     max: [-0.58, 0.01, 0.05]
   rpy_deg: [0.0, 180.0, 0.0]
 draws: 8
+stop_when_converged_for: 3.0
 rod_limits:
   damping_time_constant: 0.0048
   max_bending_moment: 5.0

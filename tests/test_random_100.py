@@ -18,12 +18,15 @@ from drake_shapeservo.scenario import LoadScenarioFromString
 from drake_shapeservo.sim.faults import TrueCameraPose
 from drake_shapeservo.sweep import (
     LoadSweepSpec,
+    RunScenarioTask,
     RunSweep,
     TaskSampler,
 )
 from drake_shapeservo.sweep.records import SCENARIO_FILE, TaskDir
+from drake_shapeservo.sweep.runner import CallableId, DefaultTaskFunction
 
 SPEC = Path(__file__).resolve().parents[1] / "benchmarks" / "random-100.yaml"
+PAPER_SPEC = SPEC.with_name("random-100-paper.yaml")
 
 MAX_REFUSED = 10
 """At most 10% of random-100's tasks may be refused at sampling."""
@@ -46,6 +49,48 @@ def test_random_100_loads(sampled):
     spec, base, tasks, _ = sampled
     assert spec.num_tasks == 100 and len(tasks) == 100
     assert base.name == "paper_bend"
+
+
+def test_random_100_stops_each_task_three_seconds_after_it_converged(sampled):
+    spec, *_ = sampled
+    assert spec.stop_when_converged_for == 3.0
+    task_fn = DefaultTaskFunction(spec)
+    assert task_fn.func is RunScenarioTask
+    assert task_fn.keywords == {"stop_when_converged_for": 3.0}
+    # The task hash names it: records of a sweep without it are not kept.
+    assert "stop_when_converged_for" in CallableId(task_fn)
+
+
+def _Settings(path: Path) -> list[str]:
+    """A spec's lines without its comments."""
+    lines = path.read_text().splitlines()
+    return [line for line in lines if line and not line.startswith("#")]
+
+
+def test_random_100_paper_is_random_100_with_the_papers_coupling(sampled):
+    spec, base, tasks, scenarios = sampled
+    coupling = "  controller.coupling: paper"
+    paper = _Settings(PAPER_SPEC)
+    assert paper.count(coupling) == 1
+    paper.remove(coupling)
+    assert paper == _Settings(SPEC)
+    assert {t.coupling for t in tasks} == {"full"}
+    assert {s.controller.coupling for s in scenarios.values()} == {"full"}
+    paper_spec, paper_base = LoadSweepSpec(PAPER_SPEC)
+    assert paper_spec.vary["controller.coupling"] == "paper"
+    sampler = TaskSampler(paper_spec, paper_base)
+    # The same tasks: the added key draws nothing and moves no other draw.
+    for k in (0, 1, 2):
+        task = sampler.Sample(k)
+        assert task.coupling == "paper"
+        params = dict(task.parameters)
+        assert params.pop("controller.coupling") == "paper"
+        assert params == tasks[k].parameters
+        scenario = LoadScenarioFromString(task.scenario_yaml, task.name)
+        assert scenario.controller.coupling == "paper"
+        assert task.scenario_yaml.replace(
+            "coupling: paper", "coupling: full"
+        ) == (tasks[k].scenario_yaml)
 
 
 def test_every_task_is_valid_or_refused_for_a_named_reason(sampled):
@@ -189,6 +234,9 @@ def test_two_tasks_of_random_100_run_the_real_closed_loop(tmp_path):
         assert record["outcome"] in ("not_converged", "held"), record
         assert set(record["final_error"]) >= {"radius_m", "normal_deg"}
         assert record["metrics"]["num_frames"] == 30
+        # The early stop was on (3 s) but a 1 s run cannot settle.
+        assert record["stopped_early"] is False
+        assert record["simulated_s"] == 1.0
         text = (TaskDir(out, record["task"]) / SCENARIO_FILE).read_text()
         scenario = LoadScenarioFromString(text, record["name"])
         sampled = record["parameters"]

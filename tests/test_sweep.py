@@ -117,6 +117,7 @@ def test_sweep_writes_every_record_and_the_summary(tmp_path):
             task_fn_id="sweep_tasks.FakeTask",
         )
         assert 0.35 <= record["parameters"]["rod.length"] <= 0.65
+        assert record["coupling"] == "full"  # the base's exact Jacobian
         if record["outcome"] == "refused":
             assert record["error_type"] == "ScenarioError"
             assert "radius" in record["reason"]
@@ -131,6 +132,7 @@ def test_sweep_writes_every_record_and_the_summary(tmp_path):
     with open(out / "records.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["outcome"] for r in rows] == expected
+    assert {r["coupling"] for r in rows} == {"full"}
     assert {"p:rod.length", "p:camera.look_from[2]"} <= set(rows[0])
     assert (
         float(rows[0]["p:rod.length"]) == records[0]["parameters"]["rod.length"]
@@ -143,10 +145,11 @@ def test_sweep_writes_every_record_and_the_summary(tmp_path):
         str(k) for k, o in enumerate(expected) if o == "refused"
     ]
     assert "#" in failures["refused"]["reason"]  # numbers masked
-    assert re.search(
-        r"\n\| refused +\| ScenarioError +\|", (out / "failures.md").read_text()
-    )
+    failures_md = (out / "failures.md").read_text()
+    assert re.search(r"\n\| refused +\| ScenarioError +\|", failures_md)
+    assert failures_md.startswith("# Failures by reason (coupling: full)")
     stats = json.loads((out / "summary.json").read_text())
+    assert stats["coupling"] == "full"
     ran = 6 - expected.count("refused")
     assert stats["success_rate"] == pytest.approx(
         expected.count("converged") / ran
@@ -406,12 +409,15 @@ def test_command_line_helpers_run_a_sweep_and_report(tmp_path, capsys):
             _Parse(bad)
     # Every task refused at sampling: the sweep needs no workers.
     spec = tmp_path / "spec.yaml"
-    spec.write_text("num_tasks: 2\nvary:\n  rod.radius: 0.3\n")
+    spec.write_text(
+        "num_tasks: 2\nvary:\n  rod.radius: 0.3\n  controller.coupling: paper\n"
+    )
     out = tmp_path / "out"
     args = _Parse([str(spec), "--output", str(out), "--quiet"])
     assert RunSweepCommand(args) == 0
     text = capsys.readouterr().out
-    assert "2 tasks (0 run now)" in text and "refused 2" in text
+    assert "2 tasks (0 run now), coupling paper:" in text
+    assert "refused 2" in text
     assert "records.csv" in text
     # Records in the way: a ShapeServoError, for the CLI's exit code 2.
     with pytest.raises(ShapeServoError, match="pass --resume"):

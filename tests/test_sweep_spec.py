@@ -275,7 +275,22 @@ def test_unreachable_or_invalid_samples_are_refused_at_sampling(tmp_path):
     [
         ("vary: {rod.lenght: 0.5}", "'rod.lenght' is not a scenario field"),
         ("vary: {rods.length: 0.5}", "'rods' is not a scenario field"),
-        ("vary: {name: 0.5}", "only numbers, bools"),
+        ("vary: {name: x}", "vary.name: is set per task"),
+        ("vary: {scenario_kind: 0.5}", "'scenario_kind' is not a scenario"),
+        ("vary: {plant_config: 0.5}", "only numbers, bools, strings"),
+        (
+            "vary: {controller.coupling: 0.5}",
+            "vary.controller.coupling: the field is a str and takes a "
+            "plain string",
+        ),
+        (
+            "vary: {rod.length: '0.5'}",
+            "vary.rod.length: the field is a float and takes a number",
+        ),
+        (
+            "vary: {controller.coupling: papr}",
+            "vary.controller.coupling: 'papr' is refused by the scenario",
+        ),
         (
             "vary: {rod.length: !UniformVector {min: [0], max: [1]}}",
             "vary.rod.length: the field is a single float",
@@ -339,12 +354,35 @@ def test_unreachable_or_invalid_samples_are_refused_at_sampling(tmp_path):
         ("camera_cap: {axis: [0, 0, 0]}", "camera_cap.axis: needs 3 numbers"),
         ("camera_cap: {max_angle_deg: 90}", "camera_cap.max_angle_deg"),
         ("seeds: 3", "not a valid sweep spec"),
+        (
+            "stop_when_converged_for: 0.5",
+            "stop_when_converged_for: 0.5 must be a settle window of at "
+            "least 1 s",
+        ),
     ],
 )
 def test_spec_errors_name_the_key(tmp_path, text, message):
     with pytest.raises(SweepSpecError) as info:
         _Spec(tmp_path, text)
     assert message in str(info.value)
+
+
+def test_a_string_field_is_set_in_every_task(tmp_path):
+    text = SPEC.replace("vary:\n", "vary:\n  controller.coupling: paper\n")
+    sampler = _Sampler(tmp_path, text)
+    for k in range(3):
+        task = sampler.Sample(k)
+        assert task.parameters["controller.coupling"] == "paper"
+        assert task.coupling == "paper"
+        scenario = LoadScenario(task.name, filename=_Written(tmp_path, task))
+        assert scenario.controller.coupling == "paper"
+    assert _Sampler(tmp_path).Sample(0).coupling == "full"
+
+
+def _Written(tmp_path, task):
+    path = tmp_path / f"{task.name}.yaml"
+    path.write_text(task.scenario_yaml)
+    return path
 
 
 def test_unknown_base_scenario_is_a_scenario_error(tmp_path):

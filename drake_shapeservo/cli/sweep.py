@@ -103,9 +103,11 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
     counts = ", ".join(f"{k} {v}" for k, v in stats["counts"].items())
     rate = stats["success_rate"]
     rate_text = "-" if rate is None else f"{100 * rate:.1f}%"
+    coupling = stats.get("coupling") or "-"
     print(
-        f"{stats['num_tasks']} tasks ({result.num_run} run now): {counts}; "
-        f"success rate {rate_text} of the tasks that ran."
+        f"{stats['num_tasks']} tasks ({result.num_run} run now), coupling "
+        f"{coupling}: {counts}; success rate {rate_text} of the tasks that "
+        "ran."
     )
     print(
         f"records: {result.output_dir / RECORDS_CSV}; failures: "

@@ -15,6 +15,12 @@ line the run's outcome (``outcome.RunOutcome``), e.g. (lines cut)::
     [####################] t =  15.0/15.0 s  rtf 1.12  normalised error ...
         0.00105 (converges < 0.00943)
     outcome: converged in 4.63 s [converged]
+
+An opt-in early stop (``stop_when_converged_for``, off by default) ends a
+simulation once it has converged and stayed converged for a settle window
+(:func:`ConvergedSince`); checked where the progress line is (every
+PROGRESS_PERIOD), so it adds no work to the simulator's steps. Sweeps turn
+it on: a task that converged in 3 s need not simulate the other 22.
 """
 
 import sys
@@ -36,7 +42,10 @@ from drake_shapeservo.closed_loop.measure import (
     ConvergenceError,
     ConvergenceThreshold,
 )
-from drake_shapeservo.closed_loop.outcome import RunOutcome
+from drake_shapeservo.closed_loop.outcome import (
+    AT_TARGET_TOLERANCE,
+    RunOutcome,
+)
 from drake_shapeservo.closed_loop.run_log import ClosedLoopLog, ReadRunLog
 from drake_shapeservo.hardware.ur_messages import WallClockMicroseconds
 from drake_shapeservo.scenario import HardwareConfig, Scenario
@@ -49,7 +58,93 @@ hardware.status_timeout on). With the monitor checking every simulator step
 status."""
 
 PROGRESS_PERIOD = 0.5
-"""Simulated seconds between progress lines (rounded to whole frames)."""
+"""Simulated seconds between progress lines (rounded to whole frames), and
+between the checks of an early stop."""
+
+MIN_SETTLE_S = 1.0
+"""Shortest settle window of an early stop, s: the final errors are means
+over the last second (analysis.metrics.RunMetrics' final window), which
+must then hold converged frames only."""
+
+STOP_MARGIN = 0.5
+"""An early stop needs the error that decides convergence to have stayed
+below this share of its threshold (measure.ConvergenceThreshold, or
+outcome.AT_TARGET_TOLERANCE for a run that started at its target) for the
+settle window. A run whose error hovers near its threshold, where a later
+frame could still cross it and move the convergence time, runs on to the
+end, so an early stop reports the convergence time the full run would."""
+
+
+def CheckSettleWindow(settle_s: float | None) -> float | None:
+    """``stop_when_converged_for`` as a float (None: no early stop).
+
+    Raises:
+      ClosedLoopArgumentError: not a finite number >= MIN_SETTLE_S.
+    """
+    if settle_s is None:
+        return None
+    settle_s = float(settle_s)
+    if not (np.isfinite(settle_s) and settle_s >= MIN_SETTLE_S):
+        raise ClosedLoopArgumentError(
+            f"stop_when_converged_for must be a settle window of at least "
+            f"{MIN_SETTLE_S:g} s (the final errors are averaged over the "
+            f"last second); got {settle_s}."
+        )
+    return settle_s
+
+
+def ConvergedSince(
+    loop: ClosedLoop, log: ClosedLoopLog, *, margin: float = STOP_MARGIN
+) -> float | None:
+    """Since when the run so far has converged, with a margin, s.
+
+    The frames in ``log`` have the outcome ``converged`` (outcome.RunOutcome
+    with the convergence time of measure's metric), and the error that
+    decides it (measure.ConvergenceError) has stayed below ``margin`` times
+    its threshold since the returned frame time: analysis.convergence's
+    ConvergenceTime with ``margin * CONVERGENCE_FRACTION``, or, for a run
+    that started at its target (no relative decay), the first valid frame
+    if every later error is within ``margin * AT_TARGET_TOLERANCE``.
+
+    Args:
+      loop: the loop being simulated.
+      log: its frames so far (ReadRunLog).
+      margin: in (0, 1].
+
+    Returns:
+      A frame time of ``log`` (the simulated time, not from t[0]), or None
+      while the run has not converged with the margin.
+    """
+    if log.t.size == 0 or not log.valid.any():
+        return None
+    # The last frame's error decides most checks at the cost of one
+    # window's median (the whole series' trailing median is a Python loop
+    # over every frame): above both margins, the run has not settled.
+    last, threshold = ProgressError(loop, log)
+    if not last <= margin * max(threshold, AT_TARGET_TOLERANCE):
+        return None
+    error = ConvergenceError(
+        loop.scenario, log.t, log.y, log.valid, loop.y_desired
+    )
+    t_conv = ConvergenceTime(log.t, error, fraction=CONVERGENCE_FRACTION)
+    outcome = RunOutcome(
+        convergence_time_s=None if t_conv is None else t_conv - log.t[0],
+        error=error,
+        valid=log.valid,
+        held=log.held,
+    )
+    if outcome != "converged":
+        return None
+    since = ConvergenceTime(
+        log.t, error, fraction=margin * CONVERGENCE_FRACTION
+    )
+    if since is not None:
+        return since
+    first = int(np.argmax(log.valid))
+    finite = error[first:][np.isfinite(error[first:])]
+    if np.all(finite <= margin * AT_TARGET_TOLERANCE):
+        return float(log.t[first])
+    return None
 
 
 def RunDuration(scenario: Scenario, duration: float | None) -> float:
@@ -226,10 +321,12 @@ def SimulateClosedLoop(
     duration: float | None = None,
     progress: bool = True,
     progress_stream=None,
+    stop_when_converged_for: float | None = None,
 ) -> ClosedLoopLog:
     """Simulates a built loop and returns its log.
 
-    Runs to the last whole camera frame within ``duration``; over hardware
+    Runs to the last whole camera frame within ``duration`` (or, with
+    ``stop_when_converged_for``, until the run has settled); over hardware
     in real time, with a monitor that ends the run when the robot status is
     older than ``loop.link_lost_timeout``. A Meshcat recording is made and
     published when the loop draws to a Meshcat.
@@ -241,19 +338,29 @@ def SimulateClosedLoop(
         error that decides convergence and its threshold; ProgressError)
         and at the end the outcome (ProgressOutcome).
       progress_stream: where progress goes (default stderr).
+      stop_when_converged_for: a settle window, s (>= MIN_SETTLE_S): end
+        the run at the first check (every PROGRESS_PERIOD) at which it has
+        converged and stayed within STOP_MARGIN of its threshold for this
+        long (ConvergedSince); None (default) runs the whole duration.
+        Its convergence time and outcome are the full run's unless the
+        error crosses its threshold again later (a relapse after a whole
+        window at under half its threshold).
 
     Returns:
-      The frames k / fps, k = 1 ... floor(duration * fps), and the
-      real-time factor (duration over wall time).
+      The frames k / fps, k = 1 ... floor(duration * fps) (up to the stop,
+      if it stopped early), and the real-time factor (the simulated time
+      over wall time).
 
     Raises:
-      ClosedLoopArgumentError: duration not > 0.
+      ClosedLoopArgumentError: duration not > 0, or the settle window
+        shorter than MIN_SETTLE_S.
       HardwareLinkLostError: over hardware, the status stopped mid-run (the
         station held from ``hardware.status_timeout`` on); its ``log`` holds
         the frames up to then.
     """
     scenario = loop.scenario
     duration = RunDuration(scenario, duration)
+    settle_s = CheckSettleWindow(stop_when_converged_for)
     simulator = Simulator(loop.diagram)
     context = simulator.get_mutable_context()
     lost = {}
@@ -271,18 +378,29 @@ def SimulateClosedLoop(
     frame_period = 1.0 / scenario.camera.config.fps
     num_frames = int(np.floor(duration / frame_period + 1e-9))
     wall_start = time.perf_counter()
+    stopped = False
     for k in ProgressFrames(num_frames, frame_period):
         t = k * frame_period
         simulator.AdvanceTo(t)
         if lost:
             break
+        check = settle_s is not None and t >= settle_s
+        if not (progress or check):
+            continue
+        so_far = ReadRunLog(loop.loggers, context, real_time_factor=0.0)
         if progress:
-            so_far = ReadRunLog(loop.loggers, context, real_time_factor=0.0)
             error, threshold = ProgressError(loop, so_far)
             bar.Update(t, time.perf_counter() - wall_start, error, threshold)
+        if check:
+            since = ConvergedSince(loop, so_far)
+            # The frame times are k / fps: allow for their rounding.
+            if since is not None and t - since >= settle_s - 1e-9:
+                stopped = True
+                break
     wall = time.perf_counter() - wall_start
-    # A lost link ends the run early: its factor is over the time it ran.
-    simulated = context.get_time() if lost else duration
+    # A lost link or an early stop ends the run before its duration: the
+    # factor is over the time it ran.
+    simulated = context.get_time() if (lost or stopped) else duration
     log = ReadRunLog(loop.loggers, context, real_time_factor=simulated / wall)
     if progress:
         bar.Finish(ProgressOutcome(loop, log, link_lost=bool(lost)))

@@ -45,7 +45,7 @@ from drake_shapeservo.sweep.sampling import (
     TaskHash,
     TaskSampler,
 )
-from drake_shapeservo.sweep.spec import LoadSweepSpec
+from drake_shapeservo.sweep.spec import LoadSweepSpec, SweepSpec
 from drake_shapeservo.sweep.summary import SweepSummary, WriteSweepSummary
 from drake_shapeservo.sweep.task import OUTCOMES, RunScenarioTask
 
@@ -103,7 +103,8 @@ def RunSweep(
         without it, a directory that holds records is refused.
       task_fn: what runs one task: a picklable callable from the task's
         scenario YAML to a record dict with an ``outcome`` (default
-        RunScenarioTask).
+        RunScenarioTask, with the spec's ``stop_when_converged_for``; a
+        task function given here is called as it is).
       progress: draw the progress line.
       progress_stream: where it goes (default stderr).
 
@@ -124,7 +125,7 @@ def RunSweep(
             f"{output_dir} holds the records of an earlier sweep; pass "
             "--resume to continue it, or choose an empty directory."
         )
-    task_fn = RunScenarioTask if task_fn is None else task_fn
+    task_fn = DefaultTaskFunction(spec) if task_fn is None else task_fn
     version = CodeVersion()
     fn_id = CallableId(task_fn)
     WriteAtomically(output_dir / SPEC_FILE, Path(spec_path).read_text())
@@ -190,6 +191,17 @@ def _SampleJobs(sampler, spec, output_dir, resume, version, fn_id, keep):
         else:
             jobs.append(_Job(task, task_hash))
     return jobs
+
+
+def DefaultTaskFunction(spec: SweepSpec):
+    """RunScenarioTask with the spec's options bound (functools.partial,
+    so that the task hash, by CallableId, names them): the early stop,
+    ``stop_when_converged_for``."""
+    if spec.stop_when_converged_for is None:
+        return RunScenarioTask
+    return functools.partial(
+        RunScenarioTask, stop_when_converged_for=spec.stop_when_converged_for
+    )
 
 
 def CallableId(fn) -> str:
@@ -294,6 +306,7 @@ def _Record(job: _Job, result: dict, version: str) -> dict:
         "name": task.name,
         "task_hash": job.task_hash,
         "code_version": version,
+        "coupling": task.coupling,
     }
     # Identity first in the file, and the sweep's, whatever the task
     # function returned under those keys.
@@ -316,6 +329,7 @@ def _RefusedAtSampling(task: SweepTask, task_hash: str, version: str):
         "name": task.name,
         "task_hash": task_hash,
         "code_version": version,
+        "coupling": task.coupling,
         "outcome": "refused",
         "reason": " ".join(task.refusal.split()),
         "error_type": task.refusal_type,

@@ -77,6 +77,9 @@ class SweepTask:
       refusal: why the task was refused at sampling (an unreachable grasp,
         a sampled value the scenario rejects), else None.
       refusal_type: the refusing error's class name, else None.
+      coupling: the task's ``controller.coupling`` ("full", the exact
+        Jacobian, or "paper"), sampled or the base scenario's, for the
+        records and the summary.
     """
 
     index: int
@@ -85,6 +88,7 @@ class SweepTask:
     scenario_yaml: str | None
     refusal: str | None = None
     refusal_type: str | None = None
+    coupling: str = ""
 
 
 def TaskSeed(seed: int, index: int, key: str) -> int:
@@ -167,12 +171,14 @@ class TaskSampler:
                 scenario_yaml=None,
                 refusal=str(e),
                 refusal_type=type(e).__name__,
+                coupling=scenario.controller.coupling,
             )
         return SweepTask(
             index=index,
             name=name,
             parameters=parameters,
             scenario_yaml=yaml_dump_typed(scenario, child_name=name),
+            coupling=scenario.controller.coupling,
         )
 
     def _Generator(self, index: int, key: str) -> RandomGenerator:
@@ -180,6 +186,8 @@ class TaskSampler:
 
     def _SampleValue(self, key: str, value, generator: RandomGenerator):
         field = self._fields[key]
+        if field.kind == "str":
+            return value
         if isinstance(value, float):
             sample = value
         else:

@@ -7,6 +7,7 @@ docstring (``drake_shapeservo.sweep``) for the format and an example.
 
 # No `from __future__ import annotations`: yaml_load_typed needs real type
 # hints on the dataclasses.
+import copy
 import dataclasses as dc
 import types
 import typing
@@ -25,11 +26,13 @@ from pydrake.common.schema import (
 )
 from pydrake.common.yaml import yaml_load_typed
 
+from drake_shapeservo.closed_loop.simulate import MIN_SETTLE_S
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.scenario import (
     DEFAULT_SCENARIO_NAME,
     LoadScenario,
     Scenario,
+    ValidateScenario,
 )
 
 ScalarDistribution = (
@@ -150,7 +153,10 @@ class SweepSpec:
         field 0 or 1 the same way (``!UniformDiscrete {values: [0, 1]}`` is
         a fair coin); a list-of-floats field a vector distribution
         (``!UniformVector``, ``!GaussianVector``, ``!DeterministicVector``)
-        of the field's length. A plain number fixes the field in every task.
+        of the field's length; a string field (an option such as
+        ``controller.coupling``) a plain string, the same in every task (a
+        base scenario the scenario's own checks accept, else an error
+        naming the key). A plain number fixes the field in every task.
       poses: dotted scenario field of type Transform (``X_WF``,
         ``camera.X_WC``, ``robot.X_WBase``) -> a Transform whose
         translation and rotation may be random; the sample replaces the
@@ -176,13 +182,20 @@ class SweepSpec:
         (ClampPlacement), so that every rod rests; replaces ``poses.X_WF``.
       camera_cap: the camera placed around the rod's middle (CameraCap);
         sets ``camera.look_from`` and ``camera.look_at``.
+      stop_when_converged_for: if set, a settle window, s (at least
+        closed_loop.simulate.MIN_SETTLE_S): each task's simulation ends
+        once it has converged and stayed converged this long
+        (SimulateClosedLoop's early stop), not at ``duration``; its
+        convergence time and outcome are those of the full run. The
+        task's scenario.yaml, rerun with ``simulate``, runs the whole
+        duration.
     """
 
     base_scenario: str = DEFAULT_SCENARIO_NAME
     scenarios_file: str = ""
     num_tasks: int = 1
     seed: int = 0
-    vary: dict[str, ScalarDistribution | VectorDistribution] = dc.field(
+    vary: dict[str, ScalarDistribution | VectorDistribution | str] = dc.field(
         default_factory=dict
     )
     poses: dict[str, Transform] = dc.field(default_factory=dict)
@@ -192,6 +205,7 @@ class SweepSpec:
     rod_limits: RodLimits | None = None
     clamp: ClampPlacement | None = None
     camera_cap: CameraCap | None = None
+    stop_when_converged_for: float | None = None
 
 
 @dc.dataclass(frozen=True)
@@ -200,7 +214,7 @@ class FieldPath:
 
     Attributes:
       path: the dotted key, e.g. ``rod.length``.
-      kind: "float", "int", "bool", "vector" or "transform".
+      kind: "float", "int", "bool", "str", "vector" or "transform".
       size: the vector length the base scenario has (vectors only; None
         when the base's list is empty and any length is accepted).
     """
@@ -254,6 +268,11 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
     need(spec.seed >= 0, "seed", "must be >= 0.")
     need(spec.draws >= 1, "draws", "must be >= 1.")
     for key, value in spec.vary.items():
+        need(
+            key != "name",
+            "vary.name",
+            "is set per task ({base}_task_{k:04d}); it cannot be varied.",
+        )
         field = ResolveFieldPath(base, key, where=where)
         need(
             field.kind != "transform",
@@ -261,6 +280,7 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
             "is a pose (Transform): give it under 'poses' instead.",
         )
         _CheckDistributionKind(field, value, f"{where}: vary.{key}")
+    _CheckStrings(spec, base, where)
     for key, value in spec.poses.items():
         field = ResolveFieldPath(base, key, where=where)
         need(
@@ -295,6 +315,13 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
             )
     _CheckPlacements(spec, need)
     _CheckRodLimits(spec, need)
+    settle = spec.stop_when_converged_for
+    need(
+        settle is None or (np.isfinite(settle) and settle >= MIN_SETTLE_S),
+        "stop_when_converged_for",
+        f"{settle} must be a settle window of at least {MIN_SETTLE_S:g} s "
+        "(the final errors are averaged over the last second), or unset.",
+    )
     for key in ("robot.q0", "target.q_taught", "target.kind"):
         grasp = "start_grasp" if key == "robot.q0" else "target_grasp"
         need(
@@ -302,6 +329,27 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
             f"vary.{key}",
             f"conflicts with {grasp}, which sets it.",
         )
+
+
+def _CheckStrings(spec: SweepSpec, base: Scenario, where: str) -> None:
+    """Checks the string values of ``vary`` with the scenario's own checks
+    (ValidateScenario) on the base scenario given each of them."""
+    for key, value in spec.vary.items():
+        if not isinstance(value, str):
+            continue
+        scenario = copy.deepcopy(base)
+        *parents, leaf = key.split(".")
+        owner = scenario
+        for part in parents:
+            owner = getattr(owner, part)
+        setattr(owner, leaf, value)
+        try:
+            ValidateScenario(scenario)
+        except ShapeServoError as e:
+            raise SweepSpecError(
+                f"{where}: vary.{key}: {value!r} is refused by the scenario: "
+                + " ".join(str(e).split())
+            ) from e
 
 
 def _CheckRodLimits(spec: SweepSpec, need) -> None:
@@ -387,6 +435,8 @@ def ResolveFieldPath(base: Scenario, key: str, *, where: str) -> FieldPath:
     hint = _StripOptional(hint)
     if hint is Transform:
         return FieldPath(key, "transform")
+    if hint is str:
+        return FieldPath(key, "str")
     if hint is bool:
         return FieldPath(key, "bool")
     if hint is int:
@@ -398,7 +448,7 @@ def ResolveFieldPath(base: Scenario, key: str, *, where: str) -> FieldPath:
         return FieldPath(key, "vector", size)
     raise SweepSpecError(
         f"{where}: '{key}' is a field of type {hint}; only numbers, bools, "
-        "lists of numbers and poses can be sampled."
+        "strings, lists of numbers and poses can be sampled."
     )
 
 
@@ -423,6 +473,18 @@ def _StripOptional(hint):
 
 
 def _CheckDistributionKind(field: FieldPath, value, where: str) -> None:
+    if (field.kind == "str") != isinstance(value, str):
+        raise SweepSpecError(
+            f"{where}: the field is a {field.kind} and takes "
+            + (
+                "a plain string (the same in every task), not a number or "
+                "a distribution."
+                if field.kind == "str"
+                else "a number or a distribution, not a string."
+            )
+        )
+    if field.kind == "str":
+        return
     scalar = isinstance(value, _SCALAR_TYPES)
     if field.kind == "vector":
         if scalar:

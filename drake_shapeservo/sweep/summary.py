@@ -2,16 +2,20 @@
 
 :func:`WriteSweepSummary` writes into the sweep's directory:
 
-- ``records.csv``: one row per task: outcome, reason, final errors,
+- ``records.csv``: one row per task: the controller's coupling
+  (``controller.coupling``: ``full``, the exact Jacobian, or ``paper``),
+  outcome, reason, final errors,
   convergence time, wall times, real-time factor, every sampled parameter
   as ``p:<key>`` (vectors and poses one column per component:
   ``p:camera.look_from[0]``, ``p:target_grasp.angle_deg``) and every scalar
   metric of the run as ``metrics.<key>``;
-- ``failures.csv`` and ``failures.md``: the tasks that did not converge,
+- ``failures.csv`` and ``failures.md`` (its title names the coupling):
+  the tasks that did not converge,
   grouped by outcome, error type and reason (numbers in the reason masked
   as ``#``, so "grasp 0.412 m from F" and "grasp 0.398 m from F" are one
   reason), with their count and task numbers;
-- ``summary.json``: counts per outcome, success rate (converged over the
+- ``summary.json``: the coupling(s) of the tasks, counts per outcome,
+  success rate (converged over the
   tasks that ran, i.e. not refused), refused share, and the median and
   95th percentile of the final errors (tasks that ran), of the convergence
   time (converged tasks) and of the wall times;
@@ -55,6 +59,7 @@ _ERRORS = (
 _CORE_COLUMNS = (
     "task",
     "name",
+    "coupling",
     "outcome",
     "reason",
     "error_type",
@@ -124,7 +129,7 @@ def WriteSweepSummary(output_dir: str | Path, records: list) -> SweepSummary:
     WriteAtomically(files[1], _Csv(csv_rows, headers))
     WriteAtomically(
         files[2],
-        "# Failures by reason\n\n"
+        f"# Failures by reason (coupling: {Couplings(records) or '-'})\n\n"
         + (FormatTable(table, headers=headers) if table else "None.")
         + "\n",
     )
@@ -184,6 +189,14 @@ def FailureTable(records: list) -> list[dict]:
     return sorted(table, key=lambda f: (-f["count"], f["outcome"]))
 
 
+def Couplings(records: list) -> str:
+    """The controller couplings of the records ("full", "paper", or both
+    as "full, paper"; empty for records that name none)."""
+    return ", ".join(
+        sorted({r["coupling"] for r in records if r.get("coupling")})
+    )
+
+
 def SweepStats(records: list) -> dict:
     """The numbers of summary.json (see the module docstring)."""
     counts = {o: sum(r["outcome"] == o for r in records) for o in OUTCOMES}
@@ -191,6 +204,7 @@ def SweepStats(records: list) -> dict:
     converged = [r for r in records if r["outcome"] == "converged"]
     stats = {
         "num_tasks": len(records),
+        "coupling": Couplings(records),
         "counts": counts,
         "success_rate": len(converged) / len(ran) if ran else None,
         "refused_share": counts["refused"] / len(records) if records else None,

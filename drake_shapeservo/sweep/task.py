@@ -24,6 +24,7 @@ import socket
 import time
 import traceback
 
+import numpy as np
 from pydrake.common.yaml import yaml_load
 
 from drake_shapeservo.analysis.inputs import AnalysisInputError
@@ -42,14 +43,24 @@ HELD_FRACTION_LIMIT = 0.95
 """A run held in at least this share of its frames is ``held``."""
 
 
-def RunScenario(scenario: Scenario) -> dict:
+def RunScenario(
+    scenario: Scenario, *, stop_when_converged_for: float | None = None
+) -> dict:
     """Runs one scenario's closed loop; the sweep's only call into it.
+
+    Args:
+      scenario: the task.
+      stop_when_converged_for: end the simulation once the run has been
+        converged this long, s (closed_loop.SimulateClosedLoop's early
+        stop); None runs ``scenario.duration``.
 
     Returns:
       {``metrics``: the run's metrics dict (closed_loop.MeasureClosedLoop),
-      ``setup_wall_s``, ``simulation_wall_s``}: wall-clock seconds spent
+      ``setup_wall_s``, ``simulation_wall_s``: wall-clock seconds spent
       building (rest shape, initial and target measurement, the Diagram)
-      and simulating.
+      and simulating, ``simulated_s``: the simulated time, s, and
+      ``stopped_early``: whether the early stop ended it before
+      ``scenario.duration``}.
 
     Raises:
       ShapeServoError: the set-up was refused (or, AnalysisInputError, the
@@ -58,30 +69,46 @@ def RunScenario(scenario: Scenario) -> dict:
     start = time.perf_counter()
     loop = BuildClosedLoop(scenario)
     built = time.perf_counter()
-    log = SimulateClosedLoop(loop, duration=scenario.duration, progress=False)
+    log = SimulateClosedLoop(
+        loop,
+        duration=scenario.duration,
+        progress=False,
+        stop_when_converged_for=stop_when_converged_for,
+    )
     metrics = MeasureClosedLoop(loop, log)
+    frame_period = 1.0 / scenario.camera.config.fps
+    last_frame = np.floor(scenario.duration / frame_period + 1e-9)
+    stopped = bool(log.t[-1] < (last_frame - 0.5) * frame_period)
+    simulated = float(log.t[-1]) if stopped else scenario.duration
     return {
         "metrics": metrics,
         "setup_wall_s": built - start,
         # The simulator's own wall time, the one its real-time factor uses;
         # reading the log and measuring the run are in the task's total.
-        "simulation_wall_s": scenario.duration / log.real_time_factor,
+        "simulation_wall_s": simulated / log.real_time_factor,
+        "simulated_s": simulated,
+        "stopped_early": stopped,
     }
 
 
-def RunScenarioTask(scenario_yaml: str) -> dict:
+def RunScenarioTask(
+    scenario_yaml: str, *, stop_when_converged_for: float | None = None
+) -> dict:
     """Runs the task a deterministic scenario describes (in a worker).
 
     Args:
       scenario_yaml: the task's scenario file's text (one scenario, keyed
         by its name).
+      stop_when_converged_for: the spec's early stop, s (RunScenario); the
+        sweep binds it with functools.partial, so the task hash names it.
 
     Returns:
       A JSON-ready record: ``outcome`` (OUTCOMES), ``reason`` (None when
       converged), ``error_type``, ``final_error`` (analysis keys, or None),
       ``convergence_time_s``, ``held_fraction``, ``valid_fraction``,
       ``real_time_factor``, ``wall_time_s`` {``setup``, ``simulation``,
-      ``total``}, ``metrics`` (every scalar metric of the run) and
+      ``total``}, ``simulated_s`` and ``stopped_early`` (RunScenario),
+      ``metrics`` (every scalar metric of the run) and
       ``worker`` {``host``, ``pid``}.
     """
     start = time.perf_counter()
@@ -95,13 +122,17 @@ def RunScenarioTask(scenario_yaml: str) -> dict:
         "valid_fraction": None,
         "real_time_factor": None,
         "wall_time_s": {"setup": None, "simulation": None, "total": None},
+        "simulated_s": None,
+        "stopped_early": None,
         "metrics": {},
         "worker": {"host": socket.gethostname(), "pid": os.getpid()},
     }
     try:
         (name,) = yaml_load(data=scenario_yaml).keys()
         scenario = LoadScenarioFromString(scenario_yaml, name)
-        run = RunScenario(scenario)
+        run = RunScenario(
+            scenario, stop_when_converged_for=stop_when_converged_for
+        )
     except AnalysisInputError as e:
         record.update(outcome="held", error_type=type(e).__name__)
         record["reason"] = f"no valid estimate in the whole run ({e})"
@@ -151,6 +182,8 @@ def _AddRun(record: dict, run: dict, *, duration: float) -> None:
         record[key] = metrics.get(key)
     record["wall_time_s"]["setup"] = run["setup_wall_s"]
     record["wall_time_s"]["simulation"] = run["simulation_wall_s"]
+    record["simulated_s"] = run["simulated_s"]
+    record["stopped_early"] = run["stopped_early"]
     # Every scalar metric, so whatever the run measures reaches the table.
     record["metrics"] = {
         key: value
