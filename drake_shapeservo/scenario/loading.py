@@ -29,6 +29,10 @@ from drake_shapeservo.scenario.faults import (
 from drake_shapeservo.scenario.poses import ResolveGripperPoses
 from drake_shapeservo.scenario.robot import RobotConfig
 from drake_shapeservo.scenario.schema import Scenario, ScenarioError
+from drake_shapeservo.scenario.target import (
+    NormalizedExplicitTarget,
+    TargetConfigError,
+)
 
 DEFAULT_SCENARIO_NAME = "paper_bend"
 
@@ -144,6 +148,12 @@ def ValidateScenario(scenario: Scenario) -> None:
             "target.y_desired",
             "an explicit target needs 7 numbers [r, p_C (3), n (3)].",
         )
+        try:
+            NormalizedExplicitTarget(t.y_desired)
+        except TargetConfigError as e:
+            raise ScenarioError(
+                f"scenario '{scenario.name}': target.{e.field}: {e.problem}"
+            ) from e
     elif t.kind == "taught":
         need(
             len(t.q_taught) == 6,

@@ -4,7 +4,25 @@
 # hints on the dataclasses.
 import dataclasses as dc
 
+import numpy as np
 from pydrake.common.schema import Transform
+
+from drake_shapeservo.common.arc_feature import (
+    NORMAL,
+    NUM_ARC_FEATURES,
+    RADIUS,
+)
+from drake_shapeservo.common.errors import ShapeServoError
+
+NORMAL_EXACT_TOLERANCE = 1e-4
+"""An explicit target's normal with ``||n| - 1|`` up to this is used as
+given (unitless): numbers written with 4 decimals are within it."""
+
+NORMAL_NORMALIZE_TOLERANCE = 0.02
+"""An explicit target's normal with ``||n| - 1|`` above
+:data:`NORMAL_EXACT_TOLERANCE` and up to this (2 %) is normalised, with a
+:class:`TargetNormalizedWarning`; beyond it the target is refused: a normal
+that far from unit length is more likely a typing error than rounding."""
 
 
 @dc.dataclass
@@ -15,8 +33,12 @@ class TargetConfig:
 
     - ``kind: initial`` (default): the shape measured at the start, held
       (regulation; useful to test disturbance rejection).
-    - ``kind: explicit`` with ``y_desired`` (7 numbers [r, p_C, n] in W);
-      checked for feasibility (F on the arc, arc length realisable).
+    - ``kind: explicit`` with ``y_desired`` (7 numbers [r, p_C, n] in W):
+      a normal within 2 % of unit length is normalised with a warning, one
+      farther is refused (:func:`NormalizedExplicitTarget`); then the
+      target is checked for feasibility (F on the arc, the rod's length
+      fits on the circle) and an infeasible one is refused with the
+      nearest feasible target printed, to paste (docs/design.md 6).
     - ``kind: taught`` with ``q_taught`` (6 joint positions, rad) or
       ``X_WG`` (a pose of the gripper), not both: the robot is moved there,
       the rod's arc measured, and that becomes y_d, so the target is known
@@ -30,6 +52,10 @@ class TargetConfig:
     kinematics for it (joint limits respected, the solution nearest the
     start robot.q0, collisions not checked) and the loaded scenario holds
     that q_taught and X_WG None.
+
+    ``feasibility_tolerance`` is the explicit target's feasibility check's:
+    the largest distance of F from the target circle (m) and of |n| from 1
+    (unitless, after the normalisation above).
     """
 
     kind: str = "initial"
@@ -37,3 +63,84 @@ class TargetConfig:
     q_taught: list[float] = dc.field(default_factory=list)
     X_WG: Transform | None = None
     feasibility_tolerance: float = 0.005
+
+
+class TargetConfigError(ShapeServoError, ValueError):
+    """A TargetConfig field cannot describe a target.
+
+    Attributes:
+      field: the name of the offending field, e.g. ``"y_desired"``.
+      problem: what is wrong with it and what to do.
+    """
+
+    def __init__(self, field: str, problem: str) -> None:
+        super().__init__(f"TargetConfig.{field}: {problem}")
+        self.field = field
+        self.problem = problem
+
+
+class TargetNormalizedWarning(UserWarning):
+    """An explicit target's normal was not of unit length and was scaled."""
+
+
+def NormalizedExplicitTarget(y_desired) -> tuple[np.ndarray, str | None]:
+    """An explicit target with a unit normal, and what was done to it.
+
+    ``||n| - 1| <= NORMAL_EXACT_TOLERANCE``: returned as given (note None).
+    Up to :data:`NORMAL_NORMALIZE_TOLERANCE` (2 %): n is divided by |n| and
+    the note says so (callers warn with it). Beyond: refused.
+
+    Args:
+      y_desired: the target [r, p_C (3), n (3)] in W (m, m, unitless).
+
+    Returns:
+      (y, note): y (7,) with n of unit length (or within
+      NORMAL_EXACT_TOLERANCE of it), note None or a sentence naming |n|, the
+      normal given and the one used.
+
+    Raises:
+      TargetConfigError: y_desired is not 7 finite numbers, r <= 0, or
+        ``||n| - 1| > NORMAL_NORMALIZE_TOLERANCE``; the message says the
+        norm and what to do.
+    """
+    y = np.asarray(y_desired, dtype=float).reshape(-1)
+    if y.shape != (NUM_ARC_FEATURES,) or not np.all(np.isfinite(y)):
+        raise TargetConfigError(
+            "y_desired",
+            f"an explicit target needs {NUM_ARC_FEATURES} finite numbers "
+            f"[r, p_C (3), n (3)]; got {list(y_desired)}.",
+        )
+    if y[RADIUS] <= 0.0:
+        raise TargetConfigError(
+            "y_desired",
+            f"the arc radius r = {y[RADIUS]} m must be > 0 (the first of "
+            "the seven numbers).",
+        )
+    n = y[NORMAL]
+    norm = float(np.linalg.norm(n))
+    deviation = abs(norm - 1.0)
+    if deviation <= NORMAL_EXACT_TOLERANCE:
+        return y, None
+    if deviation > NORMAL_NORMALIZE_TOLERANCE:
+        hint = (
+            f"; n / |n| would be {np.round(n / norm, 6).tolist()}"
+            if norm > 0.0
+            else ""
+        )
+        raise TargetConfigError(
+            "y_desired",
+            f"the normal n = {n.tolist()} (the last three numbers) has "
+            f"|n| = {norm:.6f}, {100 * deviation:.2f} % from 1, more than "
+            f"the {100 * NORMAL_NORMALIZE_TOLERANCE:g} % that is normalised "
+            "as rounding: give the arc plane's unit normal (check the "
+            f"numbers{hint}).",
+        )
+    y = y.copy()
+    y[NORMAL] = n / norm
+    return y, (
+        f"target.y_desired: the normal n = {n.tolist()} has |n| = "
+        f"{norm:.6f} ({100 * deviation:.2f} % from 1, within "
+        f"{100 * NORMAL_NORMALIZE_TOLERANCE:g} %); normalised to n = "
+        f"{np.round(y[NORMAL], 6).tolist()}. Give a unit normal to silence "
+        "this warning."
+    )

@@ -5,14 +5,17 @@ placed at ``target.q_taught``, the rod rests there, the simulated camera
 takes a few frames, and the mean of their arc fits is y_d. It is known to be
 reachable. An explicit target is checked against the arc model identified at
 the initial state: F must lie on the target arc and the rod's arc length
-must fit on it (``ArcShapeModel.CheckTargetFeasible``).
+must fit on it (``ArcShapeModel.CheckTargetFeasible``); one that does not is
+refused with the nearest one that does (``projection``), as YAML to paste.
 """
 
 import dataclasses as dc
+import warnings
 
 import numpy as np
 from pydrake.math import RigidTransform
 
+from drake_shapeservo.common.arc_feature import ArcFeatureErrors
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.control.jacobian import (
     ArcShapeModel,
@@ -25,8 +28,17 @@ from drake_shapeservo.perception.cloud_processing import (
 )
 from drake_shapeservo.perception.rod_fit import FitRodPoints
 from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.scenario.target import (
+    NormalizedExplicitTarget,
+    TargetConfigError,
+    TargetNormalizedWarning,
+)
 from drake_shapeservo.sim.camera import CameraIntrinsicsFromConfig
 from drake_shapeservo.sim.station import MakeSimulatedStation
+from drake_shapeservo.targets.projection import (
+    FormatTargetYaml,
+    NearestFeasibleTarget,
+)
 
 
 class TargetError(ShapeServoError, ValueError):
@@ -163,22 +175,32 @@ def ResolveTarget(
 ) -> np.ndarray:
     """The desired feature y_d (7,) for a scenario.
 
+    An explicit target's normal is normalised first when it is within 2 %
+    of unit length (a TargetNormalizedWarning says so;
+    ``scenario.target.NormalizedExplicitTarget``), then the target is
+    checked against the arc model of the initial state; an infeasible one
+    is refused with the nearest feasible target (projection.
+    NearestFeasibleTarget) in the message, as YAML to paste.
+
     Args:
       scenario: the set-up.
       initial: the shape measured at q0 (computed if needed).
 
     Raises:
-      TargetError: an explicit target is infeasible, or a taught target
-        cannot be measured.
+      TargetError: an explicit target is malformed (its normal more than
+        2 % from unit length) or infeasible, or a taught target cannot be
+        measured.
     """
     target = scenario.target
     if target.kind == "taught":
         return MeasureShape(scenario, np.asarray(target.q_taught)).y
+    y_d = None
+    if target.kind == "explicit":
+        y_d = _ExplicitTarget(scenario)
     if initial is None:
         initial = MeasureShape(scenario, np.asarray(scenario.robot.q0))
     if target.kind == "initial":
         return initial.y
-    y_d = np.asarray(target.y_desired, dtype=float)
     model = ArcShapeModel.FromInitialState(
         initial.points,
         initial.y,
@@ -190,6 +212,41 @@ def ResolveTarget(
     except InfeasibleShapeError as e:
         raise TargetError(
             f"scenario '{scenario.name}': target.y_desired is not a shape "
-            f"this rod can take: {e}"
+            f"this rod can take: {e} {_NearestFeasibleWords(y_d, model)}"
         ) from e
     return y_d
+
+
+def _ExplicitTarget(scenario: Scenario) -> np.ndarray:
+    """target.y_desired with its normal normalised (warned) or refused."""
+    try:
+        y_d, note = NormalizedExplicitTarget(scenario.target.y_desired)
+    except TargetConfigError as e:
+        raise TargetError(
+            f"scenario '{scenario.name}': target.{e.field}: {e.problem}"
+        ) from e
+    if note is not None:
+        warnings.warn(
+            f"scenario '{scenario.name}': {note}",
+            TargetNormalizedWarning,
+            stacklevel=3,
+        )
+    return y_d
+
+
+def _NearestFeasibleWords(y_d: np.ndarray, model: ArcShapeModel) -> str:
+    """The nearest feasible target, how far it is, and the YAML to paste."""
+    nearest = NearestFeasibleTarget(
+        y_d, p_WF=model.p_WF(), arc_length=model.arc_length()
+    )
+    errors = {k: float(v[0]) for k, v in ArcFeatureErrors(nearest, y_d).items()}
+    F = np.round(model.p_WF(), 4).tolist()
+    return (
+        f"The nearest feasible target (F = {F} m on its arc, the rod's "
+        f"L = {model.arc_length():.4f} m on its circle) moves the radius by "
+        f"{errors['radius_m'] * 1e3:.1f} mm, the centre by "
+        f"{errors['center_m'] * 1e3:.1f} mm and the normal by "
+        f"{np.degrees(errors['normal_rad']):.2f} deg (|y - y_d| = "
+        f"{errors['norm']:.4g}); to use it, paste into the scenario: "
+        f"{FormatTargetYaml(nearest)}"
+    )
