@@ -128,3 +128,93 @@ def test_scenario_loads_the_option_strings():
         "paper",
         "zyz",
     )
+
+
+# --- The UR3's limits -------------------------------------------------------
+
+
+def test_the_limits_are_the_ur3s():
+    from drake_shapeservo.robot.ur3 import (
+        UR3_JOINT_VELOCITY_LIMITS,
+        UR3_MAX_TOOL_ANGULAR_SPEED,
+        UR3_MAX_TOOL_SPEED,
+    )
+
+    assert UR3_MAX_TOOL_SPEED == 1.0
+    assert UR3_MAX_TOOL_ANGULAR_SPEED == pytest.approx(2 * np.pi)
+    np.testing.assert_allclose(
+        np.rad2deg(UR3_JOINT_VELOCITY_LIMITS), [180, 180, 180, 360, 360, 360]
+    )
+    assert ControllerConfig().allow_beyond_ur3_limits is False
+
+
+@pytest.mark.parametrize(
+    "field, value, limit",
+    [
+        ("max_linear_speed", 50.0, r"tool speed .*, 1 m/s"),
+        ("max_linear_speed", 1.0 + 1e-9, r"tool speed .*, 1 m/s"),
+        ("max_angular_speed", 7.0, r"tool angular speed .*, 6\.283 rad/s"),
+        ("max_angular_speed", 2 * np.pi + 1e-9, r"6\.283 rad/s"),
+        ("gains", [2.0] * 6 + [51.0], r"\[51\.0\] 1/s exceed 1 / period = 50"),
+        ("gains", [60.0] * 7, r"exceed 1 / period = 50 1/s"),
+    ],
+)
+def test_values_beyond_the_ur3s_limits_are_refused_naming_the_limit(
+    field, value, limit
+):
+    dut = dc.replace(ControllerConfig(), **{field: value})
+    with pytest.raises(ControllerConfigError, match=limit) as info:
+        dut.Validate()
+    assert info.value.field == field
+    assert "allow_beyond_ur3_limits: true" in str(info.value)
+    # The override accepts them, and only them.
+    dc.replace(dut, allow_beyond_ur3_limits=True).Validate()
+    with pytest.raises(ControllerConfigError, match="period"):
+        dc.replace(dut, allow_beyond_ur3_limits=True, period=0.0).Validate()
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        dict(max_linear_speed=1.0),
+        dict(max_angular_speed=2 * np.pi),
+        dict(gains=[50.0] * 7),
+        # The gain's limit follows the period.
+        dict(gains=[90.0] * 7, period=0.01),
+    ],
+)
+def test_values_at_the_ur3s_limits_are_accepted(fields):
+    dc.replace(ControllerConfig(), **fields).Validate()
+
+
+def test_a_gain_within_limit_at_one_period_is_refused_at_a_longer_one():
+    with pytest.raises(ControllerConfigError, match="1 / period = 10 1/s"):
+        ControllerConfig(gains=[20.0] * 7, period=0.1).Validate()
+
+
+def test_the_override_must_be_a_boolean():
+    with pytest.raises(ControllerConfigError, match="allow_beyond_ur3_limits"):
+        ControllerConfig(allow_beyond_ur3_limits="yes").Validate()
+
+
+def test_a_scenario_beyond_the_limits_is_refused_unless_overridden():
+    with pytest.raises(
+        ScenarioError,
+        match=r"'s': controller\.max_linear_speed: 50 m/s is beyond the "
+        r"UR3's tool speed",
+    ):
+        LoadScenarioFromString("s: {controller: {max_linear_speed: 50}}", "s")
+    dut = LoadScenarioFromString(
+        "s: {controller: {max_linear_speed: 50,"
+        " allow_beyond_ur3_limits: true}}",
+        "s",
+    )
+    assert dut.controller.max_linear_speed == 50.0
+
+
+def test_shipped_scenarios_keep_their_controllers_within_the_limits():
+    from drake_shapeservo.scenario import ListScenarios, LoadScenario
+
+    for name in ListScenarios():
+        scenario = LoadScenario(name)
+        assert scenario.controller.allow_beyond_ur3_limits is False, name

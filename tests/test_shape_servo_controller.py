@@ -33,11 +33,13 @@ from drake_shapeservo.scenario.controller import (
 _GAINS = ServoGains(K=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1))
 # Generous caps so the law is not saturated unless a test wants it.
 _LIMITS = ServoLimits(max_linear_speed=10.0, max_angular_speed=100.0)
-# The tests' controller: projection on, no damping, a 0.5 s timeout.
+# The tests' controller: projection on, no damping, a 0.5 s timeout; the
+# generous caps are beyond the UR3's, hence the override.
 _CONFIG = ControllerConfig(
     gains=list(_GAINS.K),
     max_linear_speed=_LIMITS.max_linear_speed,
     max_angular_speed=_LIMITS.max_angular_speed,
+    allow_beyond_ur3_limits=True,
     damping=0.0,
     project_admissible=True,
     stale_timeout=0.5,

@@ -97,6 +97,17 @@ UR3_JOINT_VELOCITY_LIMITS = np.deg2rad([180.0, 180.0, 180.0, 360, 360, 360])
 """Symmetric joint speed limits |qdot_i| <= v_i, rad/s."""
 UR3_JOINT_VELOCITY_LIMITS.setflags(write=False)
 
+UR3_MAX_TOOL_SPEED = 1.0
+"""The UR3's (CB3) tool speed, m/s: the maker's technical specification
+gives "Tool: typical 1 m/s" next to the joint speeds above. The controller
+refuses a faster ``controller.max_linear_speed`` (scenario.controller)."""
+
+UR3_MAX_TOOL_ANGULAR_SPEED = float(np.max(UR3_JOINT_VELOCITY_LIMITS))
+"""The fastest the UR3's tool turns, rad/s: 2 pi (360 deg/s), the wrist
+joints' speed limit, i.e. a turn about one wrist axis with that joint at its
+limit. The maker rates no tool angular speed; the controller refuses a
+faster ``controller.max_angular_speed``."""
+
 UR3_JOINT_EFFORT_LIMITS = np.array([56.0, 56.0, 28.0, 12.0, 12.0, 12.0])
 """The joints' rated torques, N m: the actuator effort limits of the model
 (models/ur3/ur3.urdf carries the same numbers; tests/test_ur3.py checks the

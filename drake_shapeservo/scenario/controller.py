@@ -18,6 +18,10 @@ import typing
 
 from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
 from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.robot.ur3 import (
+    UR3_MAX_TOOL_ANGULAR_SPEED,
+    UR3_MAX_TOOL_SPEED,
+)
 
 Coupling = typing.Literal["full", "paper"]
 """``"full"``: all nine implicit equations solved together (exact);
@@ -76,6 +80,10 @@ class ControllerConfig:
       period: update period of the controller, the pose integrator and the
         differential IK, s (50 Hz: the estimate changes at the camera's
         30 Hz, so faster updates only cost time).
+      allow_beyond_ur3_limits: accept speed caps and gains beyond what the
+        UR3 and the sampled loop honour (see :meth:`Validate`); off by
+        default, for studies in simulation only: the real arm cannot
+        follow such commands.
     """
 
     gains: list[float] = dc.field(
@@ -90,12 +98,29 @@ class ControllerConfig:
     project_admissible: bool = False
     stale_timeout: float = 0.2
     period: float = 0.02
+    allow_beyond_ur3_limits: bool = False
 
     def Validate(self) -> None:
-        """Checks every field's range and option.
+        """Checks every field's range and option, and the robot's limits.
+
+        Unless ``allow_beyond_ur3_limits``, also what the UR3 (CB3) and the
+        sampled loop can honour (docs/design.md 2.4, 6):
+
+        - ``max_linear_speed`` <= UR3_MAX_TOOL_SPEED (1 m/s, the maker's
+          tool speed);
+        - ``max_angular_speed`` <= UR3_MAX_TOOL_ANGULAR_SPEED (2 pi rad/s,
+          the wrist joints' 360 deg/s);
+        - every gain <= 1 / ``period``: a larger one asks a single update
+          for more than the whole error (e <- (1 - K period) e overshoots,
+          and diverges beyond 2 / period).
+
+        The joint speeds (180 deg/s for the base, shoulder and elbow, 360
+        deg/s for the wrists) are the differential IK's own limits, not an
+        option.
 
         Raises:
-          ControllerConfigError: naming the first bad field.
+          ControllerConfigError: naming the first bad field and, for a
+            robot limit, the limit and the override key.
         """
         if len(self.gains) != NUM_ARC_FEATURES:
             raise ControllerConfigError(
@@ -135,6 +160,52 @@ class ControllerConfig:
                     f"{value!r} is not one of "
                     f"{', '.join(repr(o) for o in options)}.",
                 )
+        if not isinstance(self.allow_beyond_ur3_limits, bool):
+            raise ControllerConfigError(
+                "allow_beyond_ur3_limits",
+                f"must be true or false; got {self.allow_beyond_ur3_limits!r}.",
+            )
+        if not self.allow_beyond_ur3_limits:
+            self._CheckRobotLimits()
+
+    def _CheckRobotLimits(self) -> None:
+        override = (
+            "; or set controller.allow_beyond_ur3_limits: true to run it "
+            "anyway (simulation only: the arm cannot follow)."
+        )
+        for field, value, limit, unit, name in (
+            (
+                "max_linear_speed",
+                self.max_linear_speed,
+                UR3_MAX_TOOL_SPEED,
+                "m/s",
+                "the UR3's tool speed (CB3 specification: typical 1 m/s)",
+            ),
+            (
+                "max_angular_speed",
+                self.max_angular_speed,
+                UR3_MAX_TOOL_ANGULAR_SPEED,
+                "rad/s",
+                "the UR3's tool angular speed (its wrist joints' 360 deg/s)",
+            ),
+        ):
+            if value > limit:
+                raise ControllerConfigError(
+                    field,
+                    f"{value:g} {unit} is beyond {name}, {limit:.4g} {unit}: "
+                    f"use at most {limit:.4g} {unit}{override}",
+                )
+        limit = 1.0 / self.period
+        too_big = [g for g in self.gains if g > limit]
+        if too_big:
+            raise ControllerConfigError(
+                "gains",
+                f"{too_big} 1/s exceed 1 / period = {limit:.4g} 1/s (period "
+                f"{self.period:g} s): one update would ask for more than the "
+                "whole error, and the loop overshoots every step (it diverges "
+                f"beyond {2 * limit:.4g} 1/s); use gains of at most "
+                f"{limit:.4g} 1/s or a shorter period{override}",
+            )
 
 
 def _IsReal(value) -> bool:
