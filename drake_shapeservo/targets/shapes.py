@@ -242,8 +242,9 @@ def _NearestFeasibleWords(y_d: np.ndarray, model: ArcShapeModel) -> str:
     errors = {k: float(v[0]) for k, v in ArcFeatureErrors(nearest, y_d).items()}
     F = np.round(model.p_WF(), 4).tolist()
     return (
-        f"The nearest feasible target (F = {F} m on its arc, the rod's "
-        f"L = {model.arc_length():.4f} m on its circle) moves the radius by "
+        f"The nearest feasible target (its arc through F = {F} m, the clamp "
+        "point on the first fitted circle, with room for the rod's "
+        f"L = {model.arc_length():.4f} m) moves the radius by "
         f"{errors['radius_m'] * 1e3:.1f} mm, the centre by "
         f"{errors['center_m'] * 1e3:.1f} mm and the normal by "
         f"{np.degrees(errors['normal_rad']):.2f} deg (|y - y_d| = "
