@@ -18,6 +18,8 @@ from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_shapeservo.mechanics.rod_kinematics import _DecomposeZXY
+from drake_shapeservo.mechanics.rod_statics import _RodStatics
 from drake_shapeservo.scenario.rod import RodConfig, RodConfigError
 from drake_shapeservo.sim.elastica import SolvePlanarElastica
 from drake_shapeservo.sim.rod import (
@@ -30,8 +32,6 @@ from drake_shapeservo.sim.rod import (
     RodJointStiffnesses,
     RodModelError,
     SolveRodEquilibrium,
-    _DecomposeZXY,
-    _RodStatics,
 )
 
 

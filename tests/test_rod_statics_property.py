@@ -33,6 +33,15 @@ from pydrake.multibody.tree import FixedOffsetFrame
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_shapeservo.mechanics.rod_statics import (
+    _EndPoseConstraint,
+    _InitialGuess,
+    _LoadScales,
+    _LowestStiffness,
+    _Minimizer,
+    _RodStatics,
+    _VerifyEquilibrium,
+)
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.scenario.rod import RodConfig
 from drake_shapeservo.sim.rod import (
@@ -42,13 +51,6 @@ from drake_shapeservo.sim.rod import (
     RodEquilibriumError,
     RodJointStiffnesses,
     SolveRodEquilibrium,
-    _EndPoseConstraint,
-    _InitialGuess,
-    _LoadScales,
-    _LowestStiffness,
-    _Minimizer,
-    _RodStatics,
-    _VerifyEquilibrium,
 )
 from drake_shapeservo.sim.station import GraspPoseAt
 

@@ -1,0 +1,547 @@
+"""Static equilibrium of the discretized rod (docs/design.md 3, Statics).
+
+`SolveRodEquilibrium` minimises the rod's potential energy (springs plus
+gravity; `rod_kinematics`) over the joint angles, with the grasp end held
+at a pose or free, and verifies the result. The energy, its gradient and
+the end kinematics are computed here in numpy; they are the plant's
+(`sim.rod.AddRod`), which `tests/test_shape_jacobian.py` checks.
+"""
+
+import dataclasses
+
+import numpy as np
+import scipy.optimize
+from pydrake.math import RigidTransform
+
+from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.mechanics.rod_kinematics import (
+    GRAVITY_W,
+    CalcRodCenterOfMassMoments,
+    CalcRodEndJacobian,
+    CalcRodGravityEnergy,
+    CalcRodKinematics,
+    Cross,
+    RodJointName,
+    RodJointPositionsForCenterline,
+    RodJointStiffnesses,
+)
+from drake_shapeservo.scenario.rod import RodConfig
+
+
+class RodEquilibriumError(ShapeServoError, RuntimeError):
+    """The static equilibrium solve did not reach a verified rest state."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RodEquilibriumSolution:
+    """A verified static equilibrium of the discretized rod.
+
+    Attributes:
+        q: Rod joint angles [rad], in joint order (`rod_kinematics`;
+            `RodModel.joints` in the plant).
+        centerline: Node positions p_WN [m], shape (N+1, 3), F to G.
+        X_WG: Pose of the rod end frame G at equilibrium.
+        position_error: |p_WG - p_WG_desired| [m] (0 for a free end).
+        orientation_error: Angle of R_WG_desired^T R_WG [rad] (0 if free).
+        force_residual: Max |generalized force| left after the end
+            constraint's reaction is removed [N m] (the static residual).
+        force_scale: The load scale [N m] of the joint whose residual is
+            largest against its own scale (see `relative_residual`).
+        relative_residual: max over the joints of |residual| / load scale,
+            the number `SolveRodEquilibrium` compares with its tolerance.
+            A joint's load scale is what the rod itself puts through it:
+            the bending moment scale EI / L, plus the moment of the
+            weight of the rod beyond the joint (m' g l', m' the mass and
+            l' the length of the rod beyond it; with gravity), plus the
+            moment of the end reaction about the joint's node
+            (|torque| + |force| times the node's distance from G).
+        lowest_stiffness: The rod's lowest stiffness at the rest shape
+            [N m/rad]: the smallest eigenvalue of the potential energy's
+            Hessian over the joint-angle changes that keep the end pose
+            (with the constraint's curvature). Positive: the rest shape is
+            stable.
+        end_wrench: Constraint reaction [torque (3) N m, force (3) N] in W
+            at G, holding the rod end (zero for a free end): the wrench
+            the grasp applies to the rod; the rod pushes back on the grasp
+            with -end_wrench.
+    """
+
+    q: np.ndarray
+    centerline: np.ndarray
+    X_WG: RigidTransform
+    position_error: float
+    orientation_error: float
+    force_residual: float
+    force_scale: float
+    relative_residual: float
+    lowest_stiffness: float
+    end_wrench: np.ndarray
+
+
+class _RodStatics:
+    """Potential energy, its gradient and end kinematics of the rod, as
+    functions of the joint angles; the kinematics of the last q asked for
+    are kept (`Set`)."""
+
+    def __init__(self, config: RodConfig, X_WF: RigidTransform, gravity: bool):
+        config.Validate()
+        self.config = config
+        self.X_WF = X_WF
+        self.gravity = gravity
+        self.g_W = GRAVITY_W.copy() if gravity else np.zeros(3)
+        self.stiffness = RodJointStiffnesses(config)
+        self.num_positions = len(self.stiffness)
+        self._q = None
+        self._kinematics = None
+
+    def Set(self, q):
+        if self._q is None or not np.array_equal(q, self._q):
+            self._kinematics = CalcRodKinematics(self.config, self.X_WF, q)
+            self._q = np.array(q)
+
+    def Kinematics(self, q=None):
+        """The RodKinematics at q (default: the last q set)."""
+        if q is not None:
+            self.Set(q)
+        return self._kinematics
+
+    def Energy(self, q):
+        self.Set(q)
+        q = np.asarray(q)
+        return 0.5 * float(
+            np.sum(self.stiffness * q * q)
+        ) + CalcRodGravityEnergy(self.config, self._kinematics, self.g_W)
+
+    def GravityForces(self, q):
+        """Generalized gravity forces tau_g [N m], one per joint: the
+        moment of the weight beyond the joint's node about its axis."""
+        self.Set(q)
+        _, r = CalcRodCenterOfMassMoments(self.config, self._kinematics)
+        moment = np.repeat(Cross(r, self.g_W), 3, axis=0)
+        return np.einsum("ij,ij->i", self._kinematics.axes_W, moment)
+
+    def Gradient(self, q):
+        return self.stiffness * np.asarray(q) - self.GravityForces(q)
+
+    def EndPose(self, q):
+        self.Set(q)
+        return self._kinematics.X_WG()
+
+    def EndJacobian(self, q):
+        """6 x n Jacobian [w; v] of frame G in W w.r.t. the rod angles."""
+        self.Set(q)
+        return CalcRodEndJacobian(self._kinematics)
+
+    def Centerline(self):
+        """Node positions p_WN [m], (N+1, 3), at the last q set."""
+        return self._kinematics.p_WN
+
+    def JointName(self, index):
+        return RodJointName(index)
+
+
+def _Vee(A):
+    return np.array([A[2, 1], A[0, 2], A[1, 0]])
+
+
+def _HermiteGuess(config, X_WF, X_WG):
+    """Nodes at arc-length spacing l along a cubic Hermite curve joining the
+    end poses, with the tangent scale chosen so its length is L."""
+    L, N = config.length, config.num_segments
+    p0, p1 = X_WF.translation(), X_WG.translation()
+    t0 = X_WF.rotation().matrix()[:, 2]
+    t1 = X_WG.rotation().matrix()[:, 2]
+    u = np.linspace(0.0, 1.0, 2001)[:, None]
+    h00 = 2 * u**3 - 3 * u**2 + 1
+    h10 = u**3 - 2 * u**2 + u
+    h01 = -2 * u**3 + 3 * u**2
+    h11 = u**3 - u**2
+
+    def curve(T):
+        return h00 * p0 + h10 * T * t0 + h01 * p1 + h11 * T * t1
+
+    def arc_length(T):
+        return np.sum(np.linalg.norm(np.diff(curve(T), axis=0), axis=1))
+
+    T_lo, T_hi = 0.0, 4.0 * L
+    if arc_length(T_lo) > L or arc_length(T_hi) < L:
+        T = L
+    else:
+        for _ in range(50):
+            T = 0.5 * (T_lo + T_hi)
+            if arc_length(T) < L:
+                T_lo = T
+            else:
+                T_hi = T
+    points = curve(T)
+    s = np.concatenate(
+        [[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    )
+    s_nodes = np.linspace(0.0, s[-1], N + 1)
+    return np.stack(
+        [np.interp(s_nodes, s, points[:, k]) for k in range(3)], axis=1
+    )
+
+
+DEFAULT_EQUILIBRIUM_TOLERANCE = 1e-6
+"""Static residual accepted by `SolveRodEquilibrium`, relative to each
+joint's own load scale (`RodEquilibriumSolution.relative_residual`).
+
+Converged solves leave 1e-9 to 3e-8 of the load scale (SLSQP's floor with
+ftol = 1e-15, measured over the property test's rods); a solve stopped
+early leaves 1e-5 and more. A residual of 1e-6 of EI / L would turn the
+rod by about 1e-6 rad and move it by about 1e-6 L: far below anything the
+camera or the plant resolves."""
+
+
+def SolveRodEquilibrium(
+    config: RodConfig,
+    X_WF: RigidTransform,
+    X_WG: RigidTransform | None,
+    *,
+    gravity: bool = True,
+    q_guess: np.ndarray | None = None,
+    tolerance: float = DEFAULT_EQUILIBRIUM_TOLERANCE,
+    exclusion_radius: float | None = None,
+) -> RodEquilibriumSolution:
+    """Static rest shape of the rod with F clamped and G clamped or free.
+
+    Minimizes the potential energy of the model `sim.rod.AddRod` builds
+    (springs + gravity, `rod_kinematics`; analytic gradient K q - tau_g)
+    over the joint angles. With X_WG, the end frame is constrained to X_WG
+    (position, and the Gibbs vector tan(theta / 2) k of R_WG*^T R_WG for
+    orientation, which vanishes only at the target: the skew part
+    sin(theta) k would also vanish a half turn away) and SLSQP solves the
+    constrained problem; with X_WG = None (free end) BFGS solves the
+    unconstrained one. The result is then verified: the end
+    constraint must hold to 1e-9 m / 1e-8 rad, and at every joint the
+    generalized force left after removing the best-fit end reaction (least
+    squares over the constraint Jacobian) must be below `tolerance` times
+    that joint's load scale (see `RodEquilibriumSolution`). The rest shape
+    must also be stable (positive `lowest_stiffness`): a solve that ends on
+    an unstable equilibrium restarts from it, displaced along its softest
+    direction.
+
+    Args:
+        config: The rod.
+        X_WF: Pose of the clamp frame F in W.
+        X_WG: Desired pose of the end frame G in W (z = tangent continuing
+            F -> G), or None for a free end.
+        gravity: Whether gravity (0, 0, -9.81) m/s^2 in W acts.
+        q_guess: Initial joint angles (default: a Hermite curve between the
+            end poses, or straight for a free end).
+        tolerance: Static residual accepted, relative to each joint's load
+            scale.
+        exclusion_radius: Radius [m] of the sphere about the clamp point F
+            that the grasp point G must stay out of (default: the rod's
+            diameter 2 rho, inside which the rod's two end sections would
+            overlap). Ignored for a free end.
+
+    Returns:
+        The verified equilibrium.
+
+    Raises:
+        RodEquilibriumError: The grasp is out of the rod's reach (as far
+            from the clamp as the rod is long, or inside the exclusion
+            sphere), or the solve did not reach a verified, stable
+            equilibrium.
+    """
+    config.Validate()
+    if X_WG is not None:
+        _CheckEndGap(config, X_WF, X_WG, exclusion_radius)
+    statics = _RodStatics(config, X_WF, gravity)
+    q_guess = _InitialGuess(config, X_WF, X_WG, q_guess, statics.num_positions)
+    minimize = _Minimizer(statics, X_WG)
+    result = minimize(q_guess)
+    # A solve can end on an unstable equilibrium, e.g. a planar S that a
+    # planar guess and the problem's symmetry keep in its plane although
+    # it would buckle out of it: step along the softest direction and
+    # solve again until the rest shape is stable.
+    lowest, direction = _LowestStiffness(statics, result.x, X_WG)
+    for _ in range(_MAX_UNSTABLE_RESTARTS):
+        if lowest >= -_UNSTABLE_STIFFNESS * config.BendingStiffness():
+            break
+        result = minimize(
+            result.x + _RESTART_STEP * direction / np.abs(direction).max()
+        )
+        lowest, direction = _LowestStiffness(statics, result.x, X_WG)
+    return _VerifyEquilibrium(
+        statics, result.x, X_WG, tolerance, result.message, lowest
+    )
+
+
+# The stability check of SolveRodEquilibrium: an equilibrium whose lowest
+# stiffness is below -_UNSTABLE_STIFFNESS k_b is unstable (the forward
+# differences that estimate it err by ~1e-7 k_b); the solve restarts from
+# it _RESTART_STEP rad (largest joint change) along the softest direction,
+# at most _MAX_UNSTABLE_RESTARTS times.
+_UNSTABLE_STIFFNESS = 1e-5
+_RESTART_STEP = 0.05
+_MAX_UNSTABLE_RESTARTS = 4
+
+
+def _Minimizer(statics: _RodStatics, X_WG: RigidTransform | None):
+    """A function q_start -> scipy result minimizing the potential energy,
+    under the end pose constraint (SLSQP) or with a free end (BFGS)."""
+    # Energies are O(1) J; scale so that the solvers' absolute tolerances
+    # mean the same thing for any material.
+    scale = 1.0 / max(statics.config.BendingStiffness(), 1e-300)
+
+    def f(q):
+        return scale * statics.Energy(q)
+
+    def g(q):
+        return scale * statics.Gradient(q)
+
+    if X_WG is None:
+        return lambda q0: scipy.optimize.minimize(
+            f, q0, jac=g, method="BFGS", options={"gtol": 1e-12}
+        )
+    c, c_jac = _EndPoseConstraint(statics, X_WG)
+    return lambda q0: scipy.optimize.minimize(
+        f,
+        q0,
+        jac=g,
+        method="SLSQP",
+        constraints=[{"type": "eq", "fun": c, "jac": c_jac}],
+        options={"ftol": 1e-15, "maxiter": 1000},
+    )
+
+
+def _LowestStiffness(
+    statics: _RodStatics, q: np.ndarray, X_WG: RigidTransform | None
+) -> tuple[float, np.ndarray]:
+    """The lowest stiffness [N m/rad] of the rod at the equilibrium q and
+    its direction (unit joint-angle vector): the smallest eigenvalue of the
+    Hessian of the Lagrangian V(q) - lambda . c(q), restricted to the
+    directions that keep the end constraint (all directions for a free
+    end). Negative: the equilibrium is unstable. The Hessian comes from
+    forward differences of the Lagrangian's gradient."""
+    n = len(q)
+    if X_WG is None:
+
+        def grad_L(x):
+            return statics.Gradient(x)
+
+        Z = np.eye(n)
+    else:
+        _, c_jac = _EndPoseConstraint(statics, X_WG)
+        C = c_jac(q)
+        multipliers, *_ = np.linalg.lstsq(C.T, statics.Gradient(q), rcond=None)
+
+        def grad_L(x):
+            return statics.Gradient(x) - c_jac(x).T @ multipliers
+
+        # Orthonormal basis of the null space of the constraint Jacobian.
+        Z = np.linalg.svd(C)[2][C.shape[0] :].T
+    h = 1e-7
+    g0 = grad_L(q)
+    H = np.column_stack([(grad_L(q + h * e) - g0) / h for e in np.eye(n)])
+    H = 0.5 * (H + H.T)
+    eigenvalues, eigenvectors = np.linalg.eigh(Z.T @ H @ Z)
+    return float(eigenvalues[0]), Z @ eigenvectors[:, 0]
+
+
+def _CheckEndGap(
+    config: RodConfig,
+    X_WF: RigidTransform,
+    X_WG: RigidTransform,
+    exclusion_radius: float | None,
+) -> None:
+    """Refuses end poses no rest shape can join: G as far from F as the rod
+    is long, or G inside the exclusion sphere about F."""
+    gap = float(np.linalg.norm(X_WG.translation() - X_WF.translation()))
+    if gap >= config.length:
+        raise RodEquilibriumError(
+            f"The ends are {gap:.4g} m apart but the rod is "
+            f"{config.length} m long: the grasp is out of the rod's reach. "
+            "Move the grasp closer to the clamp."
+        )
+    if exclusion_radius is None:
+        exclusion_radius = 2.0 * config.radius
+        why = "the rod's diameter: the rod's two ends would overlap"
+    else:
+        why = "exclusion_radius"
+    if gap < exclusion_radius:
+        raise RodEquilibriumError(
+            f"The ends are {gap:.4g} m apart: the clamp F is inside the "
+            f"grasp's exclusion sphere of radius {exclusion_radius:.4g} m "
+            f"({why}). Move the grasp away from the clamp."
+        )
+
+
+def _InitialGuess(
+    config: RodConfig,
+    X_WF: RigidTransform,
+    X_WG: RigidTransform | None,
+    q_guess: np.ndarray | None,
+    n: int,
+) -> np.ndarray:
+    """The caller's q_guess (checked), else straight for a free end or the
+    Hermite curve between the end poses."""
+    if q_guess is None:
+        if X_WG is None:
+            q_guess = np.zeros(n)
+        else:
+            q_guess = RodJointPositionsForCenterline(
+                config,
+                _HermiteGuess(config, X_WF, X_WG),
+                R_WF=X_WF.rotation(),
+                R_WG=X_WG.rotation(),
+            )
+    q_guess = np.asarray(q_guess, dtype=float)
+    if q_guess.shape != (n,):
+        raise RodEquilibriumError(
+            f"q_guess must have shape ({n},); got {q_guess.shape}."
+        )
+    return q_guess
+
+
+def _EndPoseConstraint(statics: _RodStatics, X_WG: RigidTransform):
+    """The equality constraint c(q) = 0 holding frame G at X_WG, and its
+    Jacobian: [p_WG(q) - p_target; Gibbs vector of A = Rt^T R_WG(q)] (6,),
+    Jacobian (6, n). The Gibbs vector vee(A - A^T) / (1 + tr A) =
+    tan(theta / 2) k is zero only at A = I; the skew part alone,
+    vee(A - A^T) / 2 = sin(theta) k, is also zero at theta = pi, and SLSQP
+    did converge there (end orientation error 3.14 rad) for S-shaped
+    grasps."""
+    p_target = X_WG.translation()
+    R_target = X_WG.rotation().matrix()
+
+    def c(q):
+        X = statics.EndPose(q)
+        A = R_target.T @ X.rotation().matrix()
+        gibbs = _Vee(A - A.T) / (1.0 + np.trace(A))
+        return np.concatenate([X.translation() - p_target, gibbs])
+
+    def c_jac(q):
+        X = statics.EndPose(q)
+        R = X.rotation().matrix()
+        A = R_target.T @ R
+        J = statics.EndJacobian(q)
+        w = J[:3]
+        # d/dt (Rt^T R) = Rt^T [w] R, one (3, 3) slice per joint angle.
+        dA = np.einsum("ij,jkn,kl->iln", R_target.T, _SkewStack(w), R)
+        skew = _Vee(A - A.T)
+        d_skew = np.stack(
+            [
+                dA[2, 1] - dA[1, 2],
+                dA[0, 2] - dA[2, 0],
+                dA[1, 0] - dA[0, 1],
+            ]
+        )
+        denominator = 1.0 + np.trace(A)
+        d_trace = np.einsum("iin->n", dA)
+        d_gibbs = (
+            d_skew / denominator - np.outer(skew, d_trace) / denominator**2
+        )
+        return np.vstack([J[3:], d_gibbs])
+
+    return c, c_jac
+
+
+def _SkewStack(w: np.ndarray) -> np.ndarray:
+    """(3, 3, n) stack of skew matrices of the columns of w (3, n)."""
+    S = np.zeros((3, 3, w.shape[1]))
+    S[0, 1], S[0, 2] = -w[2], w[1]
+    S[1, 0], S[1, 2] = w[2], -w[0]
+    S[2, 0], S[2, 1] = -w[1], w[0]
+    return S
+
+
+def _LoadScales(statics: _RodStatics, reaction: np.ndarray) -> np.ndarray:
+    """The load scale [N m] of every rod joint, in joint order.
+
+    At node i (arc length s_i = i L / N from F): the bending moment scale
+    EI / L, plus the weight of the rod beyond the node times the length
+    beyond it, mu g (L - s_i)^2 (with gravity; a bound on its moment), plus
+    the end reaction's moment about the node, |torque| + |force| |p_G -
+    p_Ni|. The node's three joints share it.
+    """
+    config = statics.config
+    N, L = config.num_segments, config.length
+    nodes = statics.Centerline()
+    beyond = L * (1.0 - np.arange(N + 1) / N)
+    weight = config.MassPerLength() * 9.81 * beyond**2
+    lever = np.linalg.norm(nodes[-1] - nodes, axis=1)
+    moment = np.linalg.norm(reaction[:3]) + np.linalg.norm(reaction[3:]) * lever
+    bending = config.youngs_modulus * config.SecondMomentOfArea() / L
+    node_scale = bending + (weight if statics.gravity else 0.0) + moment
+    return np.repeat(node_scale, 3)
+
+
+def _VerifyEquilibrium(statics, q, X_WG, tolerance, message, lowest):
+    grad = statics.Gradient(q)
+    X = statics.EndPose(q)
+    if X_WG is None:
+        reaction = np.zeros(6)
+        residual = grad
+        position_error = orientation_error = 0.0
+    else:
+        J = statics.EndJacobian(q)
+        # At rest K q - tau_g = J^T wrench: the end reaction wrench.
+        reaction, *_ = np.linalg.lstsq(J.T, grad, rcond=None)
+        residual = grad - J.T @ reaction
+        position_error = float(
+            np.linalg.norm(X.translation() - X_WG.translation())
+        )
+        orientation_error = float(
+            (X_WG.rotation().inverse() @ X.rotation()).ToAngleAxis().angle()
+        )
+    scales = _LoadScales(statics, reaction)
+    ratios = np.abs(residual) / scales
+    worst = int(np.argmax(ratios))
+    relative_residual = float(ratios[worst])
+    if position_error > 1e-9 or orientation_error > 1e-8:
+        raise RodEquilibriumError(
+            "Rod equilibrium not reached: the rod's end is "
+            f"{position_error:.3g} m and {orientation_error:.3g} rad from "
+            f"the grasp pose (optimizer: {message}). Try a better q_guess "
+            "or check that the grasp is reachable without kinking the rod."
+        )
+    if not relative_residual <= tolerance:
+        joint = statics.JointName(worst)
+        raise RodEquilibriumError(
+            "Rod equilibrium not reached: the shape found is not at rest; "
+            f"joint {joint} is left with an unbalanced torque of "
+            f"{abs(residual[worst]):.3g} N m, {relative_residual:.2g} of the "
+            f"load it carries ({scales[worst]:.3g} N m: bending, weight and "
+            f"grasp reaction), above the tolerance {tolerance:.2g} "
+            f"(optimizer: {message}). Try a better q_guess."
+        )
+    if lowest < -_UNSTABLE_STIFFNESS * statics.config.BendingStiffness():
+        raise RodEquilibriumError(
+            "Rod equilibrium not stable: every rest shape found for this "
+            f"grasp is unstable (lowest stiffness {lowest:.3g} N m/rad): the "
+            "rod would buckle or snap out of it. Try a q_guess near the "
+            "shape you expect, or move the grasp."
+        )
+    statics.Set(q)
+    centerline = statics.Centerline()
+    return RodEquilibriumSolution(
+        q=np.array(q),
+        centerline=centerline,
+        X_WG=X,
+        position_error=position_error,
+        orientation_error=orientation_error,
+        force_residual=float(np.max(np.abs(residual))),
+        force_scale=float(scales[worst]),
+        relative_residual=relative_residual,
+        lowest_stiffness=lowest,
+        end_wrench=reaction,
+    )
+
+
+def RodEquilibrium(
+    config: RodConfig,
+    X_WF: RigidTransform,
+    X_WG: RigidTransform | None,
+    *,
+    gravity: bool = True,
+) -> np.ndarray:
+    """Rest centreline p_WN [m], shape (N+1, 3), for the given end poses.
+
+    Shorthand for `SolveRodEquilibrium(...).centerline`; X_WG = None leaves
+    the G end free (cantilever).
+    """
+    return SolveRodEquilibrium(config, X_WF, X_WG, gravity=gravity).centerline
