@@ -1,0 +1,120 @@
+"""Shape-Jacobian benchmark: the implicit-function-theorem Jacobian of the
+rod's rest shape (mechanics/shape_jacobian.py) against finite differences
+of the static solve.
+
+Run by hand (not part of CI):
+
+    python benchmarks/shape_jacobian_benchmark.py [--json out.json]
+        [--repeats 50]
+
+At paper_bend's taught rest shape (20 segments, M = 10 points) it measures
+
+* ``ift_ms``: one `CalcRodShapeJacobian` (forward kinematics, the loaded
+  stiffness, the 69 x 69 KKT solve for the six unit twists, the points'
+  Jacobian), median over ``--repeats`` calls;
+* ``fd_ms``: the baseline a careful user would write without the IFT:
+  central differences of `SolveRodEquilibrium` (12 solves, each
+  warm-started from the rest shape, step 1e-3 rad or m), median over 3;
+* ``ratio`` = fd_ms / ift_ms, and the largest column-wise relative
+  difference between the two Jacobians (``max_column_difference``; the
+  baseline's own error, SLSQP's floor over the step plus its truncation,
+  is of order 1e-5: tests/test_shape_jacobian.py compares against polished
+  solves to 1e-5).
+
+Absolute times move with the machine's load; the ratio is within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RigidTransform, RotationMatrix
+
+from drake_shapeservo.mechanics.rod_kinematics import (
+    CalcCenterlinePoints,
+    CalcRodKinematics,
+)
+from drake_shapeservo.mechanics.shape_jacobian import CalcRodShapeJacobian
+from drake_shapeservo.scenario import LoadScenario
+from drake_shapeservo.sim.rod import SolveRodEquilibrium
+from drake_shapeservo.sim.station import GraspPoseAt
+
+
+def _Moved(X_WG, V, eps):
+    w = eps * V[:3]
+    angle = np.linalg.norm(w)
+    R = X_WG.rotation()
+    if angle > 0.0:
+        R = RotationMatrix(AngleAxis(angle, w / angle)) @ R
+    return RigidTransform(R, X_WG.translation() + eps * V[3:])
+
+
+def FiniteDifferenceJacobian(config, X_WF, X_WG, solution, s, eps=1e-3):
+    """(3 M, 6) central differences of the rest shape's points at arc
+    lengths s, each side a warm-started SolveRodEquilibrium."""
+    columns = []
+    for V in np.eye(6):
+        points = []
+        for sign in (1.0, -1.0):
+            q = SolveRodEquilibrium(
+                config,
+                X_WF,
+                _Moved(X_WG, V, sign * eps),
+                q_guess=solution.q,
+            ).q
+            kinematics = CalcRodKinematics(config, X_WF, q)
+            points.append(CalcCenterlinePoints(config, kinematics, s))
+        columns.append(((points[0] - points[1]) / (2 * eps)).reshape(-1))
+    return np.column_stack(columns)
+
+
+def _MedianMs(function, repeats):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = function()
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times)), result
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--json", help="write the numbers to this file")
+    parser.add_argument("--repeats", type=int, default=50)
+    args = parser.parse_args()
+    scenario = LoadScenario("paper_bend")
+    config = scenario.rod
+    X_WF = scenario.X_WF.GetDeterministicValue()
+    X_WG = GraspPoseAt(scenario, np.asarray(scenario.target.q_taught))
+    solution = SolveRodEquilibrium(config, X_WF, X_WG)
+    ift_ms, ift = _MedianMs(
+        lambda: CalcRodShapeJacobian(config, X_WF, solution), args.repeats
+    )
+    fd_ms, fd = _MedianMs(
+        lambda: FiniteDifferenceJacobian(
+            config, X_WF, X_WG, solution, ift.arc_lengths
+        ),
+        3,
+    )
+    difference = np.linalg.norm(ift.J - fd, axis=0) / np.linalg.norm(fd, axis=0)
+    numbers = {
+        "num_segments": config.num_segments,
+        "num_points": len(ift.arc_lengths),
+        "ift_ms": ift_ms,
+        "fd_ms": fd_ms,
+        "ratio": fd_ms / ift_ms,
+        "max_column_difference": float(difference.max()),
+    }
+    for key, value in numbers.items():
+        print(f"{key:24s} {value:.4g}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(numbers, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
