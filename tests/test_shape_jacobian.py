@@ -10,8 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
-from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.multibody.plant import (
+    AddMultibodyPlant,
+    MultibodyPlant,
+    MultibodyPlantConfig,
+)
+from pydrake.multibody.tree import FixedOffsetFrame, JacobianWrtVariable
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
 
 from drake_shapeservo.mechanics.rod_kinematics import (
     GRAVITY_W,
@@ -34,7 +40,11 @@ from drake_shapeservo.mechanics.shape_jacobian import (
 )
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.scenario.rod import RodConfig
-from drake_shapeservo.sim.rod import AddRod, SolveRodEquilibrium
+from drake_shapeservo.sim.rod import (
+    AddRod,
+    AddRodGraspWeld,
+    SolveRodEquilibrium,
+)
 from drake_shapeservo.sim.station import GraspPoseAt
 
 _X_WF_TILTED = RigidTransform(
@@ -366,6 +376,64 @@ def test_translating_the_grasp_moves_the_last_point_by_the_translation(
     # The points nearer the clamp move less than G on a translation.
     moved = np.linalg.norm(dut.J[:, 3:].reshape(10, 3, 3), axis=(1, 2))
     assert moved[0] < moved[-1]
+
+
+def _SettleInPlant(config, X_WF, X_WG, q, duration=1.5):
+    """The rod's joint angles and end pose after `duration` s in the SAP
+    plant (h = 2 ms, the rod's own damping) with its end welded at X_WG,
+    starting at rest at q."""
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(
+        MultibodyPlantConfig(
+            time_step=0.002, discrete_contact_approximation="sap"
+        ),
+        builder,
+    )
+    rod = AddRod(plant, config, X_PF=X_WF)
+    grasp = plant.AddFrame(FixedOffsetFrame("grasp", plant.world_frame(), X_WG))
+    AddRodGraspWeld(plant, rod, grasp)
+    plant.Finalize()
+    simulator = Simulator(builder.Build())
+    context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    rod.SetPositions(plant, context, q)
+    simulator.AdvanceTo(duration)
+    assert np.abs(plant.GetVelocities(context)).max() < 1e-3
+    return rod.GetPositions(plant, context), rod.CalcEndPose(plant, context)
+
+
+def test_the_sap_plant_settles_by_the_jacobian():
+    # The dynamic plant's quasi-static response: settle at paper_bend's
+    # taught grasp, step the weld by 1 mm (then by 1 mrad), settle again
+    # (a step this small stays on the rest shape's branch; the damping
+    # settles it), and compare the points' change with J V. SAP's weld
+    # gives under the end reaction, so the end moves by a little less
+    # than the weld: against the twist the end did make, J V is within
+    # 0.13 % (1 mm) and 0.09 % (1 mrad) of the plant's change, the second
+    # order of the step; against the weld's twist within 0.8 % and 1.4 %.
+    config, X_WF, X_WG, gravity, solution = _Case("paper_bend")
+    dut = CalcRodShapeJacobian(config, X_WF, solution, gravity=gravity)
+    s = dut.arc_lengths
+    q_0, X_0 = _SettleInPlant(config, X_WF, X_WG, solution.q)
+
+    def Points(q):
+        kinematics = CalcRodKinematics(config, X_WF, q)
+        return CalcCenterlinePoints(config, kinematics, s).reshape(-1)
+
+    eps = 1e-3
+    for V in ([0.0, 0.0, 0.0, 0.6, 0.0, 0.8], [0.6, -0.8, 0.0, 0.0, 0.0, 0.0]):
+        V = np.array(V)
+        q_1, X_1 = _SettleInPlant(config, X_WF, _Moved(X_WG, V, eps), q_0)
+        turn = (X_1.rotation() @ X_0.rotation().inverse()).ToAngleAxis()
+        V_made = np.concatenate(
+            [turn.angle() * turn.axis(), X_1.translation() - X_0.translation()]
+        )
+        change = Points(q_1) - Points(q_0)
+        assert np.linalg.norm(change - dut.J @ V_made) < 3e-3 * np.linalg.norm(
+            change
+        )
+        assert np.linalg.norm(
+            change - dut.J @ (eps * V)
+        ) < 5e-2 * np.linalg.norm(change)
 
 
 def test_a_straight_rod_at_full_stretch_is_singular():
