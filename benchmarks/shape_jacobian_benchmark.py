@@ -11,7 +11,8 @@ At paper_bend's taught rest shape (20 segments, M = 10 points) it measures
 
 * ``ift_ms``: one `CalcRodShapeJacobian` (forward kinematics, the loaded
   stiffness, the 69 x 69 KKT solve for the six unit twists, the points'
-  Jacobian), median over ``--repeats`` calls;
+  Jacobian), median (and ``ift_min_ms``, the fastest) over ``--repeats``
+  calls;
 * ``fd_ms``: the baseline a careful user would write without the IFT:
   central differences of `SolveRodEquilibrium` (12 solves, each
   warm-started from the rest shape, step 1e-3 rad or m), median over 3;
@@ -19,15 +20,20 @@ At paper_bend's taught rest shape (20 segments, M = 10 points) it measures
   difference between the two Jacobians (``max_column_difference``; the
   baseline's own error, SLSQP's floor over the step plus its truncation,
   is of order 1e-5: tests/test_shape_jacobian.py compares against polished
-  solves to 1e-5).
+  solves to 1e-5);
+* the same for the cheapest finite differences, the warm-started SLSQP
+  minimisation alone, without SolveRodEquilibrium's verification and
+  stability check (``fd_slsqp_only_ms``, ``ratio_slsqp_only``).
 
-Absolute times move with the machine's load; the ratio is within one run.
+Absolute times move with the machine's load (``load_average``, the
+1-minute load when the run ends); the ratio is within one run.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
@@ -38,6 +44,7 @@ from drake_shapeservo.mechanics.rod_kinematics import (
     CalcCenterlinePoints,
     CalcRodKinematics,
 )
+from drake_shapeservo.mechanics.rod_statics import _Minimizer, _RodStatics
 from drake_shapeservo.mechanics.shape_jacobian import CalcRodShapeJacobian
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.sim.rod import SolveRodEquilibrium
@@ -72,13 +79,36 @@ def FiniteDifferenceJacobian(config, X_WF, X_WG, solution, s, eps=1e-3):
     return np.column_stack(columns)
 
 
-def _MedianMs(function, repeats):
+def RawSlsqpJacobian(config, X_WF, X_WG, solution, s, eps=1e-3):
+    """As FiniteDifferenceJacobian, but each side only the warm-started
+    SLSQP minimisation inside SolveRodEquilibrium (no verification, no
+    stability check): the cheapest finite differences of the solve."""
+    statics = _RodStatics(config, X_WF, True)
+    columns = []
+    for V in np.eye(6):
+        points = []
+        for sign in (1.0, -1.0):
+            minimize = _Minimizer(statics, _Moved(X_WG, V, sign * eps))
+            q = minimize(solution.q).x
+            kinematics = CalcRodKinematics(config, X_WF, q)
+            points.append(CalcCenterlinePoints(config, kinematics, s))
+        columns.append(((points[0] - points[1]) / (2 * eps)).reshape(-1))
+    return np.column_stack(columns)
+
+
+def _Times(function, repeats):
+    """(times [ms], the last result)."""
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         result = function()
         times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times)), result
+    return 1e3 * np.array(times), result
+
+
+def _MedianMs(function, repeats):
+    times, result = _Times(function, repeats)
+    return float(np.median(times)), result
 
 
 def main():
@@ -91,26 +121,40 @@ def main():
     X_WF = scenario.X_WF.GetDeterministicValue()
     X_WG = GraspPoseAt(scenario, np.asarray(scenario.target.q_taught))
     solution = SolveRodEquilibrium(config, X_WF, X_WG)
-    ift_ms, ift = _MedianMs(
+    ift_times, ift = _Times(
         lambda: CalcRodShapeJacobian(config, X_WF, solution), args.repeats
     )
+    ift_ms = float(np.median(ift_times))
     fd_ms, fd = _MedianMs(
         lambda: FiniteDifferenceJacobian(
             config, X_WF, X_WG, solution, ift.arc_lengths
         ),
         3,
     )
-    difference = np.linalg.norm(ift.J - fd, axis=0) / np.linalg.norm(fd, axis=0)
+    raw_ms, raw = _MedianMs(
+        lambda: RawSlsqpJacobian(config, X_WF, X_WG, solution, ift.arc_lengths),
+        3,
+    )
+
+    def Difference(J):
+        errors = np.linalg.norm(ift.J - J, axis=0) / np.linalg.norm(J, axis=0)
+        return float(errors.max())
+
     numbers = {
         "num_segments": config.num_segments,
         "num_points": len(ift.arc_lengths),
+        "load_average": os.getloadavg()[0],
         "ift_ms": ift_ms,
+        "ift_min_ms": float(ift_times.min()),
         "fd_ms": fd_ms,
         "ratio": fd_ms / ift_ms,
-        "max_column_difference": float(difference.max()),
+        "max_column_difference": Difference(fd),
+        "fd_slsqp_only_ms": raw_ms,
+        "ratio_slsqp_only": raw_ms / ift_ms,
+        "max_column_difference_slsqp_only": Difference(raw),
     }
     for key, value in numbers.items():
-        print(f"{key:24s} {value:.4g}")
+        print(f"{key:34s} {value:.4g}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(numbers, f, indent=2)
