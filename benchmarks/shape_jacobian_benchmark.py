@@ -21,6 +21,9 @@ At paper_bend's taught rest shape (20 segments, M = 10 points) it measures
   baseline's own error, SLSQP's floor over the step plus its truncation,
   is of order 1e-5: tests/test_shape_jacobian.py compares against polished
   solves to 1e-5);
+* ``track_ms``: one `TrackRodEquilibrium` to a grasp 2 mm and 0.02 rad
+  away (Newton steps and the verification), what a controller needs per
+  frame before the Jacobian;
 * the same for the cheapest finite differences, the warm-started SLSQP
   minimisation alone, without SolveRodEquilibrium's verification and
   stability check (``fd_slsqp_only_ms``, ``ratio_slsqp_only``).
@@ -45,7 +48,10 @@ from drake_shapeservo.mechanics.rod_kinematics import (
     CalcRodKinematics,
 )
 from drake_shapeservo.mechanics.rod_statics import _Minimizer, _RodStatics
-from drake_shapeservo.mechanics.shape_jacobian import CalcRodShapeJacobian
+from drake_shapeservo.mechanics.shape_jacobian import (
+    CalcRodShapeJacobian,
+    TrackRodEquilibrium,
+)
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.sim.rod import SolveRodEquilibrium
 from drake_shapeservo.sim.station import GraspPoseAt
@@ -131,6 +137,14 @@ def main():
         ),
         3,
     )
+    # A controller's frame: follow the rest shape to a grasp 2 mm and
+    # 0.02 rad away, then take the Jacobian there.
+    V = np.array([0.5, -0.5, 0.7, 0.6, 0.0, 0.8])
+    X_next = _Moved(X_WG, V / np.linalg.norm(V), 2e-3 * np.sqrt(2))
+    track_ms, _ = _MedianMs(
+        lambda: TrackRodEquilibrium(config, X_WF, solution, X_next),
+        args.repeats,
+    )
     raw_ms, raw = _MedianMs(
         lambda: RawSlsqpJacobian(config, X_WF, X_WG, solution, ift.arc_lengths),
         3,
@@ -149,6 +163,7 @@ def main():
         "fd_ms": fd_ms,
         "ratio": fd_ms / ift_ms,
         "max_column_difference": Difference(fd),
+        "track_ms": track_ms,
         "fd_slsqp_only_ms": raw_ms,
         "ratio_slsqp_only": raw_ms / ift_ms,
         "max_column_difference_slsqp_only": Difference(raw),

@@ -37,12 +37,14 @@ from drake_shapeservo.mechanics.shape_jacobian import (
     CalcRodLoadedStiffness,
     CalcRodShapeJacobian,
     SingularRestShapeError,
+    TrackRodEquilibrium,
 )
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.scenario.rod import RodConfig
 from drake_shapeservo.sim.rod import (
     AddRod,
     AddRodGraspWeld,
+    RodEquilibriumError,
     SolveRodEquilibrium,
 )
 from drake_shapeservo.sim.station import GraspPoseAt
@@ -444,3 +446,47 @@ def test_a_straight_rod_at_full_stretch_is_singular():
         CalcRestShapeDerivatives(
             config, RigidTransform(), np.zeros(n), np.zeros(6), gravity=False
         )
+
+
+@pytest.mark.parametrize("name", _CASES)
+def test_tracking_follows_the_rest_shape(name):
+    # Three grasp steps of 6 mm and 0.04 rad: each tracked rest shape is
+    # the one SLSQP finds from the previous rest shape, and its lowest
+    # stiffness (analytic, reduced S) is the solver's (forward
+    # differences, which err by ~1e-7 k_b).
+    config, X_WF, X_WG, gravity, solution = _Case(name)
+    V = np.array([0.3, -0.2, 0.5, 0.4, -0.3, 0.2]) / 0.25
+    for _ in range(3):
+        X_WG = _Moved(X_WG, V, 0.01)
+        reference = SolveRodEquilibrium(
+            config, X_WF, X_WG, gravity=gravity, q_guess=solution.q
+        )
+        solution = TrackRodEquilibrium(
+            config, X_WF, solution, X_WG, gravity=gravity
+        )
+        np.testing.assert_allclose(solution.q, reference.q, rtol=0, atol=1e-7)
+        assert solution.relative_residual < 1e-9
+        assert solution.position_error < 1e-12
+        assert solution.lowest_stiffness == pytest.approx(
+            reference.lowest_stiffness, abs=1e-6 * config.BendingStiffness()
+        )
+        np.testing.assert_allclose(
+            solution.end_wrench,
+            reference.end_wrench,
+            rtol=0,
+            atol=1e-5 * np.abs(reference.end_wrench).max(),
+        )
+
+
+def test_tracking_too_far_or_out_of_reach_is_refused():
+    config, X_WF, X_WG, gravity, solution = _Case("paper_bend")
+    far = _Moved(X_WG, np.array([0.0, 0.0, 0.0, 0.6, 0.0, 0.8]), 0.05)
+    with pytest.raises(
+        RodEquilibriumError, match="did not reach the new grasp.*SolveRod"
+    ):
+        TrackRodEquilibrium(config, X_WF, solution, far, max_iterations=1)
+    out = RigidTransform(
+        X_WG.rotation(), X_WF.translation() + [config.length, 0.0, 0.0]
+    )
+    with pytest.raises(RodEquilibriumError, match="out of the rod's reach"):
+        TrackRodEquilibrium(config, X_WF, solution, out)
