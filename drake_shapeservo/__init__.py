@@ -10,6 +10,7 @@ The subpackages follow the loop's data flow (docs/design.md 1), lowest
 layer last; pyproject.toml's import-linter contract enforces the order:
 
   cli            the drake-shapeservo command, one module per subcommand
+  sweep          randomised benchmarks over many tasks, local or on Dask
   experiments    the paper's identification and Jacobian validation
   closed_loop    RunClosedLoop: build, run, measure, write
   diagram        BuildShapeServoDiagram: station + loop in one Diagram
@@ -19,6 +20,7 @@ layer last; pyproject.toml's import-linter contract enforces the order:
   control        Jacobian, control law, controller, pose integrator, IK
   perception     depth image -> rod points -> arc (independent of control)
   analysis       metrics, statistics, tables, plots (independent of both)
+  mechanics      the rod's statics and its rest-shape Jacobian (pure math)
   scenario       the scenario dataclasses: every default, once
   robot          the UR3 model and its constants
   common         errors, checks, the models package, the estimate status

@@ -18,6 +18,7 @@ NO_LCM_SUBPACKAGES = [
     "sim",
     "control",
     "perception",
+    "mechanics",
     "analysis",
     "scenario",
     "robot",
