@@ -136,6 +136,9 @@ def AddPerception(
             CameraIntrinsicsFromConfig(scenario.camera.config),
             perception,
             p_WF=scenario.X_WF.GetDeterministicValue().translation(),
+            rod_length=scenario.rod.length,
+            rod_radius=scenario.rod.radius,
+            X_WBase=X_WBase,
         ),
     )
     builder.Connect(
@@ -147,6 +150,12 @@ def AddPerception(
     )
     builder.Connect(
         gripper_pose.get_output_port(), processor.GetInputPort("X_WE")
+    )
+    # The self filter's joints: the same measured port on both stations
+    # (the hardware station's comes from the UR status).
+    builder.Connect(
+        station.GetOutputPort("ur3.position_measured"),
+        processor.get_position_measured_input_port(),
     )
     camera = scenario.camera.config
     estimator = builder.AddNamedSystem(

@@ -108,11 +108,14 @@ def _Eval(dut, depth, X_WG=_FAR_AWAY):
 
 def test_ports():
     dut = _MakeDut()
-    assert dut.num_input_ports() == 3
+    assert dut.num_input_ports() == 4
     assert dut.num_output_ports() == 2
     assert dut.get_depth_image_input_port().get_name() == "depth_image"
     assert dut.get_X_WC_input_port().get_name() == "X_WC"
     assert dut.get_X_WE_input_port().get_name() == "X_WE"
+    q_port = dut.get_position_measured_input_port()
+    assert q_port.get_name() == "ur3.position_measured"
+    assert q_port.size() == 6
     assert dut.get_rod_points_output_port().get_name() == "rod_points"
     assert dut.get_num_points_output_port().size() == 1
     assert dut.GetOutputPort("rod_points") is not None

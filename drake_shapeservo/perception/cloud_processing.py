@@ -49,6 +49,12 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from drake_shapeservo.perception.known_geometry import (
+    EllipsoidBoundingBox,
+    InEllipsoid,
+    RodReachEllipsoid,
+    Ur3BodyModel,
+)
 from drake_shapeservo.scenario.perception import (
     CloudFilterParams,
     CloudProcessingError,
@@ -385,32 +391,109 @@ class RodCloudExtractor:
         config: PerceptionConfig,
         *,
         p_WF: np.ndarray,
+        rod_length: float | None = None,
+        rod_radius: float = 0.0,
+        X_WBase: RigidTransform | None = None,
     ) -> None:
         """Constructs the extractor.
 
         Args:
             intrinsics: the depth camera's pinhole model.
             config: the scenario's perception section: its crop box
-                (``box_min``, ``box_max``, in W [m]) and ``filters`` apply.
+                (``box_min``, ``box_max``, in W [m]; none given: the
+                automatic crop) and ``filters`` apply.
             p_WF: the clamped rod end F in W [m] (the fixture is excluded
-                around it).
+                around it; one focus of the automatic crop).
+            rod_length: the rod's length L [m]; needed by the automatic
+                crop (no box given).
+            rod_radius: the rod's radius [m] (the automatic crop's slack
+                is this plus ``filters.crop_margin``).
+            X_WBase: the UR3 base's pose in W, for the self filter
+                (``config.SelfFilterOn()``); None means the identity.
 
         Raises:
-            CloudProcessingError: if the box is empty or not finite, or a
-                filter parameter is invalid.
+            CloudProcessingError: if the box is empty or not finite, a
+                filter parameter is invalid, or the automatic crop has no
+                rod length.
         """
         self._params = dataclasses.replace(config.filters)
         self._params.Validate()
         self._intrinsics = intrinsics
-        self._box_min = _Vec3(config.box_min, "box_min")
-        self._box_max = _Vec3(config.box_max, "box_max")
-        if not np.all(self._box_min < self._box_max):
-            raise CloudProcessingError(
-                f"crop box is empty: box_min {self._box_min.tolist()} "
-                f"must be < box_max {self._box_max.tolist()} on every "
-                "axis."
-            )
         self._p_WF = _Vec3(p_WF, "p_WF")
+        self._auto_box = not config.HasBox()
+        if self._auto_box:
+            if rod_length is None or not (
+                np.isfinite(rod_length) and rod_length > 0
+            ):
+                raise CloudProcessingError(
+                    "perception.box_min/box_max are not given, so the crop "
+                    "is automatic and needs the rod's length: pass "
+                    f"rod_length= (> 0 m; got {rod_length!r}), or give the "
+                    "box."
+                )
+            self._rod_length = float(rod_length)
+            self._slack = float(rod_radius) + self._params.crop_margin
+            self._box_min = self._box_max = None
+        else:
+            self._box_min = _Vec3(config.box_min, "box_min")
+            self._box_max = _Vec3(config.box_max, "box_max")
+            if not np.all(self._box_min < self._box_max):
+                raise CloudProcessingError(
+                    f"crop box is empty: box_min {self._box_min.tolist()} "
+                    f"must be < box_max {self._box_max.tolist()} on every "
+                    "axis."
+                )
+        self._robot = (
+            Ur3BodyModel(
+                X_WBase=RigidTransform() if X_WBase is None else X_WBase,
+                margin=self._params.self_filter_margin,
+            )
+            if config.SelfFilterOn()
+            else None
+        )
+
+    @property
+    def auto_box(self) -> bool:
+        """Whether the crop is automatic (no box given)."""
+        return self._auto_box
+
+    @property
+    def robot(self) -> Ur3BodyModel | None:
+        """The self filter's robot model, or None if it is off."""
+        return self._robot
+
+    @property
+    def needs_grasp_pose(self) -> bool:
+        """Whether Extract needs X_WG (gripper exclusion or automatic
+        crop)."""
+        return self._auto_box or self._params.gripper_radius > 0
+
+    def CropRegion(self, X_WG: RigidTransform | None):
+        """The crop for a frame: ``(box_min, box_max, spheroid)``.
+
+        The given box and None; or, for the automatic crop, the bounding
+        box of the rod's reach spheroid at the grasp pose X_WG and the
+        spheroid ``(p_WF, p_WG, major)`` (known_geometry.RodReachEllipsoid).
+
+        Raises:
+            CloudProcessingError: automatic crop without X_WG, or a grasp
+                the rod cannot span.
+        """
+        if not self._auto_box:
+            return self._box_min, self._box_max, None
+        if X_WG is None:
+            raise CloudProcessingError(
+                "the automatic crop (no perception.box_min/box_max) needs "
+                "the grasp pose X_WG every frame: connect the processor's "
+                "X_WE input."
+            )
+        spheroid = RodReachEllipsoid(
+            self._p_WF,
+            X_WG.translation(),
+            length=self._rod_length,
+            slack=self._slack,
+        )
+        return (*EllipsoidBoundingBox(*spheroid), spheroid)
 
     @property
     def params(self) -> CloudFilterParams:
@@ -421,21 +504,32 @@ class RodCloudExtractor:
     def intrinsics(self) -> PinholeIntrinsics:
         return self._intrinsics
 
-    def Roi(self, X_WC: RigidTransform):
-        """PixelRoiOfBox for this extractor's box and camera, or None."""
+    def Roi(self, X_WC: RigidTransform, X_WG: RigidTransform | None = None):
+        """PixelRoiOfBox for this frame's crop box and camera, or None."""
+        box_min, box_max, _ = self.CropRegion(X_WG)
+        return self._Roi(box_min, box_max, X_WC)
+
+    def _Roi(self, box_min, box_max, X_WC: RigidTransform):
         return PixelRoiOfBox(
-            self._box_min,
-            self._box_max,
+            box_min,
+            box_max,
             self._intrinsics,
             X_WC,
             z_near=max(self._params.z_near, 1e-6),
         )
 
     def CroppedPoints(
-        self, depth: np.ndarray, X_WC: RigidTransform
+        self,
+        depth: np.ndarray,
+        X_WC: RigidTransform,
+        X_WG: RigidTransform | None = None,
     ) -> np.ndarray:
-        """Steps 1-3: valid pixels in the box, deprojected to W, (N, 3)."""
-        roi = self.Roi(X_WC)
+        """Steps 1-3: valid pixels in the crop, deprojected to W, (N, 3).
+
+        X_WG is needed (only) by the automatic crop.
+        """
+        box_min, box_max, spheroid = self.CropRegion(X_WG)
+        roi = self._Roi(box_min, box_max, X_WC)
         if roi is None:
             return np.zeros((0, 3))
         v0, v1, u0, u1, z_lo, z_hi = roi
@@ -450,26 +544,44 @@ class RodCloudExtractor:
                 min(self._params.z_far, z_hi),
             ),
         )
-        return points[InBox(points, self._box_min, self._box_max)]
+        points = points[InBox(points, box_min, box_max)]
+        if spheroid is not None:
+            points = points[InEllipsoid(points, *spheroid)]
+        return points
 
     def Extract(
         self,
         depth: np.ndarray,
         X_WC: RigidTransform,
         X_WG: RigidTransform | None,
+        q: np.ndarray | None = None,
     ) -> np.ndarray:
         """The whole pipeline.
 
         Args:
             depth: (H, W) or (H, W, 1) z-depth [m] (0/inf/NaN = no data).
             X_WC: camera pose in W.
-            X_WG: grasp frame pose in W; None skips the gripper exclusion.
+            X_WG: grasp frame pose in W; None skips the gripper exclusion
+                (the automatic crop needs it).
+            q: the UR3's measured joint positions [rad] (6,), for the self
+                filter (needed when it is on).
 
         Returns:
             (N, 3) rod points in W [m], N <= max_points (if set).
+
+        Raises:
+            CloudProcessingError: the automatic crop without X_WG, the
+                self filter without q, or a wrong image size.
         """
         prm = self._params
-        points = self.CroppedPoints(depth, X_WC)
+        if self._robot is not None and q is None:
+            raise CloudProcessingError(
+                "the self filter is on (perception.filters.self_filter) and "
+                "needs the measured joint positions q: connect the "
+                "processor's ur3.position_measured input, or set "
+                "self_filter: off."
+            )
+        points = self.CroppedPoints(depth, X_WC, X_WG)
         if prm.fixture_radius > 0:
             points = points[
                 OutsideSphere(points, self._p_WF, prm.fixture_radius)
@@ -484,6 +596,8 @@ class RodCloudExtractor:
                     front=prm.gripper_front,
                 )
             ]
+        if self._robot is not None:
+            points = points[~self._robot.InsideRobot(points, q)]
         points = VoxelDownsample(points, prm.voxel_size)
         points = SubsampleDeterministic(points, prm.max_points, seed=prm.seed)
         keep = np.ones(len(points), dtype=bool)

@@ -40,6 +40,7 @@ from drake_shapeservo.perception.cloud_processing import (
     PinholeIntrinsics,
     RodCloudExtractor,
 )
+from drake_shapeservo.robot.ur3 import UR3_NUM_JOINTS
 from drake_shapeservo.scenario.perception import PerceptionConfig
 
 
@@ -52,6 +53,7 @@ class DepthCloudProcessor(LeafSystem):
         - depth_image
         - X_WC
         - X_WE
+        - ur3.position_measured
         output_ports:
         - rod_points
         - num_points
@@ -68,7 +70,13 @@ class DepthCloudProcessor(LeafSystem):
             GripperPoseFromJoints outputs it (the grasp frame: origin at the
             grasped rod end G, gripper along +z). Must be connected or
             fixed unless the gripper exclusion is disabled
-            (``config.filters.gripper_radius == 0``).
+            (``config.filters.gripper_radius == 0``) and the crop box is
+            given (the automatic crop follows the grasp every frame).
+        ur3.position_measured: (6,) the UR3's measured joint positions
+            [rad], the station's port of that name (simulation and
+            hardware alike). Read only when the self filter is on
+            (``config.SelfFilterOn()``: by default exactly when no crop box
+            is given); then it must be connected or fixed, and finite.
 
     Outputs:
         rod_points: numpy float64 array (N, 3), rod points in W [m].
@@ -83,6 +91,9 @@ class DepthCloudProcessor(LeafSystem):
         config: PerceptionConfig,
         *,
         p_WF: np.ndarray,
+        rod_length: float | None = None,
+        rod_radius: float = 0.0,
+        X_WBase: RigidTransform | None = None,
     ) -> None:
         """Constructs the processor.
 
@@ -95,16 +106,28 @@ class DepthCloudProcessor(LeafSystem):
                 point budget; see CloudFilterParams).
             p_WF: the clamped rod end F in W [m]; points within
                 ``config.filters.fixture_radius`` of it (the fixture) are
-                dropped.
+                dropped; the automatic crop's one fixed focus.
+            rod_length: the rod's length [m]: needed by the automatic crop
+                (no box in ``config``).
+            rod_radius: the rod's radius [m] (the automatic crop's slack).
+            X_WBase: the UR3 base's pose in W (the self filter's robot
+                model); None means the identity.
 
         Raises:
-            CloudProcessingError: if the box or a parameter is invalid.
+            CloudProcessingError: if the box or a parameter is invalid, or
+                the automatic crop has no rod length.
         """
         super().__init__()
         self._extractor = RodCloudExtractor(
-            PinholeIntrinsics.FromCameraInfo(camera_info), config, p_WF=p_WF
+            PinholeIntrinsics.FromCameraInfo(camera_info),
+            config,
+            p_WF=p_WF,
+            rod_length=rod_length,
+            rod_radius=rod_radius,
+            X_WBase=X_WBase,
         )
-        self._use_gripper = self._extractor.params.gripper_radius > 0
+        self._use_grasp = self._extractor.needs_grasp_pose
+        self._use_joints = self._extractor.robot is not None
         self._depth_port = self.DeclareAbstractInputPort(
             "depth_image",
             AbstractValue.Make(
@@ -116,6 +139,9 @@ class DepthCloudProcessor(LeafSystem):
         )
         self._X_WE_port = self.DeclareAbstractInputPort(
             "X_WE", AbstractValue.Make(RigidTransform())
+        )
+        self._q_port = self.DeclareVectorInputPort(
+            "ur3.position_measured", UR3_NUM_JOINTS
         )
         self._points_port = self.DeclareAbstractOutputPort(
             "rod_points",
@@ -143,6 +169,9 @@ class DepthCloudProcessor(LeafSystem):
     def get_X_WE_input_port(self) -> InputPort:
         return self._X_WE_port
 
+    def get_position_measured_input_port(self) -> InputPort:
+        return self._q_port
+
     def get_rod_points_output_port(self) -> OutputPort:
         return self._points_port
 
@@ -155,8 +184,9 @@ class DepthCloudProcessor(LeafSystem):
             output.set_value(np.zeros((0, 3)))
             return
         X_WC = self._X_WC_port.Eval(context)
-        X_WE = self._X_WE_port.Eval(context) if self._use_gripper else None
-        output.set_value(self._extractor.Extract(image.data, X_WC, X_WE))
+        X_WE = self._X_WE_port.Eval(context) if self._use_grasp else None
+        q = self._q_port.Eval(context) if self._use_joints else None
+        output.set_value(self._extractor.Extract(image.data, X_WC, X_WE, q))
 
     def _CalcNumPoints(self, context: Context, output: BasicVector) -> None:
         output.SetAtIndex(0, len(self._points_port.Eval(context)))

@@ -13,6 +13,10 @@ from drake_shapeservo.common.errors import ShapeServoError
 OUTLIER_METHODS = ("none", "statistical", "radius")
 """Values of CloudFilterParams.outlier_method."""
 
+SELF_FILTER_MODES = ("auto", "on", "off")
+"""Values of CloudFilterParams.self_filter: "auto" is on exactly when the
+crop box is automatic (PerceptionConfig.box_min/box_max not given)."""
+
 
 MIN_ROD_POINTS = 6
 """The smallest usable PerceptionConfig.min_points: a tube fit has 6
@@ -70,6 +74,16 @@ class CloudFilterParams:
             A few pixel spacings at the rod's depth (e.g. 0.01).
         min_cluster_fraction: clusters with fewer than this share of the
             points are dropped.
+        crop_margin: the automatic crop's slack beyond the rod's radius
+            [m] (used only when PerceptionConfig gives no box): a point is
+            kept if its distances to the clamp F and the grasp G sum to at
+            most ``L + 2 (radius + crop_margin)`` (docs/design.md 6).
+        self_filter: drop points inside the robot's own shapes at the
+            measured joint positions: "on", "off", or "auto" (on exactly
+            when the crop box is automatic, so that a given box keeps its
+            numbers).
+        self_filter_margin: the robot's shapes are grown by this much on
+            every side for the self filter [m].
     """
 
     z_near: float = 0.16
@@ -88,6 +102,9 @@ class CloudFilterParams:
     seed: int = 0
     cluster_radius: float = 0.0
     min_cluster_fraction: float = 0.1
+    crop_margin: float = 0.02
+    self_filter: str = "auto"
+    self_filter_margin: float = 0.015
 
     def Validate(self) -> None:
         """Raises CloudProcessingError naming the first invalid field."""
@@ -104,6 +121,8 @@ class CloudFilterParams:
             "gripper_length",
             "gripper_front",
             "voxel_size",
+            "crop_margin",
+            "self_filter_margin",
         ):
             value = getattr(self, name)
             need(
@@ -115,6 +134,11 @@ class CloudFilterParams:
             self.outlier_method in OUTLIER_METHODS,
             "outlier_method",
             f"choose one of {', '.join(OUTLIER_METHODS)}.",
+        )
+        need(
+            self.self_filter in SELF_FILTER_MODES,
+            "self_filter",
+            f"choose one of {', '.join(SELF_FILTER_MODES)}.",
         )
         need(self.outlier_neighbors >= 1, "outlier_neighbors", "must be >= 1.")
         need(self.outlier_std_ratio > 0, "outlier_std_ratio", "must be > 0.")
@@ -144,8 +168,16 @@ class PerceptionConfig:
 
     Attributes:
       box_min: lower corner of the workspace crop box in W (3,), m; the rod
-        must stay inside the box.
-      box_max: upper corner of the crop box in W (3,), m.
+        must stay inside the box. Empty (the default, or ``[]``): not
+        given, and the crop is automatic: every frame, the points whose
+        distances to the clamp F and to the measured grasp G sum to at
+        most the rod's length plus ``2 (radius + filters.crop_margin)``
+        (where a rod clamped at F and held at G can be), and the robot's
+        own shapes at the measured joints are removed
+        (``filters.self_filter``; docs/design.md 6). Give both corners or
+        neither.
+      box_max: upper corner of the crop box in W (3,), m; empty: automatic,
+        as box_min.
       filters: the cloud pipeline's exclusions, outlier removal and
         downsampling.
       loss: the arc fit's loss, one of ARC_FIT_LOSSES ("linear", "huber",
@@ -167,14 +199,24 @@ class PerceptionConfig:
     nothing else holds a default for these options.
     """
 
-    box_min: list[float] = dc.field(default_factory=lambda: [-1.0, -1.0, -1.0])
-    box_max: list[float] = dc.field(default_factory=lambda: [1.0, 1.0, 1.0])
+    box_min: list[float] = dc.field(default_factory=list)
+    box_max: list[float] = dc.field(default_factory=list)
     filters: CloudFilterParams = dc.field(default_factory=CloudFilterParams)
     loss: str = "huber"
     ransac: bool = False
     normal_hint: list[float] = dc.field(default_factory=lambda: [0.0, 1.0, 0.0])
     max_jump: float = 0.05
     min_points: int = 30
+
+    def HasBox(self) -> bool:
+        """Whether the crop box is given (False: the automatic crop)."""
+        return len(self.box_min) > 0 or len(self.box_max) > 0
+
+    def SelfFilterOn(self) -> bool:
+        """Whether the robot's own points are removed (filters.self_filter
+        resolved against HasBox)."""
+        mode = self.filters.self_filter
+        return mode == "on" or (mode == "auto" and not self.HasBox())
 
     def Validate(self) -> None:
         """Raises PerceptionConfigError naming the first invalid field.
@@ -186,9 +228,18 @@ class PerceptionConfig:
         for name in ("box_min", "box_max", "normal_hint"):
             value = np.asarray(getattr(self, name), dtype=float).reshape(-1)
             need(
-                value.shape == (3,) and bool(np.all(np.isfinite(value))),
+                (name != "normal_hint" and value.size == 0)
+                or (value.shape == (3,) and bool(np.all(np.isfinite(value)))),
                 name,
-                "needs 3 finite numbers.",
+                "needs 3 finite numbers"
+                + ("." if name == "normal_hint" else " (or none: automatic)."),
+            )
+        for name, other in (("box_min", "box_max"), ("box_max", "box_min")):
+            need(
+                len(getattr(self, name)) == 0 or len(getattr(self, other)) > 0,
+                name,
+                f"{other} is not given: give both corners of the crop box, "
+                "or neither for the automatic crop.",
             )
         need(
             all(

@@ -108,6 +108,7 @@ def MeasureShapeOverLcm(
             X_WE,
             where=f"the image on '{hardware.image_channel}' (robot at q = "
             f"{np.round(status.joint_position, 4)})",
+            q=np.asarray(status.joint_position),
         )
         fits.append(fit.y)
     fits = np.array(fits)

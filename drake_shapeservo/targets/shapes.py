@@ -61,6 +61,9 @@ def MakeRodCloudExtractor(scenario: Scenario) -> RodCloudExtractor:
         PinholeIntrinsics.FromCameraInfo(info),
         scenario.perception,
         p_WF=scenario.X_WF.GetDeterministicValue().translation(),
+        rod_length=scenario.rod.length,
+        rod_radius=scenario.rod.radius,
+        X_WBase=scenario.robot.X_WBase.GetDeterministicValue(),
     )
 
 
@@ -72,6 +75,7 @@ def FitRodFrame(
     X_WE: RigidTransform,
     *,
     where: str,
+    q: np.ndarray | None = None,
 ) -> tuple[ArcFit, np.ndarray]:
     """Fits one depth frame the way the loop does; returns (ArcFit, points).
 
@@ -89,12 +93,14 @@ def FitRodFrame(
       X_WE: the grasp frame's pose in W (the gripper exclusion).
       where: what to say about the frame if it cannot be fitted (which
         robot configuration, which channel).
+      q: the robot's joint positions (6,) [rad] in the frame, for the
+        extractor's self filter (needed when it is on).
 
     Raises:
       TargetError: the frame's rod points cannot be fitted (too few, or
         FitArc's reasons).
     """
-    points = extractor.Extract(depth, X_WC, X_WE)
+    points = extractor.Extract(depth, X_WC, X_WE, q)
     try:
         fit = FitRodPoints(
             points,
@@ -144,6 +150,7 @@ def MeasureShape(
             X_WC,
             parts.X_WE0,
             where=f"the simulated camera's frame at q = {np.round(q, 4)}",
+            q=q,
         )
         fits.append(fit.y)
     fits = np.array(fits)

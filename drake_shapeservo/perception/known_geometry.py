@@ -1,0 +1,345 @@
+"""What the loop knows about the scene without looking (docs/design.md 6).
+
+Two cuts of the rod cloud that need no tuning and no label image, so they
+work on hardware as in simulation:
+
+- **Where the rod can be** (:func:`RodReachEllipsoid`, the automatic crop).
+  The rod is clamped at F and held at G, and has length L. A centreline
+  point at arc length s from F is at most s from F and L - s from G
+  (a chord is never longer than its arc), so every centreline point p has
+  ``|p - F| + |p - G| <= L``: it lies in the prolate spheroid with foci F
+  and G and major axis L. A surface point is at most the rod's radius
+  from the centreline, so the surface lies in the spheroid with major axis
+  ``L + 2 (radius + margin)``. That spheroid is contained in the lens of
+  the two balls of radius L around F and G, and is tighter. Its
+  axis-aligned bounding box crops the image; the spheroid itself crops
+  the points.
+- **Where the robot is** (:class:`Ur3BodyModel`, the self filter). The
+  UR3's and gripper's own shapes (primitive cylinders and boxes of
+  models/ur3/, read from the parsed model once) are placed at the measured
+  joint positions by the pure-numpy DH kinematics of
+  drake_shapeservo.robot.ur3 and inflated by a margin; points inside any
+  are dropped. The shapes fixed to the tool (wrist 3, palm, fingers) drop
+  only points on the palm side of the grasp frame (z_E >= 0): the rod
+  enters the gripper through the finger tips and ends at G, so its points
+  near G (z_E < 0) survive.
+
+Both are pure functions of numpy arrays (no Drake framework types after
+construction). All lengths in metres; W is the world, B the UR3 base, E the
+grasp frame (origin at the grasped rod end G, +z into the palm).
+"""
+
+import dataclasses
+import functools
+
+import numpy as np
+from pydrake.geometry import Box, Cylinder
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_shapeservo.robot.ur3 import (
+    BASE_FRAME_NAME,
+    UR3_BODY_NAMES,
+    UR3_DH,
+    UR3_NUM_JOINTS,
+    AddUr3,
+    X_Tool0Grasp,
+)
+from drake_shapeservo.scenario.perception import CloudProcessingError
+
+TOOL_FRAME_INDEX = UR3_NUM_JOINTS
+"""Index of the DH frame (6, tool0) the gripper's shapes are fixed to."""
+
+
+def RodReachEllipsoid(
+    p_WF: np.ndarray, p_WG: np.ndarray, *, length: float, slack: float
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The spheroid that holds every point of a rod clamped at F, held at G.
+
+    Args:
+        p_WF: the clamped end F in W (3,) [m].
+        p_WG: the grasped end G in W (3,) [m].
+        length: the rod's length L [m].
+        slack: how far a kept point may be from the centreline: the rod's
+            radius plus a margin (noise, the measured grasp pose's error)
+            [m], >= 0.
+
+    Returns:
+        ``(p_WF, p_WG, major)``: the foci and the major axis
+        ``L + 2 slack`` [m]: a point p is inside when
+        ``|p - F| + |p - G| <= major``.
+
+    Raises:
+        CloudProcessingError: if the grasp is farther from F than the
+            spheroid's major axis (no rod of that length can span it).
+    """
+    p_WF = np.asarray(p_WF, dtype=float).reshape(3)
+    p_WG = np.asarray(p_WG, dtype=float).reshape(3)
+    major = float(length) + 2.0 * float(slack)
+    span = float(np.linalg.norm(p_WG - p_WF))
+    if not span < major:
+        raise CloudProcessingError(
+            f"the grasp G {np.round(p_WG, 4).tolist()} is {span:.4f} m from "
+            f"the clamp F {np.round(p_WF, 4).tolist()}, not less than the "
+            f"rod's length plus slack ({major:.4f} m): the automatic crop "
+            "cannot contain the rod. Check rod.length, X_WF and the grasp, "
+            "or give perception.box_min and box_max."
+        )
+    return p_WF, p_WG, major
+
+
+def EllipsoidBoundingBox(
+    p_WF: np.ndarray, p_WG: np.ndarray, major: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The tightest axis-aligned box around the spheroid of
+    :func:`RodReachEllipsoid` (foci F, G; major axis ``major``) [m].
+
+    With centre c, semi-axes a = major / 2 along the unit axis u = (G - F)
+    / |G - F| and b = sqrt(a^2 - |G - F|^2 / 4) across it, the half-extent
+    along W's axis i is ``sqrt(a^2 u_i^2 + b^2 (1 - u_i^2))``.
+    """
+    center = 0.5 * (p_WF + p_WG)
+    span = np.linalg.norm(p_WG - p_WF)
+    a = 0.5 * major
+    b2 = max(a * a - 0.25 * span * span, 0.0)
+    u2 = ((p_WG - p_WF) / span) ** 2 if span > 0 else np.zeros(3)
+    half = np.sqrt(a * a * u2 + b2 * (1.0 - u2))
+    return center - half, center + half
+
+
+def InEllipsoid(
+    points: np.ndarray, p_WF: np.ndarray, p_WG: np.ndarray, major: float
+) -> np.ndarray:
+    """Mask (N,) of points with ``|p - F| + |p - G| <= major`` [m]."""
+    d_F = points - p_WF
+    d_G = points - p_WG
+    return (
+        np.sqrt(np.einsum("ij,ij->i", d_F, d_F))
+        + np.sqrt(np.einsum("ij,ij->i", d_G, d_G))
+    ) <= major
+
+
+@dataclasses.dataclass(frozen=True)
+class BodyShape:
+    """One primitive shape of the robot, fixed to a DH frame.
+
+    Attributes:
+        frame: index k of the DH frame it is fixed to (0 = base_link, i =
+            link i, 6 = tool0 and the gripper).
+        X_KS: its pose in that frame (4, 4) (S: the shape's frame; a
+            cylinder's axis is S's z).
+        kind: "cylinder" or "box".
+        half_extents: cylinder: (radius, radius, half length); box: the
+            half sizes along S's x, y, z [m].
+        body: the model's body it belongs to.
+    """
+
+    frame: int
+    X_KS: np.ndarray
+    kind: str
+    half_extents: np.ndarray
+    body: str
+
+
+def _PoseMatrix(X: RigidTransform) -> np.ndarray:
+    return X.GetAsMatrix4()
+
+
+def _DhFrameMatrices(q: np.ndarray) -> np.ndarray:
+    """(7, 4, 4): DH frames 0..6 in the base frame at q (pure numpy)."""
+    frames = np.empty((UR3_NUM_JOINTS + 1, 4, 4))
+    frames[0] = np.eye(4)
+    X = np.eye(4)
+    for i, ((theta0, a, d, alpha), qi) in enumerate(
+        zip(UR3_DH, q, strict=True)
+    ):
+        ct, st = np.cos(theta0 + qi), np.sin(theta0 + qi)
+        ca, sa = np.cos(alpha), np.sin(alpha)
+        X = X @ np.array(
+            [
+                [ct, -st * ca, st * sa, a * ct],
+                [st, ct * ca, -ct * sa, a * st],
+                [0.0, sa, ca, d],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+        frames[i + 1] = X
+    return frames
+
+
+@functools.cache
+def _Ur3Shapes() -> tuple[BodyShape, ...]:
+    """The perception shapes of models/ur3/ur3_with_gripper.sdf, each in the
+    DH frame its body is fixed to (parsed once per process)."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    instance = AddUr3(plant)
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    context = plant.CreateDefaultContext()
+    # Any q serves: a body's pose in the DH frame it is fixed to does not
+    # depend on q. A generic q (no zero angles) so that a wrong frame
+    # assignment shows in tests/test_self_filter.py.
+    q = np.linspace(0.3, 1.3, UR3_NUM_JOINTS)
+    plant.SetPositions(context, instance, q)
+    X_BDh = _DhFrameMatrices(q)
+    base = plant.GetFrameByName(BASE_FRAME_NAME, instance)
+    frame_of = {BASE_FRAME_NAME: 0}
+    frame_of.update({n: i + 1 for i, n in enumerate(UR3_BODY_NAMES)})
+    shapes = []
+    for index in plant.GetBodyIndices(instance):
+        body = plant.get_body(index)
+        k = frame_of.get(body.name(), TOOL_FRAME_INDEX)
+        X_BBody = _PoseMatrix(
+            plant.CalcRelativeTransform(context, base, body.body_frame())
+        )
+        X_KBody = np.linalg.solve(X_BDh[k], X_BBody)
+        for geometry in plant.GetVisualGeometriesForBody(body):
+            if inspector.GetPerceptionProperties(geometry) is None:
+                continue
+            shape = inspector.GetShape(geometry)
+            X_BodyS = _PoseMatrix(inspector.GetPoseInFrame(geometry))
+            if isinstance(shape, Cylinder):
+                r, h = shape.radius(), 0.5 * shape.length()
+                kind, half = "cylinder", np.array([r, r, h])
+            elif isinstance(shape, Box):
+                kind, half = "box", 0.5 * np.array(shape.size())
+            else:
+                raise CloudProcessingError(
+                    f"the UR3 model's body '{body.name()}' has a "
+                    f"{type(shape).__name__} shape; the self filter knows "
+                    "cylinders and boxes only (models/ur3/)."
+                )
+            shapes.append(
+                BodyShape(
+                    frame=k,
+                    X_KS=X_KBody @ X_BodyS,
+                    kind=kind,
+                    half_extents=half,
+                    body=body.name(),
+                )
+            )
+    return tuple(shapes)
+
+
+class Ur3BodyModel:
+    """The UR3 and its gripper as inflated primitive shapes; points x q ->
+    mask (the self filter).
+
+    Immutable after construction; one instance serves any number of
+    contexts.
+    """
+
+    def __init__(self, *, X_WBase: RigidTransform, margin: float) -> None:
+        """Constructs the model.
+
+        Args:
+            X_WBase: pose of the UR3's base frame B in W (the scenario's
+                ``robot.X_WBase``).
+            margin: every shape is grown by this much on each side [m]
+                (depth noise, the model's simplification, calibration).
+
+        Raises:
+            CloudProcessingError: if the margin is negative or not finite.
+        """
+        if not (np.isfinite(margin) and margin >= 0):
+            raise CloudProcessingError(
+                f"the self filter's margin must be finite and >= 0 [m]; got "
+                f"{margin!r}."
+            )
+        self._shapes = _Ur3Shapes()
+        self._X_WB = _PoseMatrix(X_WBase)
+        self._margin = float(margin)
+        self._frames = np.array([s.frame for s in self._shapes])
+        self._X_KS = np.stack([s.X_KS for s in self._shapes])
+        self._half = np.stack([s.half_extents for s in self._shapes]) + margin
+        self._is_cylinder = np.array(
+            [s.kind == "cylinder" for s in self._shapes]
+        )
+        self._on_tool = self._frames == TOOL_FRAME_INDEX
+        # Bounding-sphere radius of each inflated shape, for culling.
+        self._reach = np.linalg.norm(self._half, axis=1)
+        self._X_6E = _PoseMatrix(X_Tool0Grasp())
+
+    @property
+    def shapes(self) -> tuple[BodyShape, ...]:
+        """The model's shapes (not inflated)."""
+        return self._shapes
+
+    @property
+    def margin(self) -> float:
+        return self._margin
+
+    def ShapePosesInWorld(self, q) -> np.ndarray:
+        """(K, 4, 4): every shape's pose X_WS at joint positions q [rad]."""
+        X_WDh = self._X_WB @ _DhFrameMatrices(_CheckJoints(q))
+        return X_WDh[self._frames] @ self._X_KS
+
+    def X_WE(self, q) -> np.ndarray:
+        """(4, 4): the grasp frame E in W at q, as the model places it."""
+        return self._X_WB @ _DhFrameMatrices(_CheckJoints(q))[-1] @ self._X_6E
+
+    def InsideRobot(self, points_W: np.ndarray, q) -> np.ndarray:
+        """Mask (N,) of points inside the inflated robot at q.
+
+        Args:
+            points_W: (N, 3) points in W [m].
+            q: the six measured joint positions [rad].
+
+        Raises:
+            CloudProcessingError: if q is not six finite numbers.
+        """
+        q = _CheckJoints(q)
+        inside = np.zeros(len(points_W), dtype=bool)
+        if len(points_W) == 0:
+            return inside
+        X_WDh = self._X_WB @ _DhFrameMatrices(q)
+        X_WS = X_WDh[self._frames] @ self._X_KS
+        # Cull the shapes whose bounding sphere misses the points' box
+        # (column by column: numpy reduces an (N, 3) array along axis 0
+        # an order of magnitude slower).
+        lo = np.array([points_W[:, i].min() for i in range(3)])
+        hi = np.array([points_W[:, i].max() for i in range(3)])
+        centers = X_WS[:, :3, 3]
+        gap = np.maximum(lo - centers, 0.0) + np.maximum(centers - hi, 0.0)
+        near = np.flatnonzero(np.linalg.norm(gap, axis=1) <= self._reach)
+        if len(near) == 0:
+            return inside
+        # All near shapes in one product, laid out (K, 3, N) so that every
+        # test below runs along contiguous rows: p_S = R_WS^T (p_W - p_WS).
+        R_SW = X_WS[near, :3, :3].transpose(0, 2, 1)  # (K, 3, 3)
+        p_S0 = np.einsum("kij,kj->ki", R_SW, centers[near])  # (K, 3)
+        local = (R_SW.reshape(-1, 3) @ points_W.T).reshape(len(near), 3, -1)
+        local -= p_S0[:, :, None]
+        np.abs(local, out=local)
+        half = self._half[near][:, :, None]  # (K, 3, 1)
+        x, y, z = local[:, 0], local[:, 1], local[:, 2]
+        hit = z <= half[:, 2]
+        cylinder = self._is_cylinder[near]
+        if np.any(cylinder):
+            hit[cylinder] &= (
+                x[cylinder] ** 2 + y[cylinder] ** 2 <= half[cylinder, 0] ** 2
+            )
+        box = ~cylinder
+        if np.any(box):
+            hit[box] &= (x[box] <= half[box, 0]) & (y[box] <= half[box, 1])
+        tool = self._on_tool[near]
+        if np.any(tool):
+            # Tool shapes drop only the palm side of the grasp plane.
+            X_WE = X_WDh[-1] @ self._X_6E
+            z_E = points_W @ X_WE[:3, 2] - X_WE[:3, 2] @ X_WE[:3, 3]
+            hit[tool] &= z_E >= 0.0
+        return np.any(hit, axis=0)
+
+
+def _CheckJoints(q) -> np.ndarray:
+    q = np.asarray(q, dtype=float).reshape(-1)
+    if q.shape != (UR3_NUM_JOINTS,) or not np.all(np.isfinite(q)):
+        raise CloudProcessingError(
+            f"the self filter needs the {UR3_NUM_JOINTS} measured joint "
+            f"positions, finite [rad]; got {q!r}. Connect the processor's "
+            "ur3.position_measured input to the station's (a NaN: no robot "
+            "status yet?)."
+        )
+    return q
