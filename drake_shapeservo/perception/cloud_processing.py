@@ -447,6 +447,7 @@ class RodCloudExtractor:
             Ur3BodyModel(
                 X_WBase=RigidTransform() if X_WBase is None else X_WBase,
                 margin=self._params.self_filter_margin,
+                rod_radius=rod_radius,
             )
             if config.SelfFilterOn()
             else None

@@ -19,10 +19,12 @@ work on hardware as in simulation:
   models/ur3/, read from the parsed model once) are placed at the measured
   joint positions by the pure-numpy DH kinematics of
   drake_shapeservo.robot.ur3 and inflated by a margin; points inside any
-  are dropped. The shapes fixed to the tool (wrist 3, palm, fingers) drop
-  only points on the palm side of the grasp frame (z_E >= 0): the rod
-  enters the gripper through the finger tips and ends at G, so its points
-  near G (z_E < 0) survive.
+  are dropped. The rod enters the gripper through the finger tips and ends
+  at G, so the shapes fixed to the tool (wrist 3, palm, fingers) spare
+  the rod: on the rod's side of the grasp plane (z_E < 0: the finger tips
+  reach 1 cm past G) and over its end face (up to z_E = rod radius +
+  ROD_KEEP_TOLERANCE) they drop only points farther than the rod's radius
+  plus ROD_KEEP_TOLERANCE from E's z axis (the rod's tangent at G).
 
 Both are pure functions of numpy arrays (no Drake framework types after
 construction). All lengths in metres; W is the world, B the UR3 base, E the
@@ -50,6 +52,12 @@ from drake_shapeservo.scenario.perception import CloudProcessingError
 
 TOOL_FRAME_INDEX = UR3_NUM_JOINTS
 """Index of the DH frame (6, tool0) the gripper's shapes are fixed to."""
+
+ROD_KEEP_TOLERANCE = 0.002
+"""How far beyond its radius a point on the rod's side of the grasp plane
+may be from E's z axis and still count as rod, not finger [m]: depth noise
+and the rod's bend over the finger tips' centimetre (the fingers' inner
+faces are 2.5 mm off the surface of a 1 cm rod, models/ur3/gripper.sdf)."""
 
 
 def RodReachEllipsoid(
@@ -231,7 +239,13 @@ class Ur3BodyModel:
     contexts.
     """
 
-    def __init__(self, *, X_WBase: RigidTransform, margin: float) -> None:
+    def __init__(
+        self,
+        *,
+        X_WBase: RigidTransform,
+        margin: float,
+        rod_radius: float = 0.0,
+    ) -> None:
         """Constructs the model.
 
         Args:
@@ -239,6 +253,9 @@ class Ur3BodyModel:
                 ``robot.X_WBase``).
             margin: every shape is grown by this much on each side [m]
                 (depth noise, the model's simplification, calibration).
+            rod_radius: the grasped rod's radius [m]: on the rod's side of
+                the grasp plane the tool's shapes keep the points within
+                ``rod_radius + ROD_KEEP_TOLERANCE`` of E's z axis.
 
         Raises:
             CloudProcessingError: if the margin is negative or not finite.
@@ -251,6 +268,7 @@ class Ur3BodyModel:
         self._shapes = _Ur3Shapes()
         self._X_WB = _PoseMatrix(X_WBase)
         self._margin = float(margin)
+        self._keep = float(rod_radius) + ROD_KEEP_TOLERANCE
         self._frames = np.array([s.frame for s in self._shapes])
         self._X_KS = np.stack([s.X_KS for s in self._shapes])
         self._half = np.stack([s.half_extents for s in self._shapes]) + margin
@@ -326,10 +344,12 @@ class Ur3BodyModel:
             hit[box] &= (x[box] <= half[box, 0]) & (y[box] <= half[box, 1])
         tool = self._on_tool[near]
         if np.any(tool):
-            # Tool shapes drop only the palm side of the grasp plane.
+            # Tool shapes spare the rod's tube up to its end face.
             X_WE = X_WDh[-1] @ self._X_6E
-            z_E = points_W @ X_WE[:3, 2] - X_WE[:3, 2] @ X_WE[:3, 3]
-            hit[tool] &= z_E >= 0.0
+            d = points_W - X_WE[:3, 3]
+            z_E = d @ X_WE[:3, 2]
+            r2 = np.einsum("ij,ij->i", d, d) - z_E * z_E
+            hit[tool] &= (z_E > self._keep) | (r2 > self._keep**2)
         return np.any(hit, axis=0)
 
 
