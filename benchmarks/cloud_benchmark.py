@@ -9,7 +9,10 @@ Prints ms/frame (median of repeated runs, excluding rendering) of:
 - baseline: Drake's DepthImageToPointCloud (full frame) + PointCloud.Crop,
 - DepthCloudProcessor's pipeline (RodCloudExtractor.Extract), default
   parameters and a few variants,
-- the ArcEstimator's fit on the processor's output (FitArc with the tube).
+- the ArcEstimator's fit on the processor's output (FitArc with the tube);
+- on a frame of paper_bend rendered by the simulated station (arm, gripper,
+  clamp and rod in view), the pipeline with paper_bend's box, and with no
+  box: the automatic crop and the self filter (docs/design.md 6).
 
 Run: /tmp/venv/bin/python benchmarks/cloud_benchmark.py
 """
@@ -143,5 +146,44 @@ def main():
         )
 
 
+def StationFrames():
+    """paper_bend's own frame at q_taught: its box against the automatic
+    crop with the self filter (no perception block)."""
+    import dataclasses as dc
+
+    from drake_shapeservo.scenario import LoadScenario
+    from drake_shapeservo.sim.station import MakeSimulatedStation
+    from drake_shapeservo.targets.shapes import MakeRodCloudExtractor
+
+    given = LoadScenario("paper_bend")
+    q = np.asarray(given.target.q_taught)
+    auto = dc.replace(
+        given,
+        perception=PerceptionConfig(),
+        robot=dc.replace(given.robot, q0=list(q)),
+    )
+    station, parts = MakeSimulatedStation(auto)
+    context = station.CreateDefaultContext()
+    noise = station.GetSubsystemByName("camera0_noise")
+    image = noise.get_output_port().Eval(noise.GetMyContextFromRoot(context))
+    depth = np.asarray(image.data).squeeze()
+    X_WC = station.GetOutputPort("camera0.X_WC").Eval(context)
+    for name, scenario in (("paper_bend box", given), ("automatic", auto)):
+        ex = MakeRodCloudExtractor(scenario)
+        t, pts = _Time(lambda ex=ex: ex.Extract(depth, X_WC, parts.X_WE0, q))
+        cropped = ex.CroppedPoints(depth, X_WC, parts.X_WE0)
+        print(
+            f"station frame [{name:>15}]: {t:7.2f} ms ({len(cropped)} "
+            f"cropped, {len(pts)} points; self filter "
+            f"{'on' if ex.robot is not None else 'off'})"
+        )
+        if ex.robot is not None:
+            t_self, _ = _Time(
+                lambda ex=ex, pts=cropped: ex.robot.InsideRobot(pts, q)
+            )
+            print(f"  of which the self filter: {t_self:7.2f} ms")
+
+
 if __name__ == "__main__":
     main()
+    StationFrames()

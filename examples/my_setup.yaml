@@ -6,9 +6,6 @@ my_setup:
   rod: {length: 0.5, radius: 0.01, youngs_modulus: 1.0e8}
   X_WF: {translation: [-0.368, 0.30, 0.0], rotation: !Rpy {deg: [0, 180, 0]}}
   camera: {look_from: [-0.21, 0.95, 0.05], look_at: [-0.21, 0.30, -0.08]}
-  # The rod's workspace in W (m): the crop keeps the arm and the clamp out
-  # of the cloud that the arc is fitted to.
-  perception: {box_min: [-0.60, 0.12, -0.40], box_max: [0.20, 0.50, 0.04]}
   # Taught: the robot is placed at q_taught and the rod's arc measured there.
   target:
     kind: taught

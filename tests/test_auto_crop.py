@@ -9,6 +9,11 @@ import pytest
 from pydrake.math import RigidTransform
 from scipy.spatial.transform import Rotation
 
+from drake_shapeservo.closed_loop import (
+    BuildClosedLoop,
+    MeasureClosedLoop,
+    SimulateClosedLoop,
+)
 from drake_shapeservo.perception.cloud_processing import (
     InBox,
     PinholeIntrinsics,
@@ -271,3 +276,28 @@ def test_no_perception_block_means_the_automatic_crop():
     PerceptionConfig().Validate()
     with pytest.raises(PerceptionConfigError, match="box_max"):
         PerceptionConfig(box_max=[1.0, 1.0, 1.0]).Validate()
+
+
+# --- In the loop ---------------------------------------------------------
+
+
+def test_paper_bend_without_its_perception_block_converges():
+    # The same task with no crop box and no filter settings: the automatic
+    # crop and the self filter alone. (paper_bend with its box converges at
+    # 4.6 s; 8 s leaves room.) About two minutes on two busy cores.
+    scenario = dc.replace(
+        LoadScenario("paper_bend"), perception=PerceptionConfig()
+    )
+    loop = BuildClosedLoop(scenario)
+    extractor = loop.systems.processor.extractor
+    assert extractor.auto_box and extractor.robot is not None
+    metrics = MeasureClosedLoop(
+        loop, SimulateClosedLoop(loop, duration=8.0, progress=False)
+    )
+    assert metrics["outcome"] == "converged"
+    assert metrics["convergence_time_s"] < 7.0
+    assert metrics["held_fraction"] == 0.0
+    assert metrics["valid_fraction"] == 1.0
+    final = metrics["final_error"]
+    assert np.hypot(final["radius_m"], final["center_m"]) < 0.005
+    assert final["normal_deg"] < 0.5

@@ -4,6 +4,9 @@ The first two boxes of the loop (docs/design.md 1):
 
 - ``cloud_processing``: the pure math from a depth image to the rod's
   points (crop in image space, deprojection, exclusions, outlier removal);
+- ``known_geometry``: what is known without looking: where a rod clamped
+  at F and held at G can be (the automatic crop) and the robot's own
+  shapes at the measured joints (the self filter);
 - ``depth_cloud_processor``: that as a LeafSystem (``DepthCloudProcessor``);
 - ``arc_fit``: the spatial arc fit, a subpackage of its pieces (circle
   model, closed-form start, geometric refinement with the tube correction,

@@ -1,8 +1,14 @@
 """Depth image -> rod points: the pure math of docs/design.md 1, step 1.
 
 No Drake framework types here (only pydrake.math's RigidTransform for
-poses); the LeafSystem that wires it into a Diagram is
+poses; the self filter parses the UR3 model once, at construction); the
+LeafSystem that wires it into a Diagram is
 drake_shapeservo.perception.depth_cloud_processor.DepthCloudProcessor.
+
+The crop region is PerceptionConfig's box when one is given; otherwise it
+is computed every frame from the measured grasp G (known_geometry: the
+spheroid ``|p - F| + |p - G| <= L + 2 (radius + crop_margin)`` where a rod
+clamped at F and held at G can be, and its bounding box).
 
 The pipeline (RodCloudExtractor.Extract), cheapest cuts first:
 
@@ -16,12 +22,14 @@ The pipeline (RodCloudExtractor.Extract), cheapest cuts first:
    convention, the same as DepthImageToPointCloud). Invalid pixels are
    dropped: 0 (RealSense "no data", Drake "too close"), +inf (Drake "too
    far"), NaN, and anything outside ``[z_near, z_far]``.
-3. **3-D crop** to the box in W.
+3. **3-D crop** to the box in W (and, for the automatic crop, the
+   spheroid).
 4. **Exclusions**: a sphere around the clamped end F (the fixture body) and
    a cylinder along the grasp frame's z axis, from ``gripper_length``
    behind G (the palm and flange side, +z: the grasp frame's z continues
    the rod's tangent into the gripper) to ``gripper_front`` ahead of it
-   (the finger tips, -z).
+   (the finger tips, -z); then, with ``self_filter`` on, the robot's own
+   shapes at the measured joints (known_geometry.Ur3BodyModel).
 5. Optional **voxel downsampling** (centroid per voxel).
 6. **Deterministic subsampling** to at most ``max_points`` (seeded; the
    same input gives the same output).
