@@ -1,5 +1,7 @@
 """Tests of the DepthCloudProcessor system (perception)."""
 
+import copy
+
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
@@ -9,6 +11,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F
 
+from drake_shapeservo.diagram import BuildShapeServoDiagram
 from drake_shapeservo.perception.arc_estimator import (
     ArcEstimator,
     FitStatusCode,
@@ -21,6 +24,7 @@ from drake_shapeservo.perception.cloud_processing import (
 from drake_shapeservo.perception.depth_cloud_processor import (
     DepthCloudProcessor,
 )
+from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.scenario.camera import CameraPoseLookingAt
 from drake_shapeservo.scenario.perception import (
     CloudFilterParams,
@@ -409,3 +413,27 @@ def test_empty_image_is_no_data():
         estimator.GetMyContextFromRoot(context)
     )
     assert status.valid and status.code == FitStatusCode.OK
+
+
+@pytest.mark.parametrize("hardware", [False, True])
+def test_both_stations_feed_the_self_filter_the_measured_joints(hardware):
+    # The loop's processor reads ur3.position_measured from the station:
+    # the simulated plant's, or the hardware station's UR status.
+    scenario = copy.deepcopy(LoadScenario("paper_bend"))
+    scenario.perception = PerceptionConfig()
+    scenario.hardware.lcm.lcm_url = "memq://"
+    diagram, systems = BuildShapeServoDiagram(
+        scenario,
+        np.array([0.16, -0.2, 0.3, -0.15, 0.0, 1.0, 0.0]),
+        hardware=hardware,
+    )
+    processor = systems.processor
+    assert processor.extractor.robot is not None
+    source = diagram.connection_map()[
+        (processor, processor.get_position_measured_input_port().get_index())
+    ]
+    station = systems.station
+    assert source[0] is station
+    assert (
+        station.get_output_port(source[1]).get_name() == "ur3.position_measured"
+    )
