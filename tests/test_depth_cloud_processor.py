@@ -1,5 +1,7 @@
 """Tests of the DepthCloudProcessor system (perception)."""
 
+import copy
+
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
@@ -9,6 +11,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F
 
+from drake_shapeservo.diagram import BuildShapeServoDiagram
 from drake_shapeservo.perception.arc_estimator import (
     ArcEstimator,
     FitStatusCode,
@@ -21,6 +24,7 @@ from drake_shapeservo.perception.cloud_processing import (
 from drake_shapeservo.perception.depth_cloud_processor import (
     DepthCloudProcessor,
 )
+from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.scenario.camera import CameraPoseLookingAt
 from drake_shapeservo.scenario.perception import (
     CloudFilterParams,
@@ -108,11 +112,14 @@ def _Eval(dut, depth, X_WG=_FAR_AWAY):
 
 def test_ports():
     dut = _MakeDut()
-    assert dut.num_input_ports() == 3
+    assert dut.num_input_ports() == 4
     assert dut.num_output_ports() == 2
     assert dut.get_depth_image_input_port().get_name() == "depth_image"
     assert dut.get_X_WC_input_port().get_name() == "X_WC"
     assert dut.get_X_WE_input_port().get_name() == "X_WE"
+    q_port = dut.get_position_measured_input_port()
+    assert q_port.get_name() == "ur3.position_measured"
+    assert q_port.size() == 6
     assert dut.get_rod_points_output_port().get_name() == "rod_points"
     assert dut.get_num_points_output_port().size() == 1
     assert dut.GetOutputPort("rod_points") is not None
@@ -406,3 +413,27 @@ def test_empty_image_is_no_data():
         estimator.GetMyContextFromRoot(context)
     )
     assert status.valid and status.code == FitStatusCode.OK
+
+
+@pytest.mark.parametrize("hardware", [False, True])
+def test_both_stations_feed_the_self_filter_the_measured_joints(hardware):
+    # The loop's processor reads ur3.position_measured from the station:
+    # the simulated plant's, or the hardware station's UR status.
+    scenario = copy.deepcopy(LoadScenario("paper_bend"))
+    scenario.perception = PerceptionConfig()
+    scenario.hardware.lcm.lcm_url = "memq://"
+    diagram, systems = BuildShapeServoDiagram(
+        scenario,
+        np.array([0.16, -0.2, 0.3, -0.15, 0.0, 1.0, 0.0]),
+        hardware=hardware,
+    )
+    processor = systems.processor
+    assert processor.extractor.robot is not None
+    source = diagram.connection_map()[
+        (processor, processor.get_position_measured_input_port().get_index())
+    ]
+    station = systems.station
+    assert source[0] is station
+    assert (
+        station.get_output_port(source[1]).get_name() == "ur3.position_measured"
+    )
