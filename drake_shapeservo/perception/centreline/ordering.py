@@ -1,0 +1,259 @@
+"""Ordering the rod's points from F to G, or refusing to.
+
+The points are voxelised (centroid per voxel, edge about the rod radius)
+and the voxels linked to their neighbours closer than a few voxels. Pieces
+of the cloud (an occlusion cuts the rod) are joined by their closest pair
+of voxels when that gap is at most ``max_gap``. The geodesic distance d
+from F along that graph (Dijkstra, F linked to the voxels within the gap
+of it) then orders the voxels along the rod.
+
+The ordering is accepted only if it describes one curve: every level set
+of d (a slab of voxels with d in one bin) must be one compact blob, the
+rod's cross-section. Where the rod touches or crosses itself the graph
+short-cuts between its strands, two fronts of d run round the loop, and a
+level set holds two blobs; a branch (clutter attached to the rod) does the
+same. The centroids of the level sets, shifted from the visible surface
+to the axis, are a coarse centreline: the fit's start.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
+
+from drake_shapeservo.perception.centreline.errors import (
+    CentrelineGapError,
+    CentrelineOrderingError,
+)
+
+# Mean depth of the visible half of a tube below its silhouette's axis, in
+# radii: the points of a half cylinder seen uniformly across its width lie
+# on average r pi / 4 in front of the axis.
+SURFACE_DEPTH = math.pi / 4.0
+
+# A level set may spread this far from its centroid, in units of
+# (r + bin / 2 + voxel): the cross-section's half width r, half the bin
+# along the rod, and a voxel's jitter, with margin for a bend.
+_LEVEL_SET_SPREAD = 1.6
+
+# Pieces of the cloud holding less than this share of the points are stray
+# points, not rod.
+_MIN_PIECE_FRACTION = 0.02
+
+# A level set with more than this share of its points beyond the spread
+# limit is two blobs (a few stray points attached to the rod are not).
+_MAX_FAR_SHARE = 0.2
+
+# Level sets holding less than this share of the median level set's points
+# are stray points, not a cross-section of the rod.
+_MIN_LEVEL_SET_WEIGHT = 0.25
+
+# Unreached voxels (farther than max_gap from the rest) may hold at most
+# this share of the points before the frame is a gap rather than clutter.
+_MAX_UNREACHED_FRACTION = 0.05
+
+# The coarse centreline (F, level-set centroids, G) must be at least this
+# share of L long: shorter means the order short-cut a loop.
+_MIN_SKELETON_FRACTION = 0.8
+
+
+@dataclasses.dataclass(frozen=True)
+class Ordering:
+    """The accepted order of a frame's points.
+
+    Attributes:
+        skeleton: (K, 3) coarse centreline from F to G in W [m]: F, the
+            level sets' centroids shifted onto the axis, G.
+        max_gap: the longest unobserved stretch found [m]: between pieces
+            of the cloud, or from F or G to the nearest voxel.
+        num_voxels: voxels of the graph.
+    """
+
+    skeleton: np.ndarray
+    max_gap: float
+    num_voxels: int
+
+
+def Voxelise(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """(centroids (V, 3), counts (V,)) of the occupied voxels [m]."""
+    keys = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
+    dims = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, inverse, counts = np.unique(
+        flat, return_inverse=True, return_counts=True
+    )
+    centroids = np.column_stack(
+        [np.bincount(inverse, weights=points[:, i]) / counts for i in range(3)]
+    )
+    return centroids, counts
+
+
+def _Graph(nodes: np.ndarray, counts: np.ndarray, link: float, max_gap):
+    """The voxel graph: (kept nodes mask, edges i, j, lengths).
+
+    Pieces holding less than _MIN_PIECE_FRACTION of the points are stray
+    points (outliers the upstream filter left) and are dropped; the other
+    pieces are joined by their closest pair of voxels when that is within
+    max_gap."""
+    n = len(nodes)
+    pairs = cKDTree(nodes).query_pairs(link, output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    num, labels = connected_components(graph, directed=False)
+    share = np.bincount(labels, weights=counts) / counts.sum()
+    big = np.flatnonzero(share >= _MIN_PIECE_FRACTION)
+    keep = np.isin(labels, big)
+    edge_kept = keep[i]
+    i, j = i[edge_kept], j[edge_kept]
+    w = np.linalg.norm(nodes[i] - nodes[j], axis=1)
+    bridges = []
+    for m, a in enumerate(big):
+        in_a = np.flatnonzero(labels == a)
+        d, k = cKDTree(nodes[in_a]).query(nodes, distance_upper_bound=max_gap)
+        for b in big[m + 1 :]:
+            in_b = np.flatnonzero(labels == b)
+            best = in_b[np.argmin(d[in_b])]
+            if np.isfinite(d[best]):
+                bridges.append((in_a[k[best]], best, d[best]))
+    if bridges:
+        bi, bj, bw = (np.array(x) for x in zip(*bridges, strict=True))
+        i, j, w = (np.concatenate(x) for x in ((i, bi), (j, bj), (w, bw)))
+    return keep, i, j, w
+
+
+def OrderPoints(
+    points: np.ndarray,
+    *,
+    p_WF: np.ndarray,
+    p_WG: np.ndarray,
+    p_WC: np.ndarray,
+    length: float,
+    radius: float,
+    voxel: float,
+    link_factor: float,
+    max_gap: float,
+) -> Ordering:
+    """Orders the rod's points from F to G along a coarse centreline.
+
+    Args:
+        points: (N, 3) rod surface points in W [m].
+        p_WF, p_WG: the clamped and grasped ends in W [m].
+        p_WC: the camera's position in W [m] (the surface faces it).
+        length: the rod length L [m].
+        radius: the rod radius r [m].
+        voxel: the voxel edge [m].
+        link_factor: voxels closer than link_factor * voxel are linked.
+        max_gap: the longest unobserved stretch accepted [m].
+
+    Returns:
+        The Ordering.
+
+    Raises:
+        CentrelineGapError: an end or a piece of the rod is farther than
+            max_gap from the rest.
+        CentrelineOrderingError: a level set is not one blob, or the
+            coarse centreline is far shorter than L.
+    """
+    nodes, counts = Voxelise(points, voxel)
+    n = len(nodes)
+    keep, i, j, w = _Graph(nodes, counts, link_factor * voxel, max_gap)
+    # Nodes n and n + 1 are F and G, each linked to the voxels within the
+    # gap of it that are nearer it than the other end (a grasp near the
+    # clamp must not start there).
+    to_F = np.linalg.norm(nodes - p_WF, axis=1)
+    to_G = np.linalg.norm(nodes - p_WG, axis=1)
+    for end, name, to, other in (
+        (n, "clamp F", to_F, to_G),
+        (n + 1, "grasp G", to_G, to_F),
+    ):
+        near = np.flatnonzero(keep & (to <= max_gap) & (to <= other))
+        if len(near) == 0:
+            raise CentrelineGapError(
+                f"no rod point within {max_gap:.3f} m of the {name} (the "
+                f"nearest is {to.min():.3f} m away): the rod there is hidden "
+                "or outside the crop box."
+            )
+        i = np.concatenate([i, np.full(len(near), end)])
+        j = np.concatenate([j, near])
+        w = np.concatenate([w, to[near]])
+    graph = coo_matrix((w, (i, j)), shape=(n + 2, n + 2)).tocsr()
+    d = dijkstra(graph, directed=False, indices=[n, n + 1])
+    reached = np.isfinite(d[0, :n])
+    unreached = 1.0 - counts[reached].sum() / counts[keep].sum()
+    if unreached > _MAX_UNREACHED_FRACTION or not np.isfinite(d[0, n + 1]):
+        raise CentrelineGapError(
+            f"{100 * unreached:.0f}% of the rod points lie more than "
+            f"{max_gap:.3f} m from the rest of the rod: a stretch of it is "
+            "hidden (an occlusion) or the cloud holds clutter."
+        )
+    d_F, d_G = d[0, :n][reached], d[1, :n][reached]
+    nodes, counts = nodes[reached], counts[reached]
+    _LevelSets(nodes, counts, d_F, p_WC, radius=radius, voxel=voxel)
+    # The coarse centreline follows the shortest path from F to G: stray
+    # points and spurs (the gripper's fingers, clutter touching the rod's
+    # end) are off it by more than the tube's width there and back.
+    on_path = d_F + d_G <= d[0, n + 1] + 2.0 * (2.0 * radius + voxel)
+    skeleton = _LevelSets(
+        nodes[on_path],
+        counts[on_path],
+        d_F[on_path],
+        p_WC,
+        radius=radius,
+        voxel=voxel,
+    )
+    skeleton = np.vstack([p_WF, skeleton, p_WG])
+    skeleton_length = float(
+        np.sum(np.linalg.norm(np.diff(skeleton, axis=0), axis=1))
+    )
+    if skeleton_length < _MIN_SKELETON_FRACTION * length:
+        raise CentrelineOrderingError(
+            f"the points ordered from F to G span only {skeleton_length:.3f} "
+            f"m of the {length:.3f} m rod: the order short-cuts a loop (the "
+            "rod touches or crosses itself)."
+        )
+    gaps = np.diff(np.sort(np.concatenate([[0.0], d_F[on_path]])))
+    return Ordering(
+        skeleton=skeleton,
+        max_gap=max(float(gaps.max()), float(to_G[reached].min())),
+        num_voxels=n,
+    )
+
+
+def _LevelSets(nodes, counts, d, p_WC, *, radius: float, voxel: float):
+    """The level sets' centroids, on the axis, in order; raises if a level
+    set is not one blob."""
+    width = 2.0 * voxel
+    bins = np.floor(d / width).astype(np.int64)
+    order = np.argsort(bins, kind="stable")
+    bins, nodes, counts = bins[order], nodes[order], counts[order]
+    starts = np.flatnonzero(np.diff(np.concatenate([[-1], bins])))
+    weights = np.add.reduceat(counts, starts)
+    centroids = (
+        np.add.reduceat(nodes * counts[:, None], starts) / weights[:, None]
+    )
+    member = np.repeat(np.arange(len(starts)), np.diff([*starts, len(bins)]))
+    limit = _LEVEL_SET_SPREAD * (radius + 0.5 * width + voxel)
+    far = np.linalg.norm(nodes - centroids[member], axis=1) > limit
+    far_share = np.bincount(member, weights=counts * far) / weights
+    worst = int(np.argmax(far_share))
+    if far_share[worst] > _MAX_FAR_SHARE:
+        raise CentrelineOrderingError(
+            f"{100 * far_share[worst]:.0f}% of the rod points "
+            f"{width * bins[starts[worst]]:.3f} m along the rod from F lie "
+            f"more than {limit:.3f} m from their centroid: two strands of "
+            "the rod are linked (it touches, crosses or hides behind "
+            "itself) or clutter branches off it; the points cannot be "
+            "ordered."
+        )
+    # Level sets of a few stray points (not the rod's cross-section) are
+    # left out of the coarse centreline.
+    solid = weights >= _MIN_LEVEL_SET_WEIGHT * np.median(weights)
+    centroids = centroids[solid]
+    rays = centroids - p_WC
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    return centroids + SURFACE_DEPTH * radius * rays
