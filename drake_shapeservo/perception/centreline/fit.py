@@ -218,8 +218,8 @@ def _Feet(samples: np.ndarray, x: np.ndarray, near=None):
     The nearest sample is searched among all samples (a k-d tree), or,
     given the previous nearest indices ``near``, within a window about
     them (the curve moves little between Gauss-Newton steps); then the
-    point is projected onto the segments on either side of it and the
-    nearer foot kept."""
+    point is projected onto the segment from it towards the nearer of its
+    two neighbours."""
     S = len(samples)
     if near is None:
         _, k = cKDTree(samples).query(x)
@@ -229,23 +229,22 @@ def _Feet(samples: np.ndarray, x: np.ndarray, near=None):
         k = window[
             np.arange(len(x)), np.argmin(np.einsum("ijk,ijk->ij", gap, gap), 1)
         ]
-    best_k = np.empty(len(x), dtype=np.int64)
-    best_a = np.empty(len(x))
-    best_d2 = np.full(len(x), np.inf)
-    for lo in (np.maximum(k - 1, 0), np.minimum(k, S - 2)):
-        a = samples[lo]
-        ab = samples[lo + 1] - a
-        t = np.einsum("ij,ij->i", x - a, ab) / np.maximum(
-            np.einsum("ij,ij->i", ab, ab), 1e-300
-        )
-        t = np.clip(t, 0.0, 1.0)
-        gap = x - a - t[:, None] * ab
-        d2 = np.einsum("ij,ij->i", gap, gap)
-        better = d2 < best_d2
-        best_d2[better] = d2[better]
-        best_k[better] = lo[better]
-        best_a[better] = t[better]
-    return best_k, best_a
+    # The foot lies on the segment towards the nearer neighbour sample.
+    k = np.clip(k, 1, S - 2)
+    before = x - samples[k - 1]
+    after = x - samples[k + 1]
+    lo = np.where(
+        np.einsum("ij,ij->i", before, before)
+        < np.einsum("ij,ij->i", after, after),
+        k - 1,
+        k,
+    )
+    a = samples[lo]
+    ab = samples[lo + 1] - a
+    t = np.einsum("ij,ij->i", x - a, ab) / np.maximum(
+        np.einsum("ij,ij->i", ab, ab), 1e-300
+    )
+    return lo, np.clip(t, 0.0, 1.0)
 
 
 def _Residuals(basis: SampledBasis, P: np.ndarray, x: np.ndarray, r, near):

@@ -62,7 +62,7 @@ class CentrelineParams:
     max_iterations: int = 12
     tolerance: float = 1e-6
     min_points: int = 30
-    max_fit_points: int = 1200
+    max_fit_points: int = 800
     min_inlier_fraction: float = 0.6
     max_length_error: float = 0.1
     contact_clearance: float = 1.0
