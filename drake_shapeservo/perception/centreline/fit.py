@@ -53,7 +53,7 @@ _SLIDING = 0.1
 _COST_TOLERANCE = 1e-3
 # The window (in samples either side) of the nearest-sample search after the
 # first step.
-_WINDOW = np.arange(-4, 5)
+_WINDOW = np.arange(-3, 4)
 
 
 def EstimateCentreline(
@@ -330,11 +330,13 @@ def _SlidingPenalty(p_a, p_b, A):
     (unit), relative to the normal matrix's mean diagonal."""
     t = p_b - p_a
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
-    blocks = np.einsum("ji,jk->jik", t, t) * (_SLIDING * np.trace(A) / len(A))
-    out = np.zeros_like(A)
-    for j, block in enumerate(blocks):
-        out[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = block
-    return out
+    nf = len(t)
+    out = np.zeros((nf, 3, nf, 3))
+    index = np.arange(nf)
+    out[index, :, index, :] = np.einsum("ji,jk->jik", t, t) * (
+        _SLIDING * np.trace(A) / len(A)
+    )
+    return out.reshape(3 * nf, 3 * nf)
 
 
 def _Finish(basis, fit, ordering, L, r, num_points, params):

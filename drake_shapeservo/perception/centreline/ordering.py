@@ -22,7 +22,7 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
@@ -93,16 +93,15 @@ def Voxelise(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     return centroids, counts
 
 
-def _Graph(nodes: np.ndarray, counts: np.ndarray, link: float, max_gap):
-    """The voxel graph: (kept nodes mask, edges i, j, lengths).
+def _JoinPieces(nodes: np.ndarray, counts: np.ndarray, i, j, max_gap):
+    """The voxel graph of a cloud in pieces: (kept nodes mask, edges i, j,
+    lengths), from the links i, j.
 
     Pieces holding less than _MIN_PIECE_FRACTION of the points are stray
     points (outliers the upstream filter left) and are dropped; the other
     pieces are joined by their closest pair of voxels when that is within
     max_gap."""
     n = len(nodes)
-    pairs = cKDTree(nodes).query_pairs(link, output_type="ndarray")
-    i, j = pairs[:, 0], pairs[:, 1]
     graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
     num, labels = connected_components(graph, directed=False)
     share = np.bincount(labels, weights=counts) / counts.sum()
@@ -124,6 +123,37 @@ def _Graph(nodes: np.ndarray, counts: np.ndarray, link: float, max_gap):
         bi, bj, bw = (np.array(x) for x in zip(*bridges, strict=True))
         i, j, w = (np.concatenate(x) for x in ((i, bi), (j, bj), (w, bw)))
     return keep, i, j, w
+
+
+def _EndDistances(keep, i, j, w, to_F, to_G, max_gap) -> np.ndarray:
+    """(2, n + 2) geodesic distances from F (row 0) and G (row 1) over the
+    voxel graph with F and G as nodes n and n + 1, each linked to the kept
+    voxels within max_gap of it that are nearer it than the other end (a
+    grasp near the clamp must not start there)."""
+    n = len(keep)
+    ends_i, ends_j, ends_w = [i], [j], [w]
+    for end, name, to, other in (
+        (n, "clamp F", to_F, to_G),
+        (n + 1, "grasp G", to_G, to_F),
+    ):
+        near = np.flatnonzero(keep & (to <= max_gap) & (to <= other))
+        if len(near) == 0:
+            raise CentrelineGapError(
+                f"no rod point within {max_gap:.3f} m of the {name} (the "
+                f"nearest is {to.min():.3f} m away): the rod there is hidden "
+                "or outside the crop box."
+            )
+        ends_i.append(np.full(len(near), end))
+        ends_j.append(near)
+        ends_w.append(to[near])
+    graph = csr_matrix(
+        (
+            np.concatenate(ends_w),
+            (np.concatenate(ends_i), np.concatenate(ends_j)),
+        ),
+        shape=(n + 2, n + 2),
+    )
+    return dijkstra(graph, directed=False, indices=[n, n + 1])
 
 
 def OrderPoints(
@@ -161,29 +191,22 @@ def OrderPoints(
     """
     nodes, counts = Voxelise(points, voxel)
     n = len(nodes)
-    keep, i, j, w = _Graph(nodes, counts, link_factor * voxel, max_gap)
-    # Nodes n and n + 1 are F and G, each linked to the voxels within the
-    # gap of it that are nearer it than the other end (a grasp near the
-    # clamp must not start there).
     to_F = np.linalg.norm(nodes - p_WF, axis=1)
     to_G = np.linalg.norm(nodes - p_WG, axis=1)
-    for end, name, to, other in (
-        (n, "clamp F", to_F, to_G),
-        (n + 1, "grasp G", to_G, to_F),
-    ):
-        near = np.flatnonzero(keep & (to <= max_gap) & (to <= other))
-        if len(near) == 0:
-            raise CentrelineGapError(
-                f"no rod point within {max_gap:.3f} m of the {name} (the "
-                f"nearest is {to.min():.3f} m away): the rod there is hidden "
-                "or outside the crop box."
-            )
-        i = np.concatenate([i, np.full(len(near), end)])
-        j = np.concatenate([j, near])
-        w = np.concatenate([w, to[near]])
-    graph = coo_matrix((w, (i, j)), shape=(n + 2, n + 2)).tocsr()
-    d = dijkstra(graph, directed=False, indices=[n, n + 1])
+    pairs = cKDTree(nodes).query_pairs(
+        link_factor * voxel, output_type="ndarray"
+    )
+    i, j = pairs[:, 0], pairs[:, 1]
+    keep = np.ones(n, dtype=bool)
+    w = np.linalg.norm(nodes[i] - nodes[j], axis=1)
+    d = _EndDistances(keep, i, j, w, to_F, to_G, max_gap)
     reached = np.isfinite(d[0, :n])
+    if counts[~reached].sum() >= _MIN_PIECE_FRACTION * counts.sum():
+        # In pieces (an occlusion, or clutter): drop the stray ones, join
+        # the others across gaps up to max_gap, and measure again.
+        keep, i, j, w = _JoinPieces(nodes, counts, i, j, max_gap)
+        d = _EndDistances(keep, i, j, w, to_F, to_G, max_gap)
+        reached = np.isfinite(d[0, :n])
     unreached = 1.0 - counts[reached].sum() / counts[keep].sum()
     if unreached > _MAX_UNREACHED_FRACTION or not np.isfinite(d[0, n + 1]):
         raise CentrelineGapError(
