@@ -29,7 +29,9 @@ from drake_shapeservo.perception.centreline import (
     TooFewCentrelinePointsError,
 )
 from drake_shapeservo.perception.centreline.spline import (
+    AnchoredControlPoints,
     CumulativeLength,
+    Knots,
     ResampleByArcLength,
     SampledBasis,
 )
@@ -239,6 +241,25 @@ def test_curve_is_anchored_at_F_and_G_with_their_tangents():
     )
     shifted = EstimateCentreline(_Cloud(curve), **moved)
     np.testing.assert_allclose(shifted.points[-1], p_WG + [0.004, 0, 0])
+
+
+def test_anchored_spline_has_the_ends_and_end_speed_L():
+    # Checked against scipy's own B-spline and its derivative.
+    from scipy.interpolate import BSpline
+
+    basis = SampledBasis.Make(10)
+    t_F = np.array([0.0, 0.6, -0.8])
+    t_G = np.array([1.0, 0.0, 0.0])
+    P = AnchoredControlPoints(
+        basis, p_WF=np.zeros(3), t_F=t_F, p_WG=np.ones(3), t_G=t_G, length=0.5
+    )
+    spline = BSpline(Knots(10), P, 3)
+    np.testing.assert_allclose(spline(0.0), np.zeros(3), atol=1e-15)
+    np.testing.assert_allclose(spline(1.0), np.ones(3), atol=1e-15)
+    np.testing.assert_allclose(spline.derivative()(0.0), 0.5 * t_F, atol=1e-12)
+    np.testing.assert_allclose(spline.derivative()(1.0), 0.5 * t_G, atol=1e-12)
+    np.testing.assert_allclose(basis.B @ P, spline(basis.u), atol=1e-12)
+    np.testing.assert_allclose(basis.B.sum(axis=1), 1.0)
 
 
 def _Loop():

@@ -38,9 +38,6 @@ class CentrelineError(ShapeServoError, ValueError):
 
     code = CentrelineRefusal.BAD_INPUT
 
-    def __init__(self, message: str):
-        super().__init__(message)
-
 
 class CentrelineInputError(CentrelineError):
     """Malformed arguments: what was wrong is in the message."""

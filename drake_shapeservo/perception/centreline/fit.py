@@ -35,7 +35,7 @@ from drake_shapeservo.perception.centreline.result import CentrelineEstimate
 from drake_shapeservo.perception.centreline.spline import (
     AnchoredControlPoints,
     CumulativeLength,
-    Knots,
+    GrevilleAbscissae,
     ResampleByArcLength,
     SampledBasis,
     SecondDifferences,
@@ -318,8 +318,7 @@ def _TubeFit(basis, P, x, r, params) -> _TubeFitResult:
 def _GrevilleSamples(basis: SampledBasis) -> np.ndarray:
     """Indices of the samples at (just below) the free control points'
     Greville abscissae."""
-    greville = np.convolve(Knots(basis.num_intervals), np.ones(3) / 3, "valid")
-    u = greville[1:-1][basis.free]
+    u = GrevilleAbscissae(basis.num_intervals)[basis.free]
     return np.minimum(
         np.round(u * (len(basis.u) - 1)).astype(np.int64), len(basis.u) - 2
     )

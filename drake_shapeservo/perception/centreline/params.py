@@ -45,9 +45,9 @@ class CentrelineParams:
             less than this share of the points is refused.
         max_length_error: a fitted curve whose length differs from L by
             more than this fraction is refused (the rod is inextensible).
-        contact_clearance: a fitted curve whose parts, more than a half
-            turn of radius ``(2 + contact_clearance) r`` apart along it,
-            come closer than ``(2 + contact_clearance) r`` is refused: the
+        contact_clearance: with ``c = (2 + contact_clearance) r``, a
+            fitted curve whose parts more than ``pi c / 2`` apart along it
+            (a half turn of diameter c) come closer than c is refused: the
             rod touches or crosses itself and its points cannot be told
             apart. In rod radii r.
     """

@@ -41,6 +41,12 @@ def Knots(num_intervals: int) -> np.ndarray:
     return np.concatenate([np.zeros(DEGREE), inner, np.ones(DEGREE)])
 
 
+def GrevilleAbscissae(num_intervals: int) -> np.ndarray:
+    """(n,) the control points' Greville abscissae: the means of their
+    three inner knots, where each control point lies near the curve."""
+    return np.convolve(Knots(num_intervals), np.ones(3) / 3, "valid")[1:-1]
+
+
 @functools.lru_cache(maxsize=16)
 def _Basis(num_intervals: int, num_samples: int) -> tuple:
     # Constants of (num_intervals, num_samples): computed once, read-only.
@@ -90,7 +96,8 @@ def AnchoredControlPoints(
     length: float,
 ) -> np.ndarray:
     """Control points (n, 3) with the anchors set and the free ones on the
-    Hermite cubic between the ends (the curve's start before any data).
+    Hermite cubic between the ends (end speeds L): the curve before any
+    data, which the fit then replaces.
 
     Args:
         basis: the spline.
@@ -103,10 +110,9 @@ def AnchoredControlPoints(
     step = length / (3.0 * basis.num_intervals)
     P[0], P[1] = p_WF, p_WF + step * t_F
     P[-1], P[-2] = p_WG, p_WG - step * t_G
-    # The Hermite cubic with end speeds L at the Greville abscissae of the
-    # free control points: a reasonable curve to regularise towards.
-    greville = np.convolve(Knots(basis.num_intervals), np.ones(3) / 3, "valid")
-    u = greville[1:-1][basis.free]
+    # The Hermite cubic at the Greville abscissae of the free control points
+    # (a spline's control points lie close to the curve there).
+    u = GrevilleAbscissae(basis.num_intervals)[basis.free]
     h00 = 2 * u**3 - 3 * u**2 + 1
     h10 = u**3 - 2 * u**2 + u
     h01 = -2 * u**3 + 3 * u**2
