@@ -54,7 +54,9 @@ here; a string field takes a plain string, the same in every task (e.g.
 the exact one, ``full``: ``benchmarks/random-100-paper.yaml``). With
 ``stop_when_converged_for: 3.0`` each task's simulation ends once it has
 been converged for 3 s (closed_loop.SimulateClosedLoop's early stop), with
-the convergence time and outcome of the full run. Grasp poses are solved to ``robot.q0`` and a taught target's
+the convergence time and outcome of the full run.
+
+Grasp poses are solved to ``robot.q0`` and a taught target's
 ``q_taught`` by inverse kinematics (``robot.ik.Ur3GraspIk``, the IK of
 the scenario's pose keys); see ``spec.SweepSpec`` for the frames.
 
