@@ -38,6 +38,7 @@ def FakeTask(scenario_yaml: str) -> dict:
             "center_m": 0.02 * length,
             "normal_deg": 3.0 * length,
         },
+        "true_shape_error_m": 0.005 * length,
         "convergence_time_s": 10.0 * length if converged else None,
         "wall_time_s": {"setup": 0.1, "simulation": 0.2, "total": 0.3},
         "worker": {"pid": os.getpid()},

@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 import sweep_tasks
 
@@ -156,6 +157,23 @@ def test_sweep_writes_every_record_and_the_summary(tmp_path):
     )
     assert stats["counts"]["refused"] == expected.count("refused")
     assert stats["final_error"]["radius_m"]["n"] == ran
+    # The true-shape error: a column, quantiles, a row of summary.md.
+    ran_rows = [r for r in rows if r["outcome"] != "refused"]
+    assert [float(r["true_shape_error_m"]) for r in ran_rows] == [
+        r["true_shape_error_m"] for r in records if r["outcome"] != "refused"
+    ]
+    assert stats["true_shape_error_m"]["n"] == ran
+    assert stats["true_shape_error_m"]["median"] == pytest.approx(
+        np.median([float(r["true_shape_error_m"]) for r in ran_rows])
+    )
+    summary_md = (out / "summary.md").read_text()
+    assert summary_md.startswith("# Sweep summary (coupling: full)")
+    median_mm = 1e3 * stats["true_shape_error_m"]["median"]
+    assert re.search(
+        rf"\| true-shape error \[mm\] +\| ran +\| {ran} +\| "
+        rf"{median_mm:.3g} +\|",
+        summary_md,
+    ), summary_md
     for name in ("success_by_parameter.png", "final_error_cdf.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     assert result.summary.stats == stats
@@ -418,6 +436,8 @@ def test_command_line_helpers_run_a_sweep_and_report(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "2 tasks (0 run now), coupling paper:" in text
     assert "refused 2" in text
+    # The summary table, plain text (nothing ran: no numbers).
+    assert re.search(r"\ntrue-shape error \[mm\] +ran +0 +- +-\n", text), text
     assert "records.csv" in text
     # Records in the way: a ShapeServoError, for the CLI's exit code 2.
     with pytest.raises(ShapeServoError, match="pass --resume"):

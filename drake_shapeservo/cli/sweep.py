@@ -81,7 +81,11 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
     # Imported here so that --help and the other subcommands do not load
     # pydrake.
     from drake_shapeservo.sweep.runner import RunSweep
-    from drake_shapeservo.sweep.summary import FAILURES_MD, RECORDS_CSV
+    from drake_shapeservo.sweep.summary import (
+        FAILURES_MD,
+        RECORDS_CSV,
+        SummaryTable,
+    )
 
     try:
         result = RunSweep(
@@ -109,6 +113,7 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
         f"{coupling}: {counts}; success rate {rate_text} of the tasks that "
         "ran."
     )
+    print(SummaryTable(stats, markdown=False))
     print(
         f"records: {result.output_dir / RECORDS_CSV}; failures: "
         f"{result.output_dir / FAILURES_MD}"

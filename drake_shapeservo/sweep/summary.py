@@ -4,7 +4,9 @@
 
 - ``records.csv``: one row per task: the controller's coupling
   (``controller.coupling``: ``full``, the exact Jacobian, or ``paper``),
-  outcome, reason, final errors,
+  outcome, reason, final errors, the true-shape error (the largest
+  distance of the final true centreline from the taught rest shape, m;
+  empty for other targets),
   convergence time, wall times, real-time factor, every sampled parameter
   as ``p:<key>`` (vectors and poses one column per component:
   ``p:camera.look_from[0]``, ``p:target_grasp.angle_deg``) and every scalar
@@ -17,12 +19,15 @@
 - ``summary.json``: the coupling(s) of the tasks, counts per outcome,
   success rate (converged over the
   tasks that ran, i.e. not refused), refused share, and the median and
-  95th percentile of the final errors (tasks that ran), of the convergence
-  time (converged tasks) and of the wall times;
+  95th percentile of the final errors and the true-shape error (tasks that
+  ran, and converged tasks), of the convergence time (converged tasks) and
+  of the wall times;
+- ``summary.md``: those quantiles as a table (``SummaryTable``; the
+  command prints it);
 - ``success_by_parameter.png``: per sampled parameter that varies, the
   success rate in bins of it (and the share refused);
 - ``final_error_cdf.png``: CDFs of the final radius, centre and normal
-  errors and of the convergence time.
+  errors, of the true-shape error and of the convergence time.
 """
 
 import csv
@@ -44,6 +49,7 @@ RECORDS_CSV = "records.csv"
 FAILURES_CSV = "failures.csv"
 FAILURES_MD = "failures.md"
 SUMMARY_JSON = "summary.json"
+SUMMARY_MD = "summary.md"
 SUCCESS_FIGURE = "success_by_parameter.png"
 CDF_FIGURE = "final_error_cdf.png"
 
@@ -67,6 +73,7 @@ _CORE_COLUMNS = (
     "final_radius_m",
     "final_center_m",
     "final_normal_deg",
+    "true_shape_error_m",
     "convergence_time_s",
     "held_fraction",
     "valid_fraction",
@@ -136,6 +143,13 @@ def WriteSweepSummary(output_dir: str | Path, records: list) -> SweepSummary:
     stats = SweepStats(records)
     files.append(out / SUMMARY_JSON)
     WriteAtomically(files[-1], MetricsToJson(stats) + "\n")
+    files.append(out / SUMMARY_MD)
+    WriteAtomically(
+        files[-1],
+        f"# Sweep summary (coupling: {stats['coupling'] or '-'})\n\n"
+        + SummaryTable(stats)
+        + "\n",
+    )
     for name, make in ((SUCCESS_FIGURE, _SuccessFigure), (CDF_FIGURE, _Cdfs)):
         figure = make(rows)
         if figure is not None:
@@ -218,6 +232,12 @@ def SweepStats(records: list) -> dict:
         stats["final_error_converged"][key] = _Quantiles(
             [(r.get("final_error") or {}).get(key) for r in converged]
         )
+    stats["true_shape_error_m"] = _Quantiles(
+        [r.get("true_shape_error_m") for r in ran]
+    )
+    stats["true_shape_error_m_converged"] = _Quantiles(
+        [r.get("true_shape_error_m") for r in converged]
+    )
     stats["convergence_time_s"] = _Quantiles(
         [r.get("convergence_time_s") for r in converged]
     )
@@ -226,6 +246,54 @@ def SweepStats(records: list) -> dict:
             [(r.get("wall_time_s") or {}).get(part) for r in ran]
         )
     return stats
+
+
+def SummaryTable(stats: dict, *, markdown: bool = True) -> str:
+    """The quantiles of summary.json as a table (summary.md; the command
+    prints it): per quantity, over which tasks, n, median and 95th
+    percentile, in mm, deg and s."""
+    rows = []
+    for key, label, scale in _ERRORS:
+        for over, group in (
+            ("ran", "final_error"),
+            ("converged", "final_error_converged"),
+        ):
+            q = stats[group][key]
+            rows.append(_QuantileRow(label, over, q, scale))
+    for over, key in (
+        ("ran", "true_shape_error_m"),
+        ("converged", "true_shape_error_m_converged"),
+    ):
+        rows.append(
+            _QuantileRow("true-shape error [mm]", over, stats[key], 1e3)
+        )
+    rows.append(
+        _QuantileRow(
+            "convergence time [s]",
+            "converged",
+            stats["convergence_time_s"],
+            1.0,
+        )
+    )
+    for part in ("setup", "simulation"):
+        rows.append(
+            _QuantileRow(
+                f"{part} wall time [s]", "ran", stats[f"{part}_wall_s"], 1.0
+            )
+        )
+    return FormatTable(
+        rows,
+        headers=["quantity", "tasks", "n", "median", "p95"],
+        markdown=markdown,
+        float_format=".3g",
+    )
+
+
+def _QuantileRow(label: str, over: str, q: dict, scale: float) -> list:
+    def Scaled(v):
+        return None if v is None else scale * v
+
+    return [label, over, q["n"], Scaled(q["median"]), Scaled(q["p95"])]
 
 
 def _Quantiles(values) -> dict:
@@ -355,6 +423,16 @@ def _Cdfs(rows: list) -> Figure | None:
     ]
     series.append(
         (
+            "true-shape error [mm] (taught targets)",
+            [
+                1e3 * r["true_shape_error_m"]
+                for r in ran
+                if _IsNumber(r.get("true_shape_error_m"))
+            ],
+        )
+    )
+    series.append(
+        (
             "convergence time [s] (converged)",
             [
                 r["convergence_time_s"]
@@ -365,7 +443,7 @@ def _Cdfs(rows: list) -> Figure | None:
     )
     if not any(values for _, values in series):
         return None
-    figure = Figure(figsize=(14.0, 3.4))
+    figure = Figure(figsize=(17.5, 3.4))
     figure.subplots_adjust(
         left=0.05, right=0.98, bottom=0.17, top=0.86, wspace=0.25
     )

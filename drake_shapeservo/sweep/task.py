@@ -28,6 +28,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_load
 
 from drake_shapeservo.analysis.inputs import AnalysisInputError
+from drake_shapeservo.analysis.true_shape import TrueShapeError
 from drake_shapeservo.closed_loop import (
     BuildClosedLoop,
     MeasureClosedLoop,
@@ -35,6 +36,7 @@ from drake_shapeservo.closed_loop import (
 )
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
+from drake_shapeservo.targets.shapes import MeasureShape
 
 OUTCOMES = ("converged", "not_converged", "held", "refused", "crashed")
 """Every outcome a record can have."""
@@ -56,18 +58,23 @@ def RunScenario(
 
     Returns:
       {``metrics``: the run's metrics dict (closed_loop.MeasureClosedLoop),
-      ``setup_wall_s``, ``simulation_wall_s``: wall-clock seconds spent
-      building (rest shape, initial and target measurement, the Diagram)
-      and simulating, ``simulated_s``: the simulated time, s, and
-      ``stopped_early``: whether the early stop ended it before
-      ``scenario.duration``}.
+      ``log``: its ClosedLoopLog (not part of a record),
+      ``true_shape_error_m`` and ``initial_true_shape_error_m``: for a
+      taught target, the largest distance between the rod's true
+      centreline at the last (first) frame and its rest shape at the taught
+      grasp, m (analysis.true_shape.TrueShapeError; None for other
+      targets), ``setup_wall_s``, ``simulation_wall_s``: wall-clock
+      seconds spent building (rest shape, initial and target
+      measurement, the Diagram) and simulating, ``simulated_s``: the
+      simulated time, s, and ``stopped_early``: whether the early stop
+      ended it before ``scenario.duration``}.
 
     Raises:
       ShapeServoError: the set-up was refused (or, AnalysisInputError, the
         run had no valid frame).
     """
     start = time.perf_counter()
-    loop = BuildClosedLoop(scenario)
+    loop, target = _BuildWithTarget(scenario)
     built = time.perf_counter()
     log = SimulateClosedLoop(
         loop,
@@ -80,8 +87,15 @@ def RunScenario(
     last_frame = np.floor(scenario.duration / frame_period + 1e-9)
     stopped = bool(log.t[-1] < (last_frame - 0.5) * frame_period)
     simulated = float(log.t[-1]) if stopped else scenario.duration
+    initial_error, final_error = None, None
+    if target is not None and log.centerline.size:
+        errors = TrueShapeError(log.centerline, target.centerline)
+        initial_error, final_error = float(errors[0]), float(errors[-1])
     return {
         "metrics": metrics,
+        "log": log,
+        "true_shape_error_m": final_error,
+        "initial_true_shape_error_m": initial_error,
         "setup_wall_s": built - start,
         # The simulator's own wall time, the one its real-time factor uses;
         # reading the log and measuring the run are in the task's total.
@@ -89,6 +103,28 @@ def RunScenario(
         "simulated_s": simulated,
         "stopped_early": stopped,
     }
+
+
+def _BuildWithTarget(scenario: Scenario):
+    """BuildClosedLoop, and for a taught target the shape measured there.
+
+    A taught target is measured here (targets.MeasureShape at q_taught,
+    the call ResolveTarget makes) and handed to BuildClosedLoop as its
+    y_desired, so the target's true centreline, the rod's rest shape at the
+    taught grasp, comes with it at no extra cost. Should that measurement
+    fail, BuildClosedLoop alone raises what it would have (the initial
+    shape's error first).
+
+    Returns:
+      (the ClosedLoop, the target's MeasuredShape or None).
+    """
+    if scenario.target.kind != "taught":
+        return BuildClosedLoop(scenario), None
+    try:
+        target = MeasureShape(scenario, np.asarray(scenario.target.q_taught))
+    except ShapeServoError:
+        return BuildClosedLoop(scenario), None
+    return BuildClosedLoop(scenario, y_desired=target.y), target
 
 
 def RunScenarioTask(
@@ -105,6 +141,7 @@ def RunScenarioTask(
     Returns:
       A JSON-ready record: ``outcome`` (OUTCOMES), ``reason`` (None when
       converged), ``error_type``, ``final_error`` (analysis keys, or None),
+      ``true_shape_error_m``, ``initial_true_shape_error_m`` (RunScenario),
       ``convergence_time_s``, ``held_fraction``, ``valid_fraction``,
       ``real_time_factor``, ``wall_time_s`` {``setup``, ``simulation``,
       ``total``}, ``simulated_s`` and ``stopped_early`` (RunScenario),
@@ -117,6 +154,8 @@ def RunScenarioTask(
         "reason": None,
         "error_type": None,
         "final_error": None,
+        "true_shape_error_m": None,
+        "initial_true_shape_error_m": None,
         "convergence_time_s": None,
         "held_fraction": None,
         "valid_fraction": None,
@@ -182,6 +221,8 @@ def _AddRun(record: dict, run: dict, *, duration: float) -> None:
         record[key] = metrics.get(key)
     record["wall_time_s"]["setup"] = run["setup_wall_s"]
     record["wall_time_s"]["simulation"] = run["simulation_wall_s"]
+    record["true_shape_error_m"] = run["true_shape_error_m"]
+    record["initial_true_shape_error_m"] = run["initial_true_shape_error_m"]
     record["simulated_s"] = run["simulated_s"]
     record["stopped_early"] = run["stopped_early"]
     # Every scalar metric, so whatever the run measures reaches the table.
