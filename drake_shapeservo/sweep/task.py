@@ -20,6 +20,7 @@ what happened:
 """
 
 import os
+import re
 import socket
 import time
 import traceback
@@ -36,6 +37,7 @@ from drake_shapeservo.closed_loop import (
 )
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
+from drake_shapeservo.sweep.worker_cache import InstallWorkerCaches
 from drake_shapeservo.targets.shapes import MeasureShape
 
 OUTCOMES = ("converged", "not_converged", "held", "refused", "crashed")
@@ -166,9 +168,11 @@ def RunScenarioTask(
         "metrics": {},
         "worker": {"host": socket.gethostname(), "pid": os.getpid()},
     }
+    InstallWorkerCaches()
     try:
-        (name,) = yaml_load(data=scenario_yaml).keys()
-        scenario = LoadScenarioFromString(scenario_yaml, name)
+        scenario = LoadScenarioFromString(
+            scenario_yaml, ScenarioName(scenario_yaml)
+        )
         run = RunScenario(
             scenario, stop_when_converged_for=stop_when_converged_for
         )
@@ -186,6 +190,22 @@ def RunScenarioTask(
         _AddRun(record, run, duration=scenario.duration)
     record["wall_time_s"]["total"] = time.perf_counter() - start
     return record
+
+
+def ScenarioName(scenario_yaml: str) -> str:
+    """The one top-level key of a task's scenario file: its first line
+    (``paper_bend_task_0007:``, as sampling writes it), else the YAML's.
+
+    Raises:
+      ScenarioError: the text holds no single scenario (from
+        LoadScenarioFromString, which the caller runs next).
+    """
+    first = scenario_yaml.split("\n", 1)[0]
+    if re.fullmatch(r"[A-Za-z_][\w.-]*:", first):
+        return first[:-1]
+    # Written some other way (comments first, flow style): let YAML say.
+    keys = list((yaml_load(data=scenario_yaml) or {}).keys())
+    return keys[0] if len(keys) == 1 else ""
 
 
 def ClassifyRun(metrics: dict, *, duration: float) -> tuple[str, str | None]:
