@@ -43,6 +43,7 @@ from drake_shapeservo.sweep.progress import FormatDuration, SweepProgress
 from drake_shapeservo.sweep.records import ReadRecord, TaskDir
 from drake_shapeservo.sweep.runner import CallableId
 from drake_shapeservo.sweep.sampling import CodeVersion
+from drake_shapeservo.sweep.task import ScenarioName
 
 # Rods shorter than 0.5 m "converge" under sweep_tasks.FakeTask; a radius
 # of 0.3 m is refused when sampling (a rod that thick is no beam).
@@ -474,3 +475,13 @@ def test_task_pools_refuse_bad_requests(monkeypatch):
         SweepExecutorError, match=r"drake_shapeservo\[cluster\]"
     ):
         MakeTaskPool(scheduler="tcp://127.0.0.1:1")
+
+
+def test_scenario_name_is_the_first_line_of_a_task_file():
+    assert ScenarioName("paper_bend_task_0007:\n  seed: 1\n") == (
+        "paper_bend_task_0007"
+    )
+    # Other layouts are read as YAML; none or two scenarios give "".
+    assert ScenarioName("# a comment\nmy_cell:\n  seed: 1\n") == "my_cell"
+    assert ScenarioName("{a: {seed: 1}}") == "a"
+    assert ScenarioName("# a\na: {seed: 1}\nb: {seed: 2}\n") == ""

@@ -77,8 +77,12 @@ a plain deterministic scenario, ``DIR/task_0007/scenario.yaml``, which
 ``drake-shapeservo simulate --scenario-file DIR/task_0007/scenario.yaml``
 reruns. Its record, ``DIR/task_0007/record.json``, holds the outcome
 (converged / not_converged / held / refused / crashed, ``task.OUTCOMES``)
-with its reason, the final errors, the convergence time, the wall times
-(set-up and simulation), the real-time factor, the sampled parameters and
+with its reason, the controller's coupling, the final errors, for a taught
+target the true-shape error (the largest distance between the rod's true
+final centreline and its rest shape at the taught grasp,
+``analysis.true_shape``), the convergence time, the time simulated (less
+than the duration after an early stop), the wall times (set-up and
+simulation), the real-time factor, the sampled parameters and
 the task hash (of the scenario text and the code version), by which
 ``resume`` knows a record is still valid. Records are written atomically
 as each task ends; a worker that dies has its task retried once, then
@@ -104,6 +108,7 @@ retries it once more before recording it ``crashed``.
 Modules: ``spec`` (the schema and its checks), ``sampling`` (task k,
 grasp poses solved by ``robot.ik``), ``task`` (one task in a worker,
 and the adapter to the closed loop), ``executors`` (local pool, Dask),
+``worker_cache`` (what a worker solves once: the rod's rest shapes),
 ``records`` (files), ``runner`` (RunSweep), ``progress``, ``summary``,
 and the command line in :mod:`drake_shapeservo.cli.sweep`.
 """

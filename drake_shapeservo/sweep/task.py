@@ -194,11 +194,13 @@ def RunScenarioTask(
 
 def ScenarioName(scenario_yaml: str) -> str:
     """The one top-level key of a task's scenario file: its first line
-    (``paper_bend_task_0007:``, as sampling writes it), else the YAML's.
+    (``paper_bend_task_0007:``, as sampling writes it), else the YAML's
+    (read in full only then: parsing a scenario's YAML takes 0.1 s).
 
-    Raises:
-      ScenarioError: the text holds no single scenario (from
-        LoadScenarioFromString, which the caller runs next).
+    Returns:
+      The name, or "" when the text holds no single scenario
+      (LoadScenarioFromString, which the caller runs next, then refuses
+      it, naming the name it did not find).
     """
     first = scenario_yaml.split("\n", 1)[0]
     if re.fullmatch(r"[A-Za-z_][\w.-]*:", first):
