@@ -54,7 +54,9 @@ here; a string field takes a plain string, the same in every task (e.g.
 the exact one, ``full``: ``benchmarks/random-100-paper.yaml``). With
 ``stop_when_converged_for: 3.0`` each task's simulation ends once it has
 been converged for 3 s (closed_loop.SimulateClosedLoop's early stop), with
-the convergence time and outcome of the full run. Grasp poses are solved to ``robot.q0`` and a taught target's
+the convergence time and outcome of the full run.
+
+Grasp poses are solved to ``robot.q0`` and a taught target's
 ``q_taught`` by inverse kinematics (``robot.ik.Ur3GraspIk``, the IK of
 the scenario's pose keys); see ``spec.SweepSpec`` for the frames.
 
@@ -75,8 +77,12 @@ a plain deterministic scenario, ``DIR/task_0007/scenario.yaml``, which
 ``drake-shapeservo simulate --scenario-file DIR/task_0007/scenario.yaml``
 reruns. Its record, ``DIR/task_0007/record.json``, holds the outcome
 (converged / not_converged / held / refused / crashed, ``task.OUTCOMES``)
-with its reason, the final errors, the convergence time, the wall times
-(set-up and simulation), the real-time factor, the sampled parameters and
+with its reason, the controller's coupling, the final errors, for a taught
+target the true-shape error (the largest distance between the rod's true
+final centreline and its rest shape at the taught grasp,
+``analysis.true_shape``), the convergence time, the time simulated (less
+than the duration after an early stop), the wall times (set-up and
+simulation), the real-time factor, the sampled parameters and
 the task hash (of the scenario text and the code version), by which
 ``resume`` knows a record is still valid. Records are written atomically
 as each task ends; a worker that dies has its task retried once, then
@@ -102,6 +108,7 @@ retries it once more before recording it ``crashed``.
 Modules: ``spec`` (the schema and its checks), ``sampling`` (task k,
 grasp poses solved by ``robot.ik``), ``task`` (one task in a worker,
 and the adapter to the closed loop), ``executors`` (local pool, Dask),
+``worker_cache`` (what a worker solves once: the rod's rest shapes),
 ``records`` (files), ``runner`` (RunSweep), ``progress``, ``summary``,
 and the command line in :mod:`drake_shapeservo.cli.sweep`.
 """
