@@ -337,7 +337,7 @@ def test_the_real_closed_loop_runs_in_a_worker(tmp_path):
     assert refused["error_type"] == "StationBuildError"
     assert "only 0.2 m long" in refused["reason"]
     assert ran["outcome"] == "not_converged", ran["reason"]
-    assert ran["reason"] == "did not converge within 0.3 s"
+    assert ran["reason"].startswith("NOT converged after 0.3 s: normalised")
     assert set(ran["final_error"]) >= {"radius_m", "center_m", "normal_deg"}
     assert ran["convergence_time_s"] is None
     assert ran["valid_fraction"] == 1.0
@@ -358,17 +358,24 @@ def test_callable_id_names_the_function_and_its_bound_arguments():
     )
 
 
-def test_classify_run_reads_convergence_and_held_fraction():
+def test_classify_run_takes_the_runs_own_outcome():
+    # The record's outcome is RunOutcome's (in metrics.json), not a rule of
+    # the sweep's own: a run held on 96% of its frames that RunOutcome calls
+    # not_converged stays not_converged.
     assert ClassifyRun(
-        {"convergence_time_s": 3.2, "held_fraction": 1.0}, duration=20
+        {"outcome": "converged", "outcome_description": "converged in 3 s"}
     ) == ("converged", None)
-    outcome, reason = ClassifyRun(
-        {"convergence_time_s": None, "held_fraction": 0.96}, duration=20
-    )
-    assert outcome == "held" and "96% of the frames" in reason
-    assert ClassifyRun(
-        {"convergence_time_s": None, "held_fraction": 0.5}, duration=20
-    ) == ("not_converged", "did not converge within 20 s")
+    for outcome in ("held", "not_converged", "link_lost"):
+        words = f"NOT converged ({outcome})"
+        assert ClassifyRun(
+            {
+                "outcome": outcome,
+                "outcome_description": words,
+                "held_fraction": 0.96,
+            }
+        ) == (outcome, words)
+    with pytest.raises(KeyError):
+        ClassifyRun({"convergence_time_s": 3.2})
 
 
 def test_progress_line_counts_outcomes_and_extrapolates_the_eta():

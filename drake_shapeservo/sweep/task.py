@@ -5,12 +5,10 @@ function, so both a process pool and Dask can pickle it by name). It runs
 the closed loop through the one adapter :func:`RunScenario` and classifies
 what happened:
 
-- ``converged``: the run's ``convergence_time_s`` is not None
-  (analysis.metrics.RunMetrics' test on the normalised error);
-- ``held``: the controller held (no valid, fresh estimate) in at least
-  HELD_FRACTION_LIMIT of the frames, or in all of them (no valid frame at
-  all: RunMetrics' AnalysisInputError);
-- ``not_converged``: anything else that ran to the end;
+- ``converged``, ``not_converged``, ``held``: the run's own outcome
+  (``metrics["outcome"]``, closed_loop.outcome.RunOutcome, the same words
+  ``simulate`` prints for the task's scenario file); a run with no valid
+  frame at all (RunMetrics' AnalysisInputError) is ``held``;
 - ``refused``: building the set-up raised a ShapeServoError (an
   unreachable grasp, a rod with no rest shape, an infeasible target, a
   camera that does not see the rod); its message is the reason;
@@ -40,11 +38,15 @@ from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
 from drake_shapeservo.sweep.worker_cache import InstallWorkerCaches
 from drake_shapeservo.targets.shapes import MeasureShape
 
-OUTCOMES = ("converged", "not_converged", "held", "refused", "crashed")
+OUTCOMES = (
+    "converged",
+    "not_converged",
+    "held",
+    "link_lost",
+    "refused",
+    "crashed",
+)
 """Every outcome a record can have."""
-
-HELD_FRACTION_LIMIT = 0.95
-"""A run held in at least this share of its frames is ``held``."""
 
 
 def RunScenario(
@@ -210,28 +212,29 @@ def ScenarioName(scenario_yaml: str) -> str:
     return keys[0] if len(keys) == 1 else ""
 
 
-def ClassifyRun(metrics: dict, *, duration: float) -> tuple[str, str | None]:
+def ClassifyRun(metrics: dict) -> tuple[str, str | None]:
     """(outcome, reason) of a run that ended, from its metrics.
 
+    The outcome is the run's own (``metrics["outcome"]``, decided by
+    closed_loop.outcome.RunOutcome, docs/design.md 6), so a task's record
+    and ``simulate`` on its scenario file never disagree. The reason of a
+    run that did not converge is its ``outcome_description``.
+
     Args:
-      metrics: the run's metrics (keys ``convergence_time_s``,
-        ``held_fraction``).
-      duration: the simulated time, s (for the reason).
+      metrics: the run's metrics, as MeasureClosedLoop writes them.
+
+    Raises:
+      KeyError: metrics without ``outcome`` (not from MeasureClosedLoop).
     """
-    if metrics.get("convergence_time_s") is not None:
-        return "converged", None
-    held = metrics.get("held_fraction")
-    if held is not None and held >= HELD_FRACTION_LIMIT:
-        return "held", (
-            f"the controller held in {100 * held:.0f}% of the frames (no "
-            "valid, fresh shape estimate)"
-        )
-    return "not_converged", f"did not converge within {duration:g} s"
+    outcome = metrics["outcome"]
+    if outcome == "converged":
+        return outcome, None
+    return outcome, metrics.get("outcome_description")
 
 
 def _AddRun(record: dict, run: dict, *, duration: float) -> None:
     metrics = run["metrics"]
-    outcome, reason = ClassifyRun(metrics, duration=duration)
+    outcome, reason = ClassifyRun(metrics)
     record.update(outcome=outcome, reason=reason)
     for key in (
         "final_error",
