@@ -9,8 +9,36 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2, norm
 
 from drake_shapeservo.perception.arc_fit import ArcFit, ArcFitError, FitArc
+from drake_shapeservo.perception.arc_fit.circle import (
+    Apply,
+    CircleState,
+    Distances,
+    Residuals,
+)
+from drake_shapeservo.perception.arc_fit.ransac import (
+    RansacStart,
+    _CircleDistances,
+    _CircumCircles,
+)
+from drake_shapeservo.perception.arc_fit.refine import (
+    NoiseCorrectedTube,
+    Refinement,
+)
+from drake_shapeservo.perception.arc_fit.robust import (
+    InlierCut,
+    Inliers,
+    RobustScale,
+    Weights,
+)
+from drake_shapeservo.perception.arc_fit.start import (
+    CentredScatter,
+    ClosedFormStart,
+    PlaneChecks,
+    StartFromCircle,
+)
 
 
 def _Arc(n, sweep_deg, *, radius=0.2, R=None, C=None, sigma=0.0, seed=0):
@@ -319,3 +347,284 @@ def test_tube_fit_of_a_straight_rod_is_refused():
     line = line + 1e-3 * rng.standard_normal(line.shape)
     with pytest.raises(ArcFitError, match="too straight"):
         FitArc(line, tube_radius=0.01)
+
+
+# --- The pieces: RANSAC's circles and distances, the tube's noise radius ---
+
+
+def _NearestOnCircle(p, center, radius, normal):
+    """Nearest point of a circle to p, by projection (test only)."""
+    u = p - center
+    u = u - (u @ normal) * normal
+    return center + radius * u / np.linalg.norm(u)
+
+
+def test_circum_circles_pass_through_their_triples():
+    rng = np.random.default_rng(7)
+    A, B, C = (rng.uniform(-1.0, 1.0, (20, 3)) for _ in range(3))
+    centers, radii, normals, valid = _CircumCircles(A, B, C)
+    assert valid.all()
+    for X in (A, B, C):
+        np.testing.assert_allclose(
+            np.linalg.norm(X - centers, axis=1), radii, rtol=1e-9
+        )
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
+    for X in (B - A, C - A, centers - A):
+        np.testing.assert_allclose(
+            np.einsum("ij,ij->i", X, normals), 0.0, atol=1e-9
+        )
+
+
+def test_circum_circle_validity_is_scale_invariant():
+    # Triples bent by sin(angle at A) ~ 1e-5 are valid and by ~ 1e-7
+    # invalid (relative tolerance 1e-12 on sin^2), in metres, microns or
+    # kilometres alike; coincident points are never a circle.
+    A = np.zeros((2, 3))
+    B = np.array([[1.0, 0.0, 0.0]] * 2)
+    C = np.array([[2.0, 2e-5, 0.0], [2.0, 2e-7, 0.0]])
+    for scale in (1.0, 1e-4, 1e3):
+        *_, valid = _CircumCircles(scale * A, scale * B, scale * C)
+        np.testing.assert_array_equal(valid, [True, False])
+    *_, valid = _CircumCircles(
+        np.ones((1, 3)), np.ones((1, 3)), np.ones((1, 3))
+    )
+    assert not valid[0]
+
+
+def test_circle_distances_are_orthogonal_distances():
+    rng = np.random.default_rng(8)
+    centers = rng.uniform(-0.5, 0.5, (4, 3))
+    radii = rng.uniform(0.1, 0.4, 4)
+    normals = rng.standard_normal((4, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    P = rng.uniform(-1.0, 1.0, (30, 3))
+    d = _CircleDistances(P, centers, radii, normals)
+    expected = [
+        [np.linalg.norm(p - _NearestOnCircle(p, c, r, n)) for p in P]
+        for c, r, n in zip(centers, radii, normals, strict=True)
+    ]
+    np.testing.assert_allclose(d, expected, rtol=1e-9)
+
+
+def test_ransac_start_recovers_a_clean_circle():
+    R = Rotation.from_euler("xyz", [0.4, 0.3, -0.8]).as_matrix()
+    C = np.array([0.2, -0.1, 0.3])
+    P, n = _Arc(40, 100, radius=0.15, R=R, C=C)
+    origin = P.mean(axis=0)
+    state = RansacStart((P - origin).T, np.random.default_rng(1), 20, 0.0)
+    np.testing.assert_allclose(state.Center() + origin, C, atol=1e-9)
+    assert 1.0 / state.k == pytest.approx(0.15, rel=1e-9)
+    assert abs(state.Normal() @ n) == pytest.approx(1.0, abs=1e-9)
+
+
+def _Refinement(res, weights):
+    return Refinement(
+        state=None, iterations=1, H=np.eye(6), weights=weights, residuals=res
+    )
+
+
+def test_noise_corrected_tube_radius():
+    # sqrt(rho^2 + s^2), s^2 = sum(w e^2) / (sum(w) - 6): the residual
+    # variance with the 6 circle parameters removed.
+    rng = np.random.default_rng(9)
+    res = 0.002 * rng.standard_normal((1, 50))
+    w = rng.uniform(0.2, 1.0, 50)
+    s2 = float(np.sum(res**2)) / (50 - 6)
+    s2_w = float(w @ res[0] ** 2) / (w.sum() - 6)
+    got = NoiseCorrectedTube(_Refinement(res, None), 0.01)
+    assert got == pytest.approx(math.sqrt(0.01**2 + s2), rel=1e-12)
+    got_w = NoiseCorrectedTube(_Refinement(res, w), 0.01)
+    assert got_w == pytest.approx(math.sqrt(0.01**2 + s2_w), rel=1e-12)
+    # No redundancy (6 residuals for 6 parameters): no noise estimate.
+    assert NoiseCorrectedTube(_Refinement(res[:, :6], None), 0.01) is None
+    assert NoiseCorrectedTube(_Refinement(res[:, :7], None), 0.01) > 0.01
+
+
+def test_noise_correction_counts_both_stages_iterations():
+    rng = np.random.default_rng(4)
+    P = _TubeSurface(rng, 500, 180, 0.01, 0.002, np.array([0.0, 0.0, 1.0]))
+    plain = FitArc(P, tube_radius=0.01)
+    dut = FitArc(P, tube_radius=0.01, noise_correction=True)
+    # The corrected stage starts from the plain fit and takes >= 1 step.
+    assert dut.iterations >= plain.iterations + 1
+
+
+def _RandomCircleState(seed, k):
+    rng = np.random.default_rng(seed)
+    R = Rotation.from_rotvec(rng.uniform(-2.0, 2.0, 3)).as_matrix()
+    return CircleState(p0=rng.uniform(-0.1, 0.1, 3), R=R, k=k)
+
+
+@pytest.mark.parametrize("k", [4.0, -2.5, 0.0])
+@pytest.mark.parametrize("tube", [0.0, 0.01])
+def test_residual_jacobian_matches_finite_differences(k, tube):
+    # Jacobian w.r.t. the increments of Apply, by central differences.
+    state = _RandomCircleState(10, k)
+    rng = np.random.default_rng(11)
+    PT = state.p0[:, None] + state.R @ rng.uniform(-0.2, 0.2, (3, 15))
+    res, J = Residuals(state, PT, tube, True)
+    assert res.shape == ((1, 15) if tube > 0.0 else (2, 15))
+    assert J.shape == (6, res.size)
+    h = 1e-6
+    for i in range(6):
+        step = h * np.eye(6)[i]
+        plus, _ = Residuals(Apply(state, step), PT, tube, False)
+        minus, _ = Residuals(Apply(state, -step), PT, tube, False)
+        np.testing.assert_allclose(
+            J[i], (plus - minus).ravel() / (2 * h), atol=1e-7, err_msg=i
+        )
+    assert Residuals(state, PT, tube, False)[1] is None
+
+
+def test_residuals_are_signed_distances():
+    # Plain: (z, e) with e = +-(rho - r); tube: dist - rho.
+    state = _RandomCircleState(12, 5.0)
+    center, normal = state.Center(), state.Normal()
+    rng = np.random.default_rng(13)
+    PT = center[:, None] + rng.uniform(-0.4, 0.4, (3, 20))
+    W = PT - center[:, None]
+    z = normal @ W
+    rho = np.sqrt(np.sum(W * W, axis=0) - z * z)
+    res, _ = Residuals(state, PT, 0.0, False)
+    np.testing.assert_allclose(np.abs(res[0]), np.abs(z), atol=1e-12)
+    np.testing.assert_allclose(np.abs(res[1]), np.abs(rho - 0.2), atol=1e-12)
+    dist = np.hypot(z, rho - 0.2)
+    np.testing.assert_allclose(Distances(res), dist, atol=1e-12)
+    tube, _ = Residuals(state, PT, 0.01, False)
+    np.testing.assert_allclose(tube[0], dist - 0.01, atol=1e-12)
+    np.testing.assert_allclose(Distances(tube), np.abs(dist - 0.01))
+
+
+def test_distances_of_one_and_two_component_residuals():
+    np.testing.assert_array_equal(Distances(np.array([[-3.0, 4.0]])), [3, 4])
+    np.testing.assert_array_equal(Distances(np.array([[3.0], [-4.0]])), [5])
+
+
+def test_robust_scale_is_sigma_for_gaussian_residuals():
+    # Scalar residuals: 1.4826 median |e| (the normal MAD); two Gaussian
+    # components: sqrt(median(d^2) / median(chi^2_2)).
+    rng = np.random.default_rng(14)
+    sigma = 0.003
+    one = sigma * rng.standard_normal((1, 200_000))
+    two = sigma * rng.standard_normal((2, 200_000))
+    assert RobustScale(one) == pytest.approx(sigma, rel=0.01)
+    assert RobustScale(two) == pytest.approx(sigma, rel=0.01)
+    e = np.array([[-1.0, 3.0, 2.0]])
+    assert RobustScale(e) == pytest.approx(2.0 / norm.ppf(0.75), rel=1e-4)
+    pair = np.array([[3.0, 0.0, 1.0], [4.0, 1.0, 0.0]])  # d^2: 25, 1, 1
+    assert RobustScale(pair) == pytest.approx(1.0 / math.sqrt(chi2(2).median()))
+
+
+def test_inlier_cut_is_the_3_sigma_quantile():
+    # 99.73 % of a scalar normal residual, of a 2-component one's norm.
+    assert InlierCut(0.01) == pytest.approx(norm.ppf(1 - 0.0027 / 2), abs=1e-4)
+    assert InlierCut(0.0) == pytest.approx(chi2(2).ppf(0.9973) ** 0.5)
+    # On the cut-off itself a point is an inlier.
+    res = np.array([[3.0, 3.0], [4.0, 4.1]])
+    np.testing.assert_array_equal(Inliers(res, 0.0, 5.0), [True, False])
+    res1 = np.array([[-2.0, 2.5, 0.5]])
+    np.testing.assert_array_equal(Inliers(res1, 0.01, 2.0), [True, False, True])
+    # Default: InlierCut robust scales.
+    d = Inliers(res1, 0.01)
+    np.testing.assert_array_equal(d, np.abs(res1[0]) <= 3.0 * RobustScale(res1))
+
+
+def _CheckStartState(state, center, radius, normal):
+    np.testing.assert_allclose(state.R.T @ state.R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(state.R) == pytest.approx(1.0)
+    np.testing.assert_allclose(state.Normal(), normal, atol=1e-12)
+    np.testing.assert_allclose(state.Center(), center, atol=1e-12)
+    assert state.k == pytest.approx(1.0 / radius)
+
+
+def test_start_from_circle_starts_nearest_the_centroid():
+    n = np.array([1.0, 2.0, 2.0]) / 3.0
+    center = np.array([0.3, -0.1, 0.2])
+    PT = np.zeros((3, 5))
+    # A non-unit normal is normalised.
+    state = StartFromCircle(PT, center, 0.5, 3.0 * n)
+    _CheckStartState(state, center, 0.5, n)
+    v = -center - (-center @ n) * n
+    np.testing.assert_allclose(
+        state.p0, center + 0.5 * v / np.linalg.norm(v), atol=1e-12
+    )
+
+
+def test_start_from_circle_with_the_centroid_at_the_centre():
+    # Within 1e-12 r of the centre (a full circle) the direction to the
+    # centroid is noise: P0 is taken towards the first point instead.
+    r, n = 100.0, np.array([0.0, 0.0, 1.0])
+    PT = np.array([[0.0, 5.0, 0.0], [3.0, 0.0, 0.0], [7.0, 0.0, 0.0]]).T
+    center = np.array([1e-12, 0.0, 0.0])
+    state = StartFromCircle(PT, center, r, n)
+    _CheckStartState(state, center, r, n)
+    np.testing.assert_allclose(state.p0, center + [0.0, r, 0.0], atol=1e-9)
+    # The first point on the axis too: any in-plane direction will do.
+    for normal in ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0]):
+        normal = np.array(normal)
+        state = StartFromCircle(np.zeros((3, 2)), np.zeros(3), r, normal)
+        _CheckStartState(state, np.zeros(3), r, normal)
+        assert abs(state.p0 @ normal) < 1e-12
+        assert np.linalg.norm(state.p0) == pytest.approx(r)
+
+
+def test_irls_weights_of_each_loss():
+    # Distances 0.5, 2 and 10 noise scales (scale 0.1 m).
+    res = 0.1 * np.array([[0.5, 2.0, 0.0], [0.0, 0.0, 10.0]])
+    x = np.array([0.5, 2.0, 10.0])
+    assert Weights(res, "linear", 0.1) is None
+    np.testing.assert_allclose(
+        Weights(res, "huber", 0.1), np.minimum(1.0, 1.345 / x)
+    )
+    np.testing.assert_allclose(
+        Weights(res, "cauchy", 0.1), 1.0 / (1.0 + (x / 2.3849) ** 2)
+    )
+
+
+@pytest.mark.parametrize("sweep", [40, 180, 360])
+def test_closed_form_start_is_exact_on_clean_points(sweep):
+    # Taubin's circle needs no iteration on noise-free points.
+    R = Rotation.from_euler("xyz", [0.2, -0.7, 0.5]).as_matrix()
+    C = np.array([0.3, 0.2, -0.1])
+    P, n = _Arc(30, sweep, radius=0.25, R=R, C=C)
+    PT, origin, evals, evecs = CentredScatter(P)
+    state = ClosedFormStart(PT, evals, evecs)
+    _CheckStartState(state, C - origin, 0.25, n * np.sign(state.Normal() @ n))
+    res, _ = Residuals(state, PT, 0.0, False)
+    assert np.abs(res).max() < 1e-12
+
+
+def test_closed_form_start_of_a_circle_centred_on_the_centroid():
+    # Four points of the unit circle: the algebraic circle is centred
+    # exactly on the centroid, so the direction to P0 is a default one.
+    P = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]]) + 0.5
+    PT, origin, evals, evecs = CentredScatter(P)
+    state = ClosedFormStart(PT, evals, evecs)
+    _CheckStartState(
+        state, np.zeros(3), 1.0, [0.0, 0.0, np.sign(state.R[2, 2])]
+    )
+    assert np.linalg.norm(state.p0) == pytest.approx(1.0)
+
+
+def test_plane_checks_are_relative_to_the_spread():
+    # Collinear when the spread off the line is under 1e-6 of that along
+    # it (sqrt of the eigenvalue ratio), at any scale.
+    for scale in (1e-6, 1.0, 1e6):
+        PlaneChecks(scale * np.array([0.0, 1e-8, 1.0]))  # ratio 1e-4
+        PlaneChecks(scale * np.array([0.0, 1.21e-12, 1.0]))  # 1.1e-6
+        with pytest.raises(ArcFitError, match="straight line"):
+            PlaneChecks(scale * np.array([0.0, 0.81e-12, 1.0]))  # 0.9e-6
+    PlaneChecks(np.array([0.0, 1e-12, 1.0]))  # exactly 1e-6: not collinear
+    with pytest.raises(
+        ArcFitError,
+        match=r"^FitArc: the points lie on a straight line; a straight rod "
+        r"has no arc \(radius unobservable\)\. Treat the rod as straight "
+        r"upstream\.$",
+    ):
+        PlaneChecks(np.array([0.0, 0.0, 1.0]))
+    with pytest.raises(
+        ArcFitError,
+        match=r"^FitArc: all points coincide; an arc needs points spread "
+        r"along the rod\.$",
+    ):
+        PlaneChecks(np.zeros(3))
