@@ -305,3 +305,59 @@ def test_input_messages():
             p_WF=_UnitCircleAt(0.0)[0],
             p_WG=_UnitCircleAt(2.0)[0],
         )
+
+
+def test_paper_counts_of_placed_points():
+    # Unit circle about z, F at 0, G at 1 rad: a1 at +atan(delta), a2 at
+    # -atan(delta), a3 the bisector at 0.5 rad, a4 opposite (0.5 + pi);
+    # a point counts for a_k within delta of it.
+    p_F, p_G = _UnitCircleAt(0.0, 1.0)
+    points = _UnitCircleAt(0.15, 0.17, -0.15, 0.5, 0.55, 3.6, 3.64, 3.7)
+    for norm in (1.0, 4.0):  # n need not be a unit vector
+        y = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, norm])
+        counts = PaperBranchCounts(points, y, p_WF=p_F, p_WG=p_G, delta=0.1)
+        assert counts == (2, 1, 2, 3)
+    # Beyond 120 degrees from F (|a3| < r) the table is still defined.
+    y = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    (p_G,) = _UnitCircleAt(2.5)
+    counts = PaperBranchCounts(
+        _UnitCircleAt(1.25, 1.3, 1.25 + np.pi), y, p_WF=p_F, p_WG=p_G
+    )
+    assert counts == (0, 0, 2, 1)
+
+
+def test_paper_counts_antiparallel_tolerance_is_relative():
+    # a3 = CF + d_C has length ~ r eps for G at pi - eps: undefined below
+    # eps = 1e-9 whatever the radius.
+    for r in (10.0, 0.01):
+        y = np.array([r, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+        p_F = r * _UnitCircleAt(0.0)[0]
+        for eps, defined in ((5e-10, False), (5e-9, True)):
+            p_G = r * _UnitCircleAt(np.pi - eps)[0]
+            points = r * _UnitCircleAt(0.5, 1.0)
+            if defined:
+                PaperBranchCounts(points, y, p_WF=p_F, p_WG=p_G)
+            else:
+                with pytest.raises(BranchDetectionError, match="antiparallel"):
+                    PaperBranchCounts(points, y, p_WF=p_F, p_WG=p_G)
+
+
+def test_paper_case_and_arc_length_of_each_row():
+    # Table 2: case from (N1 > N2, N3 > N4); L = r alpha for the minor
+    # arcs (1, 3), 2 pi r - r alpha for the major ones (2, 4).
+    assert PaperBranchCase((5, 1, 5, 1)) == 1
+    assert PaperBranchCase((5, 1, 1, 5)) == 2
+    assert PaperBranchCase((1, 5, 5, 1)) == 3
+    assert PaperBranchCase((1, 5, 1, 5)) == 4
+    for counts in ((2, 2, 5, 1), (5, 1, 0, 0)):
+        with pytest.raises(BranchDetectionError, match="tie"):
+            PaperBranchCase(counts)
+    r, alpha = 0.4, 1.0
+    for case, L in (
+        (1, r),
+        (2, 2 * np.pi * r - r),
+        (3, r),
+        (4, 2 * np.pi * r - r),
+    ):
+        got = PaperTableArcLength(case, r0=r, cos_angle0=np.cos(alpha))
+        assert got == pytest.approx(L * alpha, rel=1e-12), case
