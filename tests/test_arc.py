@@ -20,11 +20,13 @@ from drake_shapeservo.perception.arc_fit.circle import (
 )
 from drake_shapeservo.perception.arc_fit.ransac import (
     RansacStart,
+    RefineOnInliers,
     _CircleDistances,
     _CircumCircles,
 )
 from drake_shapeservo.perception.arc_fit.refine import (
     NoiseCorrectedTube,
+    Refine,
     Refinement,
 )
 from drake_shapeservo.perception.arc_fit.robust import (
@@ -540,7 +542,8 @@ def _CheckStartState(state, center, radius, normal):
 def test_start_from_circle_starts_nearest_the_centroid():
     n = np.array([1.0, 2.0, 2.0]) / 3.0
     center = np.array([0.3, -0.1, 0.2])
-    PT = np.zeros((3, 5))
+    # Points (here: centroid at the origin, first point elsewhere).
+    PT = np.array([[1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]]).T
     # A non-unit normal is normalised.
     state = StartFromCircle(PT, center, 0.5, 3.0 * n)
     _CheckStartState(state, center, 0.5, n)
@@ -628,3 +631,126 @@ def test_plane_checks_are_relative_to_the_spread():
         r"along the rod\.$",
     ):
         PlaneChecks(np.zeros(3))
+
+
+def _ArcAfterOutliers(n_out, n_in, seed):
+    """n_out uniform outliers first, then n_in clean points of the
+    r = 0.2 arc about the origin in z = 0, as columns (3, N)."""
+    rng = np.random.default_rng(seed)
+    P, _ = _Arc(n_in, 150)
+    Q = rng.uniform(P.min(0) - 0.05, P.max(0) + 0.05, (n_out, 3))
+    return np.concatenate((Q, P)).T
+
+
+@pytest.mark.parametrize(("n_out", "n_in"), [(40, 60), (1200, 1800)])
+def test_ransac_start_keeps_the_least_median_circle(n_out, n_in):
+    # With 60 % clean points the exact circle has a zero median distance:
+    # LMedS must keep it, whether all points are scored or (above 1000)
+    # a random subset, and whatever the first points are.
+    PT = _ArcAfterOutliers(n_out, n_in, seed=15)
+    state = RansacStart(PT, np.random.default_rng(16), 200, 0.0)
+    np.testing.assert_allclose(state.Center(), 0.0, atol=1e-9)
+    assert 1.0 / abs(state.k) == pytest.approx(0.2, rel=1e-9)
+    assert abs(state.Normal()[2]) == pytest.approx(1.0)
+
+
+def test_ransac_start_samples_every_point():
+    # Three points: only the triple of all three is a circle.
+    PT = np.array([[0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [-0.2, 0.0, 0.0]]).T
+    state = RansacStart(PT, np.random.default_rng(0), 50, 0.0)
+    np.testing.assert_allclose(state.Center(), 0.0, atol=1e-12)
+    assert 1.0 / abs(state.k) == pytest.approx(0.2)
+
+
+def test_ransac_start_refuses_nearly_collinear_points():
+    # Bent by 1e-9 m over 1 m: every triple is within the tolerance.
+    t = np.linspace(0.0, 1.0, 30)
+    PT = np.stack((t, 1e-9 * t * t, 0 * t))
+    with pytest.raises(ArcFitError, match="RANSAC found no non-collinear"):
+        RansacStart(PT, np.random.default_rng(0), 100, 0.0)
+
+
+def test_ransac_with_a_threshold_that_admits_every_point():
+    # Every point within 1 m: one least-squares refinement from the RANSAC
+    # start on all points, i.e. the plain fit, in that one stage's
+    # iterations.
+    P, n = _Arc(80, 120, sigma=0.002, seed=17)
+    dut = FitArc(P, ransac=True, seed=3, inlier_threshold=1.0, normal_hint=n)
+    plain = FitArc(P, normal_hint=n)
+    assert dut.inliers.all()
+    assert dut.radius == pytest.approx(plain.radius, abs=1e-9)
+    np.testing.assert_allclose(dut.center, plain.center, atol=1e-9)
+    PT, _, evals, _ = CentredScatter(P)
+    start = RansacStart(PT, np.random.default_rng(3), 300, 0.0)
+    L = math.sqrt(float(evals.sum()) / P.shape[0])
+    assert dut.iterations == Refine(start, PT, 0.0, "linear", L, 100).iterations
+
+
+def test_ransac_fixed_inlier_threshold_is_applied():
+    P, n = _Arc(300, 150, sigma=0.002, seed=18)
+    dut = FitArc(P, ransac=True, seed=5, inlier_threshold=0.003)
+    dist = [
+        np.linalg.norm(
+            p - _NearestOnCircle(p, dut.center, dut.radius, dut.normal)
+        )
+        for p in P
+    ]
+    np.testing.assert_array_equal(dut.inliers, np.array(dist) <= 0.003 + 1e-9)
+    assert 0.3 < dut.inliers.mean() < 0.9
+
+
+def test_refine_on_inliers_needs_four():
+    # Exactly 4 points on the circle (the others 5 cm off): refined; 3: no
+    # dominant arc.
+    P, _ = _Arc(4, 90)
+    far = 0.25 * np.array([[1.0, 1.0, 0.1], [-1, 1, 0.1], [1, -1, 0.1]])
+    state = StartFromCircle(np.zeros((3, 1)), np.zeros(3), 0.2, np.eye(3)[2])
+    for n_on, ok in ((4, True), (3, False)):
+        PT = np.concatenate((P[:n_on], far)).T
+        args = (state, PT, 0.0, "linear", 0.2, 100, 1e-6)
+        if ok:
+            fit, inliers = RefineOnInliers(*args)
+            np.testing.assert_array_equal(inliers, [True] * 4 + [False] * 3)
+            assert 1.0 / fit.state.k == pytest.approx(0.2)
+        else:
+            with pytest.raises(ArcFitError, match="fewer than 4 inliers"):
+                RefineOnInliers(*args)
+
+
+def test_ransac_tube_fit_recovers_the_centreline():
+    rng = np.random.default_rng(19)
+    cam = np.array([0.0, 0.0, 1.0])
+    P = _TubeSurface(rng, 800, 150, 0.01, 0.0003, cam)
+    Q = rng.uniform(P.min(0) - 0.03, P.max(0) + 0.03, (150, 3))
+    dut = FitArc(np.concatenate((P, Q)), tube_radius=0.01, ransac=True, seed=2)
+    np.testing.assert_allclose(dut.center, 0.0, atol=5e-4)
+    assert dut.radius == pytest.approx(0.2, abs=5e-4)
+    assert dut.inliers[:800].mean() > 0.95 and dut.inliers[800:].mean() < 0.2
+
+
+def test_ransac_start_on_a_full_circle():
+    # The centroid is the centre: P0 is placed towards the first point.
+    P, _ = _Arc(13, 360)
+    state = RansacStart(P[:12].T, np.random.default_rng(2), 30, 0.0)
+    np.testing.assert_allclose(state.Center(), 0.0, atol=1e-12)
+    np.testing.assert_allclose(state.p0, P[0], atol=1e-12)
+
+
+def test_ransac_iterations_are_the_total_over_the_rounds(monkeypatch):
+    from drake_shapeservo.perception.arc_fit import ransac
+
+    counts = []
+
+    def CountingRefine(*args):
+        fit = Refine(*args)
+        counts.append(fit.iterations)
+        return fit
+
+    monkeypatch.setattr(ransac, "Refine", CountingRefine)
+    PT = _ArcAfterOutliers(100, 300, seed=20)
+    PT[:, 100:] += 0.001 * np.random.default_rng(21).standard_normal((3, 300))
+    # A start 3 mm off: the inliers change after the first refinement.
+    start = StartFromCircle(PT, np.array([0.003, 0.0, 0.0]), 0.2, np.eye(3)[2])
+    fit, _ = RefineOnInliers(start, PT, 0.0, "linear", 0.2, 100, None)
+    assert len(counts) >= 2
+    assert fit.iterations == sum(counts)
