@@ -361,3 +361,14 @@ def test_paper_case_and_arc_length_of_each_row():
     ):
         got = PaperTableArcLength(case, r0=r, cos_angle0=np.cos(alpha))
         assert got == pytest.approx(L * alpha, rel=1e-12), case
+
+
+def test_detection_angle_tolerance_with_a_non_unit_normal():
+    # G within 1e-6 rad of F is "at F" whatever the length of n.
+    p_F, p_G, p_far = _UnitCircleAt(0.0, 5e-7, 1.0)
+    points = _UnitCircleAt(0.2, 0.4)
+    for norm in (1.0, 4.0):
+        y = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, norm])
+        with pytest.raises(BranchDetectionError, match="coincides with F"):
+            DetectDirection(points, y, p_WF=p_F, p_WG=p_G)
+        assert DetectDirection(points, y, p_WF=p_F, p_WG=p_far) == 1

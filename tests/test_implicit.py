@@ -282,3 +282,18 @@ def test_zyz_messages():
         r"parametrization='angular_velocity'\.$",
     ):
         dut.PoseShapeJacobian(y, near, parametrization="zyz")
+
+
+class _ObjectArrayFeature(ImplicitShapeModel):
+    """h returns an object array (as models mixing AutoDiffXd do)."""
+
+    def h(self, y, R_WE, p_WE):
+        return np.array([y[0] - p_WE[0], 0.0], dtype=object)
+
+
+def test_calc_residual_returns_floats():
+    dut = _ObjectArrayFeature()
+    X_WE = RigidTransform([0.25, 0.0, 0.0])
+    got = dut.CalcResidual([1.0], X_WE)
+    assert got.dtype == np.float64
+    np.testing.assert_array_equal(got, [0.75, 0.0])
