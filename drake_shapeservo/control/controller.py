@@ -134,6 +134,14 @@ class _Memory:
     model: ArcShapeModel | None
     status: ShapeServoControllerStatus
 
+    def __deepcopy__(self, memo) -> _Memory:
+        # Drake copies a leaf's whole State twice per unrestricted update,
+        # and a Python value's copy is a deepcopy (of the whole arc model
+        # here). A _Memory is never changed once made (each update makes a
+        # new one; the model is fixed at construction), so a copy may share
+        # it.
+        return self
+
 
 @dataclasses.dataclass(frozen=True)
 class _Sample:

@@ -46,6 +46,14 @@ class _Memory:
     y: np.ndarray
     status: FitStatus
 
+    def __deepcopy__(self, memo) -> _Memory:
+        # Drake copies a leaf's whole State twice per unrestricted update
+        # (into the update's scratch State and back), and a Python value's
+        # copy is a deepcopy. A _Memory is never changed once made (each
+        # update makes a new one; its fit, arrays and status are read,
+        # never written), so a copy may share it.
+        return self
+
 
 class ArcEstimator(LeafSystem):
     """Fits the arc feature y = [r, p_C, n] to the rod points periodically.
