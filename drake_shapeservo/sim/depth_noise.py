@@ -107,6 +107,7 @@ def ApplyDepthNoise(
     rng: np.random.Generator,
     z_min: float = 0.0,
     z_max: float = np.inf,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Returns a RealSense-like noisy copy of a clean depth image.
 
@@ -127,9 +128,13 @@ def ApplyDepthNoise(
         rng: the frame's generator (see FrameRng).
         z_min: smallest reported depth [m].
         z_max: largest reported depth [m].
+        out: where to write the result, an (H, W) float32 array (a view
+            into an image's buffer saves a copy per frame); a new array if
+            None. Must not overlap ``depth``.
 
     Returns:
-        (H, W) float32 noisy depth [m], 0 where there is no data.
+        (H, W) float32 noisy depth [m], 0 where there is no data (``out``
+        if given).
 
     Raises:
         DepthNoiseError: if the image is not 2-D or a parameter is out of
@@ -147,14 +152,26 @@ def ApplyDepthNoise(
         baseline=baseline,
         dropout_probability=dropout_probability,
     )
+    if out is not None and (
+        out.shape != depth.shape or out.dtype != np.float32
+    ):
+        raise DepthNoiseError(
+            f"out must be a {depth.shape} float32 array like the image, got "
+            f"{out.shape} {out.dtype}."
+        )
     depth = depth.astype(np.float32, copy=False)
     # Only pixels with a return get noise: a typical frame has few of them,
     # and drawing per valid pixel keeps the cost proportional to the scene.
     # Valid = finite and > 0 (NaN fails both comparisons); gathering them
     # straight from the input skips a full-image copy (MapInvalidDepthToZero
-    # gives the same pixels, at about twice the cost per frame).
-    valid_index = np.flatnonzero((depth > 0.0) & (depth < np.inf))
-    z = depth.ravel()[valid_index]
+    # gives the same pixels, at about twice the cost per frame). Most
+    # pixels see nothing (+inf): one pass over the image finds the finite
+    # ones, the few that are not > 0 are then dropped among those (the
+    # same pixels, in the same order, as one mask of both tests).
+    flat = depth.ravel()
+    valid_index = np.flatnonzero(flat < np.inf)
+    valid_index = valid_index[flat[valid_index] > 0.0]
+    z = flat[valid_index]
     sigma = DepthNoiseSigma(
         z, focal_px=focal_px, subpixel=subpixel, baseline=baseline
     ).astype(np.float32)
@@ -164,9 +181,13 @@ def ApplyDepthNoise(
         keep &= rng.random(z.shape, dtype=np.float32) >= np.float32(
             dropout_probability
         )
-    out = np.zeros(depth.size, dtype=np.float32)
-    out[valid_index[keep]] = noisy[keep]
-    return out.reshape(depth.shape)
+    if out is None:
+        out = np.zeros(depth.shape, dtype=np.float32)
+    else:
+        out.fill(0.0)
+    # .flat writes through any view (reshape(-1) could silently copy).
+    out.flat[valid_index[keep]] = noisy[keep]
+    return out
 
 
 def _CheckParameters(
