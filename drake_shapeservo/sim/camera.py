@@ -61,13 +61,9 @@ from pydrake.geometry import (
     DepthRange,
     DepthRenderCamera,
     FrameId,
-    FramePoseVector,
-    GeometryFrame,
-    GeometryInstance,
     MakeRenderEngineVtk,
     RenderCameraCore,
     RenderEngineVtkParams,
-    Role,
     SceneGraph,
 )
 from pydrake.math import RigidTransform
@@ -275,15 +271,13 @@ class DepthNoise(LeafSystem):
                 "noise stage from the sensor's config."
             )
         clean = image.data[:, :, 0]
-        out = output.get_mutable_value().mutable_data[:, :, 0]
         if cfg.noise_enabled:
             k = FrameIndex(
                 context.get_time(),
                 fps=cfg.fps,
                 capture_offset=cfg.capture_offset,
             )
-            # Written straight into the output image (no copy per frame).
-            ApplyDepthNoise(
+            noisy = ApplyDepthNoise(
                 clean,
                 focal_px=self._info.focal_x(),
                 subpixel=cfg.subpixel,
@@ -292,127 +286,10 @@ class DepthNoise(LeafSystem):
                 rng=FrameRng(self.GetSeed(context), k),
                 z_min=cfg.z_near,
                 z_max=cfg.z_far,
-                out=out,
             )
         else:
-            out[:] = MapInvalidDepthToZero(clean)
-
-
-class PerceptionFramePoses(LeafSystem):
-    """The frame poses of a camera's own SceneGraph, from the plant's bodies.
-
-    .. pydrake_system::
-        name: PerceptionFramePoses
-        input_ports:
-        - body_poses
-        output_ports:
-        - geometry_pose
-
-    Input ``body_poses``: the plant's body poses X_WB (a list indexed by
-    BodyIndex). Output ``geometry_pose``: a FramePoseVector, X_WB for each
-    frame of the camera's SceneGraph, frame ``frame_ids[k]`` following body
-    ``body_indices[k]``. Stateless; evaluated when the camera renders.
-    """
-
-    def __init__(self, body_indices, frame_ids):
-        super().__init__()
-        self._pairs = tuple(
-            (int(b), f) for b, f in zip(body_indices, frame_ids, strict=True)
-        )
-        self._body_poses_port = self.DeclareAbstractInputPort(
-            "body_poses", AbstractValue.Make([RigidTransform()])
-        )
-        self.DeclareAbstractOutputPort(
-            "geometry_pose",
-            alloc=lambda: AbstractValue.Make(FramePoseVector()),
-            calc=self._CalcFramePoses,
-        )
-
-    def get_body_poses_input_port(self) -> InputPort:
-        return self._body_poses_port
-
-    def _CalcFramePoses(self, context: Context, output: AbstractValue):
-        poses = self._body_poses_port.Eval(context)
-        frame_poses = output.get_mutable_value()
-        frame_poses.clear()
-        for body, frame in self._pairs:
-            frame_poses.set_value(frame, poses[body])
-
-
-def AddPerceptionSceneGraph(
-    builder: DiagramBuilder, plant, scene_graph: SceneGraph, *, name: str
-) -> SceneGraph:
-    """A SceneGraph holding only what cameras see, moved by the plant.
-
-    Why: a SceneGraph updates the poses in every render engine it holds
-    whenever its poses are updated, and the plant's SceneGraph updates
-    them on every time step (the contact query), so a render engine there
-    is moved 500 times a second to render 30 frames (measured: a tenth of
-    the closed loop's wall time). This SceneGraph holds a copy of every
-    geometry with the perception role in ``scene_graph`` (shape, pose in
-    its frame, perception properties; same name), on frames that follow
-    the plant's bodies (PerceptionFramePoses), and nothing else; its poses
-    are updated only when a camera renders. The render is the same: the
-    same shapes at the same poses (X_WG = X_WB X_BG, the same arithmetic
-    on the same numbers), drawn in another order. The order decides only
-    depth-buffer ties, where two rod segments overlap at a joint: there a
-    few dozen of the ~30k valid pixels of a frame come out up to 10 um
-    apart, the set of valid pixels is the same (tests/test_camera.py
-    compares the images).
-
-    Call after ``plant`` is finalized and before geometry is added to
-    ``scene_graph``'s perception role by anything else; later changes to
-    ``scene_graph`` are not copied.
-
-    Args:
-      builder: the builder holding ``plant`` and ``scene_graph``.
-      plant: the finalized MultibodyPlant registered with ``scene_graph``.
-      scene_graph: the plant's SceneGraph.
-      name: the new SceneGraph's name (its poses system is
-        ``{name}_poses``).
-
-    Returns:
-      The new SceneGraph (no render engine yet: AddDepthCamera adds one).
-    """
-    inspector = scene_graph.model_inspector()
-    camera_scene = builder.AddNamedSystem(name, SceneGraph())
-    source = camera_scene.RegisterSource(f"{plant.get_name()}_perception")
-    frames = {}  # plant's frame id -> (body index, the copy's frame id)
-    for geometry in inspector.GetAllGeometryIds(Role.kPerception):
-        frame = inspector.GetFrameId(geometry)
-        copy = GeometryInstance(
-            X_PG=inspector.GetPoseInFrame(geometry),
-            shape=inspector.GetShape(geometry),
-            name=inspector.GetName(geometry),
-        )
-        copy.set_perception_properties(
-            inspector.GetPerceptionProperties(geometry)
-        )
-        if frame == inspector.world_frame_id():
-            camera_scene.RegisterAnchoredGeometry(source, copy)
-            continue
-        if frame not in frames:
-            body = plant.GetBodyFromFrameId(frame)
-            frames[frame] = (
-                body.index(),
-                camera_scene.RegisterFrame(
-                    source, GeometryFrame(inspector.GetName(frame))
-                ),
-            )
-        camera_scene.RegisterGeometry(source, frames[frame][1], copy)
-    poses = builder.AddNamedSystem(
-        f"{name}_poses",
-        PerceptionFramePoses(
-            [b for b, _ in frames.values()], [f for _, f in frames.values()]
-        ),
-    )
-    builder.Connect(
-        plant.get_body_poses_output_port(), poses.get_body_poses_input_port()
-    )
-    builder.Connect(
-        poses.get_output_port(), camera_scene.get_source_pose_port(source)
-    )
-    return camera_scene
+            noisy = MapInvalidDepthToZero(clean)
+        output.get_mutable_value().mutable_data[:, :, 0] = noisy
 
 
 @dataclasses.dataclass
