@@ -61,6 +61,9 @@ from pydrake.geometry import (
     DepthRange,
     DepthRenderCamera,
     FrameId,
+    FramePoseVector,
+    GeometryFrame,
+    GeometryInstance,
     MakeRenderEngineVtk,
     RenderCameraCore,
     RenderEngineVtkParams,
@@ -271,13 +274,15 @@ class DepthNoise(LeafSystem):
                 "noise stage from the sensor's config."
             )
         clean = image.data[:, :, 0]
+        out = output.get_mutable_value().mutable_data[:, :, 0]
         if cfg.noise_enabled:
             k = FrameIndex(
                 context.get_time(),
                 fps=cfg.fps,
                 capture_offset=cfg.capture_offset,
             )
-            noisy = ApplyDepthNoise(
+            # Written straight into the output image (no copy per frame).
+            ApplyDepthNoise(
                 clean,
                 focal_px=self._info.focal_x(),
                 subpixel=cfg.subpixel,
@@ -286,10 +291,161 @@ class DepthNoise(LeafSystem):
                 rng=FrameRng(self.GetSeed(context), k),
                 z_min=cfg.z_near,
                 z_max=cfg.z_far,
+                out=out,
             )
         else:
-            noisy = MapInvalidDepthToZero(clean)
-        output.get_mutable_value().mutable_data[:, :, 0] = noisy
+            out[:] = MapInvalidDepthToZero(clean)
+
+
+class PerceptionFramePoses(LeafSystem):
+    """The frame poses of a camera's own SceneGraph, from the plant's bodies.
+
+    .. pydrake_system::
+        name: PerceptionFramePoses
+        input_ports:
+        - body_poses
+        output_ports:
+        - geometry_pose
+
+    Input ``body_poses``: the plant's body poses X_WB (a list indexed by
+    BodyIndex). Output ``geometry_pose``: a FramePoseVector, X_WB for each
+    frame of the camera's SceneGraph, frame ``frame_ids[k]`` following body
+    ``body_indices[k]``. Stateless; evaluated when the camera renders.
+    """
+
+    def __init__(self, body_indices, frame_ids):
+        super().__init__()
+        self._pairs = tuple(
+            (int(b), f) for b, f in zip(body_indices, frame_ids, strict=True)
+        )
+        self._body_poses_port = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()])
+        )
+        self.DeclareAbstractOutputPort(
+            "geometry_pose",
+            alloc=lambda: AbstractValue.Make(FramePoseVector()),
+            calc=self._CalcFramePoses,
+        )
+
+    def get_body_poses_input_port(self) -> InputPort:
+        return self._body_poses_port
+
+    def _CalcFramePoses(self, context: Context, output: AbstractValue):
+        poses = self._body_poses_port.Eval(context)
+        frame_poses = output.get_mutable_value()
+        frame_poses.clear()
+        for body, frame in self._pairs:
+            frame_poses.set_value(frame, poses[body])
+
+
+def AddPerceptionSceneGraph(
+    builder: DiagramBuilder, plant, scene_graph: SceneGraph, *, name: str
+) -> SceneGraph:
+    """A SceneGraph for cameras: the plant's geometry, moved by the plant.
+
+    Why: a SceneGraph moves the geometry in every render engine it holds
+    whenever its poses are updated, and the plant's SceneGraph updates
+    them on every time step (the contact query), so a render engine there
+    is moved 500 times a second to render 30 frames (measured: a tenth of
+    the closed loop's wall time). This SceneGraph holds a copy of the
+    plant's geometry, on frames that follow the plant's bodies
+    (PerceptionFramePoses); nothing else reads it, so its poses are
+    updated only when a camera renders.
+
+    The images are those of the plant's SceneGraph, bit for bit: every
+    geometry with the perception role is copied (shape, pose in its frame,
+    perception properties, name) and drawn at the same poses (X_WG =
+    X_WB X_BG, the same arithmetic on the same numbers). The draw order
+    matters too: where two rod segments overlap at a joint their depths
+    tie in the depth buffer and the one drawn last wins (up to 6 um apart
+    on a few dozen pixels a frame, enough to move the closed loop's final
+    errors). Drake draws in the order of a hash map keyed by GeometryId, so
+    the copy gets the same map: every geometry is copied (those without
+    the perception role as role-less placeholders), in id order, with the
+    same spacing between ids as the originals' (tests/test_loop_speed.py
+    compares the images).
+
+    Call after ``plant`` is finalized; later changes to ``scene_graph`` are
+    not copied.
+
+    Args:
+      builder: the builder holding ``plant`` and ``scene_graph``.
+      plant: the finalized MultibodyPlant registered with ``scene_graph``.
+      scene_graph: the plant's SceneGraph.
+      name: the new SceneGraph's name (its poses system is
+        ``{name}_poses``).
+
+    Returns:
+      The new SceneGraph (no render engine yet: AddDepthCamera adds one).
+    """
+    inspector = scene_graph.model_inspector()
+    camera_scene = builder.AddNamedSystem(name, SceneGraph())
+    source = camera_scene.RegisterSource(f"{plant.get_name()}_perception")
+    frames = {}  # plant's frame id -> (body index, the copy's frame id)
+    originals = inspector.GetAllGeometryIds()  # In id order.
+    first_id = None
+    for geometry in originals:
+        copy = _CopyGeometry(
+            inspector,
+            geometry,
+            None
+            if first_id is None
+            else first_id + geometry.get_value() - originals[0].get_value(),
+        )
+        if first_id is None:
+            first_id = copy.id().get_value()
+        frame = inspector.GetFrameId(geometry)
+        if frame == inspector.world_frame_id():
+            camera_scene.RegisterAnchoredGeometry(source, copy)
+            continue
+        if frame not in frames:
+            frames[frame] = (
+                plant.GetBodyFromFrameId(frame).index(),
+                camera_scene.RegisterFrame(
+                    source, GeometryFrame(inspector.GetName(frame))
+                ),
+            )
+        camera_scene.RegisterGeometry(source, frames[frame][1], copy)
+    poses = builder.AddNamedSystem(
+        f"{name}_poses",
+        PerceptionFramePoses(
+            [b for b, _ in frames.values()], [f for _, f in frames.values()]
+        ),
+    )
+    builder.Connect(
+        plant.get_body_poses_output_port(), poses.get_body_poses_input_port()
+    )
+    builder.Connect(
+        poses.get_output_port(), camera_scene.get_source_pose_port(source)
+    )
+    return camera_scene
+
+
+def _CopyGeometry(inspector, geometry, id_value: int | None):
+    """A GeometryInstance like ``geometry`` (perception role only), with
+    GeometryId ``id_value`` (None: the next one). Ids come from a global
+    counter: instances are made until the counter reaches ``id_value``."""
+
+    def Make():
+        return GeometryInstance(
+            X_PG=inspector.GetPoseInFrame(geometry),
+            shape=inspector.GetShape(geometry),
+            name=inspector.GetName(geometry),
+        )
+
+    copy = Make()
+    while id_value is not None and copy.id().get_value() < id_value:
+        copy = Make()
+    if id_value is not None and copy.id().get_value() != id_value:
+        raise RuntimeError(
+            f"could not copy geometry {inspector.GetName(geometry)} with id "
+            f"{id_value} (got {copy.id().get_value()}): something else took "
+            "GeometryIds while the camera's SceneGraph was built."
+        )
+    properties = inspector.GetPerceptionProperties(geometry)
+    if properties is not None:
+        copy.set_perception_properties(properties)
+    return copy
 
 
 @dataclasses.dataclass

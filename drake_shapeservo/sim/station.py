@@ -71,6 +71,7 @@ from drake_shapeservo.robot.ur3 import (
 from drake_shapeservo.scenario import Scenario
 from drake_shapeservo.sim.camera import (
     AddDepthCamera,
+    AddPerceptionSceneGraph,
     CameraIntrinsicsFromConfig,
 )
 from drake_shapeservo.sim.faults import TrueCameraPose, TrueClampPose
@@ -296,7 +297,7 @@ def MakeSimulatedStation(
     plant.SetDefaultPositions(ur3, q0)
     plant.SetDefaultPositions(rod.model_instance, rod_q0)
     _ExportUr3Ports(builder, plant, ur3)
-    _ExportCameraPorts(builder, scene_graph, scenario)
+    _ExportCameraPorts(builder, plant, scene_graph, scenario)
     _ExportRodCenterline(builder, plant, rod)
     if meshcat is not None:
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
@@ -374,12 +375,20 @@ def _ExportUr3Ports(
 
 
 def _ExportCameraPorts(
-    builder: DiagramBuilder, scene_graph, scenario: Scenario
+    builder: DiagramBuilder, plant: MultibodyPlant, scene_graph, scenario
 ) -> None:
-    """Adds camera0 and exports ``camera0.depth_image`` and ``.X_WC``."""
+    """Adds camera0 and exports ``camera0.depth_image`` and ``.X_WC``.
+
+    The camera renders a SceneGraph of its own holding the plant's
+    perception geometry (sim.camera.AddPerceptionSceneGraph): the plant's
+    SceneGraph, updated on every time step, then holds no render engine.
+    """
+    camera_scene = AddPerceptionSceneGraph(
+        builder, plant, scene_graph, name="camera0_scene_graph"
+    )
     camera = AddDepthCamera(
         builder,
-        scene_graph,
+        camera_scene,
         config=scenario.camera.config,
         X_PC=TrueCameraPose(scenario),
         seed=scenario.seed,
