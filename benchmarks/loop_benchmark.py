@@ -26,12 +26,18 @@ report gives the median RTF of each, the ratio new / old (the speed-up)
 and the loop's share of the station's speed, loop RTF / station RTF (1 if
 perception and control cost nothing), each also per round.
 
+``--clock cpu`` times every run by its process's CPU time instead of the
+wall clock (simulated s per CPU s): when other jobs share the cores, a
+wall-clock RTF measures the load as much as the code (RTFs of one run
+swung 2.3x within one round here), the CPU time much less.
+
 Both loops render inline (LP_NUM_THREADS=0): the old commit's camera
 module set it itself, this checkout's entry points set it (see
 sim/camera.py), and this script sets it for every subprocess.
 
 Run: python benchmarks/loop_benchmark.py [--json] [--repeats 3]
      [--duration S] [--scenario paper_bend] [--base /tmp/base]
+     [--clock wall|cpu]
 """
 
 import argparse
@@ -106,6 +112,13 @@ def _StationRtf(scenario_name: str, duration: float | None) -> dict:
 
 
 def _Worker(args) -> int:
+    if args.clock == "cpu":
+        # Every RTF here (the old RunClosedLoop's and SimulateClosedLoop's
+        # own included) is simulated time over a time.perf_counter()
+        # interval; on the process's CPU clock it no longer counts the
+        # time other processes hold the cores (renders are inline, so the
+        # process's CPU time is all its work).
+        time.perf_counter = time.process_time
     measure = {"loop": _LoopRtf, "station": _StationRtf}[args.worker]
     result = measure(args.scenario, args.duration)
     sys.stdout.write("RESULT " + json.dumps(result) + "\n")
@@ -125,6 +138,8 @@ def _RunWorker(kind: str, root: Path, args) -> dict:
         kind,
         "--scenario",
         args.scenario,
+        "--clock",
+        args.clock,
     ]
     if args.duration is not None:
         command += ["--duration", str(args.duration)]
@@ -171,6 +186,7 @@ def _Measure(args) -> dict:
         "scenario": args.scenario,
         "duration_s": args.duration,
         "repeats": args.repeats,
+        "clock": args.clock,
         "base": str(base),
         "median_rtf": median,
         "speedup_new_vs_old": median["new"] / median["old"],
@@ -194,7 +210,8 @@ def _PrintReport(result: dict) -> None:
     print(
         f"loop benchmark: {result['scenario']} "
         f"({'its duration' if duration is None else f'{duration} s'}), "
-        f"{result['repeats']} rounds, old = {result['base']}"
+        f"{result['repeats']} rounds, {result['clock']} clock, old = "
+        f"{result['base']}"
     )
     print(
         f"  median RTF: new {m['new']:.3f}, old {m['old']:.3f}, "
@@ -231,6 +248,13 @@ def main(argv=None) -> int:
         default=str(_DEFAULT_BASE),
         help=f"checkout of the old code (default {_DEFAULT_BASE}, at "
         f"{_BASE_COMMIT})",
+    )
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="time RTFs by the wall clock (the RTF) or by each process's "
+        "CPU time (robust when other jobs share the cores)",
     )
     parser.add_argument(
         "--worker", choices=("loop", "station"), help=argparse.SUPPRESS
