@@ -43,6 +43,12 @@ from drake_shapeservo.sweep.progress import FormatDuration, SweepProgress
 from drake_shapeservo.sweep.records import ReadRecord, TaskDir
 from drake_shapeservo.sweep.runner import CallableId
 from drake_shapeservo.sweep.sampling import CodeVersion
+from drake_shapeservo.sweep.summary import (
+    GOAL_TOLERANCE,
+    SweepStats,
+    WithinGoal,
+    WriteSweepSummary,
+)
 from drake_shapeservo.sweep.task import ScenarioName
 
 # Rods shorter than 0.5 m "converge" under sweep_tasks.FakeTask; a radius
@@ -376,6 +382,59 @@ def test_classify_run_takes_the_runs_own_outcome():
         ) == (outcome, words)
     with pytest.raises(KeyError):
         ClassifyRun({"convergence_time_s": 3.2})
+
+
+def _GoalRecord(task, outcome, radius, center, normal):
+    final = (
+        None
+        if radius is None
+        else {"radius_m": radius, "center_m": center, "normal_deg": normal}
+    )
+    return {"task": task, "outcome": outcome, "final_error": final}
+
+
+def test_within_goal_is_every_final_error_within_its_tolerance(tmp_path):
+    r, c, n = (
+        GOAL_TOLERANCE[k] for k in ("radius_m", "center_m", "normal_deg")
+    )
+    records = [
+        _GoalRecord(0, "converged", 0.5 * r, 0.5 * c, 0.5 * n),
+        # At the tolerance is within; not converged by the relative rule,
+        # yet within the absolute goal.
+        _GoalRecord(1, "not_converged", r, c, n),
+        _GoalRecord(2, "not_converged", 0.1 * r, 1.01 * c, 0.1 * n),
+        _GoalRecord(3, "not_converged", 0.1 * r, 0.1 * c, 1.01 * n),
+        _GoalRecord(4, "held", 1.01 * r, 0.1 * c, 0.1 * n),
+        _GoalRecord(5, "refused", None, None, None),
+    ]
+    assert [WithinGoal(x) for x in records] == [
+        True,
+        True,
+        False,
+        False,
+        False,
+        None,
+    ]
+    stats = SweepStats(records)
+    assert stats["within_goal"] == 2
+    assert stats["within_goal_rate"] == pytest.approx(2 / 5)
+    assert stats["success_rate"] == pytest.approx(1 / 5)
+    WriteSweepSummary(tmp_path, records)
+    summary_md = (tmp_path / "summary.md").read_text()
+    assert (
+        "6 tasks, 1 refused; of the 5 that ran, converged 1/5 (20%), final "
+        "errors within 4 mm / 6 mm / 2 deg 2/5 (40%)." in summary_md
+    )
+    with open(tmp_path / "records.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [row["within_goal"] for row in rows] == [
+        "True",
+        "True",
+        "False",
+        "False",
+        "False",
+        "",
+    ]
 
 
 def test_progress_line_counts_outcomes_and_extrapolates_the_eta():

@@ -18,7 +18,9 @@
   reason), with their count and task numbers;
 - ``summary.json``: the coupling(s) of the tasks, counts per outcome,
   success rate (converged over the
-  tasks that ran, i.e. not refused), refused share, and the median and
+  tasks that ran, i.e. not refused), the share of those whose final errors
+  are within GOAL_TOLERANCE (``within_goal_rate``; records.csv's
+  ``within_goal``), refused share, and the median and
   95th percentile of the final errors and the true-shape error (tasks that
   ran, and converged tasks), of the convergence time (converged tasks) and
   of the wall times;
@@ -53,6 +55,14 @@ SUMMARY_MD = "summary.md"
 SUCCESS_FIGURE = "success_by_parameter.png"
 CDF_FIGURE = "final_error_cdf.png"
 
+GOAL_TOLERANCE = {"radius_m": 0.004, "center_m": 0.006, "normal_deg": 2.0}
+"""Final arc errors (m, m, deg) within which a task that ran counts as
+``within_goal``: the sweep issue's goal, 4 mm / 6 mm / 2 deg. It is an
+absolute test, next to the run's own outcome (a relative one: 5 % of the
+task's first error, docs/design.md 6): with a camera calibrated 1 cm and
+2 deg off, a run can end well inside the goal without the error falling to
+5 % of its start."""
+
 MAX_BINS = 6
 """Largest number of bins of a parameter in the success-rate figure."""
 
@@ -74,6 +84,7 @@ _CORE_COLUMNS = (
     "final_center_m",
     "final_normal_deg",
     "true_shape_error_m",
+    "within_goal",
     "convergence_time_s",
     "held_fraction",
     "valid_fraction",
@@ -147,6 +158,8 @@ def WriteSweepSummary(output_dir: str | Path, records: list) -> SweepSummary:
     WriteAtomically(
         files[-1],
         f"# Sweep summary (coupling: {stats['coupling'] or '-'})\n\n"
+        + _RatesLine(stats)
+        + "\n\n"
         + SummaryTable(stats)
         + "\n",
     )
@@ -164,6 +177,7 @@ def RecordRow(record: dict) -> dict:
     wall = record.get("wall_time_s") or {}
     row = {key: record.get(key) for key in _CORE_COLUMNS}
     row.update(
+        within_goal=WithinGoal(record),
         final_radius_m=final.get("radius_m"),
         final_center_m=final.get("center_m"),
         final_normal_deg=final.get("normal_deg"),
@@ -176,6 +190,18 @@ def RecordRow(record: dict) -> dict:
     for key, value in (record.get("metrics") or {}).items():
         row[f"metrics.{key}"] = value
     return row
+
+
+def WithinGoal(record: dict) -> bool | None:
+    """Whether a task's final errors are all within GOAL_TOLERANCE (None
+    for a task with no final errors: refused or crashed)."""
+    final = record.get("final_error") or {}
+    values = [final.get(key) for key in GOAL_TOLERANCE]
+    if not all(_IsNumber(v) for v in values):
+        return None
+    return all(
+        v <= tol for v, tol in zip(values, GOAL_TOLERANCE.values(), strict=True)
+    )
 
 
 def FailureTable(records: list) -> list[dict]:
@@ -221,6 +247,11 @@ def SweepStats(records: list) -> dict:
         "coupling": Couplings(records),
         "counts": counts,
         "success_rate": len(converged) / len(ran) if ran else None,
+        "goal_tolerance": dict(GOAL_TOLERANCE),
+        "within_goal": sum(WithinGoal(r) is True for r in ran),
+        "within_goal_rate": (
+            sum(WithinGoal(r) is True for r in ran) / len(ran) if ran else None
+        ),
         "refused_share": counts["refused"] / len(records) if records else None,
         "final_error": {},
         "final_error_converged": {},
@@ -286,6 +317,24 @@ def SummaryTable(stats: dict, *, markdown: bool = True) -> str:
         headers=["quantity", "tasks", "n", "median", "p95"],
         markdown=markdown,
         float_format=".3g",
+    )
+
+
+def _RatesLine(stats: dict) -> str:
+    """One sentence: tasks, refused, converged and within the goal."""
+    counts = stats["counts"]
+    ran = stats["num_tasks"] - counts["refused"]
+
+    def Share(n):
+        return f"{n}/{ran} ({100 * n / ran:.0f}%)" if ran else "-"
+
+    goal = stats["goal_tolerance"]
+    return (
+        f"{stats['num_tasks']} tasks, {counts['refused']} refused; of the "
+        f"{ran} that ran, converged {Share(counts['converged'])}, final "
+        f"errors within {1e3 * goal['radius_m']:g} mm / "
+        f"{1e3 * goal['center_m']:g} mm / {goal['normal_deg']:g} deg "
+        f"{Share(stats['within_goal'])}."
     )
 
 
