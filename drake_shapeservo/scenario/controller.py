@@ -17,7 +17,7 @@ import numbers
 import typing
 
 from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
-from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.common.errors import ConfigFieldError
 from drake_shapeservo.robot.ur3 import (
     UR3_MAX_TOOL_ANGULAR_SPEED,
     UR3_MAX_TOOL_SPEED,
@@ -38,18 +38,13 @@ PARAMETRIZATIONS: tuple[str, ...] = typing.get_args(Parametrization)
 """The values of :data:`Parametrization`, in order."""
 
 
-class ControllerConfigError(ShapeServoError, ValueError):
+class ControllerConfigError(ConfigFieldError):
     """A ControllerConfig field is out of range or not one of its options.
 
-    Attributes:
-      field: the name of the offending field, e.g. ``"gains"``.
-      problem: what is wrong with it and what to do.
+    Attributes: as ConfigFieldError's (``field``, ``problem``).
     """
 
-    def __init__(self, field: str, problem: str) -> None:
-        super().__init__(f"ControllerConfig.{field}: {problem}")
-        self.field = field
-        self.problem = problem
+    config_name = "ControllerConfig"
 
 
 @dc.dataclass

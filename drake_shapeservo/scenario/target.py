@@ -12,7 +12,7 @@ from drake_shapeservo.common.arc_feature import (
     NUM_ARC_FEATURES,
     RADIUS,
 )
-from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.common.errors import ConfigFieldError
 
 NORMAL_EXACT_TOLERANCE = 1e-4
 """An explicit target's normal with ``||n| - 1|`` up to this is used as
@@ -65,18 +65,13 @@ class TargetConfig:
     feasibility_tolerance: float = 0.005
 
 
-class TargetConfigError(ShapeServoError, ValueError):
+class TargetConfigError(ConfigFieldError):
     """A TargetConfig field cannot describe a target.
 
-    Attributes:
-      field: the name of the offending field, e.g. ``"y_desired"``.
-      problem: what is wrong with it and what to do.
+    Attributes: as ConfigFieldError's (``field``, ``problem``).
     """
 
-    def __init__(self, field: str, problem: str) -> None:
-        super().__init__(f"TargetConfig.{field}: {problem}")
-        self.field = field
-        self.problem = problem
+    config_name = "TargetConfig"
 
 
 class TargetNormalizedWarning(UserWarning):
