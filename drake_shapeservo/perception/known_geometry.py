@@ -43,9 +43,9 @@ from pydrake.systems.framework import DiagramBuilder
 from drake_shapeservo.robot.ur3 import (
     BASE_FRAME_NAME,
     UR3_BODY_NAMES,
-    UR3_DH,
     UR3_NUM_JOINTS,
     AddUr3,
+    Ur3DhFrameMatrices,
     X_Tool0Grasp,
 )
 from drake_shapeservo.scenario.perception import CloudProcessingError
@@ -154,28 +154,6 @@ def _PoseMatrix(X: RigidTransform) -> np.ndarray:
     return X.GetAsMatrix4()
 
 
-def _DhFrameMatrices(q: np.ndarray) -> np.ndarray:
-    """(7, 4, 4): DH frames 0..6 in the base frame at q (pure numpy)."""
-    frames = np.empty((UR3_NUM_JOINTS + 1, 4, 4))
-    frames[0] = np.eye(4)
-    X = np.eye(4)
-    for i, ((theta0, a, d, alpha), qi) in enumerate(
-        zip(UR3_DH, q, strict=True)
-    ):
-        ct, st = np.cos(theta0 + qi), np.sin(theta0 + qi)
-        ca, sa = np.cos(alpha), np.sin(alpha)
-        X = X @ np.array(
-            [
-                [ct, -st * ca, st * sa, a * ct],
-                [st, ct * ca, -ct * sa, a * st],
-                [0.0, sa, ca, d],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-        frames[i + 1] = X
-    return frames
-
-
 @functools.cache
 def _Ur3Shapes() -> tuple[BodyShape, ...]:
     """The perception shapes of models/ur3/ur3_with_gripper.sdf, each in the
@@ -191,7 +169,7 @@ def _Ur3Shapes() -> tuple[BodyShape, ...]:
     # assignment shows in tests/test_self_filter.py.
     q = np.linspace(0.3, 1.3, UR3_NUM_JOINTS)
     plant.SetPositions(context, instance, q)
-    X_BDh = _DhFrameMatrices(q)
+    X_BDh = Ur3DhFrameMatrices(q)
     base = plant.GetFrameByName(BASE_FRAME_NAME, instance)
     frame_of = {BASE_FRAME_NAME: 0}
     frame_of.update({n: i + 1 for i, n in enumerate(UR3_BODY_NAMES)})
@@ -291,12 +269,12 @@ class Ur3BodyModel:
 
     def ShapePosesInWorld(self, q) -> np.ndarray:
         """(K, 4, 4): every shape's pose X_WS at joint positions q [rad]."""
-        X_WDh = self._X_WB @ _DhFrameMatrices(_CheckJoints(q))
+        X_WDh = self._X_WB @ Ur3DhFrameMatrices(_CheckJoints(q))
         return X_WDh[self._frames] @ self._X_KS
 
     def X_WE(self, q) -> np.ndarray:
         """(4, 4): the grasp frame E in W at q, as the model places it."""
-        return self._X_WB @ _DhFrameMatrices(_CheckJoints(q))[-1] @ self._X_6E
+        return self._X_WB @ Ur3DhFrameMatrices(_CheckJoints(q))[-1] @ self._X_6E
 
     def InsideRobot(self, points_W: np.ndarray, q) -> np.ndarray:
         """Mask (N,) of points inside the inflated robot at q.
@@ -312,7 +290,7 @@ class Ur3BodyModel:
         inside = np.zeros(len(points_W), dtype=bool)
         if len(points_W) == 0:
             return inside
-        X_WDh = self._X_WB @ _DhFrameMatrices(q)
+        X_WDh = self._X_WB @ Ur3DhFrameMatrices(q)
         X_WS = X_WDh[self._frames] @ self._X_KS
         # Cull the shapes whose bounding sphere misses the points' box
         # (column by column: numpy reduces an (N, 3) array along axis 0

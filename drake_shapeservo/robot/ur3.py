@@ -236,6 +236,32 @@ def _DhTransform(theta: float, a: float, d: float, alpha: float) -> np.ndarray:
     )
 
 
+def Ur3DhFrameMatrices(q) -> np.ndarray:
+    """The poses of all DH frames in the base frame, as 4x4 matrices.
+
+    The array form of :func:`Ur3DhFrames`, for per-frame numpy work (the
+    perception self filter) that would only unpack RigidTransforms again.
+
+    Args:
+        q: The six joint angles, rad.
+
+    Returns:
+        (7, 4, 4): entry i is X_Bi, the pose of DH frame i in the base frame
+        B (= DH frame 0); entry 0 is the identity.
+
+    Raises:
+        Ur3ConfigurationError: If q is not six finite numbers.
+    """
+    q = _CheckQ(q)
+    frames = np.empty((UR3_NUM_JOINTS + 1, 4, 4))
+    frames[0] = np.eye(4)
+    for i, ((theta0, a, d, alpha), qi) in enumerate(
+        zip(UR3_DH, q, strict=True)
+    ):
+        frames[i + 1] = frames[i] @ _DhTransform(theta0 + qi, a, d, alpha)
+    return frames
+
+
 def Ur3DhFrames(q) -> list[RigidTransform]:
     """Computes the poses of all DH frames in the base frame.
 
@@ -249,13 +275,7 @@ def Ur3DhFrames(q) -> list[RigidTransform]:
     Raises:
         Ur3ConfigurationError: If q is not six finite numbers.
     """
-    q = _CheckQ(q)
-    X = np.eye(4)
-    frames = [RigidTransform(X)]
-    for (theta0, a, d, alpha), qi in zip(UR3_DH, q, strict=True):
-        X = X @ _DhTransform(theta0 + qi, a, d, alpha)
-        frames.append(RigidTransform(X))
-    return frames
+    return [RigidTransform(X) for X in Ur3DhFrameMatrices(q)]
 
 
 def Ur3DhForwardKinematics(q) -> RigidTransform:
