@@ -25,6 +25,10 @@ from drake_shapeservo.mechanics.rod_kinematics import (
     RodJointPositionsForCenterline,
     RodJointStiffnesses,
 )
+from drake_shapeservo.mechanics.rod_stiffness import (
+    CalcConstrainedLowestStiffness,
+    CalcRodLoadedStiffness,
+)
 from drake_shapeservo.scenario.rod import RodConfig
 
 
@@ -271,8 +275,9 @@ def SolveRodEquilibrium(
 
 
 # The stability check of SolveRodEquilibrium: an equilibrium whose lowest
-# stiffness is below -_UNSTABLE_STIFFNESS k_b is unstable (the forward
-# differences that estimate it err by ~1e-7 k_b); the solve restarts from
+# stiffness is below -_UNSTABLE_STIFFNESS k_b is unstable (a margin for
+# the end reaction's least-squares fit at a rest shape solved only to the
+# acceptance tolerance); the solve restarts from
 # it _RESTART_STEP rad (largest joint change) along the softest direction,
 # at most _MAX_UNSTABLE_RESTARTS times.
 _UNSTABLE_STIFFNESS = 1e-5
@@ -313,33 +318,21 @@ def _LowestStiffness(
 ) -> tuple[float, np.ndarray]:
     """The lowest stiffness [N m/rad] of the rod at the equilibrium q and
     its direction (unit joint-angle vector): the smallest eigenvalue of the
-    Hessian of the Lagrangian V(q) - lambda . c(q), restricted to the
-    directions that keep the end constraint (all directions for a free
-    end). Negative: the equilibrium is unstable. The Hessian comes from
-    forward differences of the Lagrangian's gradient."""
-    n = len(q)
+    energy's second variation along the end constraint (all directions for
+    a free end), from the analytic loaded stiffness at the best-fit end
+    reaction (`rod_stiffness`). Negative: the equilibrium is unstable."""
+    kinematics = statics.Kinematics(q)
     if X_WG is None:
-
-        def grad_L(x):
-            return statics.Gradient(x)
-
-        Z = np.eye(n)
-    else:
-        _, c_jac = _EndPoseConstraint(statics, X_WG)
-        C = c_jac(q)
-        multipliers, *_ = np.linalg.lstsq(C.T, statics.Gradient(q), rcond=None)
-
-        def grad_L(x):
-            return statics.Gradient(x) - c_jac(x).T @ multipliers
-
-        # Orthonormal basis of the null space of the constraint Jacobian.
-        Z = np.linalg.svd(C)[2][C.shape[0] :].T
-    h = 1e-7
-    g0 = grad_L(q)
-    H = np.column_stack([(grad_L(q + h * e) - g0) / h for e in np.eye(n)])
-    H = 0.5 * (H + H.T)
-    eigenvalues, eigenvectors = np.linalg.eigh(Z.T @ H @ Z)
-    return float(eigenvalues[0]), Z @ eigenvectors[:, 0]
+        S = CalcRodLoadedStiffness(
+            statics.config, kinematics, np.zeros(6), statics.g_W
+        )
+        return CalcConstrainedLowestStiffness(S, None)
+    J_G = CalcRodEndJacobian(kinematics)
+    reaction, *_ = np.linalg.lstsq(J_G.T, statics.Gradient(q), rcond=None)
+    S = CalcRodLoadedStiffness(
+        statics.config, kinematics, reaction, statics.g_W
+    )
+    return CalcConstrainedLowestStiffness(S, J_G)
 
 
 def _CheckEndGap(

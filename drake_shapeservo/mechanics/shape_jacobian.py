@@ -35,13 +35,9 @@ from drake_shapeservo.mechanics.rod_kinematics import (
     GRAVITY_W,
     CalcCenterlinePointJacobian,
     CalcCenterlinePoints,
-    CalcRodCenterOfMassMoments,
     CalcRodEndJacobian,
     CalcRodKinematics,
     CenterlineArcLengths,
-    Cross,
-    RodJointStiffnesses,
-    RodKinematics,
     RodModelError,
 )
 from drake_shapeservo.mechanics.rod_statics import (
@@ -52,7 +48,21 @@ from drake_shapeservo.mechanics.rod_statics import (
     _RodStatics,
     _VerifyEquilibrium,
 )
+from drake_shapeservo.mechanics.rod_stiffness import (
+    CalcConstrainedLowestStiffness,
+    CalcRodLoadedStiffness,
+)
 from drake_shapeservo.scenario.rod import RodConfig
+
+__all__ = [
+    "DEFAULT_NUM_CENTERLINE_POINTS",
+    "CalcRestShapeDerivatives",
+    "CalcRodLoadedStiffness",
+    "CalcRodShapeJacobian",
+    "RodShapeJacobian",
+    "SingularRestShapeError",
+    "TrackRodEquilibrium",
+]
 
 DEFAULT_NUM_CENTERLINE_POINTS = 10
 """M, the centreline points of the shape Jacobian (issue 11's default)."""
@@ -88,62 +98,6 @@ class RodShapeJacobian:
     J: np.ndarray
     dq_dV: np.ndarray
     dwrench_dV: np.ndarray
-
-
-def _Skew(v: np.ndarray) -> np.ndarray:
-    """[v]x, shape (..., 3, 3), of vectors v (..., 3)."""
-    S = np.zeros((*v.shape[:-1], 3, 3))
-    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
-    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
-    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
-    return S
-
-
-def CalcRodLoadedStiffness(
-    config: RodConfig,
-    kinematics: RodKinematics,
-    end_wrench: np.ndarray,
-    g_W: np.ndarray,
-) -> np.ndarray:
-    """S = d/dq (K q - tau_g(q) - J_G(q)^T w) at fixed w, (n, n) [N m/rad].
-
-    Joint j at node i (axis a_j, through p_i) carries the moment
-    m_i = r_i x g + tau + (p_G - p_i) x f of what lies beyond node i (r_i
-    the first moment of the mass beyond it about p_i), so F_j = k_j q_j -
-    a_j . m_i. Turning joint l (node i') by dq turns everything beyond it
-    about a_l: a_j changes by a_l x a_j when l precedes j, and m_i by
-    B_m a_l, B_m = [g]x [r_m]x + [f]x [p_G - p_m]x, m = max(i, i') (the
-    part of the rod both joints carry).
-
-    Args:
-        config: The rod.
-        kinematics: The rod's configuration (`CalcRodKinematics`).
-        end_wrench: [tau (3) N m; f (3) N] the grasp applies, in W at G.
-        g_W: Gravity [m/s^2] in W (zero for none).
-
-    Returns:
-        The loaded stiffness, not symmetric in general (the end wrench
-        is held fixed in W, a non-conservative load for rotations).
-    """
-    stiffness = RodJointStiffnesses(config)
-    n = len(stiffness)
-    node = np.arange(n) // 3
-    axes = kinematics.axes_W
-    _, r = CalcRodCenterOfMassMoments(config, kinematics)
-    tau, f = np.asarray(end_wrench[:3]), np.asarray(end_wrench[3:])
-    lever = kinematics.p_WN[-1] - kinematics.p_WN
-    moment = Cross(r, g_W) + tau + Cross(lever, f)
-    B = _Skew(g_W) @ _Skew(r) + _Skew(f) @ _Skew(lever)
-    # The axes' turn: -(a_l x a_j) . m_i = -a_l . (a_j x m_i), l < j.
-    turn = Cross(axes, moment[node]) @ axes.T
-    S = -np.tril(turn, -1)
-    # The moments' change: -a_j . B_max(i, i') a_l.
-    B_ahead = np.einsum("lab,lb->la", B[node], axes)  # B_i' a_l
-    B_here = np.einsum("jab,ja->jb", B[node], axes)  # B_i^T a_j
-    ahead = node[None, :] >= node[:, None]
-    S -= np.where(ahead, axes @ B_ahead.T, B_here @ axes.T)
-    S[np.diag_indices(n)] += stiffness
-    return S
 
 
 def CalcRestShapeDerivatives(
@@ -340,9 +294,7 @@ def TrackRodEquilibrium(
             f"{np.linalg.norm(error[:3]):.3g} rad off). The grasp moved too "
             "far for tracking: solve with SolveRodEquilibrium."
         )
-    Z = np.linalg.svd(J_G)[2][6:].T
-    reduced = Z.T @ (0.5 * (S + S.T)) @ Z
-    lowest = float(np.linalg.eigvalsh(reduced)[0])
+    lowest, _ = CalcConstrainedLowestStiffness(S, J_G)
     return _VerifyEquilibrium(
         statics, q, X_WG, tolerance, "tracked by Newton steps", lowest
     )
