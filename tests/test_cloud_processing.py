@@ -303,3 +303,56 @@ def test_large_clusters_drop_small_detached_clutter():
     assert (
         LargeClusters(np.zeros((0, 3)), radius=0.01, min_fraction=0.1).size == 0
     )
+
+
+def _ClusterMaskReference(points, radius, min_fraction, k):
+    """LargeClusters as first written: the kNN links as a COO graph."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from drake_shapeservo.perception.cloud_processing import (
+        NearestNeighbours,
+    )
+
+    n = len(points)
+    distances, indices = NearestNeighbours(points, k)
+    linked = distances[:, 1:] < radius
+    rows = np.repeat(np.arange(n), distances.shape[1] - 1)[linked.ravel()]
+    cols = indices[:, 1:][linked]
+    graph = coo_matrix(
+        (np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n)
+    )
+    _, labels = connected_components(graph, directed=False)
+    return np.bincount(labels)[labels] >= min_fraction * n
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(2, 300),
+    blobs=st.integers(1, 6),
+    k=st.sampled_from([1, 3, 6, 8]),
+)
+def test_large_clusters_matches_the_coo_graph_reference(seed, n, blobs, k):
+    # The CSR graph built straight from the neighbour table links the same
+    # pairs as the COO graph did, including a table of fewer than k
+    # neighbours (n <= k: missing entries are index n at distance inf).
+    from drake_shapeservo.perception.cloud_processing import (
+        LargeClusters,
+        NearestNeighbours,
+    )
+
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-0.1, 0.1, (blobs, 3))
+    points = centres[rng.integers(0, blobs, n)] + rng.normal(
+        0.0, rng.uniform(0.002, 0.02), (n, 3)
+    )
+    fraction = rng.uniform(0.05, 0.6)
+    expected = _ClusterMaskReference(points, 0.012, fraction, k)
+    dut = LargeClusters(
+        points,
+        radius=0.012,
+        min_fraction=fraction,
+        neighbours=NearestNeighbours(points, k),
+    )
+    np.testing.assert_array_equal(dut, expected)

@@ -53,7 +53,7 @@ import dataclasses
 
 import numpy as np
 from pydrake.math import RigidTransform
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -376,11 +376,13 @@ def LargeClusters(
         neighbours if neighbours is not None else NearestNeighbours(points, 6)
     )
     linked = distances[:, 1:] < radius
-    rows = np.repeat(np.arange(n), distances.shape[1] - 1)[linked.ravel()]
-    cols = indices[:, 1:][linked]
-    graph = coo_matrix(
-        (np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n)
-    )
+    # The graph in CSR form straight from the table (row i: the linked
+    # neighbours of point i, in table order), float64 as csgraph wants it:
+    # no COO -> CSR sort and no dtype conversion.
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.count_nonzero(linked, axis=1), out=indptr[1:])
+    cols = indices[:, 1:][linked].astype(np.int32)
+    graph = csr_matrix((np.ones(cols.size), cols, indptr), shape=(n, n))
     _, labels = connected_components(graph, directed=False)
     sizes = np.bincount(labels)
     return sizes[labels] >= min_fraction * len(points)
