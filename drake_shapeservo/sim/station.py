@@ -34,6 +34,7 @@ torque to stand still, holding the arm's weight and the rod's push
 """
 
 import dataclasses as dc
+import re
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -450,7 +451,12 @@ def _AddScene(plant: MultibodyPlant, scenario: Scenario):
             if scenario.scene.startswith("package://")
             else scenario.scene
         )
-        ProcessModelDirectives(directives, plant, parser)
+        models = SdfModelTexts(directives, parser.package_map())
+        if models is None:
+            ProcessModelDirectives(directives, plant, parser)
+        else:
+            for text in models:
+                parser.AddModelsFromString(text, "sdf")
     except RuntimeError as e:
         raise StationBuildError(
             f"scenario '{scenario.name}': scene '{scenario.scene}': {e}"
@@ -477,3 +483,62 @@ def _AddScene(plant: MultibodyPlant, scenario: Scenario):
         frames[model] = plant.GetFrameByName(frame, instance)
         plant.WeldFrames(plant.world_frame(), frames[model], X_WP)
     return plant.GetModelInstanceByName("ur3"), frames["rod_clamp"]
+
+
+# The first <model name="..."> of an SDF text, and every <uri>.
+_SDF_MODEL_NAME = re.compile(r"""<model\s+name\s*=\s*(["'])([^"']*)\1""")
+_SDF_URI = re.compile(r"<uri>\s*([^<]*?)\s*</uri>")
+_XML_COMMENT = re.compile(r"<!--.*?-->", re.DOTALL)
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def SdfModelTexts(directives, package_map) -> list[str] | None:
+    """The scene's models as SDF texts to parse, or None to process the
+    directives as they are (ProcessModelDirectives).
+
+    Drake's parser spends about 0.1 s in libsdformat on every SDF *file*
+    it loads, and about 1 ms on the same model given as a string (its
+    package:// includes resolved the same way), so a station build parses
+    the scene's SDF models from their texts. That is the same model
+    exactly when the directives only add models (no welds, frames, filter
+    groups, nested directives, default positions), from package:// SDF
+    files whose every ``<uri>`` is a package:// URL (a relative one would
+    be relative to the file): each text is then the file's with its model
+    renamed as the directive names it, as ProcessModelDirectives names it.
+    Anything else returns None. tests/test_station.py checks both paths
+    build the same plant and render the same images.
+
+    Args:
+        directives: LoadModelDirectives' result.
+        package_map: the parser's PackageMap (resolves package:// URLs).
+    """
+    texts = []
+    for directive in directives.directives:
+        add = directive.add_model
+        if (
+            add is None
+            or directive.add_weld is not None
+            or directive.add_frame is not None
+            or directive.add_directives is not None
+            or directive.add_model_instance is not None
+            or directive.add_collision_filter_group is not None
+            or add.default_joint_positions
+            or add.default_free_body_pose
+            or not add.file.startswith("package://")
+            or not add.file.endswith(".sdf")
+            or not _PLAIN_NAME.fullmatch(add.name)
+        ):
+            return None
+        with open(package_map.ResolveUrl(add.file), encoding="utf-8") as f:
+            text = f.read()
+        # Blank the comments (same length) so that none is searched.
+        bare = _XML_COMMENT.sub(lambda m: " " * len(m.group()), text)
+        if any(
+            not uri.startswith("package://") for uri in _SDF_URI.findall(bare)
+        ):
+            return None
+        name = _SDF_MODEL_NAME.search(bare)
+        if name is None:
+            return None
+        texts.append(text[: name.start(2)] + add.name + text[name.end(2) :])
+    return texts
