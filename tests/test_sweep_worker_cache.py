@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_shapeservo.scenario import RodConfig
+from drake_shapeservo.scenario import LoadScenario, RodConfig
 from drake_shapeservo.sim import holding_torque, rod, station
 from drake_shapeservo.sim.rod import RodEquilibriumError
 from drake_shapeservo.sweep import worker_cache
@@ -65,12 +65,41 @@ def test_memo_keeps_no_failed_solve():
 
 def test_install_puts_the_memo_where_the_station_solves(monkeypatch):
     monkeypatch.setattr(worker_cache, "_memo", None)
-    monkeypatch.setattr(station, "SolveRodEquilibrium", rod.SolveRodEquilibrium)
-    monkeypatch.setattr(
-        holding_torque, "SolveRodEquilibrium", rod.SolveRodEquilibrium
+    previous = station.SetRestShapeSolver(None)
+    try:
+        memo = InstallWorkerCaches()
+        assert InstallWorkerCaches() is memo
+        assert station.GetRestShapeSolver() is memo
+        # Through the station's hook, not by replacing module attributes.
+        assert station.SolveRodEquilibrium is rod.SolveRodEquilibrium
+        assert holding_torque.SolveRodEquilibrium is rod.SolveRodEquilibrium
+    finally:
+        station.SetRestShapeSolver(previous)
+    assert station.SetRestShapeSolver(None) is previous
+
+
+def _StationState(scenario):
+    """A station's initial state and what its build computed."""
+    diagram, parts = station.MakeSimulatedStation(scenario)
+    context = diagram.CreateDefaultContext()
+    plant_context = parts.plant.GetMyContextFromRoot(context)
+    return (
+        parts.initial_rod_positions.tobytes(),
+        parts.X_WE0.GetAsMatrix34().tobytes(),
+        repr(parts.holding_torque_ratio),
+        parts.plant.GetPositionsAndVelocities(plant_context).tobytes(),
     )
-    memo = InstallWorkerCaches()
-    assert InstallWorkerCaches() is memo
-    assert station.SolveRodEquilibrium is memo
-    assert holding_torque.SolveRodEquilibrium is memo
-    assert rod.SolveRodEquilibrium is not memo
+
+
+def test_stations_are_the_same_with_and_without_the_memo():
+    scenario = LoadScenario("paper_bend")
+    memo = worker_cache._RestShapeMemo(rod.SolveRodEquilibrium, max_size=4)
+    without = _StationState(scenario)
+    previous = station.SetRestShapeSolver(memo)
+    try:
+        first = _StationState(scenario)  # Solved, kept.
+        second = _StationState(scenario)  # From the memo.
+    finally:
+        station.SetRestShapeSolver(previous)
+    assert (memo.misses, memo.hits) == (1, 1)
+    assert first == without and second == without

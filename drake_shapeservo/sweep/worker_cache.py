@@ -7,18 +7,20 @@ q0 and the loop's own, again at q0. Each solves the rod's rest shape
 a third of a station's build), so the one at q0 is solved twice per task
 (benchmarks/task_breakdown.py measures it).
 
-:func:`InstallWorkerCaches` puts a memo in front of SolveRodEquilibrium in
-the modules that call it (sim.station, sim.holding_torque), in this
-process. It is safe: the solve is a pure, deterministic function of its
-arguments (the rod's config, the clamp and grasp poses, gravity and the
-solver options), the memo is keyed by their exact values (every float by
-its repr, the poses by their matrices, bit for bit), and each call gets
+:func:`InstallWorkerCaches` makes the station builds of this process solve
+rest shapes through a memo (sim.station.SetRestShapeSolver, the station's
+own hook for this). It is safe: the solve is a pure, deterministic function
+of its arguments (the rod's config, the clamp and grasp poses, gravity and
+the solver options), the memo is keyed by their exact values (every float
+by its repr, the poses by their matrices, bit for bit), and each call gets
 its own deep copy of the solution, so no caller can change another's. A
 failed solve raises as before and is not kept. The memo holds the
 :data:`MAX_REST_SHAPES` most recent solutions.
 
-A worker's imports need no code here: the forkserver preloads the closed
-loop (sweep.executors), so every worker starts with them done.
+The scene's models need no cache here: a station parses its SDF models
+from their texts (sim.station.SdfModelTexts), about 1 ms each. A worker's
+imports need no code here either: the forkserver preloads the closed loop
+(sweep.executors), so every worker starts with them done.
 """
 
 import collections
@@ -31,11 +33,6 @@ from pydrake.math import RigidTransform
 
 MAX_REST_SHAPES = 16
 """Rest shapes kept (a task needs 2 or 3; a few tasks' worth)."""
-
-_CALLERS = (
-    "drake_shapeservo.sim.station",
-    "drake_shapeservo.sim.holding_torque",
-)
 
 
 class _RestShapeMemo:
@@ -99,20 +96,15 @@ _memo: _RestShapeMemo | None = None
 
 
 def InstallWorkerCaches() -> _RestShapeMemo:
-    """Puts the rest-shape memo in place in this process (once; later
-    calls return the installed memo). Returns it (``hits``, ``misses``,
-    ``Clear()``)."""
+    """Makes this process's station builds solve rest shapes through the
+    memo (once; later calls return the installed memo). Returns it
+    (``hits``, ``misses``, ``Clear()``)."""
     global _memo
     if _memo is not None:
         return _memo
-    import importlib
+    from drake_shapeservo.sim.rod import SolveRodEquilibrium
+    from drake_shapeservo.sim.station import SetRestShapeSolver
 
-    from drake_shapeservo.sim import rod
-
-    memo = _RestShapeMemo(rod.SolveRodEquilibrium, MAX_REST_SHAPES)
-    for name in _CALLERS:
-        module = importlib.import_module(name)
-        if module.SolveRodEquilibrium is rod.SolveRodEquilibrium:
-            module.SolveRodEquilibrium = memo
-    _memo = memo
-    return memo
+    _memo = _RestShapeMemo(SolveRodEquilibrium, MAX_REST_SHAPES)
+    SetRestShapeSolver(_memo)
+    return _memo
