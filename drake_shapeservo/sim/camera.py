@@ -63,6 +63,7 @@ from pydrake.geometry import (
     FrameId,
     FramePoseVector,
     GeometryFrame,
+    GeometryId,
     GeometryInstance,
     MakeRenderEngineVtk,
     RenderCameraCore,
@@ -434,7 +435,11 @@ def _CopyGeometry(inspector, geometry, id_value: int | None):
         )
 
     copy = Make()
-    while id_value is not None and copy.id().get_value() < id_value:
+    if id_value is not None and copy.id().get_value() < id_value:
+        # Take the ids in between bare, from the same counter (no shape
+        # copied for each), then make the copy.
+        for _ in range(id_value - copy.id().get_value() - 1):
+            GeometryId.get_new_id()
         copy = Make()
     if id_value is not None and copy.id().get_value() != id_value:
         raise RuntimeError(
