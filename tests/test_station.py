@@ -25,7 +25,6 @@ from drake_shapeservo.sim.holding_torque import (
 from drake_shapeservo.sim.rod import AddRod
 from drake_shapeservo.sim.station import (
     GraspPoseAt,
-    InitialRodNodes,
     MakeSimulatedStation,
     RodCenterlineOutput,
     StationBuildError,
@@ -303,15 +302,3 @@ def test_centerline_output_reads_only_its_contexts_input():
     np.testing.assert_array_equal(
         dut.get_output_port().Eval(first), Expected(0.0)
     )
-
-
-def test_initial_rod_nodes_are_the_centerline_of_the_default_context(built):
-    # The build's camera check reads these instead of the station's
-    # default context (which clones the camera's render engine).
-    dut, parts = built
-    expected = dut.GetOutputPort("rod.centerline").Eval(
-        dut.CreateDefaultContext()
-    )
-    nodes = InitialRodNodes(parts.plant, parts.rod)
-    assert nodes.shape == (parts.rod.config.num_segments + 1, 3)
-    np.testing.assert_array_equal(nodes.reshape(-1), expected)

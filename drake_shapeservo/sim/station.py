@@ -341,7 +341,9 @@ def MakeSimulatedStation(
     station.set_name("station")
 
     # The camera must see the rod at the start.
-    CheckCameraSeesRod(scenario, InitialRodNodes(plant, rod))
+    context = station.CreateDefaultContext()
+    nodes = station.GetOutputPort("rod.centerline").Eval(context).reshape(-1, 3)
+    CheckCameraSeesRod(scenario, nodes)
     parts = StationParts(
         plant=plant,
         ur3=ur3,
@@ -351,21 +353,6 @@ def MakeSimulatedStation(
         holding_torque_ratio=holding_torque_ratio,
     )
     return station, parts
-
-
-def InitialRodNodes(plant: MultibodyPlant, rod: RodModel) -> np.ndarray:
-    """The rod's node positions (N+1, 3) in W in the plant's default state,
-    as the station's ``rod.centerline`` gives them in its default context.
-
-    From a context of the plant alone: the station's own would clone the
-    camera's render engine (30 ms a build).
-    """
-    poses = plant.get_body_poses_output_port().Eval(
-        plant.CreateDefaultContext()
-    )
-    return np.array(
-        [poses[b.index()].translation() for b in (*rod.segments, rod.end_body)]
-    )
 
 
 def _CheckedInitialJoints(scenario: Scenario) -> np.ndarray:
