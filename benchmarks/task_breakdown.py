@@ -26,7 +26,7 @@ Phases, timed by wrapping the project's functions in the child process
 
 and, inside those ("of which"): every rest-shape solve
 (sim.rod.SolveRodEquilibrium), model parsing (robot.ur3.AddUr3 and the
-station's scene directives), controller plants
+station's scene models, sim.station._AddScene), controller plants
 (robot.ur3.MakeUr3ControllerPlant), and station builds
 (sim.station.MakeSimulatedStation), each with its number of calls.
 """
@@ -72,9 +72,9 @@ PARTS = (
     ("rest-shape solves", "drake_shapeservo.sim.rod", "SolveRodEquilibrium"),
     ("UR3 model parsing", "drake_shapeservo.robot.ur3", "AddUr3"),
     (
-        "scene directives parsing",
+        "scene models parsing",
         "drake_shapeservo.sim.station",
-        "ProcessModelDirectives",
+        "_AddScene",
     ),
     (
         "controller plants",
