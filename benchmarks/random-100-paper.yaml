@@ -58,9 +58,19 @@
 # task that converges in 3 s simulates about 7 s, not 25; its convergence
 # time, outcome and final errors are those of the full 25 s run. Tasks
 # that do not converge run the whole 25 s. A task's scenario.yaml, rerun
-# with `simulate --scenario-file`, runs the full 25 s. The perception crop
-# box is wider than paper_bend's below and behind the clamp, for the
-# longest rods.
+# with `simulate --scenario-file`, runs the full 25 s.
+#
+# Perception has no box: the automatic crop (docs/design.md 6, "No box"),
+# the spheroid a rod clamped at F and held at G can lie in, per frame, and
+# the UR3's own shapes dropped at the measured joints. A fixed box around
+# every task's rod took in the wrist wherever a tilted target lowered it
+# into the box (about 300 of 2300 points in task 10's frames), and the
+# fit then jumped between two arcs.
+#
+# Only tasks a UR3 can hold: a task whose start or taught target needs
+# more than a joint's rated torque (the arm's weight and the rod's push,
+# sim/holding_torque.py) is drawn again, its rod and grasps (holding);
+# each task records its largest holding-torque ratio at both.
 base_scenario: paper_bend
 num_tasks: 100
 seed: 100
@@ -74,8 +84,8 @@ vary:
   camera.config.subpixel: 0.08
   camera.config.baseline: 0.055
   camera.config.dropout_probability: 0.01
-  perception.box_min: !DeterministicVector {value: [-0.75, 0.12, -0.60]}
-  perception.box_max: !DeterministicVector {value: [0.20, 0.50, 0.04]}
+  perception.box_min: !DeterministicVector {value: []}
+  perception.box_max: !DeterministicVector {value: []}
   faults.camera_translation_error: !UniformVector
     min: [-0.00577, -0.00577, -0.00577]
     max: [0.00577, 0.00577, 0.00577]
@@ -103,6 +113,8 @@ stop_when_converged_for: 3.0
 rod_limits:
   damping_time_constant: 0.0048
   max_bending_moment: 5.0
+holding:
+  max_torque_ratio: 1.0
 target_grasp:
   translation: !UniformVector
     min: [-0.046, -0.046, -0.046]

@@ -31,6 +31,7 @@ from drake_shapeservo.robot.ur3 import (
     MakeUr3ControllerPlant,
 )
 from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.sim.faults import TrueClampPose
 from drake_shapeservo.sim.rod import SolveRodEquilibrium
 
 
@@ -146,6 +147,38 @@ def CalcHoldingTorques(
         end_wrench=end_wrench,
         ratios=np.abs(torques) / UR3_JOINT_EFFORT_LIMITS,
     )
+
+
+def CalcTrueHoldingTorques(scenario: Scenario, q: np.ndarray) -> HoldingTorques:
+    """The holding torques at q as the simulated station has them.
+
+    `CalcHoldingTorques` with the rod's rest shape solved between the
+    clamp where it truly is (sim.faults.TrueClampPose: X_WF moved by
+    ``faults.clamp_position_error``) and the grasp pose for q, the rest
+    shape `sim.station.MakeSimulatedStation` builds and checks (there at
+    robot.q0; a taught target's measurement builds it at q_taught). A
+    sweep's sampling calls it to keep only tasks the UR3 can hold.
+
+    Raises:
+        RodEquilibriumError: the rod has no rest shape with its end at the
+            grasp pose for q.
+    """
+    q = np.asarray(q, dtype=float).reshape(UR3_NUM_JOINTS)
+    plant = MakeUr3ControllerPlant(
+        X_WBase=scenario.robot.X_WBase.GetDeterministicValue()
+    )
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q)
+    X_WG = plant.CalcRelativeTransform(
+        context, plant.world_frame(), plant.GetFrameByName(GRASP_FRAME_NAME)
+    )
+    rest = SolveRodEquilibrium(
+        scenario.rod,
+        TrueClampPose(scenario),
+        X_WG,
+        gravity=scenario.gravity,
+    )
+    return CalcHoldingTorques(scenario, q, end_wrench=rest.end_wrench)
 
 
 def CheckHoldingTorques(

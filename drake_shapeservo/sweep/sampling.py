@@ -14,10 +14,12 @@ explicit), keyed by the task's name, so ``drake-shapeservo simulate
 that text, the code version and the task function identifies a task's
 record.
 
-Order within a task: the ``vary`` keys (the rod drawn again while beyond
-``rod_limits``), the ``poses``, the start grasp, the clamp (from the start
-grasp and the sampled rod length), the target grasp, then the camera
-(around the rod between clamp and start grasp).
+Order within a task: the ``vary`` keys, the ``poses``, then the rod
+(drawn again while beyond ``rod_limits``), the start grasp, the clamp
+(from the start grasp and the sampled rod length), the target grasp and
+the camera (around the rod between clamp and start grasp); with
+``holding``, the rod and these placements again, continuing their
+generators, while the UR3 cannot hold the task's start or target.
 """
 
 import copy
@@ -36,7 +38,12 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 import drake_shapeservo
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.robot.ik import Ur3GraspIk, Ur3IkError
+from drake_shapeservo.robot.ur3 import UR3_JOINT_EFFORT_LIMITS, UR3_JOINT_NAMES
 from drake_shapeservo.scenario import RodConfig, Scenario, ValidateScenario
+from drake_shapeservo.sim.holding_torque import (
+    CalcTrueHoldingTorques,
+    HoldingTorqueError,
+)
 from drake_shapeservo.sweep.spec import (
     CameraCap,
     ClampPlacement,
@@ -155,13 +162,13 @@ class TaskSampler:
                 generators[key] = self._Generator(index, key)
                 parameters[key] = self._SampleValue(key, value, generators[key])
                 _SetField(scenario, key, parameters[key])
-            if self._spec.rod_limits is not None:
-                self._LimitRod(scenario, parameters, generators)
             for key, value in self._spec.poses.items():
                 X = value.Sample(self._Generator(index, key))
                 parameters[key] = _PoseParameters(X)
                 _SetField(scenario, key, Transform(X))
-            self._SamplePlacements(index, scenario, parameters)
+            self._SampleRodAndPlacements(
+                index, scenario, parameters, generators
+            )
             ValidateScenario(scenario)
         except ShapeServoError as e:
             return SweepTask(
@@ -180,6 +187,73 @@ class TaskSampler:
             scenario_yaml=yaml_dump_typed(scenario, child_name=name),
             coupling=scenario.controller.coupling,
         )
+
+    def _SampleRodAndPlacements(
+        self, index, scenario, parameters, generators
+    ) -> None:
+        """The rod within rod_limits, then the placements; with ``holding``
+        both again while the UR3 cannot hold the task (HoldingLimits).
+
+        Raises:
+          HoldingTorqueError: no draw was within holding.max_torque_ratio.
+        """
+        spec = self._spec
+        placements = {}  # The placements' generators, kept over draws.
+        rod_keys = [k for k in spec.vary if k.startswith("rod.")]
+        draws = 1 if spec.holding is None else spec.draws
+        for draw in range(1, draws + 1):
+            if draw > 1:
+                for key in rod_keys:
+                    value = spec.vary[key]
+                    parameters[key] = self._SampleValue(
+                        key, value, generators[key]
+                    )
+                    _SetField(scenario, key, parameters[key])
+            if spec.rod_limits is not None:
+                self._LimitRod(scenario, parameters, generators)
+            self._SamplePlacements(index, scenario, parameters, placements)
+            if spec.holding is None:
+                return
+            worst = self._RecordHolding(scenario, parameters, draw)
+            if worst is None:
+                return
+        where, torques = worst
+        k = int(np.argmax(torques.ratios))
+        raise HoldingTorqueError(
+            f"the UR3 cannot hold the task at its {where}: "
+            f"{abs(torques.torques[k]):.1f} N m at {UR3_JOINT_NAMES[k]}, "
+            f"{torques.ratios[k]:.2f} times its rating "
+            f"{UR3_JOINT_EFFORT_LIMITS[k]:g} N m, above "
+            f"holding.max_torque_ratio {spec.holding.max_torque_ratio:g}, "
+            f"in all {draws} draws of its rod and grasps; raise draws, or "
+            "sample softer or thinner rods.",
+            joint=UR3_JOINT_NAMES[k],
+            torque=float(torques.torques[k]),
+            rating=float(UR3_JOINT_EFFORT_LIMITS[k]),
+        )
+
+    def _RecordHolding(self, scenario, parameters, draw):
+        """Records the task's holding torques (parameters["holding_torque"]);
+        returns None when within holding.max_torque_ratio, else (where,
+        HoldingTorques) of the worst pose."""
+        poses = {"start": scenario.robot.q0}
+        if scenario.target.kind == "taught" and scenario.target.q_taught:
+            poses["target"] = scenario.target.q_taught
+        record = {}
+        worst = None
+        for where, q in poses.items():
+            torques = CalcTrueHoldingTorques(scenario, np.asarray(q))
+            record[f"{where}_ratio"] = torques.max_ratio()
+            record[f"{where}_joint"] = torques.worst_joint()
+            limit = self._spec.holding.max_torque_ratio
+            if torques.max_ratio() > limit and (
+                worst is None or torques.max_ratio() > worst[1].max_ratio()
+            ):
+                worst = (where, torques)
+        if self._spec.draws > 1:
+            record["draws"] = draw
+        parameters["holding_torque"] = record
+        return worst
 
     def _Generator(self, index: int, key: str) -> RandomGenerator:
         return RandomGenerator(TaskSeed(self._spec.seed, index, key))
@@ -238,8 +312,11 @@ class TaskSampler:
             )
             parameters["rod.joint_damping"] = scenario.rod.joint_damping
 
-    def _SamplePlacements(self, index, scenario, parameters) -> None:
-        """The grasps (by IK), the clamp and the camera, in that order."""
+    def _SamplePlacements(self, index, scenario, parameters, generators):
+        """The grasps (by IK), the clamp and the camera, in that order.
+
+        ``generators`` holds each placement's generator (made on first
+        use), so that a task drawn again continues them."""
         spec = self._spec
         placements = (
             spec.start_grasp,
@@ -262,29 +339,50 @@ class TaskSampler:
         X_WGs = ik.CalcX_WG(np.asarray(scenario.robot.q0, dtype=float))
         if spec.start_grasp is not None:
             X_WGs, q0 = self._SolveGrasp(
-                index, "start_grasp", ik, X_WG0, q_base, parameters
+                index, "start_grasp", ik, X_WG0, q_base, parameters, generators
             )
             scenario.robot.q0 = q0.tolist()
         if spec.clamp is not None:
             scenario.X_WF = Transform(
                 self._SampleClamp(
-                    index, spec.clamp, scenario, X_WGs, parameters
+                    self._Gen(generators, index, "clamp"),
+                    spec.clamp,
+                    scenario,
+                    X_WGs,
+                    parameters,
                 )
             )
         if spec.target_grasp is not None:
             q_start = np.asarray(scenario.robot.q0, dtype=float)
             _, q_taught = self._SolveGrasp(
-                index, "target_grasp", ik, X_WGs, q_start, parameters
+                index,
+                "target_grasp",
+                ik,
+                X_WGs,
+                q_start,
+                parameters,
+                generators,
             )
             scenario.target.kind = "taught"
             scenario.target.y_desired = []
             scenario.target.q_taught = q_taught.tolist()
         if spec.camera_cap is not None:
             self._SampleCamera(
-                index, spec.camera_cap, scenario, X_WGs, parameters
+                self._Gen(generators, index, "camera_cap"),
+                spec.camera_cap,
+                scenario,
+                X_WGs,
+                parameters,
             )
 
-    def _SolveGrasp(self, index, key, ik, X_WRef, q_seed, parameters):
+    def _Gen(self, generators, index, key) -> RandomGenerator:
+        if key not in generators:
+            generators[key] = self._Generator(index, key)
+        return generators[key]
+
+    def _SolveGrasp(
+        self, index, key, ik, X_WRef, q_seed, parameters, generators
+    ):
         """Draws grasp ``key`` and solves it to joints, nearest ``q_seed``.
 
         A pose the IK cannot reach is drawn again, up to spec.draws
@@ -298,7 +396,7 @@ class TaskSampler:
         """
         grasp = getattr(self._spec, key)
         draws = self._spec.draws
-        generator = self._Generator(index, key)
+        generator = self._Gen(generators, index, key)
         for draw in range(1, draws + 1):
             X = grasp.Sample(generator)
             X_WG = X if grasp.base_frame == "world" else X_WRef.multiply(X)
@@ -320,14 +418,13 @@ class TaskSampler:
 
     def _SampleClamp(
         self,
-        index: int,
+        generator: RandomGenerator,
         clamp: ClampPlacement,
         scenario: Scenario,
         X_WGs: RigidTransform,
         parameters: dict,
     ) -> RigidTransform:
         """X_WF = (R_WF, p_WGs + L offset_per_length); see ClampPlacement."""
-        generator = self._Generator(index, "clamp")
         offset = _SampleVector(clamp.offset_per_length, generator)
         rpy_deg = _SampleVector(clamp.rpy_deg, generator)
         L = scenario.rod.length
@@ -342,14 +439,13 @@ class TaskSampler:
 
     def _SampleCamera(
         self,
-        index: int,
+        generator: RandomGenerator,
         cap: CameraCap,
         scenario: Scenario,
         X_WGs: RigidTransform,
         parameters: dict,
     ) -> None:
         """Sets camera.look_from and look_at on the cap; see CameraCap."""
-        generator = self._Generator(index, "camera_cap")
         # Uniform over the cap's area: cos(angle) uniform, azimuth uniform.
         cos_max = np.cos(np.deg2rad(cap.max_angle_deg))
         cos_angle = Uniform(min=cos_max, max=1.0).Sample(generator)

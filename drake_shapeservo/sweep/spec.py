@@ -87,6 +87,31 @@ class RodLimits:
 
 
 @dc.dataclass
+class HoldingLimits:
+    """Tasks a UR3 can hold, for a sweep (sim/holding_torque.py).
+
+    Every task's holding torques (the arm's weight and the grasped rod's
+    push, sim.holding_torque.CalcTrueHoldingTorques) are computed at its
+    start (``robot.q0``) and, for a taught target, at ``q_taught``, and
+    recorded in its parameters (``holding_torque``: the largest ratio of
+    torque to the joint's rating at each, and the joint). A task whose
+    ratio exceeds ``max_torque_ratio`` at either is drawn again: its rod
+    (every ``rod.*`` key of ``vary``, within ``rod_limits``) and its
+    placements (start grasp, clamp, target grasp, camera), each from its
+    own generator, up to ``draws`` times in all; then it is refused with a
+    HoldingTorqueError naming the joint. So the sweep samples what a UR3
+    can hold instead of refusing it when it is built (the station's check,
+    sim.station.MakeSimulatedStation, stays as the safety net).
+
+    Attributes:
+      max_torque_ratio: the largest holding torque allowed at any joint,
+        as a fraction of its rated torque, in (0, 1].
+    """
+
+    max_torque_ratio: float = 1.0
+
+
+@dc.dataclass
 class ClampPlacement:
     """The clamp F placed from the start grasp, scaled by the rod's length.
 
@@ -153,7 +178,11 @@ class SweepSpec:
         field 0 or 1 the same way (``!UniformDiscrete {values: [0, 1]}`` is
         a fair coin); a list-of-floats field a vector distribution
         (``!UniformVector``, ``!GaussianVector``, ``!DeterministicVector``)
-        of the field's length; a string field (an option such as
+        of the field's length, or ``!DeterministicVector {value: []}``,
+        which empties it in every task (``perception.box_min`` and
+        ``box_max`` empty: the automatic crop, docs/design.md 6; the
+        scenario's own checks decide whether the field may be empty); a
+        string field (an option such as
         ``controller.coupling``) a plain string, the same in every task (a
         base scenario the scenario's own checks accept, else an error
         naming the key). A plain number fixes the field in every task.
@@ -178,6 +207,8 @@ class SweepSpec:
         key's own generator, so task k still depends on (seed, k) alone.
       rod_limits: what every task's rod must satisfy beyond the ranges of
         its ``rod.*`` keys (RodLimits).
+      holding: if set, every task's holding torques are recorded and a
+        task the UR3 cannot hold is drawn again (HoldingLimits).
       clamp: X_WF placed from the start grasp and the sampled rod length
         (ClampPlacement), so that every rod rests; replaces ``poses.X_WF``.
       camera_cap: the camera placed around the rod's middle (CameraCap);
@@ -203,6 +234,7 @@ class SweepSpec:
     target_grasp: Transform | None = None
     draws: int = 1
     rod_limits: RodLimits | None = None
+    holding: HoldingLimits | None = None
     clamp: ClampPlacement | None = None
     camera_cap: CameraCap | None = None
     stop_when_converged_for: float | None = None
@@ -315,6 +347,13 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
             )
     _CheckPlacements(spec, need)
     _CheckRodLimits(spec, need)
+    ratio = None if spec.holding is None else spec.holding.max_torque_ratio
+    need(
+        ratio is None or (np.isfinite(ratio) and 0.0 < ratio <= 1.0),
+        "holding.max_torque_ratio",
+        f"{ratio} must lie in (0, 1]: the station refuses any pose beyond "
+        "a joint's rating.",
+    )
     settle = spec.stop_when_converged_for
     need(
         settle is None or (np.isfinite(settle) and settle >= MIN_SETTLE_S),
@@ -494,7 +533,8 @@ def _CheckDistributionKind(field: FieldPath, value, where: str) -> None:
                 "!DeterministicVector)."
             )
         size = _VectorSize(value)
-        if field.size is not None and size != field.size:
+        empty = size == 0 and isinstance(value, DeterministicVectorX)
+        if field.size is not None and size != field.size and not empty:
             raise SweepSpecError(
                 f"{where}: the distribution has {size} elements but the "
                 f"field holds {field.size}."

@@ -1,0 +1,148 @@
+"""A sweep samples what a UR3 can hold (spec.HoldingLimits) and empties a
+list field with ``!DeterministicVector {value: []}`` (random-100's
+automatic perception crop)."""
+
+import textwrap
+
+import numpy as np
+import pytest
+
+from drake_shapeservo.scenario import LoadScenarioFromString
+from drake_shapeservo.sim.holding_torque import CalcTrueHoldingTorques
+from drake_shapeservo.sweep import LoadSweepSpec, TaskSampler
+from drake_shapeservo.sweep.spec import SweepSpecError
+
+# paper_bend's rod (L 0.5 m, radius 1 cm) holds its start with 0.35 of
+# wrist 2's rating per 100 MPa: E above about 290 MPa cannot be held.
+_STIFF_SPEC = """
+base_scenario: paper_bend
+num_tasks: 4
+seed: 7
+draws: {draws}
+vary:
+  rod.youngs_modulus: !Uniform {{min: {e_min}, max: {e_max}}}
+  faults.clamp_position_error: !DeterministicVector {{value: [0, 0, 0.005]}}
+{holding}"""
+
+
+def _Sampler(tmp_path, text: str) -> TaskSampler:
+    path = tmp_path / "spec.yaml"
+    path.write_text(textwrap.dedent(text))
+    return TaskSampler(*LoadSweepSpec(path))
+
+
+def _StiffSampler(tmp_path, *, draws, holding, e_min=1.0e8, e_max=6.0e8):
+    text = _STIFF_SPEC.format(
+        draws=draws,
+        e_min=e_min,
+        e_max=e_max,
+        holding=f"holding: {{max_torque_ratio: {holding}}}" if holding else "",
+    )
+    return _Sampler(tmp_path, text)
+
+
+def _Scenario(task):
+    return LoadScenarioFromString(task.scenario_yaml, task.name)
+
+
+def _WorstRatio(scenario) -> float:
+    poses = (scenario.robot.q0, scenario.target.q_taught)
+    return max(
+        CalcTrueHoldingTorques(scenario, np.asarray(q)).max_ratio()
+        for q in poses
+    )
+
+
+def test_tasks_the_ur3_cannot_hold_are_drawn_again(tmp_path):
+    free = _StiffSampler(tmp_path, draws=1, holding=None)
+    dut = _StiffSampler(tmp_path, draws=8, holding=1.0)
+    redrawn = 0
+    for k in range(4):
+        first, task = free.Sample(k), dut.Sample(k)
+        assert "holding_torque" not in first.parameters
+        assert task.refusal is None, task.refusal
+        scenario = _Scenario(task)
+        held = task.parameters["holding_torque"]
+        # The recorded ratios are the station's (the true clamp, 5 mm above
+        # the model's), at the start and at the taught target.
+        for where, q in (
+            ("start", scenario.robot.q0),
+            ("target", scenario.target.q_taught),
+        ):
+            torques = CalcTrueHoldingTorques(scenario, np.asarray(q))
+            assert held[f"{where}_ratio"] == pytest.approx(torques.max_ratio())
+            assert held[f"{where}_joint"] == torques.worst_joint()
+            assert held[f"{where}_ratio"] <= 1.0
+        first_ratio = _WorstRatio(_Scenario(first))
+        E = "rod.youngs_modulus"
+        if held["draws"] == 1:
+            # A task the UR3 holds at once is the task drawn without the
+            # limit.
+            assert first_ratio <= 1.0
+            assert task.scenario_yaml == first.scenario_yaml
+        else:
+            redrawn += 1
+            assert first_ratio > 1.0
+            assert task.parameters[E] != first.parameters[E]
+            # The clamp's fault, not a rod key, is drawn once.
+            assert (
+                task.parameters["faults.clamp_position_error"]
+                == first.parameters["faults.clamp_position_error"]
+            )
+    assert 1 <= redrawn <= 3
+
+
+def test_a_task_no_draw_can_hold_is_refused_naming_the_joint(tmp_path):
+    dut = _StiffSampler(
+        tmp_path, draws=2, holding=1.0, e_min=1.5e9, e_max=2.0e9
+    )
+    task = dut.Sample(0)
+    assert task.scenario_yaml is None
+    assert task.refusal_type == "HoldingTorqueError"
+    assert "the UR3 cannot hold the task at its start" in task.refusal
+    assert "at wrist_2_joint" in task.refusal
+    assert "in all 2 draws" in task.refusal
+    assert task.parameters["holding_torque"]["start_ratio"] > 1.0
+    # A lower limit refuses what the rating alone would keep.
+    strict = _StiffSampler(
+        tmp_path, draws=1, holding=0.1, e_min=1.0e8, e_max=1.1e8
+    ).Sample(0)
+    assert strict.refusal_type == "HoldingTorqueError"
+    assert "above holding.max_torque_ratio 0.1" in strict.refusal
+
+
+@pytest.mark.parametrize("ratio", ["0.0", "1.5", ".nan"])
+def test_the_holding_limit_is_a_share_of_the_rating(tmp_path, ratio):
+    path = tmp_path / "spec.yaml"
+    path.write_text(
+        f"base_scenario: paper_bend\nholding: {{max_torque_ratio: {ratio}}}\n"
+    )
+    with pytest.raises(SweepSpecError, match="holding.max_torque_ratio"):
+        LoadSweepSpec(path)
+
+
+def test_an_empty_deterministic_vector_empties_a_list_field(tmp_path):
+    text = """
+    base_scenario: paper_bend
+    num_tasks: 1
+    vary:
+      perception.box_min: !DeterministicVector {value: []}
+      perception.box_max: !DeterministicVector {value: []}
+    """
+    task = _Sampler(tmp_path, text).Sample(0)
+    assert task.refusal is None, task.refusal
+    assert task.parameters["perception.box_min"] == []
+    perception = _Scenario(task).perception
+    assert perception.box_min == [] and perception.box_max == []
+    # Emptying one corner alone is the scenario's error, named.
+    lines = text.splitlines(keepends=True)
+    one = _Sampler(tmp_path, "".join(lines[:-2])).Sample(0)
+    assert one.scenario_yaml is None
+    assert "box" in one.refusal
+    # A vector of another length is still refused when the spec loads.
+    path = tmp_path / "bad.yaml"
+    path.write_text(
+        textwrap.dedent(text).replace("value: []", "value: [0.1, 0.2]", 1)
+    )
+    with pytest.raises(SweepSpecError, match="has 2 elements"):
+        LoadSweepSpec(path)
