@@ -55,6 +55,13 @@
 # into the box (about 300 of 2300 points in task 10's frames), and the
 # fit then jumped between two arcs.
 #
+# Only targets the loop can reach: every grasp is solved within 90 deg of
+# each joint of the start (max_joint_move), on its arm configuration. A
+# target the IK reached only with the shoulder and elbow flipped (tasks
+# 10, 46, 78 and 81 of the first run: on the start's configuration the
+# elbow would have to be straighter than straight) stalled the loop at
+# the straight elbow; such a draw is now drawn again.
+#
 # Only tasks a UR3 can hold: a task whose start or taught target needs
 # more than a joint's rated torque (the arm's weight and the rod's push,
 # sim/holding_torque.py) is drawn again, its rod and grasps (holding);
@@ -96,6 +103,7 @@ clamp:
     max: [-0.58, 0.01, 0.05]
   rpy_deg: [0.0, 180.0, 0.0]
 draws: 8
+max_joint_move: 1.5708
 stop_when_converged_for: 3.0
 rod_limits:
   damping_time_constant: 0.0048

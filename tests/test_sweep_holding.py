@@ -146,3 +146,56 @@ def test_an_empty_deterministic_vector_empties_a_list_field(tmp_path):
     )
     with pytest.raises(SweepSpecError, match="has 2 elements"):
         LoadSweepSpec(path)
+
+
+# random-100's task 81 target, from paper_bend's start: 7 cm outwards and up,
+# tilted 25 deg. The IK reaches it only with the shoulder and elbow flipped
+# (every joint but the wrists more than 1.9 rad from the start); on the
+# start's configuration the elbow stops straight, 1 cm and 9 deg short.
+_FLIPPED_SPEC = """
+base_scenario: paper_bend
+num_tasks: 1
+seed: 1
+{move}
+target_grasp:
+  translation: [-0.04555, 0.04166, 0.0392]
+  rotation: !Rpy {{deg: [-23.87, 7.2, 1.6]}}
+"""
+
+
+def test_max_joint_move_keeps_a_target_on_the_starts_arm_configuration(
+    tmp_path,
+):
+    free = _Sampler(tmp_path, _FLIPPED_SPEC.format(move="")).Sample(0)
+    assert free.refusal is None, free.refusal
+    scenario = _Scenario(free)
+    move = np.abs(np.subtract(scenario.target.q_taught, scenario.robot.q0))
+    assert np.max(move[:4]) > 1.9
+    dut = _Sampler(
+        tmp_path, _FLIPPED_SPEC.format(move="max_joint_move: 1.5708")
+    ).Sample(0)
+    assert dut.refusal_type == "GraspUnreachableError"
+    assert (
+        "target_grasp: unreachable within max_joint_move 1.5708 rad of "
+        "every joint of the start (its arm configuration)" in dut.refusal
+    )
+    # A target near the start is solved as without the window.
+    near = _FLIPPED_SPEC.replace("[-0.04555, 0.04166, 0.0392]", "[0.02, 0, 0]")
+    kept = [
+        _Sampler(tmp_path, near.format(move=move)).Sample(0)
+        for move in ("", "max_joint_move: 1.5708")
+    ]
+    assert kept[1].refusal is None
+    np.testing.assert_allclose(
+        _Scenario(kept[1]).target.q_taught,
+        _Scenario(kept[0]).target.q_taught,
+        atol=1e-9,
+    )
+
+
+@pytest.mark.parametrize("move", ["0.0", "-1.0", ".inf"])
+def test_max_joint_move_is_a_positive_angle(tmp_path, move):
+    path = tmp_path / "spec.yaml"
+    path.write_text(f"base_scenario: paper_bend\nmax_joint_move: {move}\n")
+    with pytest.raises(SweepSpecError, match="max_joint_move"):
+        LoadSweepSpec(path)

@@ -327,11 +327,8 @@ class TaskSampler:
         if all(p is None for p in placements):
             return
         lo, hi = scenario.robot.JointLimits()
-        ik = Ur3GraspIk(
-            X_WBase=scenario.robot.X_WBase.GetDeterministicValue(),
-            q_lower=lo,
-            q_upper=hi,
-        )
+        X_WBase = scenario.robot.X_WBase.GetDeterministicValue()
+        ik = Ur3GraspIk(X_WBase=X_WBase, q_lower=lo, q_upper=hi)
         q_base = np.asarray(self._base.robot.q0, dtype=float)
         X_WG0 = ik.CalcX_WG(q_base)
         # The start grasp: where the task's q0 puts the grasp frame, unless
@@ -339,7 +336,14 @@ class TaskSampler:
         X_WGs = ik.CalcX_WG(np.asarray(scenario.robot.q0, dtype=float))
         if spec.start_grasp is not None:
             X_WGs, q0 = self._SolveGrasp(
-                index, "start_grasp", ik, X_WG0, q_base, parameters, generators
+                index,
+                "start_grasp",
+                ik,
+                X_WG0,
+                q_base,
+                parameters,
+                generators,
+                X_WBase,
             )
             scenario.robot.q0 = q0.tolist()
         if spec.clamp is not None:
@@ -362,6 +366,7 @@ class TaskSampler:
                 q_start,
                 parameters,
                 generators,
+                X_WBase,
             )
             scenario.target.kind = "taught"
             scenario.target.y_desired = []
@@ -381,11 +386,12 @@ class TaskSampler:
         return generators[key]
 
     def _SolveGrasp(
-        self, index, key, ik, X_WRef, q_seed, parameters, generators
+        self, index, key, ik, X_WRef, q_seed, parameters, generators, X_WBase
     ):
         """Draws grasp ``key`` and solves it to joints, nearest ``q_seed``.
 
-        A pose the IK cannot reach is drawn again, up to spec.draws
+        A pose the IK cannot reach (with spec.max_joint_move: within that
+        of every joint of ``q_seed``) is drawn again, up to spec.draws
         times in all, from the same generator.
 
         Returns:
@@ -397,6 +403,15 @@ class TaskSampler:
         grasp = getattr(self._spec, key)
         draws = self._spec.draws
         generator = self._Gen(generators, index, key)
+        move = self._spec.max_joint_move
+        window = ik
+        if move is not None:
+            lo, hi = ik.joint_limits()
+            window = Ur3GraspIk(
+                X_WBase=X_WBase,
+                q_lower=np.maximum(lo, q_seed - move),
+                q_upper=np.minimum(hi, q_seed + move),
+            )
         for draw in range(1, draws + 1):
             X = grasp.Sample(generator)
             X_WG = X if grasp.base_frame == "world" else X_WRef.multiply(X)
@@ -404,15 +419,22 @@ class TaskSampler:
             if draws > 1:
                 parameters[key]["draws"] = draw
             try:
-                return X_WG, ik.Solve(X_WG, q_seed=q_seed)
+                return X_WG, window.Solve(X_WG, q_seed=q_seed)
             except Ur3IkError as e:
                 unreachable = e
+        where = ""
+        if move is not None:
+            where = (
+                f" within max_joint_move {move:g} rad of every joint of "
+                f"{'the start' if key == 'target_grasp' else 'robot.q0'} "
+                "(its arm configuration)"
+            )
         if draws == 1:
             raise GraspUnreachableError(
-                f"{key}: {unreachable}"
+                f"{key}: unreachable{where}: {unreachable}"
             ) from unreachable
         raise GraspUnreachableError(
-            f"{key}: none of {draws} draws was reachable; the last: "
+            f"{key}: none of {draws} draws was reachable{where}; the last: "
             f"{unreachable}"
         ) from unreachable
 

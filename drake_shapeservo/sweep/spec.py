@@ -205,6 +205,15 @@ class SweepSpec:
         refused, >= 1. Draws after the first sample the part of the
         distribution the UR3 reaches (or can bend); each comes from the
         key's own generator, so task k still depends on (seed, k) alone.
+      max_joint_move: if set, rad: every grasp is solved within this of
+        each joint of its seed (the start grasp: the base's ``robot.q0``;
+        the target: the task's ``robot.q0``), on the seed's arm
+        configuration (shoulder, elbow and wrist branch), and a pose out
+        of that reach is drawn again like an unreachable one. The closed
+        loop moves the arm continuously from q0 (differential IK): a
+        target the IK reaches only on another configuration (the elbow
+        would have to be straighter than straight on the start's) is
+        one it cannot reach.
       rod_limits: what every task's rod must satisfy beyond the ranges of
         its ``rod.*`` keys (RodLimits).
       holding: if set, every task's holding torques are recorded and a
@@ -233,6 +242,7 @@ class SweepSpec:
     start_grasp: Transform | None = None
     target_grasp: Transform | None = None
     draws: int = 1
+    max_joint_move: float | None = None
     rod_limits: RodLimits | None = None
     holding: HoldingLimits | None = None
     clamp: ClampPlacement | None = None
@@ -347,6 +357,12 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
             )
     _CheckPlacements(spec, need)
     _CheckRodLimits(spec, need)
+    move = spec.max_joint_move
+    need(
+        move is None or (np.isfinite(move) and move > 0),
+        "max_joint_move",
+        f"{move} must be a finite angle > 0 rad (or unset).",
+    )
     ratio = None if spec.holding is None else spec.holding.max_torque_ratio
     need(
         ratio is None or (np.isfinite(ratio) and 0.0 < ratio <= 1.0),
