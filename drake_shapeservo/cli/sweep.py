@@ -4,6 +4,7 @@
 
     drake-shapeservo sweep SPEC --output DIR [--workers N]
                                 [--scheduler ADDRESS] [--resume] [--quiet]
+                                [--tasks 10,24,30-33]
 
 SPEC is a scenario with distributions (see :mod:`drake_shapeservo.sweep`).
 Errors a user can cause (a bad spec, records in the way, no scheduler) are
@@ -32,6 +33,27 @@ def _PositiveInt(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected >= 1, got {value}")
     return value
+
+
+def _TaskList(text: str) -> list[int]:
+    """``10,24,30-33`` -> [10, 24, 30, 31, 32, 33]."""
+    tasks = []
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        try:
+            lo = int(first)
+            hi = int(last) if dash else lo
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected task numbers and ranges such as 10,24,30-33, got "
+                f"{text!r}"
+            ) from None
+        if lo < 0 or hi < lo:
+            raise argparse.ArgumentTypeError(
+                f"{part.strip()!r}: a task number is >= 0 and a range goes up"
+            )
+        tasks.extend(range(lo, hi + 1))
+    return tasks
 
 
 def AddSweepArguments(parser: argparse.ArgumentParser) -> None:
@@ -69,6 +91,14 @@ def AddSweepArguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--quiet", action="store_true", help="no progress line on stderr"
     )
+    parser.add_argument(
+        "--tasks",
+        type=_TaskList,
+        default=None,
+        metavar="LIST",
+        help="run only these tasks of the spec, e.g. 10,24,30-33 (each "
+        "sampled as in the whole sweep; the summary covers them only)",
+    )
 
 
 def RunSweepCommand(args: argparse.Namespace) -> int:
@@ -95,6 +125,7 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
             scheduler=args.scheduler,
             resume=args.resume,
             progress=not args.quiet,
+            tasks=args.tasks,
         )
     except KeyboardInterrupt:
         print(

@@ -90,6 +90,7 @@ def RunSweep(
     task_fn=None,
     progress: bool = True,
     progress_stream=None,
+    tasks=None,
 ) -> SweepResult:
     """Runs every task of a sweep spec and writes records and a summary.
 
@@ -107,18 +108,24 @@ def RunSweep(
         task function given here is called as it is).
       progress: draw the progress line.
       progress_stream: where it goes (default stderr).
+      tasks: if given, the indices of the tasks to run (each in [0,
+        num_tasks), in any order, repeats ignored): only these are sampled,
+        run and summarised, each as in the whole sweep (task k is drawn
+        from (seed, k) alone), to rerun a few tasks of a large sweep.
 
     Returns:
       The records and the summary.
 
     Raises:
       SweepSpecError, ScenarioError: the spec or its base scenario.
-      SweepError: records exist and ``resume`` is False.
+      SweepError: records exist and ``resume`` is False, or ``tasks``
+        names an index outside the spec's tasks.
       SweepExecutorError: the workers cannot be had (or were lost).
       KeyboardInterrupt: on Ctrl-C, after stopping the workers; the
         finished records and their summary are on disk.
     """
     spec, base = LoadSweepSpec(spec_path)
+    indices = SelectTasks(spec.num_tasks, tasks)
     output_dir = Path(output_dir)
     if not resume and HasRecords(output_dir):
         raise SweepError(
@@ -130,7 +137,7 @@ def RunSweep(
     fn_id = CallableId(task_fn)
     WriteAtomically(output_dir / SPEC_FILE, Path(spec_path).read_text())
     bar = SweepProgress(
-        spec.num_tasks,
+        len(indices),
         (progress_stream or sys.stderr) if progress else None,
     )
     records = {}
@@ -146,7 +153,7 @@ def RunSweep(
     try:
         jobs = _SampleJobs(
             TaskSampler(spec, base),
-            spec,
+            indices,
             output_dir,
             resume,
             version,
@@ -173,11 +180,31 @@ def RunSweep(
     )
 
 
-def _SampleJobs(sampler, spec, output_dir, resume, version, fn_id, keep):
-    """Samples every task; keeps valid old records and refusals, returns
+def SelectTasks(num_tasks: int, tasks=None) -> list[int]:
+    """The sorted task indices a sweep runs: all ``num_tasks``, or those of
+    ``tasks`` (see RunSweep).
+
+    Raises:
+      SweepError: ``tasks`` is empty or names an index outside [0,
+        num_tasks).
+    """
+    if tasks is None:
+        return list(range(num_tasks))
+    indices = sorted({int(k) for k in tasks})
+    outside = [k for k in indices if not 0 <= k < num_tasks]
+    if not indices or outside:
+        raise SweepError(
+            f"tasks {outside or '(none)'}: the spec has tasks 0 to "
+            f"{num_tasks - 1}; name at least one of them."
+        )
+    return indices
+
+
+def _SampleJobs(sampler, indices, output_dir, resume, version, fn_id, keep):
+    """Samples the tasks; keeps valid old records and refusals, returns
     the jobs to run."""
     jobs = []
-    for index in range(spec.num_tasks):
+    for index in indices:
         task = sampler.Sample(index)
         task_hash = TaskHash(task, code_version=version, task_fn_id=fn_id)
         if task.scenario_yaml is not None:
