@@ -59,6 +59,18 @@ from drake_shapeservo.perception.arc_fit.start import (
 
 _E_K = np.eye(NUM_PARAMS)[CURVATURE]  # Selects the curvature increment.
 
+DEFAULT_MAX_ITERATIONS = 500
+"""FitArc's default Levenberg-Marquardt iteration limit per stage.
+
+A cap against a refinement that never settles, not a time budget. Where
+Gauss-Newton converges only linearly (a cloud that is not quite an arc:
+random-100's task 33, whose crop box let gripper points in), the cost
+falls by a near-constant factor per step, and the stopping rule (the
+predicted decrease below 1e-10 of the cost) takes 150 to 190 steps; at
+step 100 such a fit is within 10 micrometres of its minimum. The old cap
+of 100 refused it ("did not converge"). 500 allows a contraction of 0.95 a
+step; a warm-started frame of the loop takes under 20."""
+
 
 def FitArc(
     points: np.ndarray,
@@ -72,7 +84,7 @@ def FitArc(
     inlier_threshold: float | None = None,
     seed: int | None = None,
     min_curvature_snr: float = 5.0,
-    max_iterations: int = 100,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
     noise_correction: bool = False,
 ) -> ArcFit:
     """Fits a spatial arc (3-D circle) to rod points.
@@ -107,7 +119,8 @@ def FitArc(
         seed: Seed for RANSAC sampling.
         min_curvature_snr: The straightness test's threshold: the fit is
             rejected when ``|1/r| < min_curvature_snr * curvature_std``.
-        max_iterations: Levenberg-Marquardt iteration limit per stage.
+        max_iterations: Levenberg-Marquardt iteration limit per stage
+            (DEFAULT_MAX_ITERATIONS).
         noise_correction: With ``tube_radius > 0``, remove the second-order
             noise bias of the surface fit (arc_fit.refine's docstring,
             "Noise bias"): after the fit, estimate the noise sigma from the
