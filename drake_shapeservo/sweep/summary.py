@@ -88,6 +88,7 @@ _CORE_COLUMNS = (
     "convergence_time_s",
     "held_fraction",
     "valid_fraction",
+    "straight_elbow_fraction",
     "real_time_factor",
     "setup_wall_s",
     "simulation_wall_s",

@@ -34,6 +34,7 @@ from drake_shapeservo.closed_loop import (
     SimulateClosedLoop,
 )
 from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.robot.ur3 import UR3_JOINT_NAMES
 from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
 from drake_shapeservo.sweep.worker_cache import InstallWorkerCaches
 from drake_shapeservo.targets.shapes import MeasureShape
@@ -47,6 +48,36 @@ OUTCOMES = (
     "crashed",
 )
 """Every outcome a record can have."""
+
+STRAIGHT_ELBOW_DEG = 5.0
+"""An elbow within this of straight (|sin q_elbow| below its sine) is at
+the edge of the UR3's reach: the arm is singular there, and differential
+IK stalls a grasp pushed further out (``straight_elbow_fraction``)."""
+
+_ELBOW = UR3_JOINT_NAMES.index("elbow_joint")
+
+
+def StraightElbowFraction(q: np.ndarray) -> float | None:
+    """The share of frames whose elbow is within STRAIGHT_ELBOW_DEG of
+    straight, from the measured joints q (K, 6), rad; None without
+    frames."""
+    q = np.asarray(q, dtype=float).reshape(-1, len(UR3_JOINT_NAMES))
+    if not q.shape[0]:
+        return None
+    limit = np.sin(np.deg2rad(STRAIGHT_ELBOW_DEG))
+    return float(np.mean(np.abs(np.sin(q[:, _ELBOW])) < limit))
+
+
+def ReachLimitNote(fraction: float | None) -> str:
+    """What a reason adds for a run that stood at the elbow's singularity
+    (empty when it never did)."""
+    if not fraction:
+        return ""
+    return (
+        f"; a reach limit: the UR3's elbow was within {STRAIGHT_ELBOW_DEG:g}"
+        f" deg of straight, the edge of its reach, on {100 * fraction:.0f}%"
+        " of frames, where differential IK stalls the grasp"
+    )
 
 
 def RunScenario(
@@ -70,8 +101,9 @@ def RunScenario(
       targets), ``setup_wall_s``, ``simulation_wall_s``: wall-clock
       seconds spent building (rest shape, initial and target
       measurement, the Diagram) and simulating, ``simulated_s``: the
-      simulated time, s, and ``stopped_early``: whether the early stop
-      ended it before ``scenario.duration``}.
+      simulated time, s, ``stopped_early``: whether the early stop
+      ended it before ``scenario.duration``, and
+      ``straight_elbow_fraction``: StraightElbowFraction of the run}.
 
     Raises:
       ShapeServoError: the set-up was refused (or, AnalysisInputError, the
@@ -106,6 +138,7 @@ def RunScenario(
         "simulation_wall_s": simulated / log.real_time_factor,
         "simulated_s": simulated,
         "stopped_early": stopped,
+        "straight_elbow_fraction": StraightElbowFraction(log.q),
     }
 
 
@@ -148,7 +181,10 @@ def RunScenarioTask(
       ``true_shape_error_m``, ``initial_true_shape_error_m`` (RunScenario),
       ``convergence_time_s``, ``held_fraction``, ``valid_fraction``,
       ``real_time_factor``, ``wall_time_s`` {``setup``, ``simulation``,
-      ``total``}, ``simulated_s`` and ``stopped_early`` (RunScenario),
+      ``total``}, ``simulated_s``, ``stopped_early`` and
+      ``straight_elbow_fraction`` (RunScenario; a run that did not
+      converge and stood at the straight elbow says so in its reason,
+      ReachLimitNote),
       ``metrics`` (every scalar metric of the run) and
       ``worker`` {``host``, ``pid``}.
     """
@@ -167,6 +203,7 @@ def RunScenarioTask(
         "wall_time_s": {"setup": None, "simulation": None, "total": None},
         "simulated_s": None,
         "stopped_early": None,
+        "straight_elbow_fraction": None,
         "metrics": {},
         "worker": {"host": socket.gethostname(), "pid": os.getpid()},
     }
@@ -235,7 +272,11 @@ def ClassifyRun(metrics: dict) -> tuple[str, str | None]:
 def _AddRun(record: dict, run: dict, *, duration: float) -> None:
     metrics = run["metrics"]
     outcome, reason = ClassifyRun(metrics)
+    elbow = run.get("straight_elbow_fraction")
+    if outcome != "converged" and reason is not None:
+        reason += ReachLimitNote(elbow)
     record.update(outcome=outcome, reason=reason)
+    record["straight_elbow_fraction"] = elbow
     for key in (
         "final_error",
         "convergence_time_s",
