@@ -193,6 +193,32 @@ def test_the_camera_sits_on_a_cap_in_front_of_the_rod(sampled):
         assert scenario.camera.look_from[1] > 0.3 + 0.9 * L
 
 
+def test_every_task_can_be_held_reached_and_seen_without_a_box(sampled):
+    spec, _, tasks, scenarios = sampled
+    assert spec.holding.max_torque_ratio == 1.0
+    assert spec.max_joint_move == pytest.approx(np.pi / 2, abs=1e-4)
+    redrawn = 0
+    for task in tasks:
+        if task.index not in scenarios:
+            continue
+        scenario = scenarios[task.index]
+        held = task.parameters["holding_torque"]
+        # The largest holding-torque ratio, and its joint, at both poses.
+        assert 0.0 < held["start_ratio"] <= 1.0
+        assert 0.0 < held["target_ratio"] <= 1.0
+        assert held["target_joint"].endswith("_joint")
+        redrawn += held["draws"] > 1
+        # The target on the start's arm configuration.
+        move = np.subtract(scenario.target.q_taught, scenario.robot.q0)
+        assert np.max(np.abs(move)) <= spec.max_joint_move + 1e-9
+        # The automatic crop and the self filter (docs/design.md 6).
+        assert scenario.perception.box_min == []
+        assert scenario.perception.box_max == []
+    # Task 83's first rod and grasps asked 1.2 times wrist 2's rating.
+    assert 1 <= redrawn <= 10
+    assert tasks[83].parameters["holding_torque"]["draws"] > 1
+
+
 def test_the_faults_are_sampled_per_task(sampled):
     _, _, tasks, scenarios = sampled
     faults = [s.faults for s in scenarios.values()]
