@@ -1,8 +1,9 @@
 """The status of a shape estimate: the message from perception to control.
 
 An estimator (``perception``) publishes a :class:`FitStatus` next to its
-shape feature; the controller (``control``) holds when it is invalid or
-stale. Living here, below both, it lets neither import the other.
+shape feature (the ArcEstimator's arc, the CentrelineEstimator's points);
+the controller (``control``) holds when it is invalid or stale. Living
+here, below both, it lets neither import the other.
 """
 
 import dataclasses
@@ -24,16 +25,29 @@ class FitStatusCode(enum.IntEnum):
     JUMP = 4
     """The fit moved farther from the last valid one than ``max_jump``
     allows."""
+    GAP = 5
+    """Centreline only: a stretch of the rod longer than the estimator's
+    ``max_gap`` has no points (an occlusion; CentrelineRefusal.GAP)."""
+    UNORDERED = 6
+    """Centreline only: the points cannot be ordered along one curve (the
+    rod touches, crosses or hides behind itself; CentrelineRefusal.
+    UNORDERED)."""
+    BAD_INPUT = 7
+    """The estimator's inputs were malformed (non-finite points or poses,
+    F and G farther apart than the rod is long)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class FitStatus:
-    """The ``fit_status`` output of ArcEstimator.
+    """The ``fit_status`` output of ArcEstimator (and CentrelineEstimator's
+    ``centreline_status``).
 
     Attributes:
         valid: whether the latest update's fit was accepted (then
             ``shape_feature`` is that fit).
-        code: FitStatusCode of the latest update.
+        code: FitStatusCode of the latest update (FIT_FAILED for the
+            centreline also covers its fit's refusals: too few inliers, a
+            length far from L, a curve that meets itself).
         message: human-readable detail ("" when OK).
         time: context time of the latest update [s] (-inf before any).
         last_valid_time: time of the last accepted fit [s]; -inf before any,
@@ -43,8 +57,13 @@ class FitStatus:
         residual_mean: ArcFit.residual_mean of the latest fit attempt (NaN
             if none; mixed units, see ArcFit).
         residual_variance: ArcFit.residual_variance of it (NaN if none).
-        rms_distance: ArcFit.rms_distance of it [m] (NaN if none).
-        iterations: ArcFit.iterations of it (0 if none).
+        rms_distance: ArcFit.rms_distance of it [m] (NaN if none); for
+            the centreline, CentrelineEstimate.rms_distance.
+        iterations: ArcFit.iterations of it (0 if none); for the
+            centreline, the tube fit's Gauss-Newton iterations.
+        inlier_fraction: centreline only: CentrelineEstimate.
+            inlier_fraction of the latest accepted estimate (NaN for the
+            arc and before any).
     """
 
     valid: bool = False
@@ -57,3 +76,4 @@ class FitStatus:
     residual_variance: float = math.nan
     rms_distance: float = math.nan
     iterations: int = 0
+    inlier_fraction: float = math.nan
