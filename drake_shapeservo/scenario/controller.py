@@ -7,6 +7,10 @@ signatures and tuples for checks and command-line choices:
   the orientation and position equations (docs/design.md 2.3);
 - :data:`PARAMETRIZATIONS` (:data:`Parametrization`): the rows of the
   Jacobian's orientation block (docs/design.md 2.3, 2.4).
+
+The feature (arc or centreline) and the Jacobian's source are chosen from
+``common.choices`` (``SHAPE_FEATURES``, ``SHAPE_JACOBIANS``,
+``JACOBIANS_OF_FEATURE``), which the command line reads without pydrake.
 """
 
 # No `from __future__ import annotations`: yaml_load_typed needs real type
@@ -17,6 +21,11 @@ import numbers
 import typing
 
 from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
+from drake_shapeservo.common.choices import (
+    JACOBIANS_OF_FEATURE,
+    SHAPE_FEATURES,
+    SHAPE_JACOBIANS,
+)
 from drake_shapeservo.common.errors import ConfigFieldError
 from drake_shapeservo.robot.ur3 import (
     UR3_MAX_TOOL_ANGULAR_SPEED,
@@ -79,6 +88,37 @@ class ControllerConfig:
         UR3 and the sampled loop honour (see :meth:`Validate`); off by
         default, for studies in simulation only: the real arm cannot
         follow such commands.
+      feature: what the loop servos, one of ``common.choices.
+        SHAPE_FEATURES``: "arc" (the paper's, the default) or "centerline"
+        (M points along the rod). The fields below, up to
+        exploration_settle, are the centreline path's (docs/design.md 2.5)
+        and are ignored with feature "arc".
+      jacobian: the Jacobian's source, one of ``SHAPE_JACOBIANS`` allowed
+        for the feature (``JACOBIANS_OF_FEATURE``): "arc_exact" for the
+        arc; "model" (the rod model's IFT Jacobian), "model_adaptive" (the
+        model plus an online Broyden correction) or "broyden" (model-free,
+        started from exploratory motions) for the centreline.
+      centreline_gain: the scalar gain K on the stacked point error, 1/s.
+      centreline_damping: damped-least-squares factor lambda of the point
+        Jacobian's inverse (singular values sigma mapped to
+        sigma / (sigma^2 + lambda^2)), in the Jacobian's units (m per rad,
+        m per m).
+      num_points: M, the centreline points servoed (at s_k = k L / M).
+      jacobian_period: how often the model Jacobian follows the measured
+        grasp (a Newton tracking of the rod's rest shape), s.
+      broyden_forgetting: model_adaptive: the share of the online
+        correction (J - J_model) kept per Broyden update, in (0, 1]; 1
+        keeps it for good, smaller values blend back towards the model.
+      broyden_min_motion: a Broyden update needs the grasp to have moved
+        at least this far since the last one, m, as the norm of
+        ``[l dtheta; dp]`` with l the rod length (a turn of 1 rad counts
+        as a motion of l); smaller motions accumulate.
+      exploration_linear_step: broyden: each of the three translational
+        exploratory motions, m.
+      exploration_angular_step: broyden: each of the three rotational
+        exploratory motions, rad.
+      exploration_settle: broyden: how long the gripper rests after each
+        exploratory motion before its points are measured, s.
     """
 
     gains: list[float] = dc.field(
@@ -94,6 +134,17 @@ class ControllerConfig:
     stale_timeout: float = 0.2
     period: float = 0.02
     allow_beyond_ur3_limits: bool = False
+    feature: str = "arc"
+    jacobian: str = "arc_exact"
+    centreline_gain: float = 2.0
+    centreline_damping: float = 0.01
+    num_points: int = 10
+    jacobian_period: float = 0.1
+    broyden_forgetting: float = 0.98
+    broyden_min_motion: float = 0.002
+    exploration_linear_step: float = 0.005
+    exploration_angular_step: float = 0.05
+    exploration_settle: float = 0.3
 
     def Validate(self) -> None:
         """Checks every field's range and option, and the robot's limits.
@@ -155,6 +206,7 @@ class ControllerConfig:
                     f"{value!r} is not one of "
                     f"{', '.join(repr(o) for o in options)}.",
                 )
+        self._ValidateCentreline()
         if not isinstance(self.allow_beyond_ur3_limits, bool):
             raise ControllerConfigError(
                 "allow_beyond_ur3_limits",
@@ -162,6 +214,65 @@ class ControllerConfig:
             )
         if not self.allow_beyond_ur3_limits:
             self._CheckRobotLimits()
+
+    def _ValidateCentreline(self) -> None:
+        if self.feature not in SHAPE_FEATURES:
+            raise ControllerConfigError(
+                "feature",
+                f"{self.feature!r} is not one of "
+                f"{', '.join(repr(o) for o in SHAPE_FEATURES)}.",
+            )
+        allowed = JACOBIANS_OF_FEATURE[self.feature]
+        if self.jacobian not in allowed:
+            known = self.jacobian in SHAPE_JACOBIANS
+            raise ControllerConfigError(
+                "jacobian",
+                f"{self.jacobian!r} "
+                + (
+                    f"does not go with feature {self.feature!r}"
+                    if known
+                    else "is not a Jacobian"
+                )
+                + f"; with feature {self.feature!r} use "
+                + " or ".join(repr(o) for o in allowed)
+                + ".",
+            )
+        for field in (
+            "centreline_gain",
+            "jacobian_period",
+            "broyden_min_motion",
+            "exploration_linear_step",
+            "exploration_angular_step",
+        ):
+            value = getattr(self, field)
+            if not _IsPositiveFinite(value):
+                raise ControllerConfigError(
+                    field, f"must be finite and > 0; got {value!r}."
+                )
+        for field in ("centreline_damping", "exploration_settle"):
+            value = getattr(self, field)
+            if not (_IsReal(value) and 0.0 <= value < math.inf):
+                raise ControllerConfigError(
+                    field, f"must be finite and >= 0; got {value!r}."
+                )
+        if not (
+            _IsReal(self.broyden_forgetting)
+            and 0.0 < self.broyden_forgetting <= 1.0
+        ):
+            raise ControllerConfigError(
+                "broyden_forgetting",
+                f"must lie in (0, 1]; got {self.broyden_forgetting!r}.",
+            )
+        if not (
+            isinstance(self.num_points, numbers.Integral)
+            and not isinstance(self.num_points, bool)
+            and self.num_points >= 2
+        ):
+            raise ControllerConfigError(
+                "num_points",
+                f"must be an integer >= 2 (M centreline points, the last "
+                f"at G); got {self.num_points!r}.",
+            )
 
     def _CheckRobotLimits(self) -> None:
         override = (
@@ -191,10 +302,15 @@ class ControllerConfig:
                     f"use at most {limit:.4g} {unit}{override}",
                 )
         limit = 1.0 / self.period
-        too_big = [g for g in self.gains if g > limit]
-        if too_big:
+        gains = {"gains": list(self.gains)}
+        if self.feature == "centerline":
+            gains["centreline_gain"] = [self.centreline_gain]
+        for field, values in gains.items():
+            too_big = [g for g in values if g > limit]
+            if not too_big:
+                continue
             raise ControllerConfigError(
-                "gains",
+                field,
                 f"{too_big} 1/s exceed 1 / period = {limit:.4g} 1/s (period "
                 f"{self.period:g} s): one update would ask for more than the "
                 "whole error, and the loop overshoots every step (it diverges "

@@ -5,8 +5,12 @@ not quite where it was measured, its images arrive late and some never
 arrive. The simulated station (``drake_shapeservo.sim``) simulates each of
 these; the controller and perception keep believing the scenario's numbers
 (``camera.X_WC`` or ``look_from``/``look_at``, ``X_WF``), as they would on a
-real cell. Every default is "no fault", so a scenario without a ``faults``
-section simulates exactly what it did before the section existed. The
+real cell. The rod's model is the one belief that can also be wrong the
+other way round: the centreline controller's model of the rod (its
+Young's modulus and length, ``ModelRod``) may be told to differ from the
+simulated rod (``scenario.rod``). Every default is "no fault", so a
+scenario without a ``faults`` section simulates exactly what it did before
+the section existed. The
 hardware station ignores the section: a real cell has its own faults.
 """
 
@@ -17,11 +21,20 @@ import dataclasses as dc
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 
+from drake_shapeservo.scenario.rod import RodConfig
+
 MAX_IMAGE_LATENCY = 0.1
 """Largest ``image_latency`` accepted, s (a slow USB or network link)."""
 
 MAX_DROPPED_FRAME_FRACTION = 0.1
 """Largest ``dropped_frame_fraction`` accepted (a lossy link)."""
+
+MODEL_MODULUS_SCALE_RANGE = (0.5, 2.0)
+"""The ``model_youngs_modulus_scale`` accepted: a model's stiffness off by
+up to a factor of 2 either way (issue 11's benchmark)."""
+
+MODEL_LENGTH_SCALE_RANGE = (0.97, 1.03)
+"""The ``model_length_scale`` accepted: a rod measured up to 3 % off."""
 
 
 @dc.dataclass
@@ -47,6 +60,16 @@ class CellFaultsConfig:
       dropped_frame_fraction: share of camera frames that never reach the
         loop, in [0, MAX_DROPPED_FRAME_FRACTION]; the loop keeps the image
         it had. Which frames drop follows from the scenario's seed.
+      model_youngs_modulus_scale: the controller's rod model believes
+        Young's modulus is this many times the simulated rod's, in
+        MODEL_MODULUS_SCALE_RANGE (the centreline path's model Jacobian,
+        ``ModelRod``; the arc path has no stiffness to get wrong).
+      model_length_scale: the controller (its rod model and the centreline
+        estimator) believes the rod is this many times as long as the
+        simulated one, in MODEL_LENGTH_SCALE_RANGE.
+
+    The clamp the controller's rod model uses is the measured ``X_WF``, so
+    ``clamp_position_error`` is a model error too.
     """
 
     camera_translation_error: list[float] = dc.field(
@@ -60,6 +83,8 @@ class CellFaultsConfig:
     )
     image_latency: float = 0.0
     dropped_frame_fraction: float = 0.0
+    model_youngs_modulus_scale: float = 1.0
+    model_length_scale: float = 1.0
 
     def X_CCt(self) -> RigidTransform:
         """The true camera's pose in the calibrated camera frame C."""
@@ -78,3 +103,21 @@ class CellFaultsConfig:
     def HasImageFaults(self) -> bool:
         """Whether images reach the loop late or not at all."""
         return self.image_latency > 0.0 or self.dropped_frame_fraction > 0.0
+
+    def HasModelMismatch(self) -> bool:
+        """Whether the controller's rod model differs from the simulated
+        rod in stiffness or length."""
+        return (
+            self.model_youngs_modulus_scale != 1.0
+            or self.model_length_scale != 1.0
+        )
+
+    def ModelRod(self, rod: RodConfig) -> RodConfig:
+        """The rod the controller believes in: ``rod`` (the simulated one)
+        with its Young's modulus and length scaled as the fields say."""
+        return dc.replace(
+            rod,
+            youngs_modulus=rod.youngs_modulus
+            * float(self.model_youngs_modulus_scale),
+            length=rod.length * float(self.model_length_scale),
+        )

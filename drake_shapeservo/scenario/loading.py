@@ -24,6 +24,8 @@ from drake_shapeservo.scenario.controller import ControllerConfigError
 from drake_shapeservo.scenario.faults import (
     MAX_DROPPED_FRAME_FRACTION,
     MAX_IMAGE_LATENCY,
+    MODEL_LENGTH_SCALE_RANGE,
+    MODEL_MODULUS_SCALE_RANGE,
     CellFaultsConfig,
 )
 from drake_shapeservo.scenario.poses import ResolveGripperPoses
@@ -265,6 +267,16 @@ def _ValidateFaults(faults: CellFaultsConfig, need) -> None:
             0.0 <= value <= top,
             f"faults.{field}",
             f"{value} must lie in [0, {top}]{unit} (0: no fault).",
+        )
+    for field, (low, high) in (
+        ("model_youngs_modulus_scale", MODEL_MODULUS_SCALE_RANGE),
+        ("model_length_scale", MODEL_LENGTH_SCALE_RANGE),
+    ):
+        value = getattr(faults, field)
+        need(
+            low <= value <= high,
+            f"faults.{field}",
+            f"{value} must lie in [{low}, {high}] (1: no mismatch).",
         )
 
 
