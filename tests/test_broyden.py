@@ -83,6 +83,29 @@ def test_finite_differences_recover_a_linear_map():
         FiniteDifferenceJacobian(DX[:5], DS[:5])
 
 
+def test_exploration_without_the_tangent_turn():
+    t = np.array([0.2, -0.3, 0.9])
+    DX = ExplorationDisplacements(
+        linear_step=0.004, angular_step=0.03, tangent_W=t
+    )
+    assert DX.shape == (5, 6)
+    np.testing.assert_allclose(DX[:, :3] @ t, 0.0, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(DX[:2, :3], axis=1), 0.03)
+    np.testing.assert_allclose(DX[2:, 3:], 0.004 * np.eye(3))
+    A = _TrueMap(7)
+    J = FiniteDifferenceJacobian(DX, DX @ A.T, rank=5)
+    # Right on the five explored twists, zero on the turn about t.
+    np.testing.assert_allclose(J @ DX.T, A @ DX.T, atol=1e-12)
+    turn = np.concatenate([t, np.zeros(3)])
+    np.testing.assert_allclose(J @ turn, 0.0, atol=1e-12)
+    with pytest.raises(BroydenInputError, match=">= 6"):
+        FiniteDifferenceJacobian(DX, DX @ A.T)
+    with pytest.raises(BroydenInputError, match="span 6"):
+        FiniteDifferenceJacobian(
+            np.vstack([DX, DX[:1]]), np.vstack([DX, DX[:1]]) @ A.T
+        )
+
+
 def test_adaptive_update_meets_the_secant_and_forgets_towards_the_model():
     rng = np.random.default_rng(6)
     J_model, D = rng.normal(size=(30, 6)), rng.normal(size=(30, 6))

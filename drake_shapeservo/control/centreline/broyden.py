@@ -21,6 +21,7 @@ from pydrake.math import RigidTransform
 
 from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.control.centreline.law import TwistHoldBasis
 
 
 class BroydenInputError(ShapeServoError, ValueError):
@@ -120,17 +121,22 @@ def AdaptiveUpdate(
     return forgetting * (updated - J_model)
 
 
-def FiniteDifferenceJacobian(displacements, point_changes) -> np.ndarray:
-    """J (3 M, 6) by least squares from k >= 6 measured motions:
-    ``min_J sum_i |J dx_i - ds_i|^2``, i.e. ``J = DS^T (DX^T)^+``.
+def FiniteDifferenceJacobian(
+    displacements, point_changes, *, rank: int = NUM_TWIST
+) -> np.ndarray:
+    """J (3 M, 6) by least squares from k measured motions:
+    ``min_J sum_i |J dx_i - ds_i|^2``, the minimum-norm solution
+    ``J = DS^T (DX^T)^+`` (J is zero on twists no motion had a part of).
 
     Args:
         displacements: (k, 6) the grasp displacements dx_i.
         point_changes: (k, 3 M) the measured point changes ds_i [m].
+        rank: how many independent twist directions the motions must span
+            (6; 5 for motions that leave out the turn about the tangent).
 
     Raises:
-        BroydenInputError: fewer than 6 motions, or motions that do not
-            span all six twist directions (rank < 6).
+        BroydenInputError: fewer than ``rank`` motions, or motions that do
+            not span ``rank`` twist directions.
     """
     DX = np.asarray(displacements, dtype=float)
     DS = np.asarray(point_changes, dtype=float)
@@ -139,27 +145,35 @@ def FiniteDifferenceJacobian(displacements, point_changes) -> np.ndarray:
             f"displacements must be (k, {NUM_TWIST}) and point_changes "
             f"(k, 3 M); got {DX.shape} and {DS.shape}."
         )
-    if len(DX) != len(DS) or len(DX) < NUM_TWIST:
+    if len(DX) != len(DS) or len(DX) < rank:
         raise BroydenInputError(
-            f"need the same number (>= {NUM_TWIST}) of displacements and "
+            f"need the same number (>= {rank}) of displacements and "
             f"point changes; got {len(DX)} and {len(DS)}."
         )
-    if np.linalg.matrix_rank(DX) < NUM_TWIST:
+    if np.linalg.matrix_rank(DX) < rank:
         raise BroydenInputError(
-            "the motions do not span the six twist directions: move along "
-            "each axis once."
+            f"the motions do not span {rank} twist directions: move along "
+            "each exploratory direction once."
         )
     solution, *_ = np.linalg.lstsq(DX, DS, rcond=None)
     return solution.T
 
 
 def ExplorationDisplacements(
-    *, linear_step: float, angular_step: float
+    *, linear_step: float, angular_step: float, tangent_W=None
 ) -> np.ndarray:
-    """The six exploratory grasp displacements (6, 6): a turn of
-    ``angular_step`` rad about each axis of W, then a move of
-    ``linear_step`` m along each (rows ``[dtheta; dp]``)."""
-    return np.diag([angular_step] * 3 + [linear_step] * 3).astype(float)
+    """The exploratory grasp displacements, rows ``[dtheta; dp]``.
+
+    Without a tangent: six, a turn of ``angular_step`` rad about each axis
+    of W, then a move of ``linear_step`` m along each. With the grasp
+    tangent t (3,) in W: five, the turns about the two axes normal to t
+    (``law.TwistHoldBasis``) and the three moves, so that exploring does
+    not wind the rod up about its own axis.
+    """
+    if tangent_W is None:
+        return np.diag([angular_step] * 3 + [linear_step] * 3).astype(float)
+    N = TwistHoldBasis(tangent_W)
+    return (N * ([angular_step] * 2 + [linear_step] * 3)).T
 
 
 __all__ = [

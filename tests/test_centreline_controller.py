@@ -1,0 +1,275 @@
+"""Tests of control.centreline.controller.CentrelineServoController: ports,
+the law through the ports, the holds, and each Jacobian mode on a rod
+whose points move as a known linear map of the grasp displacement."""
+
+import dataclasses as dc
+import math
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RotationMatrix
+
+from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
+from drake_shapeservo.control.centreline.broyden import TwistDisplacement
+from drake_shapeservo.control.centreline.controller import (
+    PHASE_EXPLORING,
+    PHASE_SERVOING,
+    CentrelineControllerStatus,
+    CentrelineServoController,
+    CentrelineServoControllerError,
+)
+from drake_shapeservo.control.centreline.law import (
+    ComputeCentrelineVelocity,
+    TwistHoldBasis,
+)
+from drake_shapeservo.control.law import ServoLimits
+from drake_shapeservo.control.pose_integrator import IntegratePose
+from drake_shapeservo.scenario.controller import ControllerConfig
+
+M = 4
+L = 0.5
+X0 = RigidTransform(RotationMatrix.MakeXRotation(0.3), [-0.05, 0.3, 0.0])
+
+
+def _Reachable(w_normal, v):
+    """A grasp pose reached from X0 by a turn about an axis normal to the
+    grasp tangent (so it stays normal to it: the turn is one the law may
+    command all the way) and a move."""
+    t = X0.rotation().col(2)
+    w = np.cross(t, w_normal)
+    return IntegratePose(X0, np.concatenate([w, v]), 1.0)
+
+
+def _Config(jacobian="model", **fields):
+    return ControllerConfig(
+        feature="centerline", jacobian=jacobian, num_points=M, **fields
+    )
+
+
+def _Plant(seed=0):
+    """A rod whose points are s0 + A dx(X0, X): a constant linear map."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(3 * M, 6)) * 0.3
+    A[:, 3:] += np.tile(np.eye(3), (M, 1))  # points follow the grasp
+    s0 = rng.normal(size=3 * M) * 0.1
+    return A, s0
+
+
+def _Points(A, s0, X):
+    return s0 + A @ TwistDisplacement(X0, X)
+
+
+def _Status(t, valid=True, last_valid_time=None):
+    return FitStatus(
+        valid=valid,
+        code=FitStatusCode.OK if valid else FitStatusCode.GAP,
+        time=t,
+        last_valid_time=t if last_valid_time is None else last_valid_time,
+    )
+
+
+def _Fix(dut, context, *, points, desired, X, status, J=None):
+    dut.get_centreline_input_port().FixValue(context, points)
+    dut.get_centreline_desired_input_port().FixValue(context, desired)
+    dut.get_X_WE_measured_input_port().FixValue(context, X)
+    dut.get_centreline_status_input_port().FixValue(context, status)
+    if J is not None:
+        dut.get_shape_jacobian_input_port().FixValue(context, J.reshape(-1))
+
+
+def _Step(dut, context):
+    state = context.Clone().get_mutable_state()
+    dut.CalcForcedUnrestrictedUpdate(context, state)
+    context.SetDiscreteState(0, state.get_discrete_state().value(0))
+    context.SetAbstractState(0, state.get_abstract_state(0).get_value())
+    return (
+        dut.get_V_WE_commanded_output_port().Eval(context).copy(),
+        dut.get_controller_status_output_port().Eval(context),
+    )
+
+
+def _Run(dut, A, s0, desired, *, J_model=None, steps, X=X0, invalid=()):
+    """Closes the loop on the linear plant; returns the statuses and X."""
+    context = dut.CreateDefaultContext()
+    period = dut.period
+    statuses = []
+    for k in range(steps):
+        t = k * period
+        context.SetTime(t)
+        status = (
+            _Status(t, valid=False, last_valid_time=t - period)
+            if k in invalid
+            else _Status(t)
+        )
+        _Fix(
+            dut,
+            context,
+            points=_Points(A, s0, X),
+            desired=desired,
+            X=X,
+            status=status,
+            J=J_model,
+        )
+        V, status = _Step(dut, context)
+        statuses.append(status)
+        X = IntegratePose(X, V, period)
+    return statuses, X, context
+
+
+def test_ports():
+    dut = CentrelineServoController(_Config(), length_scale=L)
+    names = [dut.get_input_port(i).get_name() for i in range(5)]
+    assert names == [
+        "centreline",
+        "centreline_status",
+        "centreline_desired",
+        "X_WE_measured",
+        "shape_jacobian",
+    ]
+    assert dut.get_shape_jacobian_input_port().size() == 18 * M
+    assert dut.get_centreline_input_port().size() == 3 * M
+    assert dut.get_V_WE_commanded_output_port().get_name() == "V_WE_commanded"
+    assert dut.get_V_WE_commanded_output_port().size() == 6
+    assert not dut.HasAnyDirectFeedthrough()
+    broyden = CentrelineServoController(_Config("broyden"), length_scale=L)
+    assert broyden.num_input_ports() == 4
+    assert broyden.get_shape_jacobian_input_port() is None
+    status = broyden.get_controller_status_output_port().Eval(
+        broyden.CreateDefaultContext()
+    )
+    assert isinstance(status, CentrelineControllerStatus)
+    assert status.held and status.phase == PHASE_EXPLORING
+
+
+def test_model_mode_commands_the_law_with_the_model_jacobian():
+    config = _Config()
+    dut = CentrelineServoController(config, length_scale=L)
+    context = dut.CreateDefaultContext()
+    A, s0 = _Plant()
+    desired = s0 + 0.01
+    _Fix(
+        dut, context, points=s0, desired=desired, X=X0, status=_Status(0.0), J=A
+    )
+    V, status = _Step(dut, context)
+    expected = ComputeCentrelineVelocity(
+        points=s0,
+        points_desired=desired,
+        J=A,
+        tangent_W=X0.rotation().col(2),
+        gain=config.centreline_gain,
+        damping=config.centreline_damping,
+        limits=ServoLimits.FromConfig(config),
+    )
+    np.testing.assert_array_equal(V, expected.V_WE)
+    assert not status.held and status.reason == "ok"
+    assert status.mode == "model" and status.phase == PHASE_SERVOING
+    assert status.max_point_error == pytest.approx(0.01 * math.sqrt(3))
+    assert status.singular_values == tuple(expected.singular_values)
+    assert status.V_WE == tuple(V)
+
+
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        (dict(status=_Status(0.0, valid=False)), "invalid_estimate"),
+        (dict(status=_Status(0.0, last_valid_time=-0.5)), "stale_estimate"),
+        (dict(points=np.full(3 * M, np.nan)), "non_finite_input"),
+        (dict(J=np.full((3 * M, 6), np.nan)), "jacobian_failed"),
+    ],
+)
+def test_holds_are_exact_zeros(change, reason):
+    dut = CentrelineServoController(_Config(), length_scale=L)
+    context = dut.CreateDefaultContext()
+    A, s0 = _Plant()
+    inputs = dict(points=s0, desired=s0 + 0.01, X=X0, status=_Status(0.0), J=A)
+    inputs.update(change)
+    _Fix(dut, context, **inputs)
+    V, status = _Step(dut, context)
+    assert np.all(V == 0.0)
+    assert status.held and status.reason == reason
+
+
+def test_model_mode_converges_on_a_plant_its_jacobian_matches():
+    A, s0 = _Plant(1)
+    # A reachable target (no turn about the tangent).
+    desired = _Points(A, s0, _Reachable([0.1, -0.1, 0], [0.02, 0.01, -0.015]))
+    dut = CentrelineServoController(_Config(), length_scale=L)
+    statuses, _, _ = _Run(dut, A, s0, desired, J_model=A, steps=250)
+    first, last = statuses[0].max_point_error, statuses[-1].max_point_error
+    assert last < 1e-3 * first
+
+
+def test_adaptive_mode_learns_what_the_model_gets_wrong():
+    A, s0 = _Plant(2)
+    wrong = 0.6 * A  # a model 40 % too weak
+    target = _Reachable([0.1, 0.05, 0], [0.03, -0.02, 0.01])
+    desired = _Points(A, s0, target)
+    config = _Config("model_adaptive", broyden_forgetting=1.0)
+    dut = CentrelineServoController(config, length_scale=L)
+    statuses, _, context = _Run(dut, A, s0, desired, J_model=wrong, steps=250)
+    assert statuses[-1].jacobian_updates > 5
+    assert statuses[-1].max_point_error < 1e-3 * statuses[0].max_point_error
+    # The correction learned the true map along the way the grasp went
+    # (Broyden learns only the directions it sees).
+    D = dut.GetLearnedJacobian(context)
+    d = TwistDisplacement(X0, target)
+    assert np.linalg.norm((wrong + D - A) @ d) < 0.1 * np.linalg.norm(
+        (wrong - A) @ d
+    )
+
+
+def test_small_motions_and_invalid_frames_make_no_update():
+    A, s0 = _Plant(3)
+    config = _Config("model_adaptive", broyden_min_motion=1.0)
+    dut = CentrelineServoController(config, length_scale=L)
+    statuses, _, context = _Run(
+        dut, A, s0, s0 + 0.01, J_model=0.5 * A, steps=40
+    )
+    assert statuses[-1].jacobian_updates == 0
+    np.testing.assert_array_equal(dut.GetLearnedJacobian(context), 0.0)
+    # With every other frame invalid, updates still happen, from valid
+    # pairs only, and invalid frames hold.
+    dut = CentrelineServoController(_Config("model_adaptive"), length_scale=L)
+    invalid = set(range(1, 40, 2))
+    statuses, _, _ = _Run(
+        dut, A, s0, s0 + 0.01, J_model=0.5 * A, steps=40, invalid=invalid
+    )
+    assert all(statuses[k].held for k in invalid)
+    assert statuses[-1].jacobian_updates > 0
+
+
+def test_broyden_explores_then_servos_on_its_own_estimate():
+    A, s0 = _Plant(4)
+    target = _Reachable([-0.08, 0.05, 0], [0.02, 0.03, -0.01])
+    desired = _Points(A, s0, target)
+    config = _Config("broyden", exploration_settle=0.1)
+    dut = CentrelineServoController(config, length_scale=L)
+    statuses, X, context = _Run(dut, A, s0, desired, steps=400)
+    phases = [s.phase for s in statuses]
+    explored = phases.index(PHASE_SERVOING)
+    # Five motions of 10 periods (half the caps) and 0.1 s rests.
+    assert 5 * 10 <= explored < 5 * 20
+    assert all(s.reason == "exploring" for s in statuses[:explored])
+    # No motion beyond half the caps while exploring.
+    for s in statuses[:explored]:
+        assert np.linalg.norm(s.V_WE[3:]) <= 0.5 * config.max_linear_speed
+        assert np.linalg.norm(s.V_WE[:3]) <= 0.5 * config.max_angular_speed
+    # The estimate is the map on the commanded twists, to the rotations'
+    # curvature.
+    N = TwistHoldBasis(X.rotation().col(2))
+    J = dut.GetLearnedJacobian(context)
+    assert np.abs((J - A) @ N).max() < 0.1 * np.abs(A).max()
+    # The plant is linear in the displacement's rotation vector, not in
+    # the turns the loop composes: Broyden follows it to about 1 % of the
+    # start error in 8 s.
+    assert statuses[-1].max_point_error < 0.02 * statuses[0].max_point_error
+    assert statuses[-1].jacobian_updates > 10
+
+
+def test_config_must_be_for_the_centreline():
+    with pytest.raises(CentrelineServoControllerError, match="centerline"):
+        CentrelineServoController(ControllerConfig(), length_scale=L)
+    with pytest.raises(CentrelineServoControllerError, match="length_scale"):
+        CentrelineServoController(_Config(), length_scale=0.0)
+    with pytest.raises(CentrelineServoControllerError, match="Controller"):
+        CentrelineServoController(dc.asdict(_Config()), length_scale=L)
