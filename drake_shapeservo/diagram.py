@@ -6,6 +6,12 @@
       ShapeServoController ─> PoseIntegrator ─> DiffIK ─> station ur3.position
     station ─ ur3.position_measured ─> GripperPoseFromJoints (X_WE) ─> ...
 
+With ``controller.feature: centerline`` (docs/design.md 2.5) the arc's two
+boxes are replaced, the rest is the same:
+
+    DepthCloudProcessor ─> CentrelineEstimator ─> CentrelineServoController
+      (─< ModelShapeJacobian for the model Jacobians) ─> PoseIntegrator ...
+
 The controller side reads only the station's controller-facing ports
 (``ur3.position_measured``, ``camera0.depth_image``, ``camera0.X_WC``), so
 the same graph runs against the simulated station and against hardware.
@@ -19,6 +25,13 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from drake_shapeservo.control.centreline.controller import (
+    MODEL_JACOBIANS,
+    CentrelineServoController,
+)
+from drake_shapeservo.control.centreline.model_jacobian import (
+    ModelShapeJacobian,
+)
 from drake_shapeservo.control.controller import ShapeServoController
 from drake_shapeservo.control.kinematics import GripperPoseFromJoints
 from drake_shapeservo.control.pose_integrator import (
@@ -27,6 +40,9 @@ from drake_shapeservo.control.pose_integrator import (
 )
 from drake_shapeservo.hardware.station import MakeHardwareStation
 from drake_shapeservo.perception.arc_estimator import ArcEstimator
+from drake_shapeservo.perception.centreline_estimator import (
+    CentrelineEstimator,
+)
 from drake_shapeservo.perception.depth_cloud_processor import (
     DepthCloudProcessor,
 )
@@ -44,20 +60,25 @@ class ShapeServoSystems:
     Attributes:
       station: the station (simulated or hardware).
       processor: the DepthCloudProcessor.
-      estimator: the ArcEstimator.
-      controller: the ShapeServoController.
+      estimator: the ArcEstimator (feature arc) or the CentrelineEstimator
+        (feature centerline).
+      controller: the ShapeServoController or the
+        CentrelineServoController.
       integrator: the PoseIntegrator.
       gripper_pose: GripperPoseFromJoints (X_WE from measured joints).
       controller_plant: the arm-only plant used for kinematics.
+      shape_jacobian: the ModelShapeJacobian (centreline with a model
+        Jacobian), else None.
     """
 
     station: Diagram
     processor: DepthCloudProcessor
-    estimator: ArcEstimator
-    controller: ShapeServoController
+    estimator: ArcEstimator | CentrelineEstimator
+    controller: ShapeServoController | CentrelineServoController
     integrator: PoseIntegrator
     gripper_pose: GripperPoseFromJoints
     controller_plant: object
+    shape_jacobian: ModelShapeJacobian | None = None
 
 
 @dc.dataclass(frozen=True)
@@ -112,14 +133,11 @@ def MakeShapeServoStation(
     return station
 
 
-def AddPerception(
+def _AddMeasurement(
     builder: DiagramBuilder, scenario: Scenario, station: Diagram
-) -> PerceptionSystems:
-    """Adds FK, the DepthCloudProcessor and the ArcEstimator for a station.
-
-    Reads only the station's controller-facing outputs
-    (``ur3.position_measured``, ``camera0.depth_image``, ``camera0.X_WC``).
-    """
+):
+    """FK (X_WE) and the DepthCloudProcessor, as both features use them;
+    returns (gripper_pose, processor, controller_plant)."""
     X_WBase = scenario.robot.X_WBase.GetDeterministicValue()
     controller_plant = MakeUr3ControllerPlant(X_WBase=X_WBase)
     gripper_pose = builder.AddNamedSystem(
@@ -157,22 +175,74 @@ def AddPerception(
         station.GetOutputPort("ur3.position_measured"),
         processor.get_position_measured_input_port(),
     )
+    return gripper_pose, processor, controller_plant
+
+
+def _EstimatorOffset(scenario: Scenario) -> float:
+    # Estimate each frame 1 ms after it is captured (processing latency).
+    return scenario.camera.config.capture_offset + 1e-3
+
+
+def AddPerception(
+    builder: DiagramBuilder, scenario: Scenario, station: Diagram
+) -> PerceptionSystems:
+    """Adds FK, the DepthCloudProcessor and the ArcEstimator for a station.
+
+    Reads only the station's controller-facing outputs
+    (``ur3.position_measured``, ``camera0.depth_image``, ``camera0.X_WC``).
+    """
+    gripper_pose, processor, controller_plant = _AddMeasurement(
+        builder, scenario, station
+    )
     camera = scenario.camera.config
     estimator = builder.AddNamedSystem(
         "arc_estimator",
         ArcEstimator(
-            perception,
+            scenario.perception,
             tube_radius=scenario.rod.radius,
             period=1.0 / camera.fps,
             seed=scenario.seed,
-            # Fit each frame 1 ms after it is captured (processing latency).
-            offset=camera.capture_offset + 1e-3,
+            offset=_EstimatorOffset(scenario),
         ),
     )
     builder.Connect(
         processor.GetOutputPort("rod_points"),
         estimator.GetInputPort("rod_points"),
     )
+    return PerceptionSystems(
+        gripper_pose=gripper_pose,
+        processor=processor,
+        estimator=estimator,
+        controller_plant=controller_plant,
+    )
+
+
+def AddCentrelinePerception(
+    builder: DiagramBuilder, scenario: Scenario, station: Diagram
+) -> PerceptionSystems:
+    """Adds FK, the DepthCloudProcessor and the CentrelineEstimator (with
+    the rod the controller believes, targets.centreline.
+    CentrelineEstimatorArgs) for a station; its ``estimator`` is the
+    CentrelineEstimator. Reads the same station ports as AddPerception."""
+    from drake_shapeservo.targets.centreline import CentrelineEstimatorArgs
+
+    gripper_pose, processor, controller_plant = _AddMeasurement(
+        builder, scenario, station
+    )
+    estimator = builder.AddNamedSystem(
+        "centreline_estimator",
+        CentrelineEstimator(
+            **CentrelineEstimatorArgs(scenario),
+            period=1.0 / scenario.camera.config.fps,
+            offset=_EstimatorOffset(scenario),
+        ),
+    )
+    for source, name in (
+        (processor.GetOutputPort("rod_points"), "rod_points"),
+        (gripper_pose.get_output_port(), "X_WG_measured"),
+        (station.GetOutputPort("camera0.X_WC"), "X_WC"),
+    ):
+        builder.Connect(source, estimator.GetInputPort(name))
     return PerceptionSystems(
         gripper_pose=gripper_pose,
         processor=processor,
@@ -188,6 +258,7 @@ def BuildShapeServoDiagram(
     hardware: bool = False,
     meshcat: Meshcat | None = None,
     station: Diagram | None = None,
+    centreline_desired: np.ndarray | None = None,
 ) -> tuple[Diagram, ShapeServoSystems]:
     """Wires the closed loop for a scenario.
 
@@ -196,20 +267,41 @@ def BuildShapeServoDiagram(
     ``controller_status``, ``V_WE_commanded``, ``X_WE_measured``,
     ``ur3.position_measured``, ``ur3.position_commanded`` and, when the
     station has it (simulation), the true ``rod.centerline``, which nothing
-    inside the loop reads.
+    inside the loop reads. With ``controller.feature: centerline``,
+    ``centreline``, ``centreline_status`` and ``centreline_desired`` (the
+    (3 M,) point-major points in W [m] and the estimate's FitStatus)
+    replace ``shape_feature`` and ``fit_status``.
 
     Args:
       scenario: the set-up.
-      y_desired: the desired feature y_d (7,) in W; None resolves the
-        scenario's target in simulation (targets.ResolveTarget). Over
-        hardware pass it (closed_loop.RunClosedLoop measures it over LCM).
+      y_desired: the desired feature y_d (7,) in W (feature arc); None
+        resolves the scenario's target in simulation
+        (targets.ResolveTarget). Over hardware pass it
+        (closed_loop.RunClosedLoop measures it over LCM).
       hardware: build the LCM hardware station instead of the simulation.
       meshcat: Meshcat for the simulated scene.
       station: a prebuilt station to use instead (same ports).
+      centreline_desired: feature centerline: the desired points (3 M,)
+        point-major in W [m]; None measures the scenario's target in
+        simulation (targets.centreline.ResolveCentrelineTarget).
 
     Returns:
       The Diagram (named ``shape_servo``) and handles to its systems.
     """
+    if scenario.controller.feature == "centerline":
+        return _BuildCentrelineDiagram(
+            scenario,
+            y_desired=y_desired,
+            hardware=hardware,
+            meshcat=meshcat,
+            station=station,
+            centreline_desired=centreline_desired,
+        )
+    if centreline_desired is not None:
+        raise ValueError(
+            "centreline_desired is for controller.feature centerline; this "
+            "scenario servos the arc (pass y_desired)."
+        )
     if y_desired is None:
         if hardware:
             raise ValueError(
@@ -261,6 +353,38 @@ def BuildShapeServoDiagram(
     ]:
         builder.Connect(port, controller.GetInputPort(name))
 
+    integrator, diff_ik = _AddMotion(
+        builder, scenario, station, controller, X_WE_port, controller_plant
+    )
+    _ExportSignals(
+        builder,
+        station,
+        [
+            ("shape_feature", estimator.GetOutputPort("shape_feature")),
+            ("fit_status", estimator.GetOutputPort("fit_status")),
+        ],
+        controller,
+        X_WE_port,
+        diff_ik,
+    )
+    diagram = builder.Build()
+    diagram.set_name("shape_servo")
+    return diagram, ShapeServoSystems(
+        station=station,
+        processor=processor,
+        estimator=estimator,
+        controller=controller,
+        integrator=integrator,
+        gripper_pose=gripper_pose,
+        controller_plant=controller_plant,
+    )
+
+
+def _AddMotion(
+    builder, scenario, station, controller, X_WE_port, controller_plant
+):
+    """The command's way to the arm: PoseIntegrator and DiffIK, the same
+    for both features; returns (integrator, diff_ik ports)."""
     integrator = builder.AddNamedSystem(
         "pose_integrator", PoseIntegrator(scenario.controller)
     )
@@ -286,13 +410,16 @@ def BuildShapeServoDiagram(
     builder.Connect(
         diff_ik.position_commanded, station.GetInputPort("ur3.position")
     )
+    return integrator, diff_ik
 
+
+def _ExportSignals(builder, station, feature_ports, controller, X_WE, diff_ik):
+    """Exports the feature's ports, then those both features share."""
     for name, port in [
-        ("shape_feature", estimator.GetOutputPort("shape_feature")),
-        ("fit_status", estimator.GetOutputPort("fit_status")),
+        *feature_ports,
         ("controller_status", controller.GetOutputPort("controller_status")),
         ("V_WE_commanded", controller.GetOutputPort("V_WE_commanded")),
-        ("X_WE_measured", X_WE_port),
+        ("X_WE_measured", X_WE),
         (
             "ur3.position_measured",
             station.GetOutputPort("ur3.position_measured"),
@@ -305,14 +432,119 @@ def BuildShapeServoDiagram(
             station.GetOutputPort("rod.centerline"), "rod.centerline"
         )
 
+
+def _CheckedCentrelineTarget(scenario, centreline_desired, hardware):
+    """The desired centreline (3 M,): given, or measured in simulation."""
+    size = 3 * scenario.controller.num_points
+    if centreline_desired is None:
+        if hardware:
+            raise ValueError(
+                "BuildShapeServoDiagram(hardware=True) with feature "
+                "centerline needs centreline_desired (3 M points in W): the "
+                "target cannot be measured in simulation for a real rod."
+            )
+        from drake_shapeservo.targets.centreline import (
+            ResolveCentrelineTarget,
+        )
+
+        centreline_desired = ResolveCentrelineTarget(scenario)
+    centreline_desired = np.asarray(centreline_desired, dtype=float)
+    if centreline_desired.shape != (size,) or not np.all(
+        np.isfinite(centreline_desired)
+    ):
+        raise ValueError(
+            f"centreline_desired must be {size} finite numbers (M = "
+            f"{size // 3} points, point-major, in W); got "
+            f"shape {centreline_desired.shape}."
+        )
+    return centreline_desired
+
+
+def _BuildCentrelineDiagram(
+    scenario, *, y_desired, hardware, meshcat, station, centreline_desired
+):
+    """BuildShapeServoDiagram for controller.feature centerline."""
+    if y_desired is not None:
+        raise ValueError(
+            "y_desired is the arc's target; with controller.feature "
+            "centerline pass centreline_desired (3 M points)."
+        )
+    centreline_desired = _CheckedCentrelineTarget(
+        scenario, centreline_desired, hardware
+    )
+    builder = DiagramBuilder()
+    if station is None:
+        station = MakeShapeServoStation(
+            scenario, hardware=hardware, meshcat=meshcat
+        )
+    builder.AddNamedSystem("station", station)
+    perception = AddCentrelinePerception(builder, scenario, station)
+    estimator = perception.estimator
+    X_WE_port = perception.gripper_pose.get_output_port()
+    config = scenario.controller
+    model_rod = scenario.faults.ModelRod(scenario.rod)
+    controller = builder.AddNamedSystem(
+        "centreline_servo_controller",
+        CentrelineServoController(config, length_scale=model_rod.length),
+    )
+    desired = builder.AddNamedSystem(
+        "centreline_desired", ConstantVectorSource(centreline_desired)
+    )
+    for name, port in [
+        ("centreline", estimator.GetOutputPort("centreline")),
+        ("centreline_status", estimator.GetOutputPort("centreline_status")),
+        ("centreline_desired", desired.get_output_port()),
+        ("X_WE_measured", X_WE_port),
+    ]:
+        builder.Connect(port, controller.GetInputPort(name))
+    shape_jacobian = None
+    if config.jacobian in MODEL_JACOBIANS:
+        # The controller's belief of the rod: the measured clamp X_WF (a
+        # clamp fault moves only the simulated one) and faults.ModelRod.
+        shape_jacobian = builder.AddNamedSystem(
+            "model_shape_jacobian",
+            ModelShapeJacobian(
+                rod=model_rod,
+                X_WF=scenario.X_WF.GetDeterministicValue(),
+                gravity=scenario.gravity,
+                num_points=config.num_points,
+                period=config.jacobian_period,
+            ),
+        )
+        builder.Connect(X_WE_port, shape_jacobian.GetInputPort("X_WG_measured"))
+        builder.Connect(
+            shape_jacobian.GetOutputPort("shape_jacobian"),
+            controller.GetInputPort("shape_jacobian"),
+        )
+    integrator, diff_ik = _AddMotion(
+        builder,
+        scenario,
+        station,
+        controller,
+        X_WE_port,
+        perception.controller_plant,
+    )
+    _ExportSignals(
+        builder,
+        station,
+        [
+            ("centreline", estimator.GetOutputPort("centreline")),
+            ("centreline_status", estimator.GetOutputPort("centreline_status")),
+            ("centreline_desired", desired.get_output_port()),
+        ],
+        controller,
+        X_WE_port,
+        diff_ik,
+    )
     diagram = builder.Build()
     diagram.set_name("shape_servo")
     return diagram, ShapeServoSystems(
         station=station,
-        processor=processor,
+        processor=perception.processor,
         estimator=estimator,
         controller=controller,
         integrator=integrator,
-        gripper_pose=gripper_pose,
-        controller_plant=controller_plant,
+        gripper_pose=perception.gripper_pose,
+        controller_plant=perception.controller_plant,
+        shape_jacobian=shape_jacobian,
     )

@@ -127,6 +127,59 @@ def FitRodFrame(
     return fit, points
 
 
+@dc.dataclass(frozen=True)
+class RenderedRodFrames:
+    """Depth frames of the rod at rest with the robot held at q (simulation).
+
+    Attributes:
+      q: the UR3's joint positions (6,), rad.
+      depths: the (H, W) z-depth images [m], one per frame, noisy as the
+        scenario's camera is.
+      X_WC: the camera pose the loop believes (its calibration).
+      X_WE: the grasp frame's pose.
+      centerline: the rod's true centreline (N+1, 3) in W (analysis only).
+    """
+
+    q: np.ndarray
+    depths: tuple
+    X_WC: RigidTransform
+    X_WE: RigidTransform
+    centerline: np.ndarray
+
+
+def RenderRodFrames(
+    scenario: Scenario, q: np.ndarray, *, num_frames: int
+) -> RenderedRodFrames:
+    """Renders the simulated camera's frames with the robot held at q, the
+    rod at its rest shape there (one noise draw a frame, frame k at k / fps).
+
+    Raises:
+      StationBuildError: the rod cannot rest there.
+    """
+    at_q = dc.replace(
+        scenario, robot=dc.replace(scenario.robot, q0=list(map(float, q)))
+    )
+    station, parts = MakeSimulatedStation(at_q)
+    context = station.CreateDefaultContext()
+    noise = station.GetSubsystemByName("camera0_noise")
+    fps = scenario.camera.config.fps
+    depths = []
+    for k in range(num_frames):
+        context.SetTime(k / fps)
+        image = noise.get_output_port().Eval(
+            noise.GetMyContextFromRoot(context)
+        )
+        depths.append(np.array(image.data).squeeze())
+    nodes = station.GetOutputPort("rod.centerline").Eval(context)
+    return RenderedRodFrames(
+        q=np.asarray(q, dtype=float),
+        depths=tuple(depths),
+        X_WC=scenario.camera.CalcX_WC(),
+        X_WE=parts.X_WE0,
+        centerline=np.asarray(nodes).reshape(-1, 3),
+    )
+
+
 def MeasureShape(
     scenario: Scenario, q: np.ndarray, *, num_frames: int = 5
 ) -> MeasuredShape:
@@ -140,40 +193,28 @@ def MeasureShape(
     Raises:
       TargetError: the rod cannot rest there or the camera cannot fit it.
     """
-    at_q = dc.replace(
-        scenario, robot=dc.replace(scenario.robot, q0=list(map(float, q)))
-    )
-    station, parts = MakeSimulatedStation(at_q)
-    context = station.CreateDefaultContext()
-    noise = station.GetSubsystemByName("camera0_noise")
+    frames = RenderRodFrames(scenario, q, num_frames=num_frames)
     extractor = MakeRodCloudExtractor(scenario)
-    X_WC = scenario.camera.CalcX_WC()
     fits = []
-    fps = scenario.camera.config.fps
-    for k in range(num_frames):
-        context.SetTime(k / fps)
-        image = noise.get_output_port().Eval(
-            noise.GetMyContextFromRoot(context)
-        )
+    for depth in frames.depths:
         fit, points = FitRodFrame(
             scenario,
             extractor,
-            np.asarray(image.data).squeeze(),
-            X_WC,
-            parts.X_WE0,
+            depth,
+            frames.X_WC,
+            frames.X_WE,
             where=f"the simulated camera's frame at q = {np.round(q, 4)}",
             q=q,
         )
         fits.append(fit.y)
     fits = np.array(fits)
-    nodes = station.GetOutputPort("rod.centerline").Eval(context)
     return MeasuredShape(
         q=np.asarray(q, dtype=float),
         y=fits.mean(axis=0),
         y_std=fits.std(axis=0),
         points=points,
-        X_WE=parts.X_WE0,
-        centerline=np.asarray(nodes).reshape(-1, 3),
+        X_WE=frames.X_WE,
+        centerline=frames.centerline,
     )
 
 
