@@ -18,6 +18,18 @@ removed, because the loggers
   as its index in :data:`CONTROLLER_REASONS`) and, in simulation, the
   true rod centreline.
 
+The loop has one of two features (``controller.feature``). The arc
+feature's loop exports ``shape_feature`` and ``fit_status``; the
+centreline feature's exports ``centreline`` and ``centreline_desired`` (M
+points in W, point-major ``[x1 y1 z1 x2 ...]``, m), ``centreline_status``
+(a FitStatus) and a ``controller_status`` of its own type, whose held and
+saturated flags, reason and Jacobian singular values
+(:data:`CENTRELINE_STATUS_ATTRIBUTES`) are logged; a target sequence adds
+``centreline_target_index``. :func:`AddRunLoggers` logs whichever the loop
+exports (the arc loop's loggers are exactly those of before) and
+:func:`ReadRunLog` puts the centreline's frames in
+``ClosedLoopLog.centreline_run``.
+
 Each logger publishes at ``k / fps`` (k = 0, 1, ...), with the values a
 caller sees after ``AdvanceTo(k / fps)`` (before the updates due at that
 time); :func:`ReadRunLog` keeps the frames after the start, k >= 1, as the
@@ -38,6 +50,7 @@ from pydrake.systems.framework import (
 )
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
+from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.fit_status import FitStatus
 from drake_shapeservo.control.controller import (
     REASON_JACOBIAN_FAILED,
@@ -65,6 +78,28 @@ CONTROLLER_REASONS = (
     REASON_JACOBIAN_FAILED,
     REASON_NON_FINITE_OUTPUT,
 )
+
+
+#: Every reason the centreline controller's status gives, numbered in the
+#: log by its index here. The centreline controller holds for the reasons
+#: of the arc's (the same law, docs/design.md 2.4): a reason it adds must
+#: be appended here (the log refuses a reason it cannot number).
+CENTRELINE_CONTROLLER_REASONS = CONTROLLER_REASONS
+
+#: The centreline controller status's attributes the log reads: ``held``
+#: and ``saturated`` (bools), ``reason`` (a string of
+#: CENTRELINE_CONTROLLER_REASONS) and ``singular_values`` (the Jacobian's,
+#: at most NUM_TWIST numbers, largest first; empty before the first
+#: Jacobian).
+CENTRELINE_STATUS_ATTRIBUTES = (
+    "held",
+    "saturated",
+    "reason",
+    "singular_values",
+)
+
+#: The loop's output port that marks a centreline run.
+CENTRELINE_PORT = "centreline"
 
 
 class SignalAsVector(LeafSystem):
@@ -106,19 +141,54 @@ def _FitStatusVector(status: FitStatus) -> np.ndarray:
     return np.array([float(status.valid), float(status.code)])
 
 
-def _ControllerStatusVector(status: ShapeServoControllerStatus) -> np.ndarray:
-    """[held, saturated, reason's index in CONTROLLER_REASONS]."""
+def _ReasonIndex(reason: str, reasons: tuple, table: str) -> int:
     try:
-        reason = CONTROLLER_REASONS.index(status.reason)
+        return reasons.index(reason)
     except ValueError:
         # A reason added to the controller and not here is a bug of this
         # table (tests/test_run_log.py checks it against the controller).
         raise RuntimeError(
-            f"controller reason {status.reason!r} is not in "
-            "run_log.CONTROLLER_REASONS"
+            f"controller reason {reason!r} is not in run_log.{table}"
         ) from None
+
+
+def _ControllerStatusVector(status: ShapeServoControllerStatus) -> np.ndarray:
+    """[held, saturated, reason's index in CONTROLLER_REASONS]."""
+    reason = _ReasonIndex(
+        status.reason, CONTROLLER_REASONS, "CONTROLLER_REASONS"
+    )
     return np.array(
         [float(status.held), float(status.saturated), float(reason)]
+    )
+
+
+def _CentrelineStatusVector(status) -> np.ndarray:
+    """[held, saturated, reason's index in CENTRELINE_CONTROLLER_REASONS,
+    singular values (NUM_TWIST, NaN-padded)]."""
+    missing = [
+        a for a in CENTRELINE_STATUS_ATTRIBUTES if not hasattr(status, a)
+    ]
+    if missing:
+        raise RuntimeError(
+            f"the centreline controller's status {type(status).__name__} "
+            f"has no {missing}: run_log.CENTRELINE_STATUS_ATTRIBUTES names "
+            "what the log reads"
+        )
+    reason = _ReasonIndex(
+        status.reason,
+        CENTRELINE_CONTROLLER_REASONS,
+        "CENTRELINE_CONTROLLER_REASONS",
+    )
+    sigma = np.asarray(status.singular_values, dtype=float).reshape(-1)
+    if sigma.size > NUM_TWIST:
+        raise RuntimeError(
+            f"the centreline controller reports {sigma.size} singular "
+            f"values; a (3M x {NUM_TWIST}) Jacobian has at most {NUM_TWIST}"
+        )
+    padded = np.full(NUM_TWIST, np.nan)
+    padded[: sigma.size] = sigma
+    return np.concatenate(
+        [[float(status.held), float(status.saturated), float(reason)], padded]
     )
 
 
@@ -148,6 +218,24 @@ _VECTOR_SIGNALS = (
     "rod.centerline",
 )
 
+# A centreline loop's abstract signals (the controller status's type is the
+# centreline controller's, taken from the port) and vector signals
+# (centreline_target_index only with a target sequence).
+_CENTRELINE_ABSTRACT_SIGNALS = {
+    "centreline_status": (FitStatus(), 2, _FitStatusVector),
+    "controller_status": (None, 3 + NUM_TWIST, _CentrelineStatusVector),
+    "X_WE_measured": (RigidTransform(), 12, _PoseVector),
+}
+_CENTRELINE_VECTOR_SIGNALS = (
+    CENTRELINE_PORT,
+    "centreline_desired",
+    "centreline_target_index",
+    "V_WE_commanded",
+    "ur3.position_measured",
+    "ur3.position_commanded",
+    "rod.centerline",
+)
+
 
 @dc.dataclass(frozen=True)
 class RunLoggers:
@@ -165,19 +253,28 @@ def AddRunLoggers(
 ) -> RunLoggers:
     """Logs the loop Diagram's exported signals at ``period`` (s).
 
+    Those of the arc feature, or, when the loop exports ``centreline``,
+    those of the centreline feature (see the module docstring).
+
     Args:
       builder: the builder holding ``loop``.
       loop: the Diagram from BuildShapeServoDiagram (already added).
       period: publish period, s (the camera's frame period).
     """
     sinks = {}
-    for name, (model, size, to_vector) in _ABSTRACT_SIGNALS.items():
+    abstract, vectors = _ABSTRACT_SIGNALS, _VECTOR_SIGNALS
+    if loop.HasOutputPort(CENTRELINE_PORT):
+        abstract = _CENTRELINE_ABSTRACT_SIGNALS
+        vectors = _CENTRELINE_VECTOR_SIGNALS
+    for name, (model, size, to_vector) in abstract.items():
+        if model is None:
+            model = loop.GetOutputPort(name).Allocate().get_value()
         view = builder.AddNamedSystem(
             f"{name}_vector", SignalAsVector(model, size, to_vector)
         )
         builder.Connect(loop.GetOutputPort(name), view.get_input_port())
         sinks[name] = LogVectorOutput(view.get_output_port(), builder, period)
-    for name in _VECTOR_SIGNALS:
+    for name in vectors:
         if loop.HasOutputPort(name):
             sinks[name] = LogVectorOutput(
                 loop.GetOutputPort(name), builder, period
@@ -188,13 +285,42 @@ def AddRunLoggers(
 
 
 @dc.dataclass(frozen=True)
+class CentrelineLog:
+    """Per-frame records of a centreline run's own signals (K frames).
+
+    Attributes:
+      points: (K, M, 3) estimated centreline points p_WPk in W at
+        s_k = k L / M, k = 1..M, m (the estimator's output; it keeps the
+        last valid estimate, NaN before the first).
+      points_desired: (K, M, 3) the target's points, same layout, m.
+      singular_values: (K, NUM_TWIST) the controller Jacobian's singular
+        values, largest first (NaN-padded where it had fewer or none).
+      target_index: (K,) the index of a target sequence's current shape
+        (0-based), or an empty array without a sequence.
+    """
+
+    points: np.ndarray
+    points_desired: np.ndarray
+    singular_values: np.ndarray
+    target_index: np.ndarray
+
+    def Arrays(self) -> dict[str, np.ndarray]:
+        """The arrays by their log.npz names (``centreline_`` prefixed)."""
+        return {
+            f"centreline_{f.name}": getattr(self, f.name)
+            for f in dc.fields(self)
+        }
+
+
+@dc.dataclass(frozen=True)
 class ClosedLoopLog:
     """Per-frame records of a run (K frames at the camera rate).
 
     Attributes:
       t: (K,) s.
-      y: (K, 7) estimated feature (NaN before the first fit).
-      valid: (K,) whether the frame's fit was valid.
+      y: (K, 7) estimated feature (NaN before the first fit); (K, 0) in a
+        centreline run (no arc is fitted).
+      valid: (K,) whether the frame's fit (arc or centreline) was valid.
       fit_code: (K,) the estimator's FitStatusCode of the frame.
       p_WE, R_WE: (K, 3), (K, 3, 3) measured grasp pose.
       V_WE: (K, 6) commanded spatial velocity [w; v].
@@ -207,6 +333,7 @@ class ClosedLoopLog:
         empty array over hardware).
       real_time_factor: simulated seconds per wall-clock second of the run
         (not a per-frame array).
+      centreline_run: a centreline run's own records, None in an arc run.
     """
 
     t: np.ndarray
@@ -223,14 +350,24 @@ class ClosedLoopLog:
     controller_reason: np.ndarray
     centerline: np.ndarray
     real_time_factor: float
+    centreline_run: CentrelineLog | None = None
+
+    @property
+    def is_centreline(self) -> bool:
+        """True for a run of the centreline feature."""
+        return self.centreline_run is not None
 
     def Arrays(self) -> dict[str, np.ndarray]:
-        """The per-frame arrays by name, in field order (as in log.npz)."""
-        return {
+        """The per-frame arrays by name, in field order (as in log.npz),
+        then a centreline run's (CentrelineLog.Arrays)."""
+        arrays = {
             f.name: getattr(self, f.name)
             for f in dc.fields(self)
-            if f.name != "real_time_factor"
+            if f.name not in ("real_time_factor", "centreline_run")
         }
+        if self.centreline_run is not None:
+            arrays.update(self.centreline_run.Arrays())
+        return arrays
 
 
 def ReadRunLog(
@@ -257,14 +394,26 @@ def ReadRunLog(
     # The sample at t = 0 is the state before the first frame.
     keep = times > 0.0
     rows = {name: values[keep] for name, values in data.items()}
-    fit = rows["fit_status"]  # [valid, code]
-    ctl = rows["controller_status"]  # [held, saturated, reason]
-    X = rows["X_WE_measured"]  # [p (3), R (9, row-major)]
     num_frames = int(keep.sum())
+    centreline_run = None
+    if CENTRELINE_PORT in rows:
+        fit = rows["centreline_status"]  # [valid, code]
+        y = np.zeros((num_frames, 0))
+        centreline_run = _CentrelineRun(rows, num_frames)
+    else:
+        fit = rows["fit_status"]  # [valid, code]
+        y = rows["shape_feature"]
+    ctl = rows["controller_status"]  # [held, saturated, reason, ...]
+    X = rows["X_WE_measured"]  # [p (3), R (9, row-major)]
+    reasons = (
+        CONTROLLER_REASONS
+        if centreline_run is None
+        else CENTRELINE_CONTROLLER_REASONS
+    )
     centerline = rows.get("rod.centerline")
     return ClosedLoopLog(
         t=times[keep],
-        y=rows["shape_feature"],
+        y=y,
         valid=fit[:, 0] > 0.5,
         fit_code=fit[:, 1].astype(np.int64),
         p_WE=X[:, :3],
@@ -274,13 +423,26 @@ def ReadRunLog(
         q_commanded=rows["ur3.position_commanded"],
         held=ctl[:, 0] > 0.5,
         saturated=ctl[:, 1] > 0.5,
-        controller_reason=np.asarray(CONTROLLER_REASONS)[
-            ctl[:, 2].astype(np.int64)
-        ],
+        controller_reason=np.asarray(reasons)[ctl[:, 2].astype(np.int64)],
         centerline=(
             np.asarray([])
             if centerline is None
             else centerline.reshape(num_frames, -1, 3)
         ),
         real_time_factor=float(real_time_factor),
+        centreline_run=centreline_run,
+    )
+
+
+def _CentrelineRun(rows: dict, num_frames: int) -> CentrelineLog:
+    index = rows.get("centreline_target_index")
+    return CentrelineLog(
+        points=rows[CENTRELINE_PORT].reshape(num_frames, -1, 3),
+        points_desired=rows["centreline_desired"].reshape(num_frames, -1, 3),
+        singular_values=rows["controller_status"][:, 3:],
+        target_index=(
+            np.zeros(0, dtype=np.int64)
+            if index is None
+            else np.rint(index[:, 0]).astype(np.int64)
+        ),
     )
