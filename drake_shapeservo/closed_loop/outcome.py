@@ -120,17 +120,29 @@ def DescribeOutcome(metrics: dict) -> str:
     frames (reasons: model_init_failed 449, not_started 1); final error:
     radius 26.5 mm, centre 122.00 mm, normal 45.00 deg``.
 
+    A centreline run's metrics (``feature: centreline``,
+    closed_loop.centreline_measure) give its final max and RMS point errors
+    instead, e.g. ``converged in 3.1 s: max point error 0.84 mm, rms
+    0.41 mm``.
+
     Args:
       metrics: as MeasureClosedLoop returns them (``outcome``,
         ``convergence_time_s``, ``run_time_s``, ``held_fraction``,
-        ``hold_reasons``, ``final_error``, ``convergence_error``).
+        ``hold_reasons``, ``final_error``, ``convergence_error``), or
+        MeasureCentrelineRun (``point_error`` instead of ``final_error``).
     """
     outcome = metrics["outcome"]
-    final = metrics["final_error"]
-    errors = (
-        f"radius {_Mm(final['radius_m'])}, centre {_Mm(final['center_m'])}, "
-        f"normal {_Deg(final['normal_deg'])}"
-    )
+    if metrics.get("feature") == "centreline":
+        final = metrics["point_error"]["final"]
+        errors = (
+            f"max point error {_Mm(final['max_m'])}, rms {_Mm(final['rms_m'])}"
+        )
+    else:
+        final = metrics["final_error"]
+        errors = (
+            f"radius {_Mm(final['radius_m'])}, centre "
+            f"{_Mm(final['center_m'])}, normal {_Deg(final['normal_deg'])}"
+        )
     run_time = metrics["run_time_s"]
     if outcome == "converged":
         conv = metrics["convergence_time_s"]

@@ -8,9 +8,13 @@ from pydrake.geometry import Meshcat
 
 from drake_shapeservo.analysis.tables import MetricsToJson
 from drake_shapeservo.closed_loop.build import BuildClosedLoop, ClosedLoop
+from drake_shapeservo.closed_loop.centreline_measure import (
+    MeasureCentrelineRun,
+)
 from drake_shapeservo.closed_loop.errors import HardwareLinkLostError
 from drake_shapeservo.closed_loop.measure import MeasureClosedLoop
 from drake_shapeservo.closed_loop.outputs import WriteClosedLoopOutputs
+from drake_shapeservo.closed_loop.run_log import ClosedLoopLog
 from drake_shapeservo.closed_loop.simulate import (
     RunDuration,
     SimulateClosedLoop,
@@ -106,7 +110,7 @@ def RunClosedLoop(
     except HardwareLinkLostError as lost:
         RecordLinkLost(loop, lost, output_dir)
         raise
-    metrics = MeasureClosedLoop(loop, log)
+    metrics = MeasureRun(loop, log)
     files = []
     if output_dir is not None:
         files = WriteClosedLoopOutputs(output_dir, loop, log, metrics)
@@ -117,6 +121,31 @@ def RunClosedLoop(
         y_initial=loop.initial.y,
         output_files=files,
     )
+
+
+def TargetRestShape(loop: ClosedLoop) -> np.ndarray | None:
+    """The target's rest shape, (N+1, 3) nodes in W, m, when the loop
+    knows it (a taught centreline target in simulation: the loop's
+    ``target_centerline``), else None (hardware, a points file)."""
+    nodes = getattr(loop, "target_centerline", None)
+    if nodes is None or np.size(nodes) == 0:
+        return None
+    return np.asarray(nodes, dtype=float).reshape(-1, 3)
+
+
+def MeasureRun(
+    loop: ClosedLoop, log: ClosedLoopLog, *, link_lost: bool = False
+) -> dict:
+    """The run's metrics: MeasureClosedLoop of an arc run's log,
+    MeasureCentrelineRun (with TargetRestShape) of a centreline run's."""
+    if log.is_centreline:
+        return MeasureCentrelineRun(
+            loop,
+            log,
+            link_lost=link_lost,
+            target_centerline=TargetRestShape(loop),
+        )
+    return MeasureClosedLoop(loop, log, link_lost=link_lost)
 
 
 def RecordLinkLost(
@@ -136,7 +165,7 @@ def RecordLinkLost(
     """
     if lost.log is None or not lost.log.valid.any():
         return
-    lost.metrics = MeasureClosedLoop(loop, lost.log, link_lost=True)
+    lost.metrics = MeasureRun(loop, lost.log, link_lost=True)
     if output_dir is not None:
         out = Path(output_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -32,6 +32,9 @@ from pydrake.systems.framework import EventStatus
 
 from drake_shapeservo.analysis.convergence import ConvergenceTime
 from drake_shapeservo.closed_loop.build import ClosedLoop
+from drake_shapeservo.closed_loop.centreline_measure import (
+    CentrelineConvergenceErrorOfLog,
+)
 from drake_shapeservo.closed_loop.errors import (
     ClosedLoopArgumentError,
     HardwareLinkLostError,
@@ -46,7 +49,11 @@ from drake_shapeservo.closed_loop.outcome import (
     AT_TARGET_TOLERANCE,
     RunOutcome,
 )
-from drake_shapeservo.closed_loop.run_log import ClosedLoopLog, ReadRunLog
+from drake_shapeservo.closed_loop.run_log import (
+    CENTRELINE_PORT,
+    ClosedLoopLog,
+    ReadRunLog,
+)
 from drake_shapeservo.hardware.ur_messages import WallClockMicroseconds
 from drake_shapeservo.scenario import HardwareConfig, Scenario
 
@@ -123,9 +130,7 @@ def ConvergedSince(
     last, threshold = ProgressError(loop, log)
     if not last <= margin * max(threshold, AT_TARGET_TOLERANCE):
         return None
-    error = ConvergenceError(
-        loop.scenario, log.t, log.y, log.valid, loop.y_desired
-    )
+    error = RunConvergenceError(loop, log)
     t_conv = ConvergenceTime(log.t, error, fraction=CONVERGENCE_FRACTION)
     outcome = RunOutcome(
         convergence_time_s=None if t_conv is None else t_conv - log.t[0],
@@ -145,6 +150,26 @@ def ConvergedSince(
     if np.all(finite <= margin * AT_TARGET_TOLERANCE):
         return float(log.t[first])
     return None
+
+
+def RunConvergenceError(
+    loop: ClosedLoop, log: ClosedLoopLog, start: int = 0, stop=None
+) -> np.ndarray:
+    """The error that decides convergence for the frames ``start:stop``
+    of ``log``: measure.ConvergenceError (the arc's normalised error) or,
+    in a centreline run, centreline_measure.CentrelineConvergenceErrorOfLog
+    (the max point error over the rod length); both dimensionless after
+    the same trailing median."""
+    if log.is_centreline:
+        return CentrelineConvergenceErrorOfLog(loop.scenario, log, start, stop)
+    frames = slice(start, stop)
+    return ConvergenceError(
+        loop.scenario,
+        log.t[frames],
+        log.y[frames],
+        log.valid[frames],
+        loop.y_desired,
+    )
 
 
 def RunDuration(scenario: Scenario, duration: float | None) -> float:
@@ -180,8 +205,18 @@ class _Progress:
             self._stream.write(line + "\n")
         self._stream.flush()
 
-    def Start(self, rod_length: float) -> None:
+    def Start(self, rod_length: float, *, centreline: bool = False) -> None:
         """Names the quantity the lines show."""
+        if centreline:
+            self._Write(
+                "progress: normalised error = max_j |p_j - p_jd| / L over "
+                f"the centreline's points (L = {rod_length:g} m; "
+                "dimensionless), median over the last "
+                f"{CONVERGENCE_SMOOTHING_S:g} s; the run converges once it "
+                f"stays below {100 * CONVERGENCE_FRACTION:g}% of its first "
+                "value"
+            )
+            return
         self._Write(
             "progress: normalised error = sqrt((|r - r_d| / L)^2 + "
             f"(|p_C - p_Cd| / L)^2 + angle(n, n_d)^2) (L = {rod_length:g} m,"
@@ -227,7 +262,6 @@ def ProgressError(loop: ClosedLoop, log: ClosedLoopLog) -> tuple[float, float]:
       value it must stay under (measure.ConvergenceThreshold); NaN while
       no valid frame is in the window, or before the first valid frame.
     """
-    scenario, y_d = loop.scenario, loop.y_desired
     if log.t.size == 0:
         return float("nan"), float("nan")
     # The trailing median needs only the frames in its window; the
@@ -237,20 +271,12 @@ def ProgressError(loop: ClosedLoop, log: ClosedLoopLog) -> tuple[float, float]:
         0,
         int(np.searchsorted(log.t, log.t[-1] - CONVERGENCE_SMOOTHING_S)) - 1,
     )
-    error = ConvergenceError(
-        scenario, log.t[tail:], log.y[tail:], log.valid[tail:], y_d
-    )[-1]
+    error = RunConvergenceError(loop, log, tail)[-1]
     if not log.valid.any():
         return float(error), float("nan")
     first = int(np.argmax(log.valid))
     threshold = ConvergenceThreshold(
-        ConvergenceError(
-            scenario,
-            log.t[first : first + 1],
-            log.y[first : first + 1],
-            log.valid[first : first + 1],
-            y_d,
-        )
+        RunConvergenceError(loop, log, first, first + 1)
     )
     return float(error), threshold
 
@@ -262,9 +288,7 @@ def ProgressOutcome(
     the convergence time of measure's convergence metric)."""
     if log.t.size == 0:
         return "link lost before the first frame" if link_lost else "no frame"
-    error = ConvergenceError(
-        loop.scenario, log.t, log.y, log.valid, loop.y_desired
-    )
+    error = RunConvergenceError(loop, log)
     t_conv = ConvergenceTime(log.t, error, fraction=CONVERGENCE_FRACTION)
     convergence_time_s = None if t_conv is None else t_conv - log.t[0]
     outcome = RunOutcome(
@@ -374,7 +398,9 @@ def SimulateClosedLoop(
     simulator.Initialize()
 
     bar = _Progress(duration, progress_stream or sys.stderr, progress)
-    bar.Start(scenario.rod.length)
+    bar.Start(
+        scenario.rod.length, centreline=CENTRELINE_PORT in loop.loggers.sinks
+    )
     frame_period = 1.0 / scenario.camera.config.fps
     num_frames = int(np.floor(duration / frame_period + 1e-9))
     wall_start = time.perf_counter()
