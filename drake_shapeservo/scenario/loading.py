@@ -30,6 +30,7 @@ from drake_shapeservo.scenario.poses import ResolveGripperPoses
 from drake_shapeservo.scenario.robot import RobotConfig
 from drake_shapeservo.scenario.schema import Scenario, ScenarioError
 from drake_shapeservo.scenario.target import (
+    TARGET_KINDS,
     NormalizedExplicitTarget,
     TargetConfigError,
 )
@@ -138,10 +139,16 @@ def ValidateScenario(scenario: Scenario) -> None:
         ) from e
     t = scenario.target
     need(
-        t.kind in ("initial", "explicit", "taught"),
+        t.kind in TARGET_KINDS,
         "target.kind",
-        f"'{t.kind}' is not 'initial', 'explicit' or 'taught'.",
+        f"'{t.kind}' is not one of {', '.join(map(repr, TARGET_KINDS))}.",
     )
+    try:
+        t.ValidateCentrelineFields()
+    except TargetConfigError as e:
+        raise ScenarioError(
+            f"scenario '{scenario.name}': target.{e.field}: {e.problem}"
+        ) from e
     if t.kind == "explicit":
         need(
             len(t.y_desired) == 7,

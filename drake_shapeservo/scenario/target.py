@@ -1,8 +1,16 @@
-"""The target section of a scenario: how the desired shape is given."""
+"""The target section of a scenario: how the desired shape is given.
+
+The arc feature's targets are ``initial``, ``explicit`` and ``taught``; the
+centreline feature (``controller.feature: centerline``) also takes
+``centreline_file`` (points from a file) and ``sequence`` (shapes to pass
+through, one after the other). Their fields' defaults live here, once
+(:class:`TargetConfig`, :class:`CentrelineShape`).
+"""
 
 # No `from __future__ import annotations`: yaml_load_typed needs real type
 # hints on the dataclasses.
 import dataclasses as dc
+import math
 
 import numpy as np
 from pydrake.common.schema import Transform
@@ -14,6 +22,9 @@ from drake_shapeservo.common.arc_feature import (
 )
 from drake_shapeservo.common.errors import ConfigFieldError
 
+TARGET_KINDS = ("initial", "explicit", "taught", "centreline_file", "sequence")
+"""Every ``target.kind`` (the last two for the centreline feature only)."""
+
 NORMAL_EXACT_TOLERANCE = 1e-4
 """An explicit target's normal with ``||n| - 1|`` up to this is used as
 given (unitless): numbers written with 4 decimals are within it."""
@@ -23,6 +34,31 @@ NORMAL_NORMALIZE_TOLERANCE = 0.02
 :data:`NORMAL_EXACT_TOLERANCE` and up to this (2 %) is normalised, with a
 :class:`TargetNormalizedWarning`; beyond it the target is refused: a normal
 that far from unit length is more likely a typing error than rounding."""
+
+
+@dc.dataclass
+class CentrelineShape:
+    """One shape of a target ``sequence``: exactly one of
+
+    - ``q_taught`` (6 joint positions, rad) or ``X_WG`` (a pose of the
+      grasp frame G in W, as TargetConfig's): the rod's rest shape with the
+      gripper there, taught as a ``taught`` target is;
+    - ``centreline_file``: points from a file, as a ``centreline_file``
+      target's (checked with the target's clamp and length tolerances).
+    """
+
+    q_taught: list[float] = dc.field(default_factory=list)
+    X_WG: Transform | None = None
+    centreline_file: str = ""
+
+    def Given(self) -> list[str]:
+        """The names of the fields given (exactly one is valid)."""
+        given = {
+            "q_taught": bool(self.q_taught),
+            "X_WG": self.X_WG is not None,
+            "centreline_file": bool(self.centreline_file),
+        }
+        return [name for name, set_ in given.items() if set_]
 
 
 @dc.dataclass
@@ -56,6 +92,24 @@ class TargetConfig:
     ``feasibility_tolerance`` is the explicit target's feasibility check's:
     the largest distance of F from the target circle (m) and of |n| from 1
     (unitless, after the normalisation above).
+
+    For the centreline feature only:
+
+    - ``kind: centreline_file`` with ``centreline_file``: a CSV file (one
+      point ``x, y, z`` a line; a header line and ``#`` comments allowed)
+      or a YAML file (a list of ``[x, y, z]``, or ``points:`` holding one)
+      of N >= 2 points in W, m, ordered from the clamp F to the grasp; a
+      relative path is taken from the current directory. The first point
+      must lie within ``clamp_tolerance`` (m) of F and the polyline's
+      length within ``length_tolerance`` (a fraction) of the rod's; it is
+      resampled by arc length to the M points the loop servoes
+      (targets.centreline_sources).
+    - ``kind: sequence`` with ``sequence``: a list of
+      :class:`CentrelineShape` (taught poses or files) passed through in
+      order: the target steps to the next shape once every estimated point
+      has stayed within ``sequence_tolerance`` (m) of the current one for
+      ``sequence_dwell`` (s) (targets.centreline_sequence); the last one is
+      held.
     """
 
     kind: str = "initial"
@@ -63,6 +117,72 @@ class TargetConfig:
     q_taught: list[float] = dc.field(default_factory=list)
     X_WG: Transform | None = None
     feasibility_tolerance: float = 0.005
+    centreline_file: str = ""
+    clamp_tolerance: float = 0.005
+    length_tolerance: float = 0.02
+    sequence: list[CentrelineShape] = dc.field(default_factory=list)
+    sequence_tolerance: float = 0.003
+    sequence_dwell: float = 0.5
+
+    def ValidateCentrelineFields(self) -> None:
+        """Checks the centreline targets' fields (whatever the kind, so a
+        typo in a tolerance is caught before the kind is switched on).
+
+        Raises:
+          TargetConfigError: naming the field, what is wrong and what to do.
+        """
+        for field, unit in (
+            ("clamp_tolerance", "m"),
+            ("length_tolerance", "a fraction of the rod length"),
+            ("sequence_tolerance", "m"),
+        ):
+            value = getattr(self, field)
+            if not (math.isfinite(value) and value > 0):
+                raise TargetConfigError(
+                    field, f"{value} must be a finite number > 0 ({unit})."
+                )
+        if not (
+            math.isfinite(self.sequence_dwell) and self.sequence_dwell >= 0
+        ):
+            raise TargetConfigError(
+                "sequence_dwell",
+                f"{self.sequence_dwell} must be a finite number >= 0 (s).",
+            )
+        if self.kind == "centreline_file" and not self.centreline_file:
+            raise TargetConfigError(
+                "centreline_file",
+                "a centreline_file target needs the path of a CSV or YAML "
+                "file of points (N x 3 in W, m, from the clamp F).",
+            )
+        if self.kind == "sequence":
+            self._ValidateSequence()
+
+    def _ValidateSequence(self) -> None:
+        if not self.sequence:
+            raise TargetConfigError(
+                "sequence",
+                "a sequence target needs at least one shape: a list of "
+                "{q_taught: [6 angles]}, {X_WG: ...} or {centreline_file: "
+                "path}.",
+            )
+        for i, shape in enumerate(self.sequence):
+            given = shape.Given()
+            if len(given) != 1:
+                raise TargetConfigError(
+                    f"sequence[{i}]",
+                    f"gives {given or 'nothing'}; give exactly one of "
+                    "q_taught, X_WG or centreline_file.",
+                )
+            if shape.X_WG is not None and not shape.X_WG.IsDeterministic():
+                raise TargetConfigError(
+                    f"sequence[{i}].X_WG",
+                    "must be a fixed pose (no random distributions).",
+                )
+            if shape.q_taught and len(shape.q_taught) != 6:
+                raise TargetConfigError(
+                    f"sequence[{i}].q_taught",
+                    f"needs 6 joint angles, rad; got {len(shape.q_taught)}.",
+                )
 
 
 class TargetConfigError(ConfigFieldError):
