@@ -264,3 +264,65 @@ def test_a_run_without_a_valid_frame_is_refused():
             scenario="s",
             real_time_factor=1.0,
         )
+
+
+def test_a_sequence_converges_on_its_last_shape_only():
+    # Two shapes: the rod reaches the first (5 mm off it at the start) by
+    # 1 s, the target steps at 1.5 s to a second 0.2 mm away (within the
+    # threshold, 5 % of 5 mm, all along).
+    t = np.arange(1, 121) / FPS
+    first, second = _Straight(), _Straight() + [0.0, 0.0, 0.0002]
+    index = (t >= 1.5).astype(int)
+    desired = np.where(index[:, None, None] == 0, first, second)
+    z = np.where(
+        t < 1.5,
+        0.005 * np.exp(-5.0 * t),
+        0.0002 * (1 - np.exp(-5.0 * (t - 1.5))),
+    )
+    points = _Straight()[None] + z[:, None, None] * np.array([0, 0, 1.0])
+    kw = dict(
+        t=t,
+        points=points,
+        points_desired=desired,
+        valid=np.ones(t.size, bool),
+        rod_length=L,
+        scenario="s",
+        real_time_factor=1.0,
+    )
+    count = np.full(t.size, 2)
+    dut = CentrelineRunMetrics(**kw, target_index=index, target_count=count)
+    # Not before the last step at 1.5 s (the first frame on the last
+    # shape, after the trailing median's lag), though the first shape was
+    # met (5 % of 5 mm) at about 0.6 s (0.7 s after the median).
+    assert 1.5 < dut["convergence_time_s"] + t[0] < 1.65
+    no_sequence = CentrelineRunMetrics(**kw)
+    assert no_sequence["convergence_time_s"] + t[0] < 0.8
+    # A run that never got to the last shape never converges, though it
+    # met its first shape; without the sequence's index it converges.
+    on_first = _Straight()[None] + (0.005 * np.exp(-5.0 * t))[
+        :, None, None
+    ] * np.array([0, 0, 1.0])
+    kw.update(points=on_first, points_desired=first)
+    stuck = CentrelineRunMetrics(
+        **kw, target_index=np.zeros(t.size, int), target_count=count
+    )
+    assert stuck["convergence_time_s"] is None
+    assert CentrelineRunMetrics(**kw)["convergence_time_s"] is not None
+    e = np.array([0.001, np.nan, 0.004])
+    dut = CentrelineConvergenceError(
+        np.arange(3.0),
+        e,
+        rod_length=1.0,
+        smoothing_s=0.0,
+        before_last_shape=[True, True, False],
+        first_error=0.003,
+    )
+    np.testing.assert_allclose(dut, [0.003, np.nan, 0.004])
+    with pytest.raises(AnalysisInputError, match="first_error"):
+        CentrelineConvergenceError(
+            np.arange(3.0),
+            e,
+            rod_length=1.0,
+            smoothing_s=0.0,
+            before_last_shape=[True, True, False],
+        )

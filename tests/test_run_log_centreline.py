@@ -80,6 +80,7 @@ def _StandInLoop(status, *, index=None, true_centerline=True):
         vectors["rod.centerline"] = np.arange(9.0) + 40
     if index is not None:
         vectors["centreline_target_index"] = [float(index)]
+        vectors["centreline_target_count"] = [3.0]
     for name, value in abstract.items():
         source = builder.AddNamedSystem(
             name, ConstantValueSource(AbstractValue.Make(value))
@@ -128,6 +129,7 @@ def test_a_centreline_loop_logs_its_points_status_and_singular_values():
     np.testing.assert_array_equal(run.singular_values[:, :2], [[3, 2]] * 4)
     assert np.all(np.isnan(run.singular_values[:, 2:]))
     assert run.target_index.shape == (0,)
+    assert run.target_count.shape == (0,)
     assert log.y.shape == (4, 0)
     assert log.valid.all() and np.all(log.fit_code == FitStatusCode.OK)
     assert not log.held.any() and log.saturated.all()
@@ -156,6 +158,7 @@ def test_a_centreline_loop_logs_its_points_status_and_singular_values():
         "centreline_points_desired",
         "centreline_singular_values",
         "centreline_target_index",
+        "centreline_target_count",
     ]
 
 
@@ -163,6 +166,7 @@ def test_a_target_sequence_index_and_no_true_centreline_are_logged():
     log = _Run(_StandInStatus(), index=2, true_centerline=False)
     assert log.centreline_run.target_index.tolist() == [2] * 4
     assert log.centreline_run.target_index.dtype == np.int64
+    assert log.centreline_run.target_count.tolist() == [3] * 4
     assert log.centerline.shape == (0,)
     # Before the first Jacobian: no singular value.
     assert np.all(np.isnan(log.centreline_run.singular_values))
@@ -360,3 +364,20 @@ def test_a_known_rest_shape_gives_the_true_shape_error():
 
     metrics = MeasureRun(_Loop(loop, lifted), log)
     assert metrics["true_shape_error_m"] == pytest.approx(0.004)
+
+
+def test_a_converged_centreline_run_stops_early_when_asked():
+    loop, _ = _StandInClosedLoop(rate=4.0)
+    log = SimulateClosedLoop(
+        loop, duration=6.0, progress=False, stop_when_converged_for=1.0
+    )
+    # Converged at about 0.75 s, under half its threshold from about
+    # 0.95 s: stopped at the first check a second after that, long before
+    # the 6 s.
+    assert 1.9 < log.t[-1] < 2.6
+    metrics = MeasureRun(loop, log)
+    assert metrics["outcome"] == "converged"
+    full = MeasureRun(
+        loop, SimulateClosedLoop(loop, duration=3.0, progress=False)
+    )
+    assert metrics["convergence_time_s"] == full["convergence_time_s"]

@@ -41,7 +41,7 @@ def _Step(dut, context, t):
 
 def test_ports_and_the_initial_shape():
     dut = CentrelineTargetSequence(_Shapes(), CONFIG, period=PERIOD)
-    assert dut.num_input_ports() == 2 and dut.num_output_ports() == 2
+    assert dut.num_input_ports() == 2 and dut.num_output_ports() == 3
     assert dut.get_centreline_input_port().size() == 3 * M
     assert dut.get_centreline_input_port().get_name() == "centreline"
     assert dut.get_centreline_status_input_port().get_name() == (
@@ -55,6 +55,7 @@ def test_ports_and_the_initial_shape():
         _Shapes()[0].ravel(),
     )
     assert dut.GetOutputPort("centreline_target_index").Eval(context)[0] == 0
+    assert dut.GetOutputPort("centreline_target_count").Eval(context)[0] == 3
     assert dut.num_shapes() == 3
 
 

@@ -146,7 +146,13 @@ def CentrelinePointsAt(nodes, num_points: int) -> np.ndarray:
 
 
 def CentrelineConvergenceError(
-    t, max_point_error, *, rod_length: float, smoothing_s: float
+    t,
+    max_point_error,
+    *,
+    rod_length: float,
+    smoothing_s: float,
+    before_last_shape=None,
+    first_error: float | None = None,
 ) -> np.ndarray:
     """The error that decides a centreline run's convergence, per frame.
 
@@ -155,11 +161,20 @@ def CentrelineConvergenceError(
     error divides lengths by L too, so the outcome's at-target tolerance
     means the same share of the rod for both features.
 
+    A target sequence converges on its last shape only: on the frames
+    ``before_last_shape`` the error counts as at least ``first_error`` (the
+    run's first valid max point error, m), above any threshold that is a
+    fraction of it, so neither a convergence time nor an early stop can
+    fall before the sequence's last step.
+
     Args:
       t: (K,) frame times, s.
       max_point_error: (K,) MaxPointError, m (NaN = invalid frame).
       rod_length: L > 0, m.
       smoothing_s: trailing-median window, s.
+      before_last_shape: optional (K,) bool, the frames on which a
+        sequence's target was not yet its last shape.
+      first_error: with before_last_shape, m.
 
     Returns:
       (K,) dimensionless; NaN where no valid frame is in the window.
@@ -167,7 +182,30 @@ def CentrelineConvergenceError(
     e = AsFloatArray("max_point_error", max_point_error)
     if not (np.isfinite(rod_length) and rod_length > 0):
         raise AnalysisInputError(f"rod_length must be > 0: {rod_length!r}.")
+    if before_last_shape is not None:
+        before = AsMask("before_last_shape", before_last_shape, e.shape[0])
+        if first_error is None or not np.isfinite(first_error):
+            raise AnalysisInputError(
+                "first_error must be a finite error, m, with before_last_shape."
+            )
+        # np.fmax would turn NaN (invalid) frames into first_error.
+        e = np.where(before & np.isfinite(e), np.maximum(e, first_error), e)
     return TrailingMedian(t, e / rod_length, window_s=smoothing_s)
+
+
+def BeforeLastShape(target_index, target_count) -> np.ndarray | None:
+    """(K,) bool, the frames on which a sequence's target was not yet its
+    last shape; None without a sequence (empty arrays)."""
+    index = np.asarray(target_index)
+    count = np.asarray(target_count)
+    if index.size == 0:
+        return None
+    if count.shape != index.shape:
+        raise AnalysisInputError(
+            f"target_count {count.shape} must match target_index "
+            f"{index.shape} (one per frame)."
+        )
+    return index < count - 1
 
 
 def _NanMean(values) -> float:
@@ -223,6 +261,8 @@ def CentrelineRunMetrics(
     p_WE=None,
     true_centerline=None,
     target_centerline=None,
+    target_index=None,
+    target_count=None,
     final_window_s: float = 1.0,
     fraction: float = 0.05,
     smoothing_s: float = 0.2,
@@ -263,6 +303,9 @@ def CentrelineRunMetrics(
       p_WE: optional (K, 3) gripper positions, m.
       true_centerline: optional (K, N+1, 3) true nodes (empty: none).
       target_centerline: optional (N+1, 3) the target's rest-shape nodes.
+      target_index, target_count: optional (K,) a target sequence's
+        current shape and number of shapes per frame: the run converges on
+        its last shape only (CentrelineConvergenceError).
       final_window_s: length of the final averaging window, s.
       fraction: the convergence threshold's fraction of the first error.
       smoothing_s: the convergence error's trailing-median window, s.
@@ -289,8 +332,18 @@ def CentrelineRunMetrics(
     first = int(np.flatnonzero(usable)[0])
     final = t >= t[-1] - final_window_s
     max_error = MaxPointError(errors)
+    before = (
+        None
+        if target_index is None
+        else BeforeLastShape(target_index, target_count)
+    )
     e = CentrelineConvergenceError(
-        t, max_error, rod_length=rod_length, smoothing_s=smoothing_s
+        t,
+        max_error,
+        rod_length=rod_length,
+        smoothing_s=smoothing_s,
+        before_last_shape=before,
+        first_error=float(max_error[first]),
     )
     t_conv = ConvergenceTime(t, e, fraction=fraction)
     with np.errstate(invalid="ignore"):

@@ -12,6 +12,7 @@ CONVERGENCE_FRACTION as the arc's normalised error, docs/design.md 6).
 import numpy as np
 
 from drake_shapeservo.analysis.centreline_metrics import (
+    BeforeLastShape,
     CentrelineConvergenceError,
     CentrelineRunMetrics,
     MaxPointError,
@@ -38,17 +39,32 @@ def CentrelineConvergenceErrorOfLog(
 ) -> np.ndarray:
     """The error that decides a centreline run's convergence, for the
     frames ``start:stop`` of its log (dimensionless; NaN where no valid
-    frame is in the trailing window)."""
+    frame is in the trailing window). With a target sequence, the frames
+    before its last shape count as at least the first valid frame's error
+    (CentrelineConvergenceError)."""
     run = log.centreline_run
     frames = slice(start, stop)
     errors = PointErrors(
         run.points[frames], run.points_desired[frames], valid=log.valid[frames]
     )
+    before = BeforeLastShape(run.target_index, run.target_count)
+    first_error = None
+    if before is not None and log.valid.any():
+        first = int(np.argmax(log.valid))
+        first_error = float(
+            MaxPointError(
+                PointErrors(run.points[first], run.points_desired[first])
+            )[0]
+        )
+    if first_error is None:
+        before = None
     return CentrelineConvergenceError(
         log.t[frames],
         MaxPointError(errors),
         rod_length=scenario.rod.length,
         smoothing_s=CONVERGENCE_SMOOTHING_S,
+        before_last_shape=None if before is None else before[frames],
+        first_error=first_error,
     )
 
 
@@ -104,6 +120,8 @@ def MeasureCentrelineRun(
         p_WE=log.p_WE,
         true_centerline=log.centerline,
         target_centerline=target_centerline,
+        target_index=run.target_index,
+        target_count=run.target_count,
         fraction=CONVERGENCE_FRACTION,
         smoothing_s=CONVERGENCE_SMOOTHING_S,
     )

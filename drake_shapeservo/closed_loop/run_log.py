@@ -25,10 +25,10 @@ points in W, point-major ``[x1 y1 z1 x2 ...]``, m), ``centreline_status``
 (a FitStatus) and a ``controller_status`` of its own type, whose held and
 saturated flags, reason and Jacobian singular values
 (:data:`CENTRELINE_STATUS_ATTRIBUTES`) are logged; a target sequence adds
-``centreline_target_index``. :func:`AddRunLoggers` logs whichever the loop
-exports (the arc loop's loggers are exactly those of before) and
-:func:`ReadRunLog` puts the centreline's frames in
-``ClosedLoopLog.centreline_run``.
+``centreline_target_index`` and ``centreline_target_count``.
+:func:`AddRunLoggers` logs whichever the loop exports (the arc loop's
+loggers are exactly those of before) and :func:`ReadRunLog` puts the
+centreline's frames in ``ClosedLoopLog.centreline_run``.
 
 Each logger publishes at ``k / fps`` (k = 0, 1, ...), with the values a
 caller sees after ``AdvanceTo(k / fps)`` (before the updates due at that
@@ -230,6 +230,7 @@ _CENTRELINE_VECTOR_SIGNALS = (
     CENTRELINE_PORT,
     "centreline_desired",
     "centreline_target_index",
+    "centreline_target_count",
     "V_WE_commanded",
     "ur3.position_measured",
     "ur3.position_commanded",
@@ -297,12 +298,15 @@ class CentrelineLog:
         values, largest first (NaN-padded where it had fewer or none).
       target_index: (K,) the index of a target sequence's current shape
         (0-based), or an empty array without a sequence.
+      target_count: (K,) the sequence's number of shapes, or an empty
+        array without a sequence.
     """
 
     points: np.ndarray
     points_desired: np.ndarray
     singular_values: np.ndarray
     target_index: np.ndarray
+    target_count: np.ndarray
 
     def Arrays(self) -> dict[str, np.ndarray]:
         """The arrays by their log.npz names (``centreline_`` prefixed)."""
@@ -434,15 +438,17 @@ def ReadRunLog(
     )
 
 
+def _Counts(values) -> np.ndarray:
+    if values is None:
+        return np.zeros(0, dtype=np.int64)
+    return np.rint(values[:, 0]).astype(np.int64)
+
+
 def _CentrelineRun(rows: dict, num_frames: int) -> CentrelineLog:
-    index = rows.get("centreline_target_index")
     return CentrelineLog(
         points=rows[CENTRELINE_PORT].reshape(num_frames, -1, 3),
         points_desired=rows["centreline_desired"].reshape(num_frames, -1, 3),
         singular_values=rows["controller_status"][:, 3:],
-        target_index=(
-            np.zeros(0, dtype=np.int64)
-            if index is None
-            else np.rint(index[:, 0]).astype(np.int64)
-        ),
+        target_index=_Counts(rows.get("centreline_target_index")),
+        target_count=_Counts(rows.get("centreline_target_count")),
     )

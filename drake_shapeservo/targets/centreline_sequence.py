@@ -108,13 +108,15 @@ class CentrelineTargetSequence(LeafSystem):
         output_ports:
         - centreline_desired
         - centreline_target_index
+        - centreline_target_count
 
     ``centreline`` (3M): the estimated points in W, point-major
     ``[x1 y1 z1 x2 ...]``, m (the estimator's output). ``centreline_status``
     (abstract FitStatus, optional): an invalid estimate restarts the dwell;
     unconnected, every estimate counts as valid. ``centreline_desired``
     (3M): the current shape, same layout. ``centreline_target_index`` (1):
-    the current shape's index, 0-based.
+    the current shape's index, 0-based. ``centreline_target_count`` (1):
+    S (constant; the run's log needs it to tell the last shape).
 
     State: discrete [index, within_since] (within_since NaN while the
     estimate is not within tolerance), updated every ``period`` from t = 0
@@ -162,6 +164,13 @@ class CentrelineTargetSequence(LeafSystem):
             prerequisites_of_calc={self.xd_ticket()},
         )
 
+        self.DeclareVectorOutputPort(
+            "centreline_target_count",
+            1,
+            self._CalcCount,
+            prerequisites_of_calc={self.nothing_ticket()},
+        )
+
     def num_shapes(self) -> int:
         """S."""
         return self._shapes.shape[0]
@@ -206,3 +215,6 @@ class CentrelineTargetSequence(LeafSystem):
 
     def _CalcIndex(self, context: Context, output) -> None:
         output.SetFromVector([float(self._Index(context))])
+
+    def _CalcCount(self, context: Context, output) -> None:
+        output.SetFromVector([float(self.num_shapes())])
