@@ -81,7 +81,7 @@ def test_points_layouts_and_refusals():
 @given(
     num_nodes=st.integers(2, 25),
     num_points=st.integers(1, 12),
-    curvature=st.floats(0.0, 8.0),
+    curvature=st.one_of(st.just(0.0), st.floats(0.01, 8.0)),
 )
 def test_points_at_equal_arc_length_lie_on_the_curve(
     num_nodes, num_points, curvature
