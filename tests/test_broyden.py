@@ -14,9 +14,11 @@ from drake_shapeservo.control.centreline.broyden import (
     BroydenUpdate,
     ExplorationDisplacements,
     FiniteDifferenceJacobian,
+    InterpolatePose,
     MotionNorm,
     TwistDisplacement,
 )
+from drake_shapeservo.control.pose_integrator import IntegratePose
 
 L = 0.5
 
@@ -141,6 +143,18 @@ def test_twist_displacement_and_motion_norm():
     assert MotionNorm(dx, length_scale=L) == pytest.approx(
         np.sqrt(L**2 * w @ w + 0.05**2)
     )
+
+
+def test_interpolated_pose_lies_on_the_constant_twist():
+    X_a = RigidTransform(RotationMatrix.MakeYRotation(0.4), [0.1, 0.2, 0.3])
+    V = np.array([0.3, -0.2, 0.5, 0.02, -0.01, 0.04])
+    X_b = IntegratePose(X_a, V, 1.0)
+    for fraction in (0.0, 0.25, 0.7, 1.0):
+        np.testing.assert_allclose(
+            InterpolatePose(X_a, X_b, fraction).GetAsMatrix4(),
+            IntegratePose(X_a, V, fraction).GetAsMatrix4(),
+            atol=1e-12,
+        )
 
 
 def test_shapes_are_checked():

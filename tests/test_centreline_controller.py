@@ -247,8 +247,9 @@ def test_broyden_explores_then_servos_on_its_own_estimate():
     statuses, X, context = _Run(dut, A, s0, desired, steps=400)
     phases = [s.phase for s in statuses]
     explored = phases.index(PHASE_SERVOING)
-    # Five motions of 10 periods (half the caps) and 0.1 s rests.
-    assert 5 * 10 <= explored < 5 * 20
+    # Five motions of 20 periods (0.1 rad or 1 cm at half the caps) and
+    # 0.1 s rests.
+    assert 5 * 20 <= explored < 5 * 30
     assert all(s.reason == "exploring" for s in statuses[:explored])
     # No motion beyond half the caps while exploring.
     for s in statuses[:explored]:
@@ -263,7 +264,7 @@ def test_broyden_explores_then_servos_on_its_own_estimate():
     # the turns the loop composes: Broyden follows it to about 1 % of the
     # start error in 8 s.
     assert statuses[-1].max_point_error < 0.02 * statuses[0].max_point_error
-    assert statuses[-1].jacobian_updates > 10
+    assert statuses[-1].jacobian_updates > 3
 
 
 def test_config_must_be_for_the_centreline():
@@ -273,3 +274,37 @@ def test_config_must_be_for_the_centreline():
         CentrelineServoController(_Config(), length_scale=0.0)
     with pytest.raises(CentrelineServoControllerError, match="Controller"):
         CentrelineServoController(dc.asdict(_Config()), length_scale=L)
+
+
+def test_estimates_are_paired_with_the_pose_at_their_own_time():
+    """Estimates 0 to 0.9 periods older than the update they arrive at (a
+    30 Hz camera seen at 50 Hz) are paired with the pose at their own time
+    (interpolated), so a model that is right learns next to no correction;
+    paired with the update's pose, the lags would teach it a wrong one."""
+    A, s0 = _Plant(5)
+    config = _Config("model_adaptive", broyden_forgetting=1.0)
+    dut = CentrelineServoController(config, length_scale=L)
+    context = dut.CreateDefaultContext()
+    period = dut.period
+    X_prev, X, V = X0, X0, np.zeros(6)
+    for k in range(120):
+        t = k * period
+        lag = (k % 3) * 0.45 * period if k else 0.0
+        X_e = IntegratePose(X_prev, V, period - lag) if k else X0
+        context.SetTime(t)
+        _Fix(
+            dut,
+            context,
+            points=_Points(A, s0, X_e),
+            desired=s0 + 0.03,
+            X=X,
+            status=_Status(t - lag),
+            J=A,
+        )
+        V, status = _Step(dut, context)
+        X_prev, X = X, IntegratePose(X, V, period)
+    assert status.jacobian_updates > 3
+    D = dut.GetLearnedJacobian(context)
+    # What is left is the plant's own curvature (it is linear in the
+    # displacement's rotation vector, not along the path).
+    assert np.abs(D).max() < 1e-3 * np.abs(A).max()

@@ -141,9 +141,9 @@ class ControllerConfig:
     num_points: int = 10
     jacobian_period: float = 0.1
     broyden_forgetting: float = 0.98
-    broyden_min_motion: float = 0.002
-    exploration_linear_step: float = 0.005
-    exploration_angular_step: float = 0.05
+    broyden_min_motion: float = 0.01
+    exploration_linear_step: float = 0.01
+    exploration_angular_step: float = 0.1
     exploration_settle: float = 0.3
 
     def Validate(self) -> None:

@@ -17,7 +17,8 @@ Pure numpy; poses as pydrake RigidTransforms.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.math import RigidTransform
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.errors import ShapeServoError
@@ -43,6 +44,20 @@ def TwistDisplacement(X_old: RigidTransform, X_new: RigidTransform):
     turn = (X_new.rotation() @ X_old.rotation().inverse()).ToAngleAxis()
     return np.concatenate(
         [turn.angle() * turn.axis(), X_new.translation() - X_old.translation()]
+    )
+
+
+def InterpolatePose(
+    X_a: RigidTransform, X_b: RigidTransform, fraction: float
+) -> RigidTransform:
+    """The pose a ``fraction`` in [0, 1] of the way from X_a to X_b: the
+    origin on the straight line, the orientation turned that share of the
+    rotation ``R_b R_a^T`` about its axis (a constant twist's pose)."""
+    turn = (X_b.rotation() @ X_a.rotation().inverse()).ToAngleAxis()
+    partial = RotationMatrix(AngleAxis(fraction * turn.angle(), turn.axis()))
+    return RigidTransform(
+        partial @ X_a.rotation(),
+        X_a.translation() + fraction * (X_b.translation() - X_a.translation()),
     )
 
 
@@ -178,6 +193,7 @@ def ExplorationDisplacements(
 
 __all__ = [
     "AdaptiveUpdate",
+    "InterpolatePose",
     "BroydenInputError",
     "BroydenUpdate",
     "ExplorationDisplacements",

@@ -45,6 +45,7 @@ from drake_shapeservo.control.centreline.broyden import (
     BroydenUpdate,
     ExplorationDisplacements,
     FiniteDifferenceJacobian,
+    InterpolatePose,
     MotionNorm,
     TwistDisplacement,
 )
@@ -157,6 +158,9 @@ class _Memory:
     exploration: _Exploration | None
     updates: int
     status: CentrelineControllerStatus
+    # The previous update's (time, X_WE), to pair an estimate with the
+    # pose at its own time.
+    last_pose: tuple | None = None
 
     def __deepcopy__(self, memo) -> _Memory:
         return self
@@ -409,8 +413,11 @@ class CentrelineServoController(LeafSystem):
         state.get_mutable_discrete_state(self._command_index).SetFromVector(
             V_WE
         )
+        last_pose = memory.last_pose
+        if np.all(np.isfinite(sample.X_WE.GetAsMatrix34())):
+            last_pose = (sample.t, sample.X_WE)
         state.get_mutable_abstract_state(self._memory_index).set_value(
-            dataclasses.replace(memory, status=status)
+            dataclasses.replace(memory, status=status, last_pose=last_pose)
         )
 
     def _Status(self, memory, sample, errors, *, V_WE, **fields):
@@ -448,12 +455,20 @@ class CentrelineServoController(LeafSystem):
         ):
             raise _HoldError(REASON_NON_FINITE_INPUT)
 
-    def _Pair(self, sample: _Sample) -> _Pair:
-        return _Pair(
-            points=sample.points,
-            X_WE=sample.X_WE,
-            time=float(sample.estimate_status.time),
-        )
+    def _Pair(self, sample: _Sample, memory: _Memory) -> _Pair:
+        """The latest estimate and the gripper pose at the estimate's time:
+        interpolated between this update's and the previous one's (the
+        estimate is up to a controller period older than this update; at
+        the speed caps that is a millimetre, as much as a Broyden update's
+        whole motion)."""
+        t_e = float(sample.estimate_status.time)
+        X_WE = sample.X_WE
+        if memory.last_pose is not None:
+            t_prev, X_prev = memory.last_pose
+            if t_prev <= t_e < sample.t:
+                fraction = (t_e - t_prev) / (sample.t - t_prev)
+                X_WE = InterpolatePose(X_prev, sample.X_WE, fraction)
+        return _Pair(points=sample.points, X_WE=X_WE, time=t_e)
 
     def _Jacobian(self, sample: _Sample, memory: _Memory):
         """The Jacobian for this sample and the memory after any Broyden
@@ -475,7 +490,7 @@ class CentrelineServoController(LeafSystem):
         """The memory after Broyden's update from the last pair to this
         sample's, when a new estimate has come and the grasp has moved
         enough."""
-        now = self._Pair(sample)
+        now = self._Pair(sample, memory)
         ref = memory.reference
         if ref is None:
             return dataclasses.replace(memory, reference=now)
@@ -521,7 +536,7 @@ class CentrelineServoController(LeafSystem):
         """(V_WE, memory) of one update of the exploratory motions."""
         c = self._config
         e = memory.exploration
-        now = self._Pair(sample)
+        now = self._Pair(sample, memory)
         if e.stage == "wait":
             e = dataclasses.replace(
                 e,
