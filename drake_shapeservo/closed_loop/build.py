@@ -20,6 +20,10 @@ from drake_shapeservo.closed_loop.run_log import AddRunLoggers, RunLoggers
 from drake_shapeservo.diagram import BuildShapeServoDiagram, ShapeServoSystems
 from drake_shapeservo.hardware.lcm_connection import MakeDrakeLcm
 from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.targets.centreline import (
+    MeasureCentreline,
+    ResolveCentrelineTarget,
+)
 from drake_shapeservo.targets.hardware import (
     MeasureShapeOverLcm,
     ResolveHardwareTarget,
@@ -43,12 +47,16 @@ class ClosedLoop:
       systems: handles to the loop's systems.
       loggers: the run's VectorLogSinks.
       initial: the shape measured at the start (robot at scenario.robot.q0
-        in simulation, standing still over hardware).
-      y_desired: the target feature (7,) [r, p_C, n] in W.
+        in simulation, standing still over hardware): the arc's
+        MeasuredShape, or a centreline run's MeasuredCentreline.
+      y_desired: the target feature in W: the arc's (7,) [r, p_C, n], or a
+        centreline run's desired points (3 M,), point-major, m.
       hardware: True if the station is the LCM hardware station.
       link_lost_timeout: over hardware, the robot-status age that ends the
         run, s; None in simulation.
       meshcat: where the simulated scene is drawn, or None.
+      target_centerline: the target's true rest shape (N+1, 3) in W, m,
+        when known (a taught centreline target in simulation), else None.
     """
 
     scenario: Scenario
@@ -61,6 +69,12 @@ class ClosedLoop:
     hardware: bool
     link_lost_timeout: float | None
     meshcat: Meshcat | None
+    target_centerline: np.ndarray | None = None
+
+    @property
+    def is_centreline(self) -> bool:
+        """Whether the loop servoes the centreline (controller.feature)."""
+        return self.scenario.controller.feature == "centerline"
 
 
 def BuildClosedLoop(
@@ -92,11 +106,25 @@ def BuildClosedLoop(
       TargetError: the target cannot be measured or is infeasible.
       StationBuildError: the scenario cannot work (reach, grasp, camera).
     """
+    if hardware and scenario.controller.feature == "centerline":
+        raise ClosedLoopArgumentError(
+            "controller.feature centerline runs in simulation only so far: "
+            "its target cannot yet be measured over LCM. Over hardware use "
+            "the arc feature (controller.feature arc)."
+        )
     if hardware:
         link_lost_timeout = _LinkLostTimeout(scenario, link_lost_timeout)
         initial, y_desired, loop, systems = _BuildOverHardware(
             scenario, y_desired
         )
+    elif scenario.controller.feature == "centerline":
+        if y_desired is not None:
+            raise ClosedLoopArgumentError(
+                "y_desired (--y-desired) is an arc's target; with "
+                "controller.feature centerline the target is the scenario's "
+                "(target.kind taught, centreline_file or sequence)."
+            )
+        return _BuildCentrelineLoop(scenario, meshcat)
     else:
         link_lost_timeout = None
         initial = MeasureShape(scenario, np.asarray(scenario.robot.q0))
@@ -107,22 +135,67 @@ def BuildClosedLoop(
         )
         if meshcat is not None:
             DrawReplayScene(meshcat, scenario, initial, y_desired)
+    return _WithLoggers(
+        scenario,
+        loop,
+        systems,
+        initial=initial,
+        y_desired=y_desired,
+        hardware=hardware,
+        link_lost_timeout=link_lost_timeout,
+        meshcat=meshcat,
+    )
+
+
+def _WithLoggers(scenario, loop, systems, **fields) -> ClosedLoop:
+    """The root Diagram: the loop and the run's loggers."""
     builder = DiagramBuilder()
     builder.AddNamedSystem("shape_servo", loop)
     loggers = AddRunLoggers(builder, loop, 1.0 / scenario.camera.config.fps)
     diagram = builder.Build()
     diagram.set_name("closed_loop")
+    fields["y_desired"] = np.asarray(fields["y_desired"], dtype=float)
     return ClosedLoop(
         scenario=scenario,
         diagram=diagram,
         shape_servo=loop,
         systems=systems,
         loggers=loggers,
+        **fields,
+    )
+
+
+def _BuildCentrelineLoop(scenario: Scenario, meshcat) -> ClosedLoop:
+    """A centreline loop in simulation: the start's and the taught
+    target's centrelines measured through the loop's perception chain
+    (targets.centreline), the Diagram built with the desired points.
+
+    Raises:
+      TargetError: a centreline cannot be measured, or the target kind
+        gives no centreline.
+    """
+    initial = MeasureCentreline(scenario, np.asarray(scenario.robot.q0))
+    target_centerline = None
+    if scenario.target.kind == "taught":
+        target = MeasureCentreline(
+            scenario, np.asarray(scenario.target.q_taught)
+        )
+        desired, target_centerline = target.points, target.centerline
+    else:
+        desired = ResolveCentrelineTarget(scenario)
+    loop, systems = BuildShapeServoDiagram(
+        scenario, centreline_desired=desired, meshcat=meshcat
+    )
+    return _WithLoggers(
+        scenario,
+        loop,
+        systems,
         initial=initial,
-        y_desired=np.asarray(y_desired, dtype=float),
-        hardware=hardware,
-        link_lost_timeout=link_lost_timeout,
+        y_desired=desired,
+        hardware=False,
+        link_lost_timeout=None,
         meshcat=meshcat,
+        target_centerline=target_centerline,
     )
 
 

@@ -29,8 +29,9 @@ class ClosedLoopResult:
     Attributes:
       metrics: the metrics (as written to metrics.json).
       log: the per-frame arrays (as written to log.npz).
-      y_desired: the target feature.
-      y_initial: the feature measured at the start.
+      y_desired: the target feature: the arc's (7,), or a centreline
+        run's desired points (3 M,), point-major in W, m.
+      y_initial: the feature measured at the start (the same layout).
       output_files: paths written.
     """
 
@@ -118,7 +119,9 @@ def RunClosedLoop(
         metrics=metrics,
         log=log.Arrays(),
         y_desired=loop.y_desired,
-        y_initial=loop.initial.y,
+        y_initial=(
+            loop.initial.points if loop.is_centreline else loop.initial.y
+        ),
         output_files=files,
     )
 
@@ -127,7 +130,7 @@ def TargetRestShape(loop: ClosedLoop) -> np.ndarray | None:
     """The target's rest shape, (N+1, 3) nodes in W, m, when the loop
     knows it (a taught centreline target in simulation: the loop's
     ``target_centerline``), else None (hardware, a points file)."""
-    nodes = getattr(loop, "target_centerline", None)
+    nodes = loop.target_centerline
     if nodes is None or np.size(nodes) == 0:
         return None
     return np.asarray(nodes, dtype=float).reshape(-1, 3)
