@@ -207,8 +207,12 @@ def MakeCentrelineShapesFigure(
     ]
     rods = _Rods(p_WF, targets, estimated, true)
     fig = Figure(figsize=(13, 5), layout="constrained")
-    ax3d = fig.add_subplot(1, 3, 1, projection="3d")
-    flat = [fig.add_subplot(1, 3, 2 + i) for i in range(2)]
+    # The 3-D view in a subfigure of its own: constrained layout spaces
+    # subfigures by their full extent, so the 3-D axes' z label (drawn
+    # outside its axes box) cannot run into the top view's y label.
+    left, right = fig.subfigures(1, 2, width_ratios=[1.0, 2.0], wspace=0.04)
+    ax3d = left.add_subplot(1, 1, 1, projection="3d")
+    flat = [right.add_subplot(1, 2, 1 + i) for i in range(2)]
     labelled = set()
     for key, line, dots in rods:
         label, colour, style = ROD_STYLES[key]

@@ -85,7 +85,7 @@ def MeasureCentrelineRun(
     true-shape errors in simulation, ...); then ``target_index_final``
     (with a target sequence: the index of the shape it ended on, None
     otherwise), ``hardware`` (over hardware only), ``joint_limit_fraction``
-    and ``controller`` {``feature``}.
+    and ``controller`` {``feature``, ``jacobian``: controller.jacobian}.
 
     Args:
       loop: the loop that ran.
@@ -162,5 +162,8 @@ def MeasureCentrelineRun(
     metrics["joint_limit_fraction"] = JointLimitFraction(
         log.q_commanded, *scenario.robot.JointLimits()
     )
-    metrics["controller"] = {"feature": "centreline"}
+    metrics["controller"] = {
+        "feature": "centreline",
+        "jacobian": scenario.controller.jacobian,
+    }
     return metrics

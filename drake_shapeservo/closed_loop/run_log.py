@@ -52,6 +52,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.fit_status import FitStatus
+from drake_shapeservo.control.centreline.controller import REASON_EXPLORING
 from drake_shapeservo.control.controller import (
     REASON_JACOBIAN_FAILED,
     REASON_MODEL_INIT_FAILED,
@@ -81,10 +82,11 @@ CONTROLLER_REASONS = (
 
 
 #: Every reason the centreline controller's status gives, numbered in the
-#: log by its index here. The centreline controller holds for the reasons
-#: of the arc's (the same law, docs/design.md 2.4): a reason it adds must
-#: be appended here (the log refuses a reason it cannot number).
-CENTRELINE_CONTROLLER_REASONS = CONTROLLER_REASONS
+#: log by its index here: the arc's (the same law, docs/design.md 2.4)
+#: and ``exploring`` (broyden's exploratory motions, 2.5). A reason the
+#: controller adds must be appended here (the log refuses a reason it
+#: cannot number; tests/test_run_log_centreline.py compares the two).
+CENTRELINE_CONTROLLER_REASONS = CONTROLLER_REASONS + (REASON_EXPLORING,)
 
 #: The centreline controller status's attributes the log reads: ``held``
 #: and ``saturated`` (bools), ``reason`` (a string of
