@@ -282,8 +282,11 @@ def BuildShapeServoDiagram(
       meshcat: Meshcat for the simulated scene.
       station: a prebuilt station to use instead (same ports).
       centreline_desired: feature centerline: the desired points (3 M,)
-        point-major in W [m]; None measures the scenario's target in
-        simulation (targets.centreline.ResolveCentrelineTarget).
+        point-major in W [m], or for ``target.kind: sequence`` the shapes
+        (S, 3 M) a CentrelineTargetSequence steps through (it then also
+        exports ``centreline_target_index`` and
+        ``centreline_target_count``); None resolves the scenario's target
+        in simulation (targets.centreline.ResolveCentrelineTargets).
 
     Returns:
       The Diagram (named ``shape_servo``) and handles to its systems.
@@ -434,8 +437,11 @@ def _ExportSignals(builder, station, feature_ports, controller, X_WE, diff_ik):
 
 
 def _CheckedCentrelineTarget(scenario, centreline_desired, hardware):
-    """The desired centreline (3 M,): given, or measured in simulation."""
+    """The desired shapes (S, 3 M): given ((3 M,) or, for a sequence
+    target, (S, 3 M)), or resolved in simulation (S = 1 unless the target
+    is a sequence)."""
     size = 3 * scenario.controller.num_points
+    sequence = scenario.target.kind == "sequence"
     if centreline_desired is None:
         if hardware:
             raise ValueError(
@@ -444,20 +450,66 @@ def _CheckedCentrelineTarget(scenario, centreline_desired, hardware):
                 "target cannot be measured in simulation for a real rod."
             )
         from drake_shapeservo.targets.centreline import (
-            ResolveCentrelineTarget,
+            ResolveCentrelineTargets,
         )
 
-        centreline_desired = ResolveCentrelineTarget(scenario)
-    centreline_desired = np.asarray(centreline_desired, dtype=float)
-    if centreline_desired.shape != (size,) or not np.all(
-        np.isfinite(centreline_desired)
+        centreline_desired = ResolveCentrelineTargets(scenario).shapes
+    shapes = np.asarray(centreline_desired, dtype=float)
+    if shapes.ndim == 1:
+        shapes = shapes[None, :]
+    if (
+        shapes.ndim != 2
+        or shapes.shape[1] != size
+        or (shapes.shape[0] != 1 and not sequence)
+        or shapes.shape[0] < 1
+        or not np.all(np.isfinite(shapes))
     ):
         raise ValueError(
             f"centreline_desired must be {size} finite numbers (M = "
-            f"{size // 3} points, point-major, in W); got "
-            f"shape {centreline_desired.shape}."
+            f"{size // 3} points, point-major, in W), or (S, {size}) for a "
+            f"target.kind sequence; got shape {np.shape(centreline_desired)}"
+            f" with target.kind {scenario.target.kind!r}."
         )
-    return centreline_desired
+    return shapes
+
+
+def _AddCentrelineTarget(builder, scenario, shapes, estimator):
+    """The desired centreline's source: constant, or for a sequence target
+    a CentrelineTargetSequence fed by the estimate (docs/design.md 2.5).
+
+    Returns:
+      The source's ``centreline_desired`` port and the extra signals to
+      export (a sequence's ``centreline_target_index`` and
+      ``centreline_target_count``).
+    """
+    if scenario.target.kind != "sequence":
+        desired = builder.AddNamedSystem(
+            "centreline_desired", ConstantVectorSource(shapes[0])
+        )
+        return desired.get_output_port(), []
+    from drake_shapeservo.targets.centreline_sequence import (
+        CentrelineTargetSequence,
+    )
+
+    sequence = builder.AddNamedSystem(
+        "centreline_target_sequence",
+        CentrelineTargetSequence(
+            shapes, scenario.target, period=1.0 / scenario.camera.config.fps
+        ),
+    )
+    builder.Connect(
+        estimator.GetOutputPort("centreline"),
+        sequence.get_centreline_input_port(),
+    )
+    builder.Connect(
+        estimator.GetOutputPort("centreline_status"),
+        sequence.get_centreline_status_input_port(),
+    )
+    extra = [
+        (name, sequence.GetOutputPort(name))
+        for name in ("centreline_target_index", "centreline_target_count")
+    ]
+    return sequence.GetOutputPort("centreline_desired"), extra
 
 
 def _BuildCentrelineDiagram(
@@ -487,13 +539,13 @@ def _BuildCentrelineDiagram(
         "centreline_servo_controller",
         CentrelineServoController(config, length_scale=model_rod.length),
     )
-    desired = builder.AddNamedSystem(
-        "centreline_desired", ConstantVectorSource(centreline_desired)
+    desired, target_signals = _AddCentrelineTarget(
+        builder, scenario, centreline_desired, estimator
     )
     for name, port in [
         ("centreline", estimator.GetOutputPort("centreline")),
         ("centreline_status", estimator.GetOutputPort("centreline_status")),
-        ("centreline_desired", desired.get_output_port()),
+        ("centreline_desired", desired),
         ("X_WE_measured", X_WE_port),
     ]:
         builder.Connect(port, controller.GetInputPort(name))
@@ -530,7 +582,8 @@ def _BuildCentrelineDiagram(
         [
             ("centreline", estimator.GetOutputPort("centreline")),
             ("centreline_status", estimator.GetOutputPort("centreline_status")),
-            ("centreline_desired", desired.get_output_port()),
+            ("centreline_desired", desired),
+            *target_signals,
         ],
         controller,
         X_WE_port,

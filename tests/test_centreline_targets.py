@@ -193,7 +193,12 @@ def test_a_sequence_resolves_files_and_taught_shapes_in_order(
 
 
 def _Load(target_yaml):
-    return LoadScenarioFromString(f"s:\n  target: {target_yaml}\n", "s").target
+    # Centreline targets need the centreline feature (ValidateScenario).
+    return LoadScenarioFromString(
+        "s:\n  controller: {feature: centerline, jacobian: model}\n"
+        f"  target: {target_yaml}\n",
+        "s",
+    ).target
 
 
 def test_the_scenario_takes_the_new_kinds_with_their_defaults(tmp_path):

@@ -51,6 +51,20 @@ hold (it publishes no command); one older than
 driver died or stalled). No depth image for ``hardware.image_timeout``
 makes the station's image no data: the estimator goes invalid and the
 controller holds until images resume (the run goes on).
+
+With ``controller.feature: centerline`` (docs/design.md 2.5, simulation
+only) the same four steps servo the rod's M centreline points instead of
+the arc: BuildClosedLoop measures the start's and the target's centrelines
+through the loop's perception chain (targets.centreline; target kinds
+``taught``, ``initial``, ``centreline_file`` and ``sequence``, the last a
+CentrelineTargetSequence in the Diagram), keeping a taught target's true
+rest shape on ``ClosedLoop.target_centerline``; the log adds the points,
+the controller's Jacobian singular values and a sequence's index
+(``run_log``); ``centreline_measure.MeasureCentrelineRun`` (through
+``run.MeasureRun``) gives the point errors, the true-shape error against
+the target's rest shape and the same outcome; and the outputs are
+``point_errors.png`` and ``centreline_shapes.png`` in place of the arc's
+figures.
 """
 
 from drake_shapeservo.closed_loop.build import BuildClosedLoop, ClosedLoop

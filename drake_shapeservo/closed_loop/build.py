@@ -22,7 +22,7 @@ from drake_shapeservo.hardware.lcm_connection import MakeDrakeLcm
 from drake_shapeservo.scenario import Scenario
 from drake_shapeservo.targets.centreline import (
     MeasureCentreline,
-    ResolveCentrelineTarget,
+    ResolveCentrelineTargets,
 )
 from drake_shapeservo.targets.hardware import (
     MeasureShapeOverLcm,
@@ -50,13 +50,15 @@ class ClosedLoop:
         in simulation, standing still over hardware): the arc's
         MeasuredShape, or a centreline run's MeasuredCentreline.
       y_desired: the target feature in W: the arc's (7,) [r, p_C, n], or a
-        centreline run's desired points (3 M,), point-major, m.
+        centreline run's desired points (3 M,), point-major, m (a
+        sequence's last shape).
       hardware: True if the station is the LCM hardware station.
       link_lost_timeout: over hardware, the robot-status age that ends the
         run, s; None in simulation.
       meshcat: where the simulated scene is drawn, or None.
       target_centerline: the target's true rest shape (N+1, 3) in W, m,
-        when known (a taught centreline target in simulation), else None.
+        when known (a taught centreline target, or a sequence ending on a
+        taught shape, in simulation), else None.
     """
 
     scenario: Scenario
@@ -166,36 +168,33 @@ def _WithLoggers(scenario, loop, systems, **fields) -> ClosedLoop:
 
 
 def _BuildCentrelineLoop(scenario: Scenario, meshcat) -> ClosedLoop:
-    """A centreline loop in simulation: the start's and the taught
-    target's centrelines measured through the loop's perception chain
-    (targets.centreline), the Diagram built with the desired points.
+    """A centreline loop in simulation: the start's centreline and the
+    target's shapes (taught, initial, a points file or a sequence)
+    measured or read (targets.centreline.ResolveCentrelineTargets), the
+    Diagram built with them.
+
+    ``y_desired`` is the shape the run ends on (a sequence's last);
+    ``target_centerline`` its true rest shape when it is taught.
 
     Raises:
-      TargetError: a centreline cannot be measured, or the target kind
-        gives no centreline.
+      TargetError: a centreline cannot be measured, a file is refused, or
+        the target kind gives no centreline.
     """
     initial = MeasureCentreline(scenario, np.asarray(scenario.robot.q0))
-    target_centerline = None
-    if scenario.target.kind == "taught":
-        target = MeasureCentreline(
-            scenario, np.asarray(scenario.target.q_taught)
-        )
-        desired, target_centerline = target.points, target.centerline
-    else:
-        desired = ResolveCentrelineTarget(scenario)
+    targets = ResolveCentrelineTargets(scenario)
     loop, systems = BuildShapeServoDiagram(
-        scenario, centreline_desired=desired, meshcat=meshcat
+        scenario, centreline_desired=targets.shapes, meshcat=meshcat
     )
     return _WithLoggers(
         scenario,
         loop,
         systems,
         initial=initial,
-        y_desired=desired,
+        y_desired=targets.last,
         hardware=False,
         link_lost_timeout=None,
         meshcat=meshcat,
-        target_centerline=target_centerline,
+        target_centerline=targets.centerline,
     )
 
 

@@ -151,6 +151,15 @@ def ValidateScenario(scenario: Scenario) -> None:
         raise ScenarioError(
             f"scenario '{scenario.name}': target.{e.field}: {e.problem}"
         ) from e
+    need(
+        t.kind not in ("centreline_file", "sequence")
+        or scenario.controller.feature == "centerline",
+        "target.kind",
+        f"'{t.kind}' is a target of centreline points, which only the "
+        "centreline feature servoes: set controller.feature: centerline "
+        "(with controller.jacobian model, model_adaptive or broyden), or "
+        "give the arc feature a taught, explicit or initial target.",
+    )
     if t.kind == "explicit":
         need(
             len(t.y_desired) == 7,

@@ -1,5 +1,5 @@
-"""Taught centreline targets: the rod's M points measured at a pose
-(docs/design.md 2.5).
+"""Centreline targets: the rod's M points measured at a pose, and every
+centreline target kind resolved (docs/design.md 2.5).
 
 The target is measured the way the loop measures the rod: the robot held
 at ``target.q_taught``, the rod at rest there, the simulated camera's
@@ -20,7 +20,13 @@ from drake_shapeservo.perception.centreline import (
     CentrelineParams,
     EstimateCentreline,
 )
+from drake_shapeservo.robot.ik import Ur3GraspIk, Ur3IkError
 from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.scenario.target import CentrelineShape
+from drake_shapeservo.targets.centreline_sources import (
+    CentrelineTargetFromFile,
+    ResolveCentrelineSequence,
+)
 from drake_shapeservo.targets.shapes import (
     MakeRodCloudExtractor,
     RenderRodFrames,
@@ -101,25 +107,114 @@ def MeasureCentreline(
     )
 
 
-def ResolveCentrelineTarget(scenario: Scenario) -> np.ndarray:
-    """The desired centreline (3 M,) for a scenario with feature
-    "centerline": the taught target's measured points, or the start's for
-    ``target.kind: initial`` (regulation).
+@dc.dataclass(frozen=True)
+class CentrelineTargets:
+    """A centreline run's target, resolved.
+
+    Attributes:
+      shapes: (S, 3 M) the desired points of each shape, point-major in W,
+        m (S = 1 unless the target is a sequence).
+      is_sequence: ``target.kind: sequence`` (the loop steps through the
+        shapes with a CentrelineTargetSequence).
+      centerline: the last shape's true rest shape (N+1, 3) in W, m, when
+        it is taught (simulation knows it), else None (a points file).
+    """
+
+    shapes: np.ndarray
+    is_sequence: bool
+    centerline: np.ndarray | None
+
+    @property
+    def last(self) -> np.ndarray:
+        """(3 M,) the shape the run ends on."""
+        return self.shapes[-1]
+
+
+def ResolveCentrelineTargets(scenario: Scenario) -> CentrelineTargets:
+    """The target of a scenario with feature "centerline" (simulation):
+    ``taught`` (the measured points at q_taught), ``initial`` (the
+    start's, regulation), ``centreline_file`` (the file's points,
+    targets.centreline_sources) or ``sequence`` (each shape's, a taught one
+    measured at its q_taught or at the joints IK gives for its X_WG).
 
     Raises:
       TargetError: an explicit arc target (7 numbers) cannot be a
-        centreline, or the target's centreline cannot be measured.
+        centreline, a centreline cannot be measured, a file is refused, or
+        a sequence's X_WG is out of the UR3's reach.
     """
     kind = scenario.target.kind
-    if kind == "taught":
-        q = np.asarray(scenario.target.q_taught)
-    elif kind == "initial":
-        q = np.asarray(scenario.robot.q0)
-    else:
-        raise TargetError(
-            f"scenario '{scenario.name}': target.kind {kind!r} gives an arc "
-            "(7 numbers), not a centreline: with controller.feature "
-            "centerline teach the target (kind: taught, q_taught or X_WG) "
-            "or hold the start (kind: initial)."
+    num_points = scenario.controller.num_points
+    if kind in ("taught", "initial"):
+        q = scenario.target.q_taught if kind == "taught" else scenario.robot.q0
+        target = MeasureCentreline(scenario, np.asarray(q))
+        return CentrelineTargets(
+            shapes=target.points[None, :],
+            is_sequence=False,
+            centerline=target.centerline if kind == "taught" else None,
         )
-    return MeasureCentreline(scenario, q).points
+    if kind == "centreline_file":
+        points = CentrelineTargetFromFile(
+            scenario, scenario.target.centreline_file, num_points
+        )
+        return CentrelineTargets(
+            shapes=points.reshape(1, -1), is_sequence=False, centerline=None
+        )
+    if kind == "sequence":
+        measured = []
+
+        def measure_taught(shape: CentrelineShape) -> np.ndarray:
+            target = MeasureCentreline(scenario, _TaughtJoints(scenario, shape))
+            measured.append((shape, target.centerline))
+            return target.points
+
+        shapes = ResolveCentrelineSequence(
+            scenario, num_points, measure_taught=measure_taught
+        )
+        last = scenario.target.sequence[-1]
+        centerline = next(
+            (nodes for shape, nodes in measured if shape is last), None
+        )
+        return CentrelineTargets(
+            shapes=shapes.reshape(shapes.shape[0], -1),
+            is_sequence=True,
+            centerline=centerline,
+        )
+    raise TargetError(
+        f"scenario '{scenario.name}': target.kind {kind!r} gives an arc "
+        "(7 numbers), not a centreline: with controller.feature "
+        "centerline teach the target (kind: taught, q_taught or X_WG), hold "
+        "the start (kind: initial), give points (kind: centreline_file) or "
+        "shapes to pass through (kind: sequence)."
+    )
+
+
+def _TaughtJoints(scenario: Scenario, shape: CentrelineShape) -> np.ndarray:
+    """A sequence shape's joints: its q_taught, or IK of its X_WG seeded
+    at the start's joints (as scenario.poses resolves target.X_WG)."""
+    if shape.q_taught:
+        return np.asarray(shape.q_taught, dtype=float)
+    robot = scenario.robot
+    ik = Ur3GraspIk(
+        X_WBase=robot.X_WBase.GetDeterministicValue(),
+        q_lower=robot.JointLimits()[0],
+        q_upper=robot.JointLimits()[1],
+    )
+    try:
+        return np.asarray(
+            ik.Solve(shape.X_WG.GetDeterministicValue(), q_seed=robot.q0)
+        )
+    except Ur3IkError as e:
+        raise TargetError(
+            f"scenario '{scenario.name}': a target.sequence shape's X_WG: {e}"
+        ) from e
+
+
+def ResolveCentrelineTarget(scenario: Scenario) -> np.ndarray:
+    """The desired centreline (3 M,) of a scenario with feature
+    "centerline": ResolveCentrelineTargets' last shape (a sequence's
+    last).
+
+    Raises:
+      TargetError: see ResolveCentrelineTargets.
+    """
+    return ResolveCentrelineTargets(scenario).last
