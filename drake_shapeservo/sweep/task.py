@@ -30,9 +30,9 @@ from drake_shapeservo.analysis.inputs import AnalysisInputError
 from drake_shapeservo.analysis.true_shape import TrueShapeError
 from drake_shapeservo.closed_loop import (
     BuildClosedLoop,
-    MeasureClosedLoop,
     SimulateClosedLoop,
 )
+from drake_shapeservo.closed_loop.run import MeasureRun
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
 from drake_shapeservo.sweep.worker_cache import InstallWorkerCaches
@@ -86,14 +86,16 @@ def RunScenario(
         progress=False,
         stop_when_converged_for=stop_when_converged_for,
     )
-    metrics = MeasureClosedLoop(loop, log)
+    metrics = MeasureRun(loop, log)
     frame_period = 1.0 / scenario.camera.config.fps
     last_frame = np.floor(scenario.duration / frame_period + 1e-9)
     stopped = bool(log.t[-1] < (last_frame - 0.5) * frame_period)
     simulated = float(log.t[-1]) if stopped else scenario.duration
     initial_error, final_error = None, None
-    if target is not None and log.centerline.size:
-        errors = TrueShapeError(log.centerline, target.centerline)
+    # A centreline loop keeps its taught target's rest shape itself.
+    rest = target.centerline if target is not None else loop.target_centerline
+    if rest is not None and log.centerline.size:
+        errors = TrueShapeError(log.centerline, rest)
         initial_error, final_error = float(errors[0]), float(errors[-1])
     return {
         "metrics": metrics,
@@ -122,7 +124,9 @@ def _BuildWithTarget(scenario: Scenario):
     Returns:
       (the ClosedLoop, the target's MeasuredShape or None).
     """
-    if scenario.target.kind != "taught":
+    if scenario.target.kind != "taught" or (
+        scenario.controller.feature == "centerline"
+    ):  # a centreline loop measures its own target (ClosedLoop)
         return BuildClosedLoop(scenario), None
     try:
         target = MeasureShape(scenario, np.asarray(scenario.target.q_taught))
