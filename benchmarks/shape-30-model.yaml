@@ -12,7 +12,10 @@
 #   drake-shapeservo sweep benchmarks/shape-30-model.yaml --output shape-30/model
 #   python benchmarks/shape_servo_table.py shape-30/arc shape-30/model ...
 #
-# Each task samples (W the UR3 base frame; m, deg):
+# The rod is paper_bend's (L 0.5 m, E 100 MPa) at a 6 mm radius, damped
+# with random-100's 4.8 ms time constant: paper_bend's 10 mm rod is too
+# stiff for the UR3 to hold pulled near straight (HoldingTorqueError on
+# 14 of the 30 targets). Each task samples (W the UR3 base frame; m, deg):
 # - the start grasp within about 1 cm and 3 deg of paper_bend's;
 # - the clamp F as random-100 places it (0.58-0.68 L from the start grasp);
 # - the target grasp up to about 12 cm from the start (x from -4 to +12 cm:
@@ -34,6 +37,7 @@ num_tasks: 30
 seed: 1100
 vary:
   duration: 20.0
+  rod.radius: 0.006
   controller.jacobian: model
   camera.config.noise_enabled: 1
   camera.config.subpixel: 0.08
@@ -58,6 +62,9 @@ clamp:
     max: [-0.58, 0.01, 0.05]
   rpy_deg: [0.0, 180.0, 0.0]
 draws: 8
+rod_limits:
+  damping_time_constant: 0.0048
+  max_bending_moment: 5.0
 stop_when_converged_for: 3.0
 target_grasp:
   translation: !UniformVector
