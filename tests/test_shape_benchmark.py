@@ -45,7 +45,7 @@ def test_every_variant_samples_the_same_tasks(tasks):
     reference = tasks["arc"]
     for label, (feature, jacobian) in VARIANTS.items():
         mine = tasks[label]
-        pairs = zip(mine, reference[: len(mine)], strict=True)
+        pairs = zip(mine[:NUM_COMPARED], reference, strict=True)
         for ours, theirs in pairs:
             assert ours.refusal is None, (label, ours.index, ours.refusal)
             mine = dict(ours.parameters)
