@@ -24,12 +24,15 @@ from drake_shapeservo.scenario.controller import ControllerConfigError
 from drake_shapeservo.scenario.faults import (
     MAX_DROPPED_FRAME_FRACTION,
     MAX_IMAGE_LATENCY,
+    MODEL_LENGTH_SCALE_RANGE,
+    MODEL_MODULUS_SCALE_RANGE,
     CellFaultsConfig,
 )
 from drake_shapeservo.scenario.poses import ResolveGripperPoses
 from drake_shapeservo.scenario.robot import RobotConfig
 from drake_shapeservo.scenario.schema import Scenario, ScenarioError
 from drake_shapeservo.scenario.target import (
+    TARGET_KINDS,
     NormalizedExplicitTarget,
     TargetConfigError,
 )
@@ -138,9 +141,24 @@ def ValidateScenario(scenario: Scenario) -> None:
         ) from e
     t = scenario.target
     need(
-        t.kind in ("initial", "explicit", "taught"),
+        t.kind in TARGET_KINDS,
         "target.kind",
-        f"'{t.kind}' is not 'initial', 'explicit' or 'taught'.",
+        f"'{t.kind}' is not one of {', '.join(map(repr, TARGET_KINDS))}.",
+    )
+    try:
+        t.ValidateCentrelineFields()
+    except TargetConfigError as e:
+        raise ScenarioError(
+            f"scenario '{scenario.name}': target.{e.field}: {e.problem}"
+        ) from e
+    need(
+        t.kind not in ("centreline_file", "sequence")
+        or scenario.controller.feature == "centerline",
+        "target.kind",
+        f"'{t.kind}' is a target of centreline points, which only the "
+        "centreline feature servoes: set controller.feature: centerline "
+        "(with controller.jacobian model, model_adaptive or broyden), or "
+        "give the arc feature a taught, explicit or initial target.",
     )
     if t.kind == "explicit":
         need(
@@ -265,6 +283,16 @@ def _ValidateFaults(faults: CellFaultsConfig, need) -> None:
             0.0 <= value <= top,
             f"faults.{field}",
             f"{value} must lie in [0, {top}]{unit} (0: no fault).",
+        )
+    for field, (low, high) in (
+        ("model_youngs_modulus_scale", MODEL_MODULUS_SCALE_RANGE),
+        ("model_length_scale", MODEL_LENGTH_SCALE_RANGE),
+    ):
+        value = getattr(faults, field)
+        need(
+            low <= value <= high,
+            f"faults.{field}",
+            f"{value} must lie in [{low}, {high}] (1: no mismatch).",
         )
 
 
