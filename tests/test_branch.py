@@ -207,6 +207,14 @@ def test_wrap_to_pi_returns_a_python_float_for_scalars():
     assert isinstance(WrapToPi(np.zeros(2)), np.ndarray)
 
 
+def test_wrap_to_pi_of_an_object_array_is_a_float_array():
+    # Mixed float / AutoDiffXd code yields object arrays of floats: they
+    # wrap to a float64 array like any other array of angles.
+    got = WrapToPi(np.array([7.0, -7.0, 0.5], dtype=object))
+    assert got.dtype == np.float64
+    np.testing.assert_allclose(got, [7.0 - 2 * np.pi, 2 * np.pi - 7.0, 0.5])
+
+
 def test_sweep_angle_normalises_n_and_refuses_a_full_turn():
     y = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
     (p_F, p_G) = _UnitCircleAt(0.0, 2.0)
@@ -372,3 +380,39 @@ def test_detection_angle_tolerance_with_a_non_unit_normal():
         with pytest.raises(BranchDetectionError, match="coincides with F"):
             DetectDirection(points, y, p_WF=p_F, p_WG=p_G)
         assert DetectDirection(points, y, p_WF=p_F, p_WG=p_far) == 1
+
+
+def test_detection_accepts_g_exactly_at_the_angle_tolerance():
+    # G at exactly 1e-6 rad from F is apart from it (the test is strict).
+    y = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    p_F, p_G = _UnitCircleAt(0.0, 1e-6)
+    points = _UnitCircleAt(2e-7, 5e-7, 8e-7)
+    assert DetectDirection(points, y, p_WF=p_F, p_WG=p_G) == 1
+
+
+def test_inputs_may_be_integer_or_object_arrays():
+    # Any array-like of real numbers is accepted: lists of ints, and object
+    # arrays of floats (the dtype of mixed float / AutoDiffXd code); the
+    # results are those of the float arrays.
+    y = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0])
+    p_F, p_G = _UnitCircleAt(0.0, 2.0)
+    points = _UnitCircleAt(0.5, 1.0, 1.5, 3.0, 0.2, 1.1, 1.7, 1.9)
+    y_int = [1, 0, 0, 0, 0, 0, 3]
+    assert SweepAngle(y_int, p_G, p_WF=p_F, direction=1) == pytest.approx(
+        2.0, abs=1e-15
+    )
+    assert SweepAngle(y_int, p_G, p_WF=p_F, direction=-1) == pytest.approx(
+        2.0 * np.pi - 2.0, abs=1e-15
+    )
+    expected_counts = PaperBranchCounts(points, y, p_WF=p_F, p_WG=p_G)
+
+    def Obj(a):
+        return np.asarray(a, dtype=float).astype(object)
+
+    assert (
+        DetectDirection(Obj(points), Obj(y), p_WF=Obj(p_F), p_WG=Obj(p_G)) == 1
+    )
+    assert (
+        PaperBranchCounts(Obj(points), Obj(y), p_WF=Obj(p_F), p_WG=Obj(p_G))
+        == expected_counts
+    )

@@ -297,3 +297,78 @@ def test_calc_residual_returns_floats():
     got = dut.CalcResidual([1.0], X_WE)
     assert got.dtype == np.float64
     np.testing.assert_array_equal(got, [0.75, 0.0])
+
+
+def _YzRotation(sin_y, angle_z):
+    """R_Y(b) R_Z(c) with sin(b) = sin_y exactly, as a 3x3 array."""
+    cos_y = np.sqrt(1.0 - sin_y * sin_y)
+    R_Y = np.array([[cos_y, 0.0, sin_y], [0.0, 1.0, 0.0], [-sin_y, 0.0, cos_y]])
+    return R_Y @ RotationMatrix.MakeZRotation(angle_z).matrix()
+
+
+def test_zyz_angles_at_the_singular_tolerance_are_the_regular_ones():
+    # sin(x2) exactly ZYZ_SINGULAR_SIN (1e-6) is not singular: x1 and x3
+    # are read separately (x1 = 0, x3 = 1), not folded into x1 with x3 = 0.
+    R = _YzRotation(1e-6, 1.0)
+    np.testing.assert_allclose(
+        ZyzFromRotationMatrix(R), [0.0, np.arcsin(1e-6), 1.0], atol=1e-12
+    )
+
+
+def test_zyz_singularity_and_warning_tolerances_are_strict():
+    dut = _FrameFeature()
+    y = np.zeros(9)
+    at_singular = RigidTransform(
+        RotationMatrix(_YzRotation(1e-6, 0.3)), [0, 0, 1]
+    )
+    with pytest.warns(EulerSingularityWarning, match="singularity") as record:
+        EvalWithGradients(dut.h, y, at_singular, parametrization="zyz")
+    # Attributed to the caller of EvalWithGradients.
+    assert [w.filename for w in record] == [__file__]
+    at_warn = RigidTransform(RotationMatrix(_YzRotation(0.05, 0.3)), [0, 0, 1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        EvalWithGradients(dut.h, y, at_warn, parametrization="zyz")
+
+
+class _ConstantFeature(ImplicitShapeModel):
+    """h = [2, 3]: no row depends on y or the pose."""
+
+    def h(self, y, R_WE, p_WE):
+        return [2.0, 3.0]
+
+
+def test_a_constant_model_has_zero_jacobians_of_full_shape():
+    value, J1, J2 = EvalWithGradients(
+        _ConstantFeature().h, np.array([0.4, 0.5]), RigidTransform()
+    )
+    np.testing.assert_array_equal(value, [2.0, 3.0])
+    np.testing.assert_array_equal(J1, np.zeros((2, 2)))
+    np.testing.assert_array_equal(J2, np.zeros((2, 6)))
+
+
+class _ColumnFeature(ImplicitShapeModel):
+    """h = y - p_WE returned as a column (3, 1)."""
+
+    def h(self, y, R_WE, p_WE):
+        return (np.asarray(y) - p_WE).reshape(3, 1)
+
+
+def test_a_model_may_return_a_column():
+    X_WE = RigidTransform([0.1, 0.2, 0.3])
+    value, J1, J2 = EvalWithGradients(
+        _ColumnFeature().h, np.array([1.0, 2.0, 3.0]), X_WE
+    )
+    np.testing.assert_allclose(value, [0.9, 1.8, 2.7])
+    np.testing.assert_array_equal(J1, np.eye(3))
+    np.testing.assert_array_equal(J2, np.hstack([np.zeros((3, 3)), -np.eye(3)]))
+
+
+def test_rank_test_at_exactly_the_relative_tolerance():
+    # sigma_min = 1e-10 sigma_max exactly is rank deficient (the bound is
+    # inclusive); the message prints the singular values to 3 decimals.
+    J1 = np.ones((6, 7))
+    with pytest.raises(SingularJacobianError, match="rank deficient"):
+        SolvePoseShapeJacobian(J1, np.diag([1.0, 1, 1, 1, 1, 1e-10]))
+    with pytest.raises(SingularJacobianError, match=r"\[1\.235 1\. "):
+        SolvePoseShapeJacobian(J1, np.diag([1.23456, 1, 1, 1, 1, 0.0]))
