@@ -604,3 +604,90 @@ def test_model_errors_say_what_is_wrong():
         half.PoseShapeJacobian(
             _Y_UNIT, half.PoseFromShape(_Y_UNIT), coupling="paper"
         )
+
+
+def test_normal_and_axis_tolerances_are_strict():
+    dut = _PlanarModel()
+    # |n| exactly 1e-12 is not zero (the feature is checked, then read).
+    tiny_n = np.r_[_Y_UNIT[:6], 1e-12]
+    np.testing.assert_allclose(
+        dut.ShapeConstraintResidual(tiny_n), [1e-12 - 1.0, 0.0, 0.0]
+    )
+    # G exactly 1e-12 m from the axis still defines X_B.
+    np.testing.assert_allclose(
+        BodyRotation(_Y_UNIT, [1e-12, 0.0, 0.3]).matrix(), np.eye(3)
+    )
+
+
+def test_f_on_the_axis_is_relative_to_the_radius():
+    # F is "on the axis" below 1e-12 r from it: exactly 1e-12 r is not, and
+    # the bound scales with r both ways.
+    for r, off, on_axis in (
+        (1.0, 1e-12, False),
+        (1e3, 1e-10, True),
+        (1e-3, 1e-14, False),
+    ):
+        y = np.r_[r, _Y_UNIT[1:]]
+        dut = _PlanarModel(p_WF=[off, 0.0, 0.2])
+        if on_axis:
+            with pytest.raises(ShapeFeatureError, match="F lies on the arc"):
+                dut.PoseFromShape(y)
+        else:
+            X = dut.PoseFromShape(y)
+            np.testing.assert_allclose(
+                X.translation(), [r * np.cos(2.0 / r), r * np.sin(2.0 / r), 0]
+            )
+
+
+def test_paper_coupling_is_defined_up_to_its_eta_bound():
+    # |f . d_C| / r^2 exactly 1 - 1e-8 is still regular (the bound is
+    # strict): unit circle, F = (1, 0, 0), G with d_C[0] = 1 - 1e-8.
+    eta = 1.0 - 1e-8
+    alpha = np.arccos(eta)
+    dut = _PlanarModel(arc_length=alpha)
+    X = dut.PoseFromShape(_Y_UNIT)
+    X_WE = RigidTransform(X.rotation(), [eta, np.sqrt(1.0 - eta * eta), 0.0])
+    J_S = dut.PoseShapeJacobian(_Y_UNIT, X_WE, coupling="paper")
+    assert J_S.shape == (6, 7) and np.all(np.isfinite(J_S))
+    X_WE = RigidTransform(X.rotation(), [1.0 - 5e-9, 1e-4, 0.0])
+    with pytest.raises(SingularBranchError, match="singular"):
+        dut.PoseShapeJacobian(_Y_UNIT, X_WE, coupling="paper")
+
+
+def test_initial_state_reads_f_with_a_non_unit_normal():
+    # F 0.5 m above the plane of a circle given with |n| = 3: its distance
+    # and its projection are those of the unit normal.
+    truth = _PlanarModel()
+    X_WE0 = truth.PoseFromShape(_Y_UNIT)
+    phis = np.linspace(0.0, 2.0, 52)[1:-1]
+    points = np.column_stack([np.cos(phis), np.sin(phis), np.zeros(50)])
+    long_n = np.r_[_Y_UNIT[:6], 3.0]
+    p_WF = np.array([1.0, 0.0, 0.5])
+    dut = ArcShapeModel.FromInitialState(points, long_n, X_WE0, p_WF, tol=0.5)
+    np.testing.assert_allclose(dut.p_WF(), [1.0, 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(dut.arc_length(), 2.0, rtol=1e-12)
+    with pytest.raises(InfeasibleShapeError, match=r"^F is 0\.5000 m"):
+        ArcShapeModel.FromInitialState(points, long_n, X_WE0, p_WF, tol=0.4999)
+
+
+def test_inputs_may_be_object_arrays():
+    # Object arrays of floats (the dtype of mixed float / AutoDiffXd code)
+    # give the float results.
+    def Obj(a):
+        return np.asarray(a, dtype=float).astype(object)
+
+    float_model = _PlanarModel()
+    dut = _PlanarModel(p_WF=Obj([1.0, 0.0, 0.0]), R_BE=Obj(np.eye(3)))
+    X = float_model.PoseFromShape(_Y_UNIT)
+    assert dut.PoseFromShape(Obj(_Y_UNIT)).IsNearlyEqualTo(X, 1e-15)
+    np.testing.assert_allclose(
+        BodyRotation(Obj(_Y_UNIT), Obj(X.translation())).matrix(),
+        BodyRotation(_Y_UNIT, X.translation()).matrix(),
+    )
+    phis = np.linspace(0.0, 2.0, 52)[1:-1]
+    points = np.column_stack([np.cos(phis), np.sin(phis), np.zeros(50)])
+    model = ArcShapeModel.FromInitialState(
+        Obj(points), Obj(_Y_UNIT), X, Obj([1.0, 0.0, 0.0])
+    )
+    assert model.direction() == 1
+    np.testing.assert_allclose(model.arc_length(), 2.0, rtol=1e-12)

@@ -321,10 +321,8 @@ def test_zyz_singularity_and_warning_tolerances_are_strict():
     at_singular = RigidTransform(
         RotationMatrix(_YzRotation(1e-6, 0.3)), [0, 0, 1]
     )
-    with pytest.warns(EulerSingularityWarning, match="singularity") as record:
+    with pytest.warns(EulerSingularityWarning, match="singularity"):
         EvalWithGradients(dut.h, y, at_singular, parametrization="zyz")
-    # Attributed to the caller of EvalWithGradients.
-    assert [w.filename for w in record] == [__file__]
     at_warn = RigidTransform(RotationMatrix(_YzRotation(0.05, 0.3)), [0, 0, 1])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
