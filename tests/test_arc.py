@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -754,3 +755,104 @@ def test_ransac_iterations_are_the_total_over_the_rounds(monkeypatch):
     fit, _ = RefineOnInliers(start, PT, 0.0, "linear", 0.2, 100, None)
     assert len(counts) >= 2
     assert fit.iterations == sum(counts)
+
+
+def test_refine_from_a_far_start_takes_damped_steps_to_the_same_fit(
+    monkeypatch,
+):
+    # A start with 20 times the curvature makes the Gauss-Newton step
+    # increase the cost: Refine damps it (Levenberg-Marquardt) and still
+    # reaches the least-squares circle of scipy's independent fit.
+    import drake_shapeservo.perception.arc_fit.refine as refine
+
+    P, _ = _Arc(60, 90, sigma=0.002)
+    PT, origin, evals, evecs = CentredScatter(P)
+    length_scale = math.sqrt(float(evals.sum()) / 60)
+    good = ClosedFormStart(PT, evals, evecs)
+    far = CircleState(p0=good.p0, R=good.R, k=20.0 * good.k)
+    lams = []
+    try_step = refine._TryStep
+
+    def Recording(*args):
+        step = try_step(*args)
+        lams.append(step.lam)
+        return step
+
+    monkeypatch.setattr(refine, "_TryStep", Recording)
+    fit = Refine(far, PT, 0.0, "linear", length_scale, 100)
+    assert max(lams) > 0.0  # the damped branch was taken
+    r, center, normal = _ReferenceFit(
+        PT.T, np.r_[1.0 / abs(good.k), good.Center(), good.Normal()]
+    )
+    assert 1.0 / abs(fit.state.k) == pytest.approx(r, abs=1e-7)
+    np.testing.assert_allclose(fit.state.Center(), center, atol=1e-7)
+    assert abs(fit.state.Normal() @ normal) == pytest.approx(1.0, abs=1e-12)
+
+
+def _CentredProblem(P):
+    PT, _, evals, evecs = CentredScatter(P)
+    length_scale = math.sqrt(float(evals.sum()) / P.shape[0])
+    return PT, length_scale, ClosedFormStart(PT, evals, evecs)
+
+
+def test_refine_counts_its_iterations_and_honours_the_cap():
+    # From the exact circle of clean points: one iteration (its step is
+    # zero). A noisy short arc needs n: max_iterations = n is enough,
+    # n - 1 is not.
+    P, _ = _Arc(50, 90)
+    PT, length_scale, start = _CentredProblem(P)
+    assert Refine(start, PT, 0.0, "linear", length_scale, 100).iterations == 1
+    P, _ = _Arc(200, 30, sigma=0.002, seed=1)
+    PT, length_scale, start = _CentredProblem(P)
+    n = Refine(start, PT, 0.0, "linear", length_scale, 100).iterations
+    assert n >= 3
+    fit = Refine(start, PT, 0.0, "linear", length_scale, n)
+    assert fit.iterations == n
+    with pytest.raises(ArcFitError, match=f"did not converge in {n - 1} "):
+        Refine(start, PT, 0.0, "linear", length_scale, n - 1)
+
+
+@pytest.mark.parametrize("loss", ["huber", "cauchy"])
+@pytest.mark.parametrize("tube", [0.0, 0.01])
+def test_robust_refine_reports_its_own_weights_and_normal_matrix(loss, tube):
+    # The Refinement's weights are the IRLS weights of its residuals, H is
+    # J^T W J at its state, and refining it again does not move it (a fixed
+    # point of the reweighting).
+    P, _, _ = _WithOutliers(5, n=400)
+    if tube > 0.0:
+        rng = np.random.default_rng(6)
+        offset = rng.standard_normal(P.shape)
+        P = P + tube * offset / np.linalg.norm(offset, axis=1, keepdims=True)
+    PT, length_scale, start = _CentredProblem(P)
+    fit = Refine(start, PT, tube, loss, length_scale, 100)
+    res, J = Residuals(fit.state, PT, tube, True)
+    np.testing.assert_allclose(fit.residuals, res, atol=1e-9)
+    w = Weights(res, loss, RobustScale(res))
+    np.testing.assert_allclose(fit.weights, w, atol=1e-6)
+    Jw = J * np.tile(w, res.shape[0])
+    np.testing.assert_allclose(
+        fit.H, Jw @ J.T, rtol=1e-6, atol=1e-6 * np.abs(fit.H).max()
+    )
+    again = Refine(fit.state, PT, tube, loss, length_scale, 100)
+    np.testing.assert_allclose(
+        again.state.Center(), fit.state.Center(), atol=1e-8
+    )
+    assert again.state.k == pytest.approx(fit.state.k, rel=1e-7)
+
+
+def test_tube_fit_reports_its_radius_and_names_the_bulge_in_mm():
+    rng = np.random.default_rng(3)
+    P = _TubeSurface(rng, 400, 180, 0.01, 0.0005, np.array([0.0, 0.0, 1.0]))
+    assert FitArc(P, tube_radius=0.01).tube_radius == 0.01
+    assert FitArc(P).tube_radius == 0.0
+    # The straight tube of the test above: its bulge and the rod radius in
+    # millimetres (0.01 m is 10 mm; the bulge is below it, above 1 um).
+    s = np.linspace(0, 0.5, 400)[:, None]
+    line = np.array([-0.4, 0.3, 0.0]) + s * [1.0, 0.0, 0.0]
+    line = line + 1e-3 * np.random.default_rng(0).standard_normal(line.shape)
+    with pytest.raises(
+        ArcFitError, match="less than the rod radius 10 mm"
+    ) as e:
+        FitArc(line, tube_radius=0.01)
+    bulge_mm = float(re.search(r"bulges only (\S+) mm", str(e.value))[1])
+    assert 1e-3 < bulge_mm < 10.0
