@@ -12,6 +12,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2, norm
 
+import drake_shapeservo.perception.arc_fit.fit as fit_module
 from drake_shapeservo.perception.arc_fit import ArcFit, ArcFitError, FitArc
 from drake_shapeservo.perception.arc_fit.circle import (
     Apply,
@@ -856,3 +857,288 @@ def test_tube_fit_reports_its_radius_and_names_the_bulge_in_mm():
         FitArc(line, tube_radius=0.01)
     bulge_mm = float(re.search(r"bulges only (\S+) mm", str(e.value))[1])
     assert 1e-3 < bulge_mm < 10.0
+
+
+# --- fit.py's result: the normal's sign, the inlier statistics, the tube ---
+
+
+def _CleanTube(radius, rho, sweep_deg, n=240):
+    """Clean surface points of a tube of radius rho about the arc of the
+    given radius in the XY plane, centre 0, from 0 to sweep_deg; the first
+    point lies rho above the plane (off it), the rest at phases spread
+    around the tube. Both ends of the arc are sampled."""
+    th = np.linspace(0.0, math.radians(sweep_deg), n)
+    ph = math.pi / 2 + 2.399963 * np.arange(n)  # golden-angle phases
+    radial = np.stack((np.cos(th), np.sin(th), 0 * th), 1)
+    nu = np.cos(ph)[:, None] * radial + np.sin(ph)[:, None] * [0, 0, 1.0]
+    return radius * radial + rho * nu
+
+
+def test_without_a_hint_the_normal_s_largest_component_is_positive():
+    # Random poses, and normals whose largest component is not the first
+    # one and of another sign than it: the rule reads the largest.
+    rotations = [Rotation.random(random_state=s).as_matrix() for s in range(8)]
+    for n_ in ([0.3, -0.9, 0.2], [-0.4, 0.1, 0.8], [0.5, 0.3, -0.8]):
+        n_ = np.array(n_) / np.linalg.norm(n_)
+        a = np.cross(n_, [1.0, 0.0, 0.0])
+        a /= np.linalg.norm(a)
+        rotations.append(np.column_stack((a, np.cross(n_, a), n_)))
+    for R in rotations:
+        for Rs in (R, R @ np.diag([1.0, -1.0, -1.0])):  # both senses
+            P, n = _Arc(40, 120, R=Rs, C=[0.1, -0.2, 0.3])
+            for dut in (FitArc(P), FitArc(P[::-1])):
+                i = np.argmax(np.abs(dut.normal))
+                assert dut.normal[i] > 0.0
+                assert abs(dut.normal @ n) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_robust_fit_statistics_are_over_the_inliers_only():
+    # A robust fit without RANSAC classifies the inliers after the fit; the
+    # reported statistics are those of the inliers, recomputed here from
+    # the reported circle (points by projection).
+    P, n_in, n = _WithOutliers(3)
+    for loss in ("huber", "cauchy"):
+        dut = FitArc(P, loss=loss, normal_hint=n)
+        assert 0 < dut.inliers.sum() < len(P)
+        S = P[dut.inliers] - dut.center
+        f1 = S @ dut.normal
+        f2 = np.einsum("ij,ij->i", S, S) - dut.radius**2
+        e = f1 * f1 + f2 * f2
+        assert dut.residual_mean == pytest.approx(e.mean(), rel=1e-9)
+        assert dut.residual_variance == pytest.approx(e.var(), rel=1e-9)
+        in_plane = np.linalg.norm(S - np.outer(f1, dut.normal), axis=1)
+        d2 = f1 * f1 + (in_plane - dut.radius) ** 2
+        assert dut.rms_distance == pytest.approx(math.sqrt(d2.mean()), rel=1e-6)
+
+
+@pytest.mark.parametrize("scale", [0.01, 1.0])
+def test_tube_fatter_than_its_centreline_radius_is_refused(scale):
+    # Surface points of a spindle torus (tube radius 1.5 times the
+    # centreline radius): the tube fit is exact and its radius is below
+    # the tube radius. At scale 1 the tube radius is 3 m (above 1 m).
+    P = _CleanTube(2.0 * scale, 3.0 * scale, 180)
+    with pytest.raises(ArcFitError, match="not larger than the tube radius"):
+        FitArc(P, tube_radius=3.0 * scale)
+
+
+def test_tube_sagitta_is_over_half_the_swept_angle():
+    # Over 60 degrees a centreline arc of radius 0.2 m bulges by
+    # r (1 - cos(30 deg)) = 26.8 mm; a tube just thinner is accepted, one
+    # just fatter refused.
+    sagitta = 0.2 * (1.0 - math.cos(math.radians(30.0)))
+    thin = 0.95 * sagitta
+    dut = FitArc(_CleanTube(0.2, thin, 60), tube_radius=thin)
+    assert dut.radius == pytest.approx(0.2, rel=1e-9)
+    fat = 1.05 * sagitta
+    with pytest.raises(ArcFitError, match="less than the rod radius"):
+        FitArc(_CleanTube(0.2, fat, 60), tube_radius=fat)
+
+
+def test_swept_angle_of_a_tube_from_points_off_the_plane():
+    # The angles are measured in the plane: the first point, rho above it,
+    # is projected onto it first.
+    for sweep in (60, 150, 270):
+        dut = FitArc(_CleanTube(0.2, 0.02, sweep), tube_radius=0.02)
+        assert dut.swept_angle == pytest.approx(math.radians(sweep), abs=1e-9)
+
+
+def test_swept_angle_of_two_points():
+    # Two points 100 degrees apart about the normal: the gap between them
+    # the other way round is the larger one.
+    a = math.radians(100.0)
+    ST = np.array([[1.0, math.cos(a)], [0.0, math.sin(a)], [0.3, -0.2]])
+    n = np.array([0.0, 0.0, 1.0])
+    assert fit_module._SweptAngle(ST, n) == pytest.approx(a, abs=1e-12)
+    assert fit_module._SweptAngle(ST[:, :1], n) == 0.0
+
+
+# --- fit.py's inputs, warm start, straightness test and options ---
+
+
+def test_input_checks_name_what_is_wrong():
+    P, n = _Arc(20, 90)
+    bad = P.copy()
+    bad[3, 1] = np.nan
+    bad[7] = np.inf  # one point, three bad coordinates
+    with pytest.raises(ArcFitError, match="FitArc: 2 of 20 points have non"):
+        FitArc(bad)
+    for rho in (-0.01, math.inf, math.nan):
+        with pytest.raises(ArcFitError, match="finite and >= 0"):
+            FitArc(P, tube_radius=rho)
+    with pytest.raises(
+        ArcFitError, match="one of linear, huber, cauchy, got 'l1'"
+    ):
+        FitArc(P, loss="l1")
+    for hint in ([0.0, 0.0, 0.0], [math.inf, 0.0, 0.0], [math.nan, 0, 1]):
+        with pytest.raises(ArcFitError, match="finite non-zero 3-vector"):
+            FitArc(P, normal_hint=hint)
+
+
+def test_fewest_points_are_accepted():
+    # Three points determine the circle exactly (no noise estimate: the
+    # curvature's std is NaN); a tube needs six.
+    P, n = _Arc(3, 90)
+    dut = FitArc(P)
+    assert dut.radius == pytest.approx(0.2, rel=1e-12)
+    assert math.isnan(dut.curvature_std)
+    T = _CleanTube(0.2, 0.01, 180, n=6)
+    dut = FitArc(T, tube_radius=0.01)
+    assert dut.num_points == 6 and math.isnan(dut.curvature_std)
+
+
+def test_inputs_may_be_object_or_integer_arrays():
+    # What mixed float / AutoDiffXd code yields: object arrays of floats.
+    P, n = _Arc(30, 120, sigma=0.001, seed=4)
+    ref = FitArc(P, normal_hint=n)
+    for hint in (n.astype(object), np.reshape(n, (1, 1, 3))):
+        dut = FitArc(P.astype(object), normal_hint=hint)
+        np.testing.assert_array_equal(dut.center, ref.center)
+        np.testing.assert_array_equal(dut.normal, ref.normal)
+    dut = FitArc(P, normal_hint=np.array([0, 0, 1]))
+    np.testing.assert_array_equal(dut.normal, ref.normal)
+
+
+def test_fit_reports_a_boolean_mask_over_the_points():
+    P, n = _Arc(25, 90, sigma=0.001)
+    for kw in ({}, dict(loss="huber"), dict(ransac=True, seed=1)):
+        dut = FitArc(P, **kw)
+        assert dut.inliers.dtype == bool and dut.inliers.shape == (25,), kw
+
+
+def test_warm_start_from_a_circle_centred_on_the_new_centroid():
+    # A full circle: its centroid is its centre, so the warm start places
+    # its first point from the first of the new points.
+    P, _ = _Arc(13, 360)
+    first = FitArc(P[:12])
+    dut = FitArc(P[:12] + [0.0, 0.0, 0.001], initial=first)
+    assert dut.radius == pytest.approx(0.2, rel=1e-12)
+    np.testing.assert_allclose(dut.center, [0.0, 0.0, 0.001], atol=1e-12)
+
+
+def test_noise_correction_is_ignored_without_a_tube():
+    P, n = _Arc(200, 120, sigma=0.002, seed=7)
+    ref = FitArc(P)
+    dut = FitArc(P, noise_correction=True)
+    assert dut.radius == ref.radius
+    np.testing.assert_array_equal(dut.center, ref.center)
+
+
+def test_ransac_noise_correction_refits_the_inliers_only():
+    rng = np.random.default_rng(19)
+    P = _TubeSurface(rng, 800, 150, 0.01, 0.0003, np.array([0.0, 0.0, 1.0]))
+    Q = rng.uniform(P.min(0) - 0.03, P.max(0) + 0.03, (150, 3))
+    dut = FitArc(
+        np.concatenate((P, Q)),
+        tube_radius=0.01,
+        ransac=True,
+        seed=2,
+        noise_correction=True,
+    )
+    np.testing.assert_allclose(dut.center, 0.0, atol=5e-4)
+    assert dut.radius == pytest.approx(0.2, abs=5e-4)
+
+
+def test_fit_arc_passes_its_defaults_and_length_scale_on(monkeypatch):
+    # The documented defaults reach the pieces, and the convergence test's
+    # length is the points' RMS distance from their centroid.
+    seen = {}
+    refine, ransac_start = fit_module.Refine, fit_module.RansacStart
+
+    def Refine_(state, PT, **kw):
+        seen.setdefault("refine", kw)
+        return refine(state, PT, **kw)
+
+    def RansacStart_(PT, rng, iterations, tube):
+        seen["ransac_iterations"] = iterations
+        return ransac_start(PT, rng, iterations, tube)
+
+    monkeypatch.setattr(fit_module, "Refine", Refine_)
+    monkeypatch.setattr(fit_module, "RansacStart", RansacStart_)
+    P, _ = _Arc(40, 120, sigma=0.001, C=[0.3, 0.1, -0.2])
+    FitArc(P)
+    FitArc(P, ransac=True, seed=0)
+    rms = math.sqrt(((P - P.mean(0)) ** 2).sum(axis=1).mean())
+    assert seen["refine"]["length_scale"] == pytest.approx(rms, rel=1e-12)
+    assert seen["refine"]["max_iterations"] == 100
+    assert seen["ransac_iterations"] == 300
+
+
+def _CurvatureStdOf(res, w, H, k, snr=0.0):
+    fit = Refinement(
+        state=CircleState(p0=np.zeros(3), R=np.eye(3), k=k),
+        iterations=1,
+        H=H,
+        weights=w,
+        residuals=res,
+    )
+    return fit_module._CurvatureStd(fit, snr)
+
+
+def test_curvature_std_is_the_gauss_newton_one():
+    # sigma_k^2 = cost / dof * (H^-1)_kk, dof = residual count (or the
+    # weighted count of points times their components) minus 6.
+    H = np.diag([4.0, 4.0, 4.0, 4.0, 4.0, 4.0])
+    k_index = fit_module.CURVATURE
+    cov_kk = 0.25
+    res = np.full((2, 10), 0.5)  # cost 5, 20 residuals
+    s = _CurvatureStdOf(res, None, H, 1.0)
+    assert s == pytest.approx(math.sqrt(5.0 / 14 * cov_kk), rel=1e-14)
+    w = np.full(10, 0.5)  # weighted cost 2.5, dof 0.5 * 10 * 2 - 6 = 4
+    s = _CurvatureStdOf(res, w, H, 1.0)
+    assert s == pytest.approx(math.sqrt(2.5 / 4 * cov_kk), rel=1e-14)
+    # Tube residuals: 7 points, one degree of freedom.
+    s = _CurvatureStdOf(np.full((1, 7), 0.5), None, H, 1.0)
+    assert s == pytest.approx(math.sqrt(1.75 / 1 * cov_kk), rel=1e-14)
+    # Six residuals, no redundancy: NaN.
+    assert math.isnan(_CurvatureStdOf(np.full((1, 6), 0.5), None, H, 1.0))
+    # A curvature uncorrelated with the rest (cov_kk H_kk = 1 exactly), of
+    # a tiny H_kk, is not degenerate.
+    H_small = H.copy()
+    H_small[k_index, k_index] = 1e-8
+    s = _CurvatureStdOf(res, None, H_small, 1.0)
+    assert s == pytest.approx(math.sqrt(5.0 / 14 * 1e8), rel=1e-12)
+
+
+def test_curvature_std_refusals_and_their_messages():
+    H = np.eye(6)
+    res = np.full((2, 4), 0.5)  # cost 2, dof 2: sigma_k = 1 exactly
+    # Exactly at the threshold, |k| = 5 sigma_k, the arc is accepted.
+    assert _CurvatureStdOf(res, None, H, 5.0, snr=5.0) == 1.0
+    with pytest.raises(ArcFitError, match=r"\(radius would be 2 m,"):
+        _CurvatureStdOf(res, None, H, 0.5, snr=5.0)
+    with pytest.raises(ArcFitError, match=r"^FitArc: the fit is degenerate"):
+        _CurvatureStdOf(res, None, np.ones((6, 6)), 1.0)
+
+
+def test_warm_start_from_an_initial_fit_of_object_arrays():
+    # An ArcFit assembled by mixed float / AutoDiffXd code: its centre and
+    # normal as object arrays of floats.
+    P, n = _Arc(60, 120, sigma=0.001, seed=8)
+    first = FitArc(P, normal_hint=n)
+    as_objects = dataclasses.replace(
+        first,
+        center=first.center.astype(object),
+        normal=first.normal.astype(object),
+    )
+    P2 = P + [0.002, 0.0, -0.001]
+    ref = FitArc(P2, initial=first)
+    dut = FitArc(P2, initial=as_objects)
+    np.testing.assert_array_equal(dut.center, ref.center)
+    np.testing.assert_array_equal(dut.normal, ref.normal)
+
+
+def test_tube_sagitta_boundary_and_its_millimetres():
+    # A bulge exactly equal to the rod radius is accepted; beyond half a
+    # turn the bulge is the radius. The message's millimetres are
+    # 1e3 times the metres (3 significant digits, chosen here so that a
+    # 0.1 % error changes them).
+    swept = math.radians(100.0)
+    bulge = 0.2 * (1.0 - math.cos(swept / 2.0))
+    fit_module._CheckTubeSagitta(0.2, swept, bulge)
+    with pytest.raises(ArcFitError, match="bulges only"):
+        fit_module._CheckTubeSagitta(0.2, swept, np.nextafter(bulge, 1.0))
+    with pytest.raises(
+        ArcFitError,
+        match=r"bulges only 1\.23 mm, less than the rod radius 12\.3 mm",
+    ):
+        fit_module._CheckTubeSagitta(1.2348e-3, 1.5 * math.pi, 0.012348)
