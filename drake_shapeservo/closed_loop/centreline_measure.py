@@ -22,13 +22,8 @@ from drake_shapeservo.closed_loop.build import ClosedLoop
 from drake_shapeservo.closed_loop.measure import (
     CONVERGENCE_FRACTION,
     CONVERGENCE_SMOOTHING_S,
-    ConvergenceThreshold,
-    JointLimitFraction,
-)
-from drake_shapeservo.closed_loop.outcome import (
-    DescribeOutcome,
-    HoldReasonCounts,
-    RunOutcome,
+    OutcomeMetrics,
+    RobotMetrics,
 )
 from drake_shapeservo.closed_loop.run_log import ClosedLoopLog
 from drake_shapeservo.scenario import Scenario
@@ -126,42 +121,11 @@ def MeasureCentrelineRun(
         smoothing_s=CONVERGENCE_SMOOTHING_S,
     )
     error = CentrelineConvergenceErrorOfLog(scenario, log)
-    outcome = {
-        "outcome": RunOutcome(
-            convergence_time_s=metrics["convergence_time_s"],
-            error=error,
-            valid=log.valid,
-            held=log.held,
-            link_lost=link_lost,
-        ),
-        "hold_reasons": HoldReasonCounts(log.held, log.controller_reason),
-        "run_time_s": float(log.t[-1]),
-        "convergence_error": {
-            "final": float(error[-1]),
-            "threshold": ConvergenceThreshold(error),
-        },
-    }
-    description = DescribeOutcome({**metrics, **outcome})
-    metrics = {
-        "outcome": outcome.pop("outcome"),
-        "outcome_description": description,
-        **outcome,
-        **metrics,
-    }
+    metrics = {**OutcomeMetrics(log, metrics, error, link_lost), **metrics}
     metrics["target_index_final"] = (
         int(run.target_index[-1]) if run.target_index.size else None
     )
-    if loop.hardware:
-        metrics["hardware"] = {
-            "lcm_url": scenario.hardware.lcm.lcm_url,
-            "status_channel": scenario.hardware.status_channel,
-            "command_channel": scenario.hardware.command_channel,
-            "image_channel": scenario.hardware.image_channel,
-            "q_initial": loop.initial.q.tolist(),
-        }
-    metrics["joint_limit_fraction"] = JointLimitFraction(
-        log.q_commanded, *scenario.robot.JointLimits()
-    )
+    metrics.update(RobotMetrics(loop, log))
     metrics["controller"] = {
         "feature": "centreline",
         "jacobian": scenario.controller.jacobian,

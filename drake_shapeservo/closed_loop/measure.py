@@ -151,21 +151,12 @@ def MeasureClosedLoop(
         smoothing_s=CONVERGENCE_SMOOTHING_S,
     )
     # The outcome first: it is what a reader of metrics.json looks for.
-    metrics = {**_OutcomeMetrics(loop, log, metrics, link_lost), **metrics}
+    error = ConvergenceError(scenario, log.t, log.y, log.valid, loop.y_desired)
+    metrics = {**OutcomeMetrics(log, metrics, error, link_lost), **metrics}
     metrics["shape_subspace_at_start"] = _ShapeSubspaceSummary(loop)
     metrics["y_desired"] = loop.y_desired.tolist()
     metrics["y_initial"] = loop.initial.y.tolist()
-    if loop.hardware:
-        metrics["hardware"] = {
-            "lcm_url": scenario.hardware.lcm.lcm_url,
-            "status_channel": scenario.hardware.status_channel,
-            "command_channel": scenario.hardware.command_channel,
-            "image_channel": scenario.hardware.image_channel,
-            "q_initial": loop.initial.q.tolist(),
-        }
-    metrics["joint_limit_fraction"] = JointLimitFraction(
-        log.q_commanded, *scenario.robot.JointLimits()
-    )
+    metrics.update(RobotMetrics(loop, log))
     metrics["controller"] = {
         "parametrization": scenario.controller.parametrization,
         "coupling": scenario.controller.coupling,
@@ -174,15 +165,22 @@ def MeasureClosedLoop(
     return metrics
 
 
-def _OutcomeMetrics(
-    loop: ClosedLoop, log: ClosedLoopLog, metrics: dict, link_lost: bool
+def OutcomeMetrics(
+    log: ClosedLoopLog, metrics: dict, error: np.ndarray, link_lost: bool
 ) -> dict:
     """``outcome``, ``outcome_description``, ``hold_reasons``,
-    ``run_time_s`` and ``convergence_error`` of a run whose RunMetrics are
-    ``metrics``."""
-    error = ConvergenceError(
-        loop.scenario, log.t, log.y, log.valid, loop.y_desired
-    )
+    ``run_time_s`` and ``convergence_error`` of a run, for either feature.
+
+    Args:
+      log: the run's log.
+      metrics: its feature's metrics (RunMetrics or CentrelineRunMetrics;
+        ``convergence_time_s`` is read, and DescribeOutcome reads the
+        rest).
+      error: (K,) the error that decides its convergence, frame by frame
+        (ConvergenceError, or the centreline's
+        CentrelineConvergenceErrorOfLog; dimensionless).
+      link_lost: the run was ended by a lost robot link.
+    """
     outcome = {
         "outcome": RunOutcome(
             convergence_time_s=metrics["convergence_time_s"],
@@ -204,6 +202,26 @@ def _OutcomeMetrics(
         "outcome_description": description,
         **outcome,
     }
+
+
+def RobotMetrics(loop: ClosedLoop, log: ClosedLoopLog) -> dict:
+    """What a run's metrics say of the robot, for either feature:
+    ``hardware`` (over hardware only: LCM URL, channels, initial joints)
+    and ``joint_limit_fraction`` (JointLimitFraction of the commands)."""
+    scenario = loop.scenario
+    metrics = {}
+    if loop.hardware:
+        metrics["hardware"] = {
+            "lcm_url": scenario.hardware.lcm.lcm_url,
+            "status_channel": scenario.hardware.status_channel,
+            "command_channel": scenario.hardware.command_channel,
+            "image_channel": scenario.hardware.image_channel,
+            "q_initial": loop.initial.q.tolist(),
+        }
+    metrics["joint_limit_fraction"] = JointLimitFraction(
+        log.q_commanded, *scenario.robot.JointLimits()
+    )
+    return metrics
 
 
 def _ShapeSubspaceSummary(loop: ClosedLoop) -> dict:
