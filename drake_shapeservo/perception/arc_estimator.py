@@ -20,12 +20,15 @@ from pydrake.systems.framework import (
     InputPort,
     LeafSystem,
     OutputPort,
-    State,
 )
 
 from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
+from drake_shapeservo.common.memory import (
+    DeclarePeriodicMemory,
+    ImmutableMemory,
+)
 from drake_shapeservo.perception.arc_fit import ArcFit, ArcFitError
 from drake_shapeservo.perception.rod_fit import (
     FitRodPoints,
@@ -39,20 +42,12 @@ class ArcEstimatorError(ShapeServoError, ValueError):
 
 
 @dataclasses.dataclass(frozen=True)
-class _Memory:
+class _Memory(ImmutableMemory):
     # The whole abstract state: the last accepted fit (warm start, normal
     # reference and jump reference), the y on the output and the status.
     last_fit: ArcFit | None
     y: np.ndarray
     status: FitStatus
-
-    def __deepcopy__(self, memo) -> _Memory:
-        # Drake copies a leaf's whole State twice per unrestricted update
-        # (into the update's scratch State and back), and a Python value's
-        # copy is a deepcopy. A _Memory is never changed once made (each
-        # update makes a new one; its fit, arrays and status are read,
-        # never written), so a copy may share it.
-        return self
 
 
 class ArcEstimator(LeafSystem):
@@ -146,14 +141,16 @@ class ArcEstimator(LeafSystem):
         self._points_port = self.DeclareAbstractInputPort(
             "rod_points", AbstractValue.Make(np.zeros((0, 3)))
         )
-        self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make(
-                _Memory(
-                    last_fit=None,
-                    y=np.full(NUM_ARC_FEATURES, np.nan),
-                    status=FitStatus(),
-                )
-            )
+        self._state_index = DeclarePeriodicMemory(
+            self,
+            _Memory(
+                last_fit=None,
+                y=np.full(NUM_ARC_FEATURES, np.nan),
+                status=FitStatus(),
+            ),
+            period=self._period,
+            offset=offset,
+            step=self._NextMemory,
         )
         ticket = {self.abstract_state_ticket(self._state_index)}
         self._feature_port = self.DeclareVectorOutputPort(
@@ -168,12 +165,6 @@ class ArcEstimator(LeafSystem):
             calc=self._CalcFitStatus,
             prerequisites_of_calc=ticket,
         )
-        self.DeclarePeriodicUnrestrictedUpdateEvent(
-            self._period, float(offset), self._Update
-        )
-        # The same update on demand (CalcForcedUnrestrictedUpdate), for
-        # tests and for callers that step the estimator by hand.
-        self.DeclareForcedUnrestrictedUpdateEvent(self._Update)
 
     @property
     def period(self) -> float:
@@ -250,15 +241,13 @@ class ArcEstimator(LeafSystem):
     def _CalcFitStatus(self, context: Context, output: AbstractValue):
         output.set_value(self._Memory(context).status)
 
-    def _Update(self, context: Context, state: State) -> None:
-        memory = self._Memory(context)
-        new = _Step(
+    def _NextMemory(self, context: Context, memory: _Memory) -> _Memory:
+        return _Step(
             memory,
             np.asarray(self._points_port.Eval(context), dtype=float),
             t=context.get_time(),
             estimator=self,
         )
-        state.get_mutable_abstract_state(self._state_index).set_value(new)
 
 
 def _Flipped(fit: ArcFit) -> ArcFit:

@@ -21,11 +21,14 @@ from pydrake.systems.framework import (
     InputPort,
     LeafSystem,
     OutputPort,
-    State,
 )
 
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
+from drake_shapeservo.common.memory import (
+    DeclarePeriodicMemory,
+    ImmutableMemory,
+)
 from drake_shapeservo.perception.centreline import (
     CentrelineError,
     CentrelineEstimate,
@@ -49,16 +52,12 @@ class CentrelineEstimatorError(ShapeServoError, ValueError):
 
 
 @dataclasses.dataclass(frozen=True)
-class _Memory:
+class _Memory(ImmutableMemory):
     # The whole abstract state: the last accepted estimate (None before
     # any), the (3 M,) output vector and the status of the latest update.
     estimate: CentrelineEstimate | None
     points: np.ndarray
     status: FitStatus
-
-    def __deepcopy__(self, memo) -> _Memory:
-        # As ArcEstimator's: never changed once made, so copies may share.
-        return self
 
 
 class CentrelineEstimator(LeafSystem):
@@ -163,14 +162,16 @@ class CentrelineEstimator(LeafSystem):
         self._X_WC_port = self.DeclareAbstractInputPort(
             "X_WC", AbstractValue.Make(RigidTransform())
         )
-        self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make(
-                _Memory(
-                    estimate=None,
-                    points=np.full(size, np.nan),
-                    status=FitStatus(),
-                )
-            )
+        self._state_index = DeclarePeriodicMemory(
+            self,
+            _Memory(
+                estimate=None,
+                points=np.full(size, np.nan),
+                status=FitStatus(),
+            ),
+            period=self._period,
+            offset=offset,
+            step=self._NextMemory,
         )
         ticket = {self.abstract_state_ticket(self._state_index)}
         self._centreline_port = self.DeclareVectorOutputPort(
@@ -185,10 +186,6 @@ class CentrelineEstimator(LeafSystem):
             calc=self._CalcStatus,
             prerequisites_of_calc=ticket,
         )
-        self.DeclarePeriodicUnrestrictedUpdateEvent(
-            self._period, float(offset), self._Update
-        )
-        self.DeclareForcedUnrestrictedUpdateEvent(self._Update)
 
     @property
     def period(self) -> float:
@@ -230,16 +227,15 @@ class CentrelineEstimator(LeafSystem):
     def _CalcStatus(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self._Memory(context).status)
 
-    def _Update(self, context: Context, state: State) -> None:
-        new = _Step(
-            self._Memory(context),
+    def _NextMemory(self, context: Context, memory: _Memory) -> _Memory:
+        return _Step(
+            memory,
             np.asarray(self._points_port.Eval(context), dtype=float),
             X_WG=self._X_WG_port.Eval(context),
             X_WC=self._X_WC_port.Eval(context),
             t=context.get_time(),
             estimator=self,
         )
-        state.get_mutable_abstract_state(self._state_index).set_value(new)
 
 
 def _Step(

@@ -25,11 +25,14 @@ from pydrake.systems.framework import (
     InputPort,
     LeafSystem,
     OutputPort,
-    State,
 )
 
 from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.common.memory import (
+    DeclarePeriodicMemory,
+    ImmutableMemory,
+)
 from drake_shapeservo.mechanics.rod_kinematics import RodModelError
 from drake_shapeservo.mechanics.rod_statics import (
     RodEquilibriumError,
@@ -76,15 +79,11 @@ class ModelJacobianStatus:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Memory:
+class _Memory(ImmutableMemory):
     solution: RodEquilibriumSolution | None
     jacobian: np.ndarray
     points: np.ndarray
     status: ModelJacobianStatus
-
-    def __deepcopy__(self, memo) -> _Memory:
-        # Never changed once made: copies may share it.
-        return self
 
 
 class ModelShapeJacobian(LeafSystem):
@@ -179,15 +178,17 @@ class ModelShapeJacobian(LeafSystem):
         self._X_WG_port = self.DeclareAbstractInputPort(
             "X_WG_measured", AbstractValue.Make(RigidTransform())
         )
-        self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make(
-                _Memory(
-                    solution=None,
-                    jacobian=np.full((rows, NUM_TWIST), np.nan),
-                    points=np.full(rows, np.nan),
-                    status=ModelJacobianStatus(),
-                )
-            )
+        self._state_index = DeclarePeriodicMemory(
+            self,
+            _Memory(
+                solution=None,
+                jacobian=np.full((rows, NUM_TWIST), np.nan),
+                points=np.full(rows, np.nan),
+                status=ModelJacobianStatus(),
+            ),
+            period=self._period,
+            offset=offset,
+            step=self._NextMemory,
         )
         ticket = {self.abstract_state_ticket(self._state_index)}
         self._J_port = self.DeclareVectorOutputPort(
@@ -210,10 +211,6 @@ class ModelShapeJacobian(LeafSystem):
             calc=lambda c, out: out.set_value(self._Memory(c).status),
             prerequisites_of_calc=ticket,
         )
-        self.DeclarePeriodicUnrestrictedUpdateEvent(
-            self._period, float(offset), self._Update
-        )
-        self.DeclareForcedUnrestrictedUpdateEvent(self._Update)
 
     @property
     def num_points(self) -> int:
@@ -247,8 +244,7 @@ class ModelShapeJacobian(LeafSystem):
     def _CalcPoints(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._Memory(context).points)
 
-    def _Update(self, context: Context, state: State) -> None:
-        memory = self._Memory(context)
+    def _NextMemory(self, context: Context, memory: _Memory) -> _Memory:
         t = context.get_time()
         X_WG = self._X_WG_port.Eval(context)
         try:
@@ -268,21 +264,19 @@ class ModelShapeJacobian(LeafSystem):
                 time=t,
                 last_valid_time=memory.status.last_valid_time,
             )
-            new = dataclasses.replace(memory, status=status)
-        else:
-            new = _Memory(
-                solution=solution,
-                jacobian=jacobian.J,
-                points=jacobian.p_WP.reshape(-1),
-                status=ModelJacobianStatus(
-                    valid=True,
-                    method=method,
-                    message=note,
-                    time=t,
-                    last_valid_time=t,
-                ),
-            )
-        state.get_mutable_abstract_state(self._state_index).set_value(new)
+            return dataclasses.replace(memory, status=status)
+        return _Memory(
+            solution=solution,
+            jacobian=jacobian.J,
+            points=jacobian.p_WP.reshape(-1),
+            status=ModelJacobianStatus(
+                valid=True,
+                method=method,
+                message=note,
+                time=t,
+                last_valid_time=t,
+            ),
+        )
 
     def _RestShape(self, previous, X_WG: RigidTransform):
         """(solution, method, note) at X_WG, tracked from ``previous`` or
