@@ -37,6 +37,7 @@ from drake_shapeservo.common.arc_feature import (
 )
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus
+from drake_shapeservo.common.memory import ImmutableMemory
 from drake_shapeservo.control.jacobian import (
     ArcShapeModel,
     BranchDetectionError,
@@ -128,19 +129,12 @@ class ShapeServoControllerStatus:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Memory:
-    # The abstract state: the arc model (None until initialised) and the
-    # status of the latest update.
+class _Memory(ImmutableMemory):
+    # The abstract state: the arc model (None until initialised; fixed
+    # once made, so copies share it, not a deepcopy of the whole model)
+    # and the status of the latest update.
     model: ArcShapeModel | None
     status: ShapeServoControllerStatus
-
-    def __deepcopy__(self, memo) -> _Memory:
-        # Drake copies a leaf's whole State twice per unrestricted update,
-        # and a Python value's copy is a deepcopy (of the whole arc model
-        # here). A _Memory is never changed once made (each update makes a
-        # new one; the model is fixed at construction), so a copy may share
-        # it.
-        return self
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,12 +148,61 @@ class _Sample:
     X_WE: RigidTransform
 
 
-class _HoldError(Exception):
-    # Raised inside an update when the command must be an exact zero; never
-    # leaves the update.
+class HoldError(Exception):
+    """Raised inside a controller's update when the command must be an
+    exact zero (ShapeServoController, CentrelineServoController); never
+    leaves the update.
+
+    Attributes:
+        reason: the status reason (a REASON_* value).
+        message: what the status says of it ("" if nothing).
+    """
+
     def __init__(self, reason: str, message: str = "") -> None:
         self.reason = reason
         self.message = message
+
+
+def CheckEstimateInputs(
+    estimate_status: Any,
+    t: float,
+    *,
+    stale_timeout: float,
+    vectors: tuple[np.ndarray, ...],
+    X_WE: RigidTransform,
+    invalid_message: str = "",
+) -> None:
+    """The holds both controllers share, on one update's inputs.
+
+    Raises HoldError with reason REASON_INVALID_ESTIMATE (message
+    ``invalid_message``) if the estimate's status is not valid,
+    REASON_STALE_ESTIMATE if its last valid estimate is older than
+    ``stale_timeout`` at ``t`` (or its age is NaN), and
+    REASON_NON_FINITE_INPUT if one of ``vectors`` or X_WE is not finite.
+
+    Args:
+        estimate_status: the estimator's FitStatus (``valid``,
+            ``last_valid_time`` [s]).
+        t: the update's time [s].
+        stale_timeout: the controller's config.stale_timeout [s].
+        vectors: the update's feature inputs (estimate, target, ...).
+        X_WE: the measured gripper pose in W.
+        invalid_message: the status message for an invalid estimate.
+    """
+    if not bool(estimate_status.valid):
+        raise HoldError(REASON_INVALID_ESTIMATE, invalid_message)
+    age = t - float(estimate_status.last_valid_time)
+    if not age <= stale_timeout:  # Also catches NaN.
+        raise HoldError(
+            REASON_STALE_ESTIMATE,
+            f"last valid estimate is {age:.3f} s old "
+            f"(timeout {stale_timeout} s)",
+        )
+    if not (
+        all(np.all(np.isfinite(v)) for v in vectors)
+        and np.all(np.isfinite(X_WE.GetAsMatrix34()))
+    ):
+        raise HoldError(REASON_NON_FINITE_INPUT)
 
 
 def _StatusErrors(y: np.ndarray, y_desired: np.ndarray) -> dict[str, float]:
@@ -390,7 +433,7 @@ class ShapeServoController(LeafSystem):
             if model is None:
                 model = self._InitialModel(context, sample)
             command = self._Command(model, sample)
-        except _HoldError as hold:
+        except HoldError as hold:
             status = ShapeServoControllerStatus(
                 held=True,
                 reason=hold.reason,
@@ -420,36 +463,27 @@ class ShapeServoController(LeafSystem):
         )
 
     def _CheckSample(self, sample: _Sample) -> None:
-        """Raises _HoldError if the sample's inputs forbid motion."""
-        if not bool(sample.fit_status.valid):
-            raise _HoldError(REASON_INVALID_ESTIMATE)
-        age = sample.t - float(sample.fit_status.last_valid_time)
-        timeout = self._config.stale_timeout
-        if not age <= timeout:  # Also catches NaN.
-            raise _HoldError(
-                REASON_STALE_ESTIMATE,
-                f"last valid estimate is {age:.3f} s old (timeout {timeout} s)",
-            )
-        if not (
-            np.all(np.isfinite(sample.y))
-            and np.all(np.isfinite(sample.y_d))
-            and np.all(np.isfinite(sample.ydot_d))
-            and np.all(np.isfinite(sample.X_WE.GetAsMatrix34()))
-        ):
-            raise _HoldError(REASON_NON_FINITE_INPUT)
+        """Raises HoldError if the sample's inputs forbid motion."""
+        CheckEstimateInputs(
+            sample.fit_status,
+            sample.t,
+            stale_timeout=self._config.stale_timeout,
+            vectors=(sample.y, sample.y_d, sample.ydot_d),
+            X_WE=sample.X_WE,
+        )
 
     def _InitialModel(self, context: Context, sample: _Sample) -> ArcShapeModel:
-        """The arc model from this frame; raises _HoldError if impossible."""
+        """The arc model from this frame; raises HoldError if impossible."""
         points = self._points_port.Eval(context)
         try:
             return ArcShapeModel.FromInitialState(
                 points, sample.y, sample.X_WE, self._p_WF
             )
         except _MODEL_INIT_ERRORS as e:
-            raise _HoldError(REASON_MODEL_INIT_FAILED, str(e)) from e
+            raise HoldError(REASON_MODEL_INIT_FAILED, str(e)) from e
 
     def _Command(self, model: ArcShapeModel, sample: _Sample) -> ServoCommand:
-        """The law's command for this sample; raises _HoldError if J_S fails."""
+        """The law's command for this sample; raises HoldError if J_S fails."""
         c = self._config
         try:
             J_S = model.PoseShapeJacobian(
@@ -465,7 +499,7 @@ class ShapeServoController(LeafSystem):
                 else None
             )
         except _JACOBIAN_ERRORS as e:
-            raise _HoldError(REASON_JACOBIAN_FAILED, str(e)) from e
+            raise HoldError(REASON_JACOBIAN_FAILED, str(e)) from e
         if c.parametrization == "zyz":
             J_S = SpatialJacobianFromZyz(J_S, sample.X_WE.rotation())
         return ComputeServoVelocity(
@@ -511,6 +545,8 @@ __all__ = [
     "REASON_MODEL_INIT_FAILED",
     "REASON_NOT_STARTED",
     "REASON_STALE_ESTIMATE",
+    "CheckEstimateInputs",
+    "HoldError",
     "ShapeServoController",
     "ShapeServoControllerError",
     "ShapeServoControllerStatus",

@@ -39,6 +39,7 @@ from pydrake.systems.framework import Context, LeafSystem, State
 from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus
+from drake_shapeservo.common.memory import ImmutableMemory
 from drake_shapeservo.control.centreline.broyden import (
     AdaptiveUpdate,
     BroydenInputError,
@@ -56,11 +57,10 @@ from drake_shapeservo.control.centreline.law import (
 from drake_shapeservo.control.controller import (
     REASON_JACOBIAN_FAILED,
     REASON_NOT_STARTED,
-    REASON_STALE_ESTIMATE,
+    CheckEstimateInputs,
+    HoldError,
 )
 from drake_shapeservo.control.law import (
-    REASON_INVALID_ESTIMATE,
-    REASON_NON_FINITE_INPUT,
     ServoLimits,
     SpeedLimitScale,
 )
@@ -148,7 +148,7 @@ class _Exploration:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Memory:
+class _Memory(ImmutableMemory):
     # The abstract state: the learned Jacobian (broyden) or correction
     # (model_adaptive), None for model or before broyden's start; the pair
     # of the last Jacobian update; the exploration (None once done or not
@@ -162,9 +162,6 @@ class _Memory:
     # pose at its own time.
     last_pose: tuple | None = None
 
-    def __deepcopy__(self, memo) -> _Memory:
-        return self
-
 
 @dataclasses.dataclass(frozen=True)
 class _Sample:
@@ -174,12 +171,6 @@ class _Sample:
     estimate_status: Any
     X_WE: RigidTransform
     J_model: np.ndarray | None
-
-
-class _HoldError(Exception):
-    def __init__(self, reason: str, message: str = "") -> None:
-        self.reason = reason
-        self.message = message
 
 
 class CentrelineServoController(LeafSystem):
@@ -399,7 +390,7 @@ class CentrelineServoController(LeafSystem):
                         float(v) for v in command.singular_values
                     ),
                 )
-        except _HoldError as hold:
+        except HoldError as hold:
             V_WE = np.zeros(NUM_TWIST)
             status = self._Status(
                 memory,
@@ -437,23 +428,15 @@ class CentrelineServoController(LeafSystem):
         )
 
     def _CheckSample(self, sample: _Sample) -> None:
-        """Raises _HoldError if the sample's inputs forbid motion."""
-        status = sample.estimate_status
-        if not bool(status.valid):
-            raise _HoldError(REASON_INVALID_ESTIMATE, str(status.message))
-        age = sample.t - float(status.last_valid_time)
-        timeout = self._config.stale_timeout
-        if not age <= timeout:  # Also catches NaN.
-            raise _HoldError(
-                REASON_STALE_ESTIMATE,
-                f"last valid estimate is {age:.3f} s old (timeout {timeout} s)",
-            )
-        if not (
-            np.all(np.isfinite(sample.points))
-            and np.all(np.isfinite(sample.points_desired))
-            and np.all(np.isfinite(sample.X_WE.GetAsMatrix34()))
-        ):
-            raise _HoldError(REASON_NON_FINITE_INPUT)
+        """Raises HoldError if the sample's inputs forbid motion."""
+        CheckEstimateInputs(
+            sample.estimate_status,
+            sample.t,
+            stale_timeout=self._config.stale_timeout,
+            vectors=(sample.points, sample.points_desired),
+            X_WE=sample.X_WE,
+            invalid_message=str(sample.estimate_status.message),
+        )
 
     def _Pair(self, sample: _Sample, memory: _Memory) -> _Pair:
         """The latest estimate and the gripper pose at the estimate's time:
@@ -472,11 +455,11 @@ class CentrelineServoController(LeafSystem):
 
     def _Jacobian(self, sample: _Sample, memory: _Memory):
         """The Jacobian for this sample and the memory after any Broyden
-        update; raises _HoldError if there is no finite one."""
+        update; raises HoldError if there is no finite one."""
         if self._mode in MODEL_JACOBIANS and not np.all(
             np.isfinite(sample.J_model)
         ):
-            raise _HoldError(
+            raise HoldError(
                 REASON_JACOBIAN_FAILED, "the model Jacobian is not finite yet"
             )
         if self._mode == "model":
