@@ -321,12 +321,7 @@ def BuildShapeServoDiagram(
         raise ValueError(
             f"y_desired must be 7 finite numbers [r, p_C, n]; got {y_desired}."
         )
-    builder = DiagramBuilder()
-    if station is None:
-        station = MakeShapeServoStation(
-            scenario, hardware=hardware, meshcat=meshcat
-        )
-    builder.AddNamedSystem("station", station)
+    builder, station = _NewBuilder(scenario, station, hardware, meshcat)
 
     perception = AddPerception(builder, scenario, station)
     gripper_pose = perception.gripper_pose
@@ -370,9 +365,8 @@ def BuildShapeServoDiagram(
         X_WE_port,
         diff_ik,
     )
-    diagram = builder.Build()
-    diagram.set_name("shape_servo")
-    return diagram, ShapeServoSystems(
+    return _Built(
+        builder,
         station=station,
         processor=processor,
         estimator=estimator,
@@ -381,6 +375,26 @@ def BuildShapeServoDiagram(
         gripper_pose=gripper_pose,
         controller_plant=controller_plant,
     )
+
+
+def _NewBuilder(scenario, station, hardware, meshcat):
+    """(builder, station): a DiagramBuilder holding ``station`` (named
+    "station"), made by MakeShapeServoStation when None."""
+    builder = DiagramBuilder()
+    if station is None:
+        station = MakeShapeServoStation(
+            scenario, hardware=hardware, meshcat=meshcat
+        )
+    builder.AddNamedSystem("station", station)
+    return builder, station
+
+
+def _Built(builder, **systems) -> tuple[Diagram, ShapeServoSystems]:
+    """The built diagram, named "shape_servo" for either feature, and its
+    ShapeServoSystems(**systems)."""
+    diagram = builder.Build()
+    diagram.set_name("shape_servo")
+    return diagram, ShapeServoSystems(**systems)
 
 
 def _AddMotion(
@@ -524,12 +538,7 @@ def _BuildCentrelineDiagram(
     centreline_desired = _CheckedCentrelineTarget(
         scenario, centreline_desired, hardware
     )
-    builder = DiagramBuilder()
-    if station is None:
-        station = MakeShapeServoStation(
-            scenario, hardware=hardware, meshcat=meshcat
-        )
-    builder.AddNamedSystem("station", station)
+    builder, station = _NewBuilder(scenario, station, hardware, meshcat)
     perception = AddCentrelinePerception(builder, scenario, station)
     estimator = perception.estimator
     X_WE_port = perception.gripper_pose.get_output_port()
@@ -589,9 +598,8 @@ def _BuildCentrelineDiagram(
         X_WE_port,
         diff_ik,
     )
-    diagram = builder.Build()
-    diagram.set_name("shape_servo")
-    return diagram, ShapeServoSystems(
+    return _Built(
+        builder,
         station=station,
         processor=perception.processor,
         estimator=estimator,
