@@ -151,7 +151,9 @@ class ServoLimits:
         )
 
 
-def _ReadOnly(array: np.ndarray) -> np.ndarray:
+def ReadOnlyArray(array) -> np.ndarray:
+    """A read-only float copy of ``array``, for the fields of a frozen
+    command (ServoCommand, centreline.law.CentrelineCommand)."""
     array = np.array(array, dtype=float)
     array.setflags(write=False)
     return array
@@ -184,11 +186,11 @@ class ServoCommand:
     scale: float = 1.0
 
     def __post_init__(self):
-        object.__setattr__(self, "V_WE", _ReadOnly(self.V_WE))
+        object.__setattr__(self, "V_WE", ReadOnlyArray(self.V_WE))
         object.__setattr__(
             self,
             "shape_velocity_command",
-            _ReadOnly(self.shape_velocity_command),
+            ReadOnlyArray(self.shape_velocity_command),
         )
 
 

@@ -31,6 +31,7 @@ from drake_shapeservo.control.law import (
     REASON_NON_FINITE_INPUT,
     REASON_NON_FINITE_OUTPUT,
     REASON_OK,
+    ReadOnlyArray,
     ServoInputError,
     ServoLimits,
     SpeedLimitScale,
@@ -38,12 +39,6 @@ from drake_shapeservo.control.law import (
 
 #: The twist directions the law commands: all but the turn about t_G.
 NUM_COMMANDED_TWIST = NUM_TWIST - 1
-
-
-def _ReadOnly(array) -> np.ndarray:
-    array = np.array(array, dtype=float)
-    array.setflags(write=False)
-    return array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,9 +70,9 @@ class CentrelineCommand:
     rms_point_error: float
 
     def __post_init__(self):
-        object.__setattr__(self, "V_WE", _ReadOnly(self.V_WE))
+        object.__setattr__(self, "V_WE", ReadOnlyArray(self.V_WE))
         object.__setattr__(
-            self, "singular_values", _ReadOnly(self.singular_values)
+            self, "singular_values", ReadOnlyArray(self.singular_values)
         )
 
 
