@@ -1,5 +1,6 @@
 """What every layer may use: the error base, argument checks, the models
-package, and the estimate status that perception hands to control.
+package, the estimate status that perception hands to control, and the
+periodic immutable memory of the rate-driven systems (``memory``).
 
 The bottom layer: it imports nothing else of the project.
 """
