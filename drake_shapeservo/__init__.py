@@ -18,12 +18,14 @@ layer last; pyproject.toml's import-linter contract enforces the order:
   hardware       the station's ports over LCM (the only layer with LCM)
   sim            the simulated station: UR3, rod, depth camera, faults
   control        Jacobian, control law, controller, pose integrator, IK
-  perception     depth image -> rod points -> arc (independent of control)
+  perception     depth image -> rod points -> arc or centreline
+                 (independent of control)
   analysis       metrics, statistics, tables, plots (independent of both)
   mechanics      the rod's statics and its rest-shape Jacobian (pure math)
   scenario       the scenario dataclasses: every default, once
   robot          the UR3 model and its constants
-  common         errors, checks, the models package, the estimate status
+  common         errors, checks, the models package, the estimate status,
+                 the periodic memory of the sampled systems
 """
 
 __version__ = "0.1.0"
