@@ -1059,7 +1059,9 @@ def test_fit_arc_passes_its_defaults_and_length_scale_on(monkeypatch):
     FitArc(P, ransac=True, seed=0)
     rms = math.sqrt(((P - P.mean(0)) ** 2).sum(axis=1).mean())
     assert seen["refine"]["length_scale"] == pytest.approx(rms, rel=1e-12)
-    assert seen["refine"]["max_iterations"] == 100
+    assert (
+        seen["refine"]["max_iterations"] == 500
+    )  # FitArc.DEFAULT_MAX_ITERATIONS
     assert seen["ransac_iterations"] == 300
 
 
