@@ -256,7 +256,7 @@ class ModelShapeJacobian(LeafSystem):
                 gravity=self._gravity,
                 num_points=self._M,
             )
-        except (RodEquilibriumError, RodModelError, ValueError) as e:
+        except (RodEquilibriumError, RodModelError) as e:
             status = ModelJacobianStatus(
                 valid=False,
                 method=METHOD_NONE,
