@@ -54,7 +54,21 @@ def _Prefix() -> str:
     return f"TEST_LOOP_{uuid.uuid4().hex[:8].upper()}"
 
 
-def _Scenario(prefix: str, *, startup_timeout: float = 10.0) -> Scenario:
+def _Scenario(
+    prefix: str, *, startup_timeout: float = 10.0, loaded_machine: bool = False
+) -> Scenario:
+    """paper_bend over LCM on the test's channels, at 424 x 240 pixels.
+
+    Args:
+      prefix: the channel prefix (unique per test).
+      startup_timeout: [s] how long the controller waits for the driver.
+      loaded_machine: widen the image and link-loss timeouts (0.2 -> 0.5 s,
+        0.3 -> 2 s): a test that needs the loop to converge runs the
+        simulated driver (it renders every frame) beside the controller on
+        a shared CI machine, where a busy minute delays frames past the
+        defaults and the safety holds, correctly, stop the run. The
+        timeouts' own behaviour is tested with the defaults.
+    """
     scenario = LoadScenario("paper_bend")
     camera = scenario.camera.config
     camera.width, camera.height, camera.fps = 424, 240, 15.0
@@ -65,6 +79,9 @@ def _Scenario(prefix: str, *, startup_timeout: float = 10.0) -> Scenario:
     hardware.status_channel = f"{prefix}_STATUS"
     hardware.image_channel = f"{prefix}_IMAGES"
     hardware.startup_timeout = startup_timeout
+    if loaded_machine:
+        hardware.image_timeout = 0.5
+        hardware.link_lost_timeout = 2.0
     return scenario
 
 
@@ -179,7 +196,7 @@ def _Errors(y, y_d):
 
 def test_closed_loop_converges(tmp_path):
     prefix = _Prefix()
-    scenario = _Scenario(prefix)
+    scenario = _Scenario(prefix, loaded_machine=True)
     path = _WriteScenario(tmp_path, scenario)
     y_args = _YDesiredArgs(scenario)
     listener = _Listener(prefix)
@@ -212,7 +229,8 @@ def test_closed_loop_converges(tmp_path):
         f"{1e3 * errors[:, 0].max():.2f} mm, centre "
         f"{1e3 * errors[:, 1].max():.2f} mm, normal "
         f"{errors[:, 2].max():.2f} deg; real-time factor "
-        f"{metrics['real_time_factor']:.2f}"
+        f"{metrics['real_time_factor']:.2f}; valid fraction "
+        f"{metrics['valid_fraction']:.3f}, holds {metrics['hold_reasons']}"
     )
     assert errors[:, 0].max() < TOLERANCE_M
     assert errors[:, 1].max() < TOLERANCE_M
