@@ -12,6 +12,8 @@ from drake_shapeservo.control.controller import (
     REASON_JACOBIAN_FAILED,
     REASON_MODEL_INIT_FAILED,
     REASON_NOT_STARTED,
+    CheckEstimateInputs,
+    HoldError,
     ShapeServoController,
     ShapeServoControllerError,
     ShapeServoControllerStatus,
@@ -605,3 +607,78 @@ def test_cloned_context_after_a_step_is_independent():
     V2, status2 = _Step(dut, twin)
     np.testing.assert_array_equal(V1, V2)
     assert status1 == status2
+
+
+def test_check_estimate_inputs_reasons_and_messages():
+    # The shared hold checks called directly: the invalid estimate's
+    # message is the caller's (the centreline controller passes its
+    # estimator's), the other reasons have their own or none.
+    scene = _Scene()
+    vectors = (scene.y, scene.y_d)
+    with pytest.raises(HoldError) as hold:
+        CheckEstimateInputs(
+            _Status(valid=False),
+            0.0,
+            stale_timeout=0.5,
+            vectors=vectors,
+            X_WE=scene.X_WE,
+            invalid_message="only 3 points",
+        )
+    assert hold.value.reason == "invalid_estimate"
+    assert hold.value.message == "only 3 points"
+    with pytest.raises(HoldError) as hold:
+        CheckEstimateInputs(
+            _Status(valid=False),
+            0.0,
+            stale_timeout=0.5,
+            vectors=vectors,
+            X_WE=scene.X_WE,
+        )
+    assert hold.value.message == ""
+    with pytest.raises(HoldError) as hold:
+        CheckEstimateInputs(
+            _Status(last_valid_time=0.25),
+            1.0,
+            stale_timeout=0.5,
+            vectors=vectors,
+            X_WE=scene.X_WE,
+        )
+    assert hold.value.reason == "stale_estimate"
+    assert hold.value.message == (
+        "last valid estimate is 0.750 s old (timeout 0.5 s)"
+    )
+    with pytest.raises(HoldError) as hold:
+        CheckEstimateInputs(
+            _Status(),
+            0.0,
+            stale_timeout=0.5,
+            vectors=(scene.y, np.r_[scene.y_d[:6], np.nan]),
+            X_WE=scene.X_WE,
+        )
+    assert hold.value.reason == "non_finite_input"
+    assert hold.value.message == ""
+    # Fresh and finite: no hold.
+    CheckEstimateInputs(
+        _Status(last_valid_time=0.5),
+        1.0,
+        stale_timeout=0.5,
+        vectors=vectors,
+        X_WE=scene.X_WE,
+    )
+
+
+def test_clamped_end_may_be_an_object_array():
+    # p_WF is converted to floats before it is checked: an object array of
+    # floats (what numpy makes of mixed Python inputs) gives the same
+    # controller as the float array.
+    scene = _Scene()
+    results = []
+    for p_WF in (scene.p_WF, np.array(list(scene.p_WF), dtype=object)):
+        dut = ShapeServoController(_CONFIG, p_WF=p_WF)
+        context = dut.CreateDefaultContext()
+        _FixInputs(dut, context, scene)
+        results.append(_Step(dut, context))
+        np.testing.assert_array_equal(dut.GetModel(context).p_WF(), scene.p_WF)
+    assert not results[0][1].held
+    np.testing.assert_array_equal(results[1][0], results[0][0])
+    assert results[1][1] == results[0][1]
