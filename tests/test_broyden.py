@@ -172,3 +172,82 @@ def test_shapes_are_checked():
     np.testing.assert_array_equal(
         BroydenUpdate(J, np.zeros(6), np.ones(3), length_scale=L), J
     )
+
+
+def test_adaptive_update_is_the_formula_of_its_docstring():
+    # D <- rho (D + (ds - (J_model + D) dx) (W^2 dx)^T / (dx^T W^2 dx)),
+    # written out here independently of BroydenUpdate.
+    rng = np.random.default_rng(8)
+    J_model, D = rng.normal(size=(9, 6)), rng.normal(size=(9, 6))
+    dx, ds = rng.normal(size=6), rng.normal(size=9)
+    w2dx = np.array([L**2] * 3 + [1.0] * 3) * dx
+    expected = 0.8 * (D + np.outer(ds - (J_model + D) @ dx, w2dx) / (dx @ w2dx))
+    np.testing.assert_allclose(
+        AdaptiveUpdate(J_model, D, dx, ds, length_scale=L, forgetting=0.8),
+        expected,
+        rtol=1e-12,
+    )
+
+
+def test_forgetting_bounds():
+    rng = np.random.default_rng(9)
+    J_model, dx, ds = rng.normal(size=(3, 6)), rng.normal(size=6), np.ones(3)
+    for rho in (-0.5, 0.0, 1.0 + 1e-12, 1.5):
+        with pytest.raises(BroydenInputError, match=r"\(0, 1\], got"):
+            AdaptiveUpdate(
+                J_model, 0 * J_model, dx, ds, length_scale=L, forgetting=rho
+            )
+
+
+def test_object_and_column_inputs_are_their_flat_float_arrays():
+    rng = np.random.default_rng(10)
+    J_model, D = rng.normal(size=(9, 6)), rng.normal(size=(9, 6))
+    dx, ds = rng.normal(size=6), rng.normal(size=9)
+    DX, DS = rng.normal(size=(6, 6)), rng.normal(size=(6, 9))
+    obj = {k: v.astype(object) for k, v in dict(J=J_model, D=D, DX=DX).items()}
+    results = [
+        (
+            BroydenUpdate(J_model, dx, ds, length_scale=L),
+            BroydenUpdate(
+                obj["J"],
+                dx.astype(object).reshape(6, 1),
+                ds.astype(object).reshape(9, 1),
+                length_scale=L,
+            ),
+        ),
+        (
+            AdaptiveUpdate(J_model, D, dx, ds, length_scale=L, forgetting=0.9),
+            AdaptiveUpdate(
+                obj["J"], obj["D"], dx, ds, length_scale=L, forgetting=0.9
+            ),
+        ),
+        (
+            FiniteDifferenceJacobian(DX, DS),
+            FiniteDifferenceJacobian(obj["DX"], DS.astype(object)),
+        ),
+    ]
+    for expected, dut in results:
+        assert dut.dtype == np.float64
+        np.testing.assert_allclose(dut, expected, rtol=1e-14, atol=1e-15)
+
+
+def test_shapes_are_checked_with_their_messages():
+    with pytest.raises(
+        BroydenInputError,
+        match=r"^ds must have 30 entries \(J's rows\), got \(29,\)\.$",
+    ):
+        BroydenUpdate(
+            np.zeros((30, 6)), np.ones(6), np.ones(29), length_scale=L
+        )
+    for J in (np.zeros((30, 5)), np.zeros(6)):
+        with pytest.raises(BroydenInputError, match=r"^J must be \(3 M, 6\)"):
+            BroydenUpdate(J, np.ones(6), np.ones(30), length_scale=L)
+    for DX, DS in (
+        (np.eye(6)[:, :5], np.zeros((6, 3))),
+        (np.ones(6), np.zeros((6, 3))),
+        (np.eye(6), np.zeros(6)),
+    ):
+        with pytest.raises(
+            BroydenInputError, match=r"^displacements must be \(k, 6\)"
+        ):
+            FiniteDifferenceJacobian(DX, DS)

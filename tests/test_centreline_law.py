@@ -2,6 +2,7 @@
 twists without a turn about the grasp tangent, caps, holds)."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -171,3 +172,142 @@ def test_malformed_inputs_raise_even_when_holding(change, match):
             limits=args["limits"],
             valid=False,
         )
+
+
+def test_command_fields_when_commanding_and_when_holding():
+    s, s_d, J, t = _Problem()
+    command = _Law(s, s_d, J, t)
+    assert command.held is False and command.saturated is False
+    assert command.scale == 1.0
+    assert (command.max_point_error, command.rms_point_error) == PointErrors(
+        s, s_d
+    )
+    held = _Law(s, s_d, J, t, valid=False)
+    assert held.held is True and held.saturated is False
+    assert (held.max_point_error, held.rms_point_error) == PointErrors(s, s_d)
+    assert held.singular_values.shape == (NUM_COMMANDED_TWIST,)
+    assert np.all(np.isnan(held.singular_values))
+    # The arrays of a command are read-only float copies.
+    for c in (command, held):
+        for array in (c.V_WE, c.singular_values):
+            assert array.dtype == float and not array.flags.writeable
+
+
+def test_the_command_is_linear_in_the_gain():
+    # Undamped and uncapped, V = c N a with a linear in K e: a gain below
+    # 1 / s is as valid as any other.
+    s, s_d, J, t = _Problem(seed=2)
+    reference = _Law(s, s_d, J, t, gain=2.0)
+    for gain in (0.5, 0.01):
+        np.testing.assert_allclose(
+            _Law(s, s_d, J, t, gain=gain).V_WE,
+            gain / 2.0 * reference.V_WE,
+            rtol=1e-12,
+        )
+
+
+def test_a_zero_tangent_holds():
+    s, s_d, J, _ = _Problem()
+    command = _Law(s, s_d, J, np.zeros(3))
+    assert command.held and command.reason == "non_finite_input"
+    np.testing.assert_array_equal(command.V_WE, 0.0)
+
+
+def test_overflow_holds_without_a_warning():
+    s, s_d, J, _ = _Problem()
+    t = np.array([0.2, -0.3, 0.9]) / np.linalg.norm([0.2, -0.3, 0.9])
+    # A finite J whose product with N overflows: J N's first column sums
+    # the products 1.7e308 n_i^2 / max|n_i| to 1.7e308 / 0.92.
+    N = TwistHoldBasis(t)
+    n = N[:3, 0]
+    J_big = np.zeros_like(J)
+    J_big[:, :3] = 1.7e308 * n / np.abs(n).max()
+    with np.errstate(over="ignore"):
+        assert not np.all(np.isfinite(J_big @ N))
+    s_big = np.full_like(s, 1e308)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for points, desired, jacobian in ((s, s_d, J_big), (s_big, -s_big, J)):
+            command = _Law(points, desired, jacobian, t)
+            assert command.held and command.reason == "non_finite_output"
+            np.testing.assert_array_equal(command.V_WE, 0.0)
+
+
+def test_point_errors_of_non_finite_points_warn_nothing():
+    a = np.full(6, 1e308)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for b in (-a, np.full(6, np.inf)):
+            assert all(
+                math.isnan(v) for v in PointErrors(np.r_[a[:3], b[:3]], b)
+            )
+        inf = np.full(3, np.inf)
+        assert all(math.isnan(v) for v in PointErrors(inf, inf))
+
+
+def test_damped_least_squares_of_a_zero_or_underflowing_singular_value():
+    # With damping 0, a singular value whose square is 0 (exactly 0, or
+    # 1e-170 underflowing) gets gain 0, silently.
+    b = np.array([1.0, 2.0, 3.0])
+    for tiny in (0.0, 1e-170):
+        A = np.diag([2.0, tiny, 0.5])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            x, sigma = DampedLeastSquares(A, b, 0.0)
+        np.testing.assert_allclose(x, [0.5, 0.0, 6.0], rtol=1e-15)
+        np.testing.assert_array_equal(sigma, [2.0, 0.5, tiny])
+
+
+def test_hold_basis_refusals():
+    for bad in (
+        np.zeros(3),
+        np.array([np.inf, 0.0, 1.0]),
+        np.array([np.nan, 0.0, 1.0]),
+        np.ones(2),
+        np.ones(4),
+    ):
+        with pytest.raises(ServoInputError, match="finite non-zero 3-vector"):
+            TwistHoldBasis(bad)
+
+
+def test_object_and_column_inputs_are_their_flat_float_arrays():
+    s, s_d, J, t = _Problem()
+    expected = _Law(s, s_d, J, t, limits=LIMITS)
+    command = _Law(
+        s.astype(object).reshape(-1, 3),
+        s_d.astype(object).reshape(-1, 3),
+        J.astype(object),
+        t.astype(object).reshape(3, 1),
+        limits=LIMITS,
+    )
+    np.testing.assert_array_equal(command.V_WE, expected.V_WE)
+    assert command.scale == expected.scale
+    np.testing.assert_array_equal(
+        TwistHoldBasis(t.astype(object).reshape(3, 1)), TwistHoldBasis(t)
+    )
+    assert PointErrors(s.astype(object), s_d.astype(object)) == PointErrors(
+        s, s_d
+    )
+
+
+def test_point_vectors_must_be_a_non_empty_multiple_of_three():
+    for n in (0, 29):
+        with pytest.raises(ServoInputError, match="points and points_desired"):
+            _Law(np.zeros(n), np.zeros(n), np.zeros((n, 6)), [0, 0, 1.0])
+
+
+def test_refusal_messages_name_the_value():
+    s, s_d, J, t = _Problem()
+    with pytest.raises(
+        ServoInputError, match=r"^gain must be finite and > 0, got 0\.0\.$"
+    ):
+        _Law(s, s_d, J, t, gain=0.0)
+    with pytest.raises(
+        ServoInputError,
+        match=r"^damping must be finite and >= 0, got -1\.0\.$",
+    ):
+        _Law(s, s_d, J, t, damping=-1.0)
+    with pytest.raises(
+        ServoInputError, match=r"^limits must be a ServoLimits, got str\.$"
+    ):
+        _Law(s, s_d, J, t, limits="caps")
