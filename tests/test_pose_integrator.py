@@ -438,3 +438,150 @@ def test_cloned_integrator_context_is_independent():
         dut.get_X_WE_desired_output_port().Eval(clone).GetAsMatrix4(),
         dut.get_X_WE_desired_output_port().Eval(context).GetAsMatrix4(),
     )
+
+
+def test_object_and_column_commands_are_their_flat_float_arrays():
+    V = np.array([0.3, -0.2, 0.5, 0.02, -0.01, 0.04])
+    expected = IntegratePose(_X0, V, 0.1).GetAsMatrix4()
+    for command in (V.astype(object), V.reshape(6, 1), list(V)):
+        np.testing.assert_array_equal(
+            IntegratePose(_X0, command, 0.1).GetAsMatrix4(), expected
+        )
+
+
+def test_output_has_no_direct_feedthrough():
+    # The desired pose is state: it can close a loop through the robot
+    # and back into X_WE_measured and V_WE_commanded.
+    dut = PoseIntegrator(ControllerConfig())
+    assert not dut.HasAnyDirectFeedthrough()
+
+
+def test_output_normalises_the_state_quaternion():
+    # The state is [p_WE; w, x, y, z] (the class docstring); a quaternion
+    # written there at any length gives its rotation.
+    dut, context = _MakeIntegrator()
+    q = RotationMatrix.MakeZRotation(0.7).ToQuaternion().wxyz()
+    context.SetDiscreteState(0, np.r_[[0.1, 0.2, 0.3], 2.0 * q])
+    X = dut.get_X_WE_desired_output_port().Eval(context)
+    np.testing.assert_allclose(
+        X.rotation().matrix(),
+        RotationMatrix.MakeZRotation(0.7).matrix(),
+        atol=1e-15,
+    )
+    np.testing.assert_array_equal(X.translation(), [0.1, 0.2, 0.3])
+
+
+def test_each_leash_works_alone():
+    # 1 cm and 0.06 rad per step, the measured pose stays at _X0: each
+    # leash holds its own component and leaves the other free.
+    V = np.array([0.0, 0.0, 0.6, 0.1, 0.0, 0.0])
+    for leash, held, free in (
+        (dict(max_lead_distance=0.055), 0.05, 0.06 * 20),
+        (dict(max_lead_angle=0.2), 0.18, 0.01 * 20),
+    ):
+        dut, context = _MakeIntegrator(**leash)
+        dut.SetDesiredPose(context, _X0)
+        dut.get_V_WE_commanded_input_port().FixValue(context, V)
+        for _ in range(20):
+            X = _Step(dut, context)
+        dist, angle = _PoseError(X, _X0)
+        if "max_lead_distance" in leash:
+            assert dist == pytest.approx(held, abs=1e-12)
+            assert angle == pytest.approx(free, abs=1e-12)
+        else:
+            assert angle == pytest.approx(held, abs=1e-12)
+            assert dist == pytest.approx(free, abs=1e-12)
+
+
+def test_position_leash_boundaries_are_strict():
+    # Exact binary numbers: the measured origin at 0, steps of 1/8 s.
+    dut = PoseIntegrator(
+        ControllerConfig(period=0.125), max_lead_distance=0.125
+    )
+    context = dut.CreateDefaultContext()
+    dut.get_X_WE_measured_input_port().FixValue(context, RigidTransform())
+    dut.SetDesiredPose(context, RigidTransform())
+    # A step to exactly the leash (0.125 m) is taken: not farther than it.
+    dut.get_V_WE_commanded_input_port().FixValue(context, [0, 0, 0, 1, 0, 0])
+    np.testing.assert_array_equal(
+        _Step(dut, context).translation(), [0.125, 0, 0]
+    )
+    # Beyond it, a step that keeps the distance (0.25 m on the other
+    # side) is taken: not farther than before.
+    dut.SetDesiredPose(context, RigidTransform([0.25, 0.0, 0.0]))
+    dut.get_V_WE_commanded_input_port().FixValue(context, [0, 0, 0, -4, 0, 0])
+    np.testing.assert_array_equal(
+        _Step(dut, context).translation(), [-0.25, 0, 0]
+    )
+    # A step farther out is not.
+    dut.get_V_WE_commanded_input_port().FixValue(context, [0, 0, 0, -1, 0, 0])
+    np.testing.assert_array_equal(
+        _Step(dut, context).translation(), [-0.25, 0, 0]
+    )
+
+
+def test_refusals_name_the_argument():
+    with pytest.raises(
+        PoseIntegratorError,
+        match=r"^max_lead_distance must be positive and finite, got 0\.0\.$",
+    ):
+        PoseIntegrator(ControllerConfig(), max_lead_distance=0.0)
+    with pytest.raises(
+        PoseIntegratorError,
+        match=r"^max_lead_angle must be positive and finite, got inf\.$",
+    ):
+        PoseIntegrator(ControllerConfig(), max_lead_angle=np.inf)
+    with pytest.raises(
+        PoseIntegratorError,
+        match=r"^config must be a ControllerConfig, got float\.$",
+    ):
+        PoseIntegrator(0.1)
+
+
+def test_a_joint_locked_by_equal_limits_is_accepted():
+    lower, upper = (a.copy() for a in UR3_JOINT_POSITION_LIMITS)
+    lower[5] = upper[5] = 0.0
+    params = MakeUr3DiffIkParameters(
+        controller_plant=_PLANT,
+        robot=RobotConfig(q_lower=list(lower), q_upper=list(upper)),
+        controller=ControllerConfig(),
+    )
+    got_lower, got_upper = params.get_joint_position_limits()
+    assert got_lower[5] == got_upper[5] == 0.0
+
+
+def test_diff_ik_default_name_and_frame_choice():
+    builder = DiagramBuilder()
+    ports = AddGripperPoseController(
+        builder,
+        controller_plant=_PLANT,
+        robot=RobotConfig(),
+        controller=ControllerConfig(period=0.01),
+    )
+    assert ports.diff_ik.get_name() == "diff_ik"
+    # With frame_E="tool0" the integrator servoes tool0: at tool0's own
+    # pose it stays put (the grasp frame, 0.1 m further, would move).
+    X_tool0 = Ur3DhForwardKinematics(UR3_HOME_Q)
+    for frame_E, moves in (("tool0", False), (None, True)):
+        builder = DiagramBuilder()
+        ports = AddGripperPoseController(
+            builder,
+            controller_plant=_PLANT,
+            robot=RobotConfig(),
+            controller=ControllerConfig(period=0.01),
+            frame_E=frame_E,
+            name="ik",
+        )
+        assert ports.diff_ik.get_name() == "ik"
+        builder.ExportInput(ports.X_WE_desired, "X_WE_desired")
+        builder.ExportInput(ports.position_measured, "ur3.position_measured")
+        builder.ExportOutput(ports.position_commanded, "ur3.position")
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        context = simulator.get_mutable_context()
+        diagram.get_input_port(0).FixValue(context, X_tool0)
+        diagram.get_input_port(1).FixValue(context, UR3_HOME_Q)
+        simulator.Initialize()
+        simulator.AdvanceTo(0.05)
+        q = diagram.get_output_port(0).Eval(context)
+        assert (np.abs(q - UR3_HOME_Q).max() > 1e-3) == moves
