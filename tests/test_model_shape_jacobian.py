@@ -3,7 +3,10 @@ the first solve, tracking, the fallback and failures)."""
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
 
 from drake_shapeservo.control.centreline.model_jacobian import (
     METHOD_SOLVED,
@@ -131,3 +134,132 @@ def test_unreachable_grasp_keeps_the_last_jacobian():
 def test_bad_arguments_are_refused(change, match):
     with pytest.raises(ModelShapeJacobianError, match=match):
         _Dut(**change)
+
+
+def test_argument_boundaries_and_messages():
+    # One point, offset 0 and an offset just below the period are valid.
+    assert _Dut(num_points=1).num_points == 1
+    assert _Dut(offset=0.0).period == 0.1
+    _Dut(offset=0.0999)
+    for change, message in (
+        (dict(rod="rod"), r"^rod must be a RodConfig, got str\.$"),
+        (
+            dict(X_WF=np.eye(4)),
+            r"^X_WF must be a RigidTransform, got ndarray\.$",
+        ),
+        (
+            dict(num_points=True),
+            r"^num_points must be an integer >= 1, got True\.$",
+        ),
+        (
+            dict(num_points=2.0),
+            r"^num_points must be an integer >= 1, got 2\.0\.$",
+        ),
+        (dict(num_points=0), r"^num_points must be an integer >= 1, got 0\.$"),
+        (dict(period=0.0), r"^period must be > 0 \[s\], got 0\.0\.$"),
+        (dict(period=np.inf), r"^period must be > 0 \[s\], got inf\.$"),
+        (dict(period=np.nan), r"^period must be > 0 \[s\], got nan\.$"),
+        (
+            dict(offset=-0.01),
+            r"^offset must lie in \[0, period\) \[s\], got -0\.01\.$",
+        ),
+        (dict(offset=np.nan), r"^offset must lie in \[0, period\)"),
+        (dict(offset=0.1), r"^offset must lie in \[0, period\)"),
+    ):
+        with pytest.raises(ModelShapeJacobianError, match=message):
+            _Dut(**change)
+
+
+def test_a_non_finite_grasp_is_refused_and_keeps_the_outputs():
+    dut = _Dut()
+    context = dut.CreateDefaultContext()
+    J0, points0, _ = _Update(dut, context, X_WG, 0.0)
+    bad = RigidTransform(RotationMatrix(), [np.nan, 0.3, 0.0])
+    J, points, status = _Update(dut, context, bad, 0.1)
+    assert status == ModelJacobianStatus(
+        valid=False,
+        method="none",
+        message="the measured grasp is not finite",
+        time=0.1,
+        last_valid_time=0.0,
+    )
+    np.testing.assert_array_equal(J, J0)
+    np.testing.assert_array_equal(points, points0)
+
+
+def test_output_names_and_their_values_before_any_update():
+    dut = _Dut()
+    assert [dut.get_output_port(i).get_name() for i in range(3)] == [
+        "shape_jacobian",
+        "model_centreline",
+        "jacobian_status",
+    ]
+    assert dut.get_shape_jacobian_output_port().get_name() == "shape_jacobian"
+    assert (
+        dut.get_model_centreline_output_port().get_name() == "model_centreline"
+    )
+    assert dut.get_jacobian_status_output_port().get_name() == "jacobian_status"
+    context = dut.CreateDefaultContext()
+    points = dut.get_model_centreline_output_port().Eval(context)
+    assert points.shape == (3 * M,) and np.all(np.isnan(points))
+    assert (
+        dut.get_jacobian_status_output_port().Eval(context)
+        == ModelJacobianStatus()
+    )
+
+
+def test_grasp_input_connects_to_a_rigid_transform_output():
+    # In the loop X_WG_measured comes from GripperPoseFromJoints, a
+    # RigidTransform output: the input must be declared with that type.
+    builder = DiagramBuilder()
+    source = builder.AddSystem(
+        ConstantValueSource(AbstractValue.Make(RigidTransform(X_WG)))
+    )
+    dut = builder.AddSystem(_Dut())
+    builder.Connect(
+        source.get_output_port(), dut.get_X_WG_measured_input_port()
+    )
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    sub = dut.GetMyContextFromRoot(context)
+    assert dut.get_X_WG_measured_input_port().Eval(sub).IsExactlyEqualTo(X_WG)
+
+
+def test_without_gravity_solves_and_tracks_the_weightless_rod():
+    dut = _Dut(gravity=False)
+    context = dut.CreateDefaultContext()
+    J, points, status = _Update(dut, context, X_WG, 0.0)
+    solution = SolveRodEquilibrium(ROD, X_WF, X_WG, gravity=False)
+    expected = CalcRodShapeJacobian(
+        ROD, X_WF, solution, gravity=False, num_points=M
+    )
+    # Gravity moves this stiff rod's points by 2e-5 m and its Jacobian's
+    # entries by 5e-4: more than 10 times the tolerances below.
+    assert np.abs(_Expected(X_WG).p_WP - expected.p_WP).max() > 1e-5
+    assert np.abs(_Expected(X_WG).J - expected.J).max() > 1e-4
+    assert status == ModelJacobianStatus(
+        valid=True,
+        method=METHOD_SOLVED,
+        message="",
+        time=0.0,
+        last_valid_time=0.0,
+    )
+    np.testing.assert_allclose(J, expected.J, atol=1e-6)
+    np.testing.assert_allclose(points, expected.p_WP.reshape(-1), atol=1e-7)
+    moved = RigidTransform(
+        RotationMatrix.MakeXRotation(0.02), [-0.047, 0.302, -0.003]
+    )
+    J, points, status = _Update(dut, context, moved, 0.1)
+    solution = SolveRodEquilibrium(ROD, X_WF, moved, gravity=False)
+    expected = CalcRodShapeJacobian(
+        ROD, X_WF, solution, gravity=False, num_points=M
+    )
+    assert status == ModelJacobianStatus(
+        valid=True,
+        method=METHOD_TRACKED,
+        message="",
+        time=0.1,
+        last_valid_time=0.1,
+    )
+    np.testing.assert_allclose(J, expected.J, atol=1e-5)
+    np.testing.assert_allclose(points, expected.p_WP.reshape(-1), atol=1e-6)
