@@ -7,10 +7,17 @@ import math
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
 
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
-from drake_shapeservo.control.centreline.broyden import TwistDisplacement
+from drake_shapeservo.control.centreline.broyden import (
+    ExplorationDisplacements,
+    TwistDisplacement,
+)
 from drake_shapeservo.control.centreline.controller import (
     PHASE_EXPLORING,
     PHASE_SERVOING,
@@ -20,6 +27,7 @@ from drake_shapeservo.control.centreline.controller import (
 )
 from drake_shapeservo.control.centreline.law import (
     ComputeCentrelineVelocity,
+    PointErrors,
     TwistHoldBasis,
 )
 from drake_shapeservo.control.law import ServoLimits
@@ -308,3 +316,208 @@ def test_estimates_are_paired_with_the_pose_at_their_own_time():
     # What is left is the plant's own curvature (it is linear in the
     # displacement's rotation vector, not along the path).
     assert np.abs(D).max() < 1e-3 * np.abs(A).max()
+
+
+def _Segments(statuses):
+    """Runs of moving (V != 0) and resting updates: [(moving, [V...])]."""
+    runs = []
+    for s in statuses:
+        moving = any(s.V_WE)
+        if not runs or runs[-1][0] != moving:
+            runs.append((moving, []))
+        runs[-1][1].append(np.array(s.V_WE))
+    return runs
+
+
+def test_exploration_moves_each_step_exactly_then_rests():
+    # Each exploratory motion is exactly the configured step, at no more
+    # than half the caps: 0.1 rad at 0.25 rad/s or 1 cm at 0.025 m/s, 20
+    # periods of 0.02 s (21 where 1 / (half the caps' factor) rounds up),
+    # then a rest of exploration_settle.
+    A, s0 = _Plant(6)
+    config = _Config("broyden", exploration_settle=0.1)
+    dut = CentrelineServoController(config, length_scale=L)
+    statuses, _, _ = _Run(dut, A, s0, s0, steps=5 * 30)
+    explored = [s.phase for s in statuses].index(PHASE_SERVOING)
+    runs = _Segments(statuses[:explored])
+    moves = [V for moving, V in runs if moving]
+    rests = [V for moving, V in runs if not moving]
+    expected = ExplorationDisplacements(
+        linear_step=config.exploration_linear_step,
+        angular_step=config.exploration_angular_step,
+        tangent_W=X0.rotation().col(2),
+    )
+    assert len(moves) == 5
+    for V, step in zip(moves, expected, strict=True):
+        assert 20 <= len(V) <= 21
+        np.testing.assert_allclose(
+            np.sum(V, axis=0) * config.period, step, rtol=1e-12, atol=1e-15
+        )
+    # The rests between the moves last the settle time (5 or 6 periods
+    # of 0.02 s, as the sum of the periods rounds); the held flag says so.
+    assert all(5 <= len(V) <= 6 for V in rests[-4:])
+    for s in statuses[:explored]:
+        assert s.held is (not any(s.V_WE))
+        assert s.reason == "exploring"
+
+
+def test_initial_state_of_each_mode():
+    for mode, phase, learned in (
+        ("model", PHASE_SERVOING, None),
+        ("model_adaptive", PHASE_SERVOING, 0.0),
+        ("broyden", PHASE_EXPLORING, None),
+    ):
+        dut = CentrelineServoController(_Config(mode), length_scale=L)
+        assert dut.mode == mode
+        context = dut.CreateDefaultContext()
+        status = dut.get_controller_status_output_port().Eval(context)
+        assert status == CentrelineControllerStatus(mode=mode, phase=phase)
+        if learned is None:
+            assert dut.GetLearnedJacobian(context) is None
+        else:
+            np.testing.assert_array_equal(
+                dut.GetLearnedJacobian(context), np.zeros((3 * M, 6))
+            )
+    assert dut.get_controller_status_output_port().get_name() == (
+        "controller_status"
+    )
+
+
+def test_first_update_is_at_time_zero_and_x_we_is_a_rigid_transform():
+    builder = DiagramBuilder()
+    dut = builder.AddSystem(
+        CentrelineServoController(_Config(), length_scale=L)
+    )
+    source = builder.AddSystem(
+        ConstantValueSource(AbstractValue.Make(RigidTransform(X0)))
+    )
+    builder.Connect(
+        source.get_output_port(), dut.get_X_WE_measured_input_port()
+    )
+    for name in (
+        "centreline",
+        "centreline_status",
+        "centreline_desired",
+        "shape_jacobian",
+    ):
+        builder.ExportInput(dut.GetInputPort(name), name)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    A, s0 = _Plant()
+    diagram.GetInputPort("centreline").FixValue(context, s0)
+    diagram.GetInputPort("centreline_desired").FixValue(context, s0 + 0.01)
+    diagram.GetInputPort("centreline_status").FixValue(context, _Status(0.0))
+    diagram.GetInputPort("shape_jacobian").FixValue(context, A.reshape(-1))
+    simulator.AdvanceTo(0.5 * dut.period)
+    status = dut.GetMyContextFromRoot(context)
+    status = dut.get_controller_status_output_port().Eval(status)
+    assert status.time == 0.0 and not status.held
+
+
+def test_status_fields_of_commands_and_holds():
+    dut = CentrelineServoController(_Config(), length_scale=L)
+    context = dut.CreateDefaultContext()
+    A, s0 = _Plant()
+    context.SetTime(0.25)
+    desired = s0 + np.linspace(0.0, 1.0, 3 * M)  # far: saturates
+    _Fix(
+        dut,
+        context,
+        points=s0,
+        desired=desired,
+        X=X0,
+        status=_Status(0.25),
+        J=A,
+    )
+    V, status = _Step(dut, context)
+    max_error, rms_error = PointErrors(s0, desired)
+    assert status.held is False and status.saturated is True
+    assert 0.0 < status.scale < 1.0
+    assert status.time == 0.25
+    assert (status.max_point_error, status.rms_point_error) == (
+        max_error,
+        rms_error,
+    )
+    assert max_error > rms_error
+    invalid = dc.replace(_Status(0.25, valid=False), message="a gap at 3")
+    _Fix(dut, context, points=s0, desired=desired, X=X0, status=invalid, J=A)
+    _, status = _Step(dut, context)
+    assert status.reason == "invalid_estimate"
+    assert status.message == "a gap at 3"
+    assert (status.max_point_error, status.rms_point_error) == (
+        max_error,
+        rms_error,
+    )
+    _Fix(
+        dut,
+        context,
+        points=s0,
+        desired=desired,
+        X=X0,
+        status=_Status(0.25),
+        J=np.full((3 * M, 6), np.inf),
+    )
+    _, status = _Step(dut, context)
+    assert status.reason == "jacobian_failed"
+    assert status.message == "the model Jacobian is not finite yet"
+
+
+def test_adaptive_mode_commands_with_the_model_plus_its_correction():
+    A, s0 = _Plant(7)
+    wrong = 0.5 * A
+    config = _Config("model_adaptive", broyden_forgetting=1.0)
+    dut = CentrelineServoController(config, length_scale=L)
+    context = dut.CreateDefaultContext()
+    desired = s0 + 0.01
+    X1 = IntegratePose(X0, [0, 0, 0, 0.02, 0.0, 0.0], 1.0)
+    X2 = IntegratePose(X1, [0, 0, 0, 0.0, 0.02, 0.0], 1.0)
+    X3 = IntegratePose(X2, [0, 0, 0, 0.0, 0.0, 0.02], 1.0)
+    # t = 0: the first pair; 0.02: a new estimate 2 cm away, one update;
+    # 0.04 and 0.06: that estimate again (the camera is slower) while the
+    # grasp moves on: no update from a repeated estimate.
+    updates = []
+    for t, X, estimate_time, X_estimate in (
+        (0.0, X0, 0.0, X0),
+        (0.02, X1, 0.02, X1),
+        (0.04, X2, 0.02, X1),
+        (0.06, X3, 0.02, X1),
+    ):
+        context.SetTime(t)
+        _Fix(
+            dut,
+            context,
+            points=_Points(A, s0, X_estimate),
+            desired=desired,
+            X=X,
+            status=_Status(estimate_time),
+            J=wrong,
+        )
+        V, status = _Step(dut, context)
+        updates.append(status.jacobian_updates)
+    assert updates == [0, 1, 1, 1]
+    D = dut.GetLearnedJacobian(context)
+    assert np.abs(D).max() > 0.01
+    expected = ComputeCentrelineVelocity(
+        points=_Points(A, s0, X1),
+        points_desired=desired,
+        J=wrong + D,
+        tangent_W=X3.rotation().col(2),
+        gain=config.centreline_gain,
+        damping=config.centreline_damping,
+        limits=ServoLimits.FromConfig(config),
+    )
+    np.testing.assert_allclose(V, expected.V_WE, rtol=1e-12, atol=1e-15)
+
+
+def test_constructor_messages():
+    with pytest.raises(
+        CentrelineServoControllerError,
+        match=r"^config must be a ControllerConfig, got dict\.$",
+    ):
+        CentrelineServoController({}, length_scale=L)
+    with pytest.raises(
+        CentrelineServoControllerError,
+        match=r"^length_scale must be finite and > 0 \[m\], got inf\.$",
+    ):
+        CentrelineServoController(_Config(), length_scale=math.inf)
