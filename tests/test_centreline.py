@@ -481,3 +481,103 @@ def test_rendered_paper_bend_frame_matches_the_plant_centreline(
     )
     thin_errors = np.linalg.norm(thin.points - truth, axis=1)
     assert np.median(thin_errors) > 4 * np.median(errors)
+
+
+def _Block(centre, size, spacing=0.003):
+    """Points filling an axis-aligned box (a robot link in the crop box) [m]."""
+    axes = [
+        np.arange(-h / 2, h / 2 + 1e-9, spacing) + c
+        for c, h in zip(centre, size, strict=True)
+    ]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+def test_clutter_pieces_off_the_rod_are_dropped():
+    # shape-30's pitched and rolled grasps put the UR3's links in the crop
+    # box (the self filter is off with a given box): dense pieces of the
+    # cloud off the rod, one within max_gap of it beside G (refused as
+    # unordered before) and one larger than the rod 15 cm away (refused as
+    # a gap). They are dropped and the rod is estimated as without them.
+    curve = _HalfCircle()
+    cloud = _Cloud(curve)
+    clean = EstimateCentreline(cloud, **_Scene(curve))
+    near = _Block(curve[-1] + [0.0, 0.0, 0.035], [0.05, 0.02, 0.02])
+    far = _Block(curve[-1] + [0.05, 0.15, 0.05], [0.06, 0.05, 0.06])
+    assert len(far) > len(cloud)
+    for clutter in (near, far, np.vstack([near, far])):
+        dut = EstimateCentreline(np.vstack([cloud, clutter]), **_Scene(curve))
+        assert dut.num_clutter_points == len(clutter)
+        assert dut.num_points == len(cloud) + len(clutter)
+        assert np.max(_Errors(curve, dut)) < 1.5e-3
+        np.testing.assert_allclose(dut.points, clean.points, atol=2e-4)
+    assert clean.num_clutter_points == 0
+
+
+def test_clutter_does_not_hide_a_crossing_or_a_gap():
+    # The dropped pieces are those off the rod's path from F to G: a
+    # crossing rod's strands lie on one piece and are still refused, and a
+    # hidden stretch still leaves G unreachable.
+    loop = _Loop()
+    clutter = _Block(loop[-1] + [0.0, 0.12, 0.0], [0.05, 0.03, 0.05])
+    with pytest.raises(CentrelineOrderingError):
+        EstimateCentreline(np.vstack([_Cloud(loop), clutter]), **_Scene(loop))
+    curve = _HalfCircle()
+    hidden = _WithGap(curve, 0.20, 0.32, _Cloud(curve))
+    near = _Block(curve[-1] + [0.0, 0.0, 0.035], [0.05, 0.02, 0.02])
+    with pytest.raises(CentrelineGapError, match="hidden"):
+        EstimateCentreline(np.vstack([hidden, near]), **_Scene(curve))
+
+
+@pytest.fixture(scope="module")
+def shape30_clutter_frame():
+    """shape-30's task 3 at its target (grasp rolled 42 deg, pitched 20):
+    one rendered frame through the loop's cloud chain with the given crop
+    box (the UR3's wrist in the cloud) and with the self filter on (the
+    arm removed), without the task's model mismatch."""
+    import dataclasses as dc
+    from pathlib import Path
+
+    from drake_shapeservo.scenario import LoadScenarioFromString
+    from drake_shapeservo.sweep.sampling import TaskSampler
+    from drake_shapeservo.sweep.spec import LoadSweepSpec
+    from drake_shapeservo.sweep.task import ScenarioName
+    from drake_shapeservo.targets.shapes import (
+        MakeRodCloudExtractor,
+        RenderRodFrames,
+    )
+
+    spec_file = Path(__file__).parents[1] / "benchmarks/shape-30-model.yaml"
+    task = TaskSampler(*LoadSweepSpec(spec_file)).Sample(3)
+    scenario = LoadScenarioFromString(
+        task.scenario_yaml, ScenarioName(task.scenario_yaml)
+    )
+    scenario = dc.replace(scenario, faults=type(scenario.faults)())
+    q = np.asarray(scenario.target.q_taught)
+    frames = RenderRodFrames(scenario, q, num_frames=1)
+    clouds = {}
+    for self_filter in ("auto", "on"):
+        scenario.perception.filters.self_filter = self_filter
+        clouds[self_filter] = MakeRodCloudExtractor(scenario).Extract(
+            frames.depths[0], frames.X_WC, frames.X_WE, q
+        )
+    return scenario, frames, clouds
+
+
+def test_rendered_frame_with_the_arm_in_the_crop_box(shape30_clutter_frame):
+    scenario, frames, clouds = shape30_clutter_frame
+    args = dict(
+        X_WF=scenario.X_WF.GetDeterministicValue(),
+        X_WG=frames.X_WE,
+        X_WC=frames.X_WC,
+        length=scenario.rod.length,
+        radius=scenario.rod.radius,
+    )
+    truth = ResampleByArcLength(frames.centerline, np.arange(1, 11) / 10)
+    dut = EstimateCentreline(clouds["auto"], **args)
+    # Measured: 1190 of 2474 points are the wrist; 0.7-0.9 mm at most.
+    assert dut.num_clutter_points > 0.3 * dut.num_points
+    assert np.max(np.linalg.norm(dut.points - truth, axis=1)) < 1.5e-3
+    # The self filter removes the arm upstream: the same rod, no clutter.
+    filtered = EstimateCentreline(clouds["on"], **args)
+    assert filtered.num_clutter_points == 0
+    np.testing.assert_allclose(dut.points, filtered.points, atol=5e-4)

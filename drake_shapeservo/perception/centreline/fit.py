@@ -120,8 +120,14 @@ def EstimateCentreline(
         basis, p_WF=p_WF, t_F=t_F, p_WG=p_WG, t_G=t_G, length=L
     )
     P = _FitToSkeleton(basis, P, ordering.skeleton, params.smoothing)
-    stride = max(1, math.ceil(len(points) / params.max_fit_points))
-    fit = _TubeFit(basis, P, points[::stride], r, params)
+    # Clutter the ordering dropped (pieces off the rod) stays out of the fit.
+    rod_points = (
+        points
+        if ordering.num_clutter_points == 0
+        else (points[ordering.on_rod])
+    )
+    stride = max(1, math.ceil(len(rod_points) / params.max_fit_points))
+    fit = _TubeFit(basis, P, rod_points[::stride], r, params)
     return _Finish(basis, fit, ordering, L, r, len(points), params)
 
 
@@ -374,6 +380,7 @@ def _Finish(basis, fit, ordering, L, r, num_points, params):
         iterations=fit.iterations,
         max_gap=ordering.max_gap,
         control_points=fit.P,
+        num_clutter_points=ordering.num_clutter_points,
     )
 
 

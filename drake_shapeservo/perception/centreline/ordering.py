@@ -7,6 +7,13 @@ of voxels when that gap is at most ``max_gap``. The geodesic distance d
 from F along that graph (Dijkstra, F linked to the voxels within the gap
 of it) then orders the voxels along the rod.
 
+The rod is the pieces its shortest path from F to G runs through; every
+other piece is clutter and is dropped (the robot's own links inside the
+crop box, off the rod by centimetres: shape-30's pitched and rolled
+grasps). A stretch of the rod cannot be among them unnoticed: the rod is
+inextensible, so a path that skips a stretch is short by it, and the
+coarse centreline's and the fitted curve's length checks refuse it.
+
 The ordering is accepted only if it describes one curve: every level set
 of d (a slab of voxels with d in one bin) must be one compact blob, the
 rod's cross-section. Where the rod touches or crosses itself the graph
@@ -53,10 +60,6 @@ _MAX_FAR_SHARE = 0.2
 # are stray points, not a cross-section of the rod.
 _MIN_LEVEL_SET_WEIGHT = 0.25
 
-# Unreached voxels (farther than max_gap from the rest) may hold at most
-# this share of the points before the frame is a gap rather than clutter.
-_MAX_UNREACHED_FRACTION = 0.05
-
 # The coarse centreline (F, level-set centroids, G) must be at least this
 # share of L long: shorter means the order short-cut a loop.
 _MIN_SKELETON_FRACTION = 0.8
@@ -72,15 +75,26 @@ class Ordering:
         max_gap: the longest unobserved stretch found [m]: between pieces
             of the cloud, or from F or G to the nearest voxel.
         num_voxels: voxels of the graph.
+        on_rod: (N,) mask of the points on the rod's pieces; the others
+            are clutter (stray points and pieces off the rod's path).
     """
 
     skeleton: np.ndarray
     max_gap: float
     num_voxels: int
+    on_rod: np.ndarray
+
+    @property
+    def num_clutter_points(self) -> int:
+        """The points dropped as clutter."""
+        return int(np.count_nonzero(~self.on_rod))
 
 
-def Voxelise(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
-    """(centroids (V, 3), counts (V,)) of the occupied voxels [m]."""
+def Voxelise(
+    points: np.ndarray, voxel: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centroids (V, 3) [m], counts (V,), the voxel of each point (N,))
+    of the occupied voxels."""
     keys = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
     dims = keys.max(axis=0) + 1
     flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
@@ -90,31 +104,33 @@ def Voxelise(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     centroids = np.column_stack(
         [np.bincount(inverse, weights=points[:, i]) / counts for i in range(3)]
     )
-    return centroids, counts
+    return centroids, counts, inverse.reshape(-1)
 
 
-def _JoinPieces(nodes: np.ndarray, counts: np.ndarray, i, j, max_gap):
-    """The voxel graph of a cloud in pieces: (kept nodes mask, edges i, j,
-    lengths), from the links i, j.
-
-    Pieces holding less than _MIN_PIECE_FRACTION of the points are stray
-    points (outliers the upstream filter left) and are dropped; the other
-    pieces are joined by their closest pair of voxels when that is within
-    max_gap."""
-    n = len(nodes)
+def _Pieces(n: int, counts: np.ndarray, i, j):
+    """(piece label of each voxel (n,), mask of the pieces big enough to
+    be rod, by label) of the voxel graph with links i, j: pieces holding
+    less than _MIN_PIECE_FRACTION of the points are stray points (outliers
+    the upstream filter left)."""
     graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
-    num, labels = connected_components(graph, directed=False)
+    _, labels = connected_components(graph, directed=False)
     share = np.bincount(labels, weights=counts) / counts.sum()
-    big = np.flatnonzero(share >= _MIN_PIECE_FRACTION)
-    keep = np.isin(labels, big)
+    return labels, share >= _MIN_PIECE_FRACTION
+
+
+def _JoinPieces(nodes: np.ndarray, labels, pieces, i, j, max_gap):
+    """The links i, j and their lengths over the kept pieces (labels in
+    ``pieces``), with the pieces joined by their closest pair of voxels
+    when that is within max_gap: (kept nodes mask, edges i, j, lengths)."""
+    keep = np.isin(labels, pieces)
     edge_kept = keep[i]
     i, j = i[edge_kept], j[edge_kept]
     w = np.linalg.norm(nodes[i] - nodes[j], axis=1)
     bridges = []
-    for m, a in enumerate(big):
+    for m, a in enumerate(pieces):
         in_a = np.flatnonzero(labels == a)
         d, k = cKDTree(nodes[in_a]).query(nodes, distance_upper_bound=max_gap)
-        for b in big[m + 1 :]:
+        for b in pieces[m + 1 :]:
             in_b = np.flatnonzero(labels == b)
             best = in_b[np.argmin(d[in_b])]
             if np.isfinite(d[best]):
@@ -125,9 +141,11 @@ def _JoinPieces(nodes: np.ndarray, counts: np.ndarray, i, j, max_gap):
     return keep, i, j, w
 
 
-def _EndDistances(keep, i, j, w, to_F, to_G, max_gap) -> np.ndarray:
-    """(2, n + 2) geodesic distances from F (row 0) and G (row 1) over the
-    voxel graph with F and G as nodes n and n + 1, each linked to the kept
+def _EndDistances(keep, i, j, w, to_F, to_G, max_gap):
+    """(d, p): d (2, n + 2) the geodesic distances from F (row 0) and G (row
+    1), p (n + 2,) every node's predecessor on its shortest path from F
+    (scipy's convention, -9999 for none), over the voxel graph with F and G
+    as nodes n and n + 1, each linked to the kept
     voxels within max_gap of it that are nearer it than the other end (a
     grasp near the clamp must not start there)."""
     n = len(keep)
@@ -153,7 +171,10 @@ def _EndDistances(keep, i, j, w, to_F, to_G, max_gap) -> np.ndarray:
         ),
         shape=(n + 2, n + 2),
     )
-    return dijkstra(graph, directed=False, indices=[n, n + 1])
+    d, predecessors = dijkstra(
+        graph, directed=False, indices=[n, n + 1], return_predecessors=True
+    )
+    return d, predecessors[0]
 
 
 def OrderPoints(
@@ -181,39 +202,28 @@ def OrderPoints(
         max_gap: the longest unobserved stretch accepted [m].
 
     Returns:
-        The Ordering.
+        The Ordering; the big pieces of the cloud off the path from F to
+        G are clutter (Ordering.on_rod).
 
     Raises:
-        CentrelineGapError: an end or a piece of the rod is farther than
-            max_gap from the rest.
+        CentrelineGapError: an end is farther than max_gap from every
+            point, or a stretch longer than max_gap is hidden (G cannot be
+            reached from F).
         CentrelineOrderingError: a level set is not one blob, or the
             coarse centreline is far shorter than L.
     """
-    nodes, counts = Voxelise(points, voxel)
+    nodes, counts, voxel_of = Voxelise(points, voxel)
     n = len(nodes)
     to_F = np.linalg.norm(nodes - p_WF, axis=1)
     to_G = np.linalg.norm(nodes - p_WG, axis=1)
     pairs = cKDTree(nodes).query_pairs(
         link_factor * voxel, output_type="ndarray"
     )
-    i, j = pairs[:, 0], pairs[:, 1]
-    keep = np.ones(n, dtype=bool)
-    w = np.linalg.norm(nodes[i] - nodes[j], axis=1)
-    d = _EndDistances(keep, i, j, w, to_F, to_G, max_gap)
-    reached = np.isfinite(d[0, :n])
-    if counts[~reached].sum() >= _MIN_PIECE_FRACTION * counts.sum():
-        # In pieces (an occlusion, or clutter): drop the stray ones, join
-        # the others across gaps up to max_gap, and measure again.
-        keep, i, j, w = _JoinPieces(nodes, counts, i, j, max_gap)
-        d = _EndDistances(keep, i, j, w, to_F, to_G, max_gap)
-        reached = np.isfinite(d[0, :n])
-    unreached = 1.0 - counts[reached].sum() / counts[keep].sum()
-    if unreached > _MAX_UNREACHED_FRACTION or not np.isfinite(d[0, n + 1]):
-        raise CentrelineGapError(
-            f"{100 * unreached:.0f}% of the rod points lie more than "
-            f"{max_gap:.3f} m from the rest of the rod: a stretch of it is "
-            "hidden (an occlusion) or the cloud holds clutter."
-        )
+    links = pairs[:, 0], pairs[:, 1]
+    labels, big = _Pieces(n, counts, *links)
+    d, reached, clutter = _RodDistances(
+        nodes, counts, labels, big, links, to_F, to_G, max_gap
+    )
     d_F, d_G = d[0, :n][reached], d[1, :n][reached]
     nodes, counts = nodes[reached], counts[reached]
     _LevelSets(nodes, counts, d_F, p_WC, radius=radius, voxel=voxel)
@@ -244,7 +254,62 @@ def OrderPoints(
         skeleton=skeleton,
         max_gap=max(float(gaps.max()), float(to_G[reached].min())),
         num_voxels=n,
+        on_rod=~np.isin(labels, clutter)[voxel_of],
     )
+
+
+def _RodDistances(nodes, counts, labels, big, links, to_F, to_G, max_gap):
+    """The geodesic distances from F and G over the rod's pieces:
+    (d (2, n + 2) as _EndDistances gives it, reached voxels (n,), labels
+    of the big pieces dropped as clutter).
+
+    All voxels first; a cloud in pieces (an occlusion, or clutter) has its
+    stray pieces dropped and the others joined across gaps up to max_gap;
+    then the big pieces off the path from F to G are dropped as clutter.
+
+    Raises:
+        CentrelineGapError: G cannot be reached from F.
+    """
+    n = len(nodes)
+    i, j = links
+    keep = np.ones(n, dtype=bool)
+    w = np.linalg.norm(nodes[i] - nodes[j], axis=1)
+    d, path = _EndDistances(keep, i, j, w, to_F, to_G, max_gap)
+    reached = np.isfinite(d[0, :n])
+    if counts[~reached].sum() >= _MIN_PIECE_FRACTION * counts.sum():
+        keep, i, j, w = _JoinPieces(
+            nodes, labels, np.flatnonzero(big), *links, max_gap
+        )
+        d, path = _EndDistances(keep, i, j, w, to_F, to_G, max_gap)
+        reached = np.isfinite(d[0, :n])
+    if not np.isfinite(d[0, n + 1]):
+        unreached = 1.0 - counts[reached].sum() / counts[keep].sum()
+        raise CentrelineGapError(
+            f"G cannot be reached from F over the rod points: "
+            f"{100 * unreached:.0f}% of them lie more than {max_gap:.3f} m "
+            "from the rod seen from F: a stretch of it is hidden (an "
+            "occlusion)."
+        )
+    clutter = _ClutterPieces(labels, big, path)
+    if clutter.size:
+        rod = np.setdiff1d(np.flatnonzero(big), clutter)
+        keep, i, j, w = _JoinPieces(nodes, labels, rod, *links, max_gap)
+        d, path = _EndDistances(keep, i, j, w, to_F, to_G, max_gap)
+        reached = np.isfinite(d[0, :n])
+    return d, reached, clutter
+
+
+def _ClutterPieces(labels, big, predecessors) -> np.ndarray:
+    """The labels of the big pieces the shortest path from F (node n) to G
+    (node n + 1) does not run through: clutter, off the rod or beyond its
+    ends (a piece near G is linked to G but not on the way to it)."""
+    n = len(labels)
+    rod = np.zeros(len(big), dtype=bool)
+    node = predecessors[n + 1]
+    while node != n:
+        rod[labels[node]] = True
+        node = predecessors[node]
+    return np.flatnonzero(big & ~rod)
 
 
 def _LevelSets(nodes, counts, d, p_WC, *, radius: float, voxel: float):

@@ -32,6 +32,10 @@ class CentrelineEstimate:
             (from F or G to the nearest point, or between pieces) [m].
         control_points: (num_intervals + 3, 3) the fitted B-spline's
             control points in W [m] (``spline``), F and G first and last.
+        num_clutter_points: of the points given, those the ordering
+            dropped as clutter: pieces of the cloud off the rod's path
+            from F to G (the robot's links inside the crop box), left out
+            of the fit.
     """
 
     points: np.ndarray
@@ -44,6 +48,7 @@ class CentrelineEstimate:
     iterations: int
     max_gap: float
     control_points: np.ndarray
+    num_clutter_points: int = 0
 
     @property
     def num_curve_points(self) -> int:
