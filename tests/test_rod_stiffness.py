@@ -15,6 +15,8 @@ from drake_shapeservo.mechanics.rod_statics import (
 )
 from drake_shapeservo.mechanics.rod_stiffness import (
     CalcConstrainedLowestStiffness,
+    CalcConstrainedLowestStiffnessValue,
+    CalcRodLoadedStiffness,
 )
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.sim.station import GraspPoseAt
@@ -89,3 +91,21 @@ def test_constrained_lowest_stiffness_on_a_known_matrix():
     )
     assert lowest == pytest.approx(2.0)
     np.testing.assert_allclose(np.abs(direction), [0.0, 1.0, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["held", "out_of_plane", "free_end"])
+def test_lowest_stiffness_value_alone_is_the_full_decompositions(name):
+    # TrackRodEquilibrium's eigenvalue without the eigenvectors (the loop's
+    # model Jacobian) is the full decomposition's, to rounding.
+    config, X_WF, X_WG = _Setup(name)
+    solution = SolveRodEquilibrium(config, X_WF, X_WG)
+    statics = _RodStatics(config, X_WF, True)
+    kinematics = statics.Kinematics(solution.q)
+    J_G = None if X_WG is None else CalcRodEndJacobian(kinematics)
+    S = CalcRodLoadedStiffness(
+        config, kinematics, np.asarray(solution.end_wrench), statics.g_W
+    )
+    lowest, _ = CalcConstrainedLowestStiffness(S, J_G)
+    assert CalcConstrainedLowestStiffnessValue(S, J_G) == pytest.approx(
+        lowest, rel=1e-10, abs=1e-12 * config.BendingStiffness()
+    )

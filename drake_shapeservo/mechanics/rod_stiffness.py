@@ -94,7 +94,27 @@ def CalcConstrainedLowestStiffness(
         (the smallest eigenvalue of (S + S^T) / 2 on the null space of J_G,
         its unit eigenvector in joint space (n,)).
     """
-    n = S.shape[0]
-    Z = np.eye(n) if J_G is None else np.linalg.svd(J_G)[2][J_G.shape[0] :].T
+    Z = _ConstraintNullSpace(S, J_G)
     eigenvalues, eigenvectors = np.linalg.eigh(Z.T @ (0.5 * (S + S.T)) @ Z)
     return float(eigenvalues[0]), Z @ eigenvectors[:, 0]
+
+
+def CalcConstrainedLowestStiffnessValue(
+    S: np.ndarray, J_G: np.ndarray | None
+) -> float:
+    """`CalcConstrainedLowestStiffness`'s eigenvalue alone [N m/rad].
+
+    The eigenvalues without the eigenvectors skip LAPACK's threaded back
+    transformation: on the loop's 54 x 54 matrix 0.5 ms against 2-80 ms for
+    the full decomposition on a loaded 2-core machine (the model Jacobian
+    tracks the rest shape every 0.1 s)."""
+    Z = _ConstraintNullSpace(S, J_G)
+    return float(np.linalg.eigvalsh(Z.T @ (0.5 * (S + S.T)) @ Z)[0])
+
+
+def _ConstraintNullSpace(S: np.ndarray, J_G: np.ndarray | None):
+    """An orthonormal basis (n, n - 6) of J_G's null space (I for None)."""
+    n = S.shape[0]
+    if J_G is None:
+        return np.eye(n)
+    return np.linalg.svd(J_G)[2][J_G.shape[0] :].T

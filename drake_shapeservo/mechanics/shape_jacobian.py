@@ -49,7 +49,7 @@ from drake_shapeservo.mechanics.rod_statics import (
     _VerifyEquilibrium,
 )
 from drake_shapeservo.mechanics.rod_stiffness import (
-    CalcConstrainedLowestStiffness,
+    CalcConstrainedLowestStiffnessValue,
     CalcRodLoadedStiffness,
 )
 from drake_shapeservo.scenario.rod import RodConfig
@@ -294,7 +294,7 @@ def TrackRodEquilibrium(
             f"{np.linalg.norm(error[:3]):.3g} rad off). The grasp moved too "
             "far for tracking: solve with SolveRodEquilibrium."
         )
-    lowest, _ = CalcConstrainedLowestStiffness(S, J_G)
+    lowest = CalcConstrainedLowestStiffnessValue(S, J_G)
     return _VerifyEquilibrium(
         statics, q, X_WG, tolerance, "tracked by Newton steps", lowest
     )
