@@ -292,6 +292,17 @@ def test_unreachable_or_invalid_samples_are_refused_at_sampling(tmp_path):
             "vary.controller.coupling: 'papr' is refused by the scenario",
         ),
         (
+            "vary: {controller.feature: arc, controller.jacobian: model}",
+            "vary.controller.jacobian: 'model' is refused by the scenario "
+            "(with the other strings of vary): scenario 'paper_bend': "
+            "controller.jacobian: 'model' does not go with feature 'arc'",
+        ),
+        (
+            "vary: {controller.coupling: papr, controller.jacobian: modle}",
+            "the strings vary.controller.coupling: 'papr', "
+            "vary.controller.jacobian: 'modle' are refused together",
+        ),
+        (
             "vary: {rod.length: !UniformVector {min: [0], max: [1]}}",
             "vary.rod.length: the field is a single float",
         ),
@@ -377,6 +388,25 @@ def test_a_string_field_is_set_in_every_task(tmp_path):
         scenario = LoadScenario(task.name, filename=_Written(tmp_path, task))
         assert scenario.controller.coupling == "paper"
     assert _Sampler(tmp_path).Sample(0).coupling == "full"
+
+
+def test_strings_are_checked_together(tmp_path):
+    # controller.jacobian 'model' alone is refused on paper_bend (feature
+    # arc); with controller.feature varied to centerline it is accepted,
+    # and every task has both.
+    model = "vary: {controller.jacobian: model}"
+    with pytest.raises(SweepSpecError, match="does not go with feature"):
+        _Spec(tmp_path, model)
+    text = SPEC.replace(
+        "vary:\n",
+        "vary:\n  controller.feature: centerline\n"
+        "  controller.jacobian: model\n",
+    )
+    task = _Sampler(tmp_path, text).Sample(0)
+    assert task.parameters["controller.feature"] == "centerline"
+    scenario = LoadScenario(task.name, filename=_Written(tmp_path, task))
+    assert scenario.controller.feature == "centerline"
+    assert scenario.controller.jacobian == "model"
 
 
 def _Written(tmp_path, task):

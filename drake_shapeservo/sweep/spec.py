@@ -388,23 +388,50 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
 
 def _CheckStrings(spec: SweepSpec, base: Scenario, where: str) -> None:
     """Checks the string values of ``vary`` with the scenario's own checks
-    (ValidateScenario) on the base scenario given each of them."""
-    for key, value in spec.vary.items():
-        if not isinstance(value, str):
-            continue
-        scenario = copy.deepcopy(base)
+    (ValidateScenario), all of them set on the base scenario at once: they
+    are fixed (a string is not drawn), so every task has all of them, and
+    one may need another (``controller.jacobian: model`` goes with
+    ``controller.feature: centerline`` only). A refused set names the
+    string without which the rest is accepted, or else all of them."""
+    strings = {k: v for k, v in spec.vary.items() if isinstance(v, str)}
+    error = _StringsRefusal(base, strings) if strings else None
+    if error is None:
+        return
+    reason = " ".join(str(error).split())
+    for key, value in strings.items():
+        others = {k: v for k, v in strings.items() if k != key}
+        if _StringsRefusal(base, others) is None:
+            with_others = " (with the other strings of vary)" if others else ""
+            raise SweepSpecError(
+                f"{where}: vary.{key}: {value!r} is refused by the "
+                f"scenario{with_others}: {reason}"
+            ) from error
+    given = ", ".join(f"vary.{k}: {v!r}" for k, v in strings.items())
+    raise SweepSpecError(
+        f"{where}: the strings {given} are refused together by the "
+        f"scenario: {reason} Change them."
+    ) from error
+
+
+def _WithStrings(base: Scenario, strings: dict) -> Scenario:
+    """A copy of base with the fields ``strings`` names set."""
+    scenario = copy.deepcopy(base)
+    for key, value in strings.items():
         *parents, leaf = key.split(".")
         owner = scenario
         for part in parents:
             owner = getattr(owner, part)
         setattr(owner, leaf, value)
-        try:
-            ValidateScenario(scenario)
-        except ShapeServoError as e:
-            raise SweepSpecError(
-                f"{where}: vary.{key}: {value!r} is refused by the scenario: "
-                + " ".join(str(e).split())
-            ) from e
+    return scenario
+
+
+def _StringsRefusal(base: Scenario, strings: dict) -> ShapeServoError | None:
+    """ValidateScenario's refusal of base with ``strings`` set, or None."""
+    try:
+        ValidateScenario(_WithStrings(base, strings))
+    except ShapeServoError as e:
+        return e
+    return None
 
 
 def _CheckRodLimits(spec: SweepSpec, need) -> None:
