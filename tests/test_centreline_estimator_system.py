@@ -24,6 +24,7 @@ from drake_shapeservo.perception.centreline_estimator import (
     STATUS_CODE_OF_REFUSAL,
     CentrelineEstimator,
     CentrelineEstimatorError,
+    CentrelineJumpAllowance,
 )
 
 R_ROD = 0.01
@@ -211,3 +212,78 @@ def test_periodic_updates_in_a_diagram():
 def test_bad_arguments_are_refused(change, match):
     with pytest.raises(CentrelineEstimatorError, match=match):
         _Dut(**change)
+
+
+def _Bulged(height, seed=1):
+    """A cloud of CURVE bulged out of its plane (y) by height [m] in the
+    middle, F, G and the end tangents unchanged."""
+    phase = np.linspace(0.0, 1.0, len(CURVE))
+    bulge = height * np.sin(np.pi * phase) ** 2
+    curve = CURVE + bulge[:, None] * np.array([0.0, 1.0, 0.0])
+    rng = np.random.default_rng(seed)
+    points = SampleVisibleTube(
+        curve, radius=R_ROD, p_WC=P_WC, spacing=0.003, noise=5e-4, rng=rng
+    )
+    keep = (np.linalg.norm(points - CURVE[0], axis=1) > 0.04) & (
+        np.linalg.norm(points - CURVE[-1], axis=1) > 0.015
+    )
+    return points[keep]
+
+
+def test_a_jump_the_grasp_cannot_explain_is_refused_until_stale():
+    dut = _Dut()
+    context = dut.CreateDefaultContext()
+    first, status = _Step(dut, context, _Cloud(), 0.0)
+    assert status.valid
+    # The rod's middle 25 mm off with the grasp still: an outlier (the
+    # allowance is max_jump, 10 mm, for one period).
+    points, status = _Step(dut, context, _Bulged(0.025), PERIOD)
+    assert not status.valid
+    assert status.code == FitStatusCode.JUMP
+    assert "moved" in status.message and "outlier" in status.message
+    assert status.last_valid_time == 0.0
+    np.testing.assert_array_equal(points, first)
+    # An ordinary frame after it is accepted (measured against the last
+    # accepted estimate, not the refused one).
+    _, status = _Step(dut, context, _Cloud(seed=3), 2 * PERIOD)
+    assert status.valid
+    # The allowance grows while the estimate is stale: three periods
+    # later the same shape (25 mm < 3 x 10 mm) is accepted.
+    _, status = _Step(dut, context, _Bulged(0.025), 3 * PERIOD)
+    assert not status.valid
+    _, status = _Step(dut, context, _Bulged(0.025), 5 * PERIOD)
+    assert status.valid, status.message
+    # Without the guard every frame is taken.
+    unguarded = _Dut(params=CentrelineParams(max_jump=np.inf))
+    context = unguarded.CreateDefaultContext()
+    _Step(unguarded, context, _Cloud(), 0.0)
+    _, status = _Step(unguarded, context, _Bulged(0.025), PERIOD)
+    assert status.valid
+
+
+def test_jump_allowance_counts_the_grasp_motion_and_the_periods():
+    params = CentrelineParams()
+    X_WG_last = RigidTransform(RotationMatrix.MakeXRotation(0.3), [0, 0, 0.1])
+    moved = RigidTransform(
+        RotationMatrix.MakeXRotation(0.3) @ RotationMatrix.MakeZRotation(0.02),
+        [0.003, -0.004, 0.1],
+    )
+    dut = CentrelineJumpAllowance(
+        params, length=0.5, periods=1.0, X_WG_last=X_WG_last, X_WG=moved
+    )
+    expected = params.max_jump + params.jump_motion_gain * (0.005 + 0.5 * 0.02)
+    assert dut == pytest.approx(expected)
+    # Periods round up; fewer than one count as one.
+    still = dict(length=0.5, X_WG_last=X_WG_last, X_WG=X_WG_last)
+    assert CentrelineJumpAllowance(
+        params, periods=2.2, **still
+    ) == pytest.approx(3 * params.max_jump)
+    assert CentrelineJumpAllowance(
+        params, periods=0.5, **still
+    ) == pytest.approx(params.max_jump)
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, np.nan])
+def test_max_jump_must_be_positive(value):
+    with pytest.raises(ValueError, match="max_jump"):
+        CentrelineParams(max_jump=value).Validate()

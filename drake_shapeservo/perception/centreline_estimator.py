@@ -54,10 +54,12 @@ class CentrelineEstimatorError(ShapeServoError, ValueError):
 @dataclasses.dataclass(frozen=True)
 class _Memory(ImmutableMemory):
     # The whole abstract state: the last accepted estimate (None before
-    # any), the (3 M,) output vector and the status of the latest update.
+    # any), the (3 M,) output vector, the status of the latest update and
+    # the grasp pose of the last accepted estimate (the jump guard's).
     estimate: CentrelineEstimate | None
     points: np.ndarray
     status: FitStatus
+    X_WG: RigidTransform | None = None
 
 
 class CentrelineEstimator(LeafSystem):
@@ -97,6 +99,14 @@ class CentrelineEstimator(LeafSystem):
     the last valid points and ``last_valid_time`` and sets
     ``valid = False``, so the controller's stale timeout works as on the
     arc path. The outputs depend on the state only.
+
+    Jump guard: an estimate whose points moved farther (the largest point
+    distance) from the last accepted ones than ``k params.max_jump +
+    params.jump_motion_gain (|dp_G| + L |dtheta_G|)`` is refused with
+    FitStatusCode.JUMP, so the controller never acts on it: k >= 1 the
+    periods since the last accepted estimate (rounded up), dp_G and
+    dtheta_G the grasp's move and turn (rad) since then
+    (`CentrelineJumpAllowance`).
 
     Args:
         length: the rod length L [m] the estimator believes.
@@ -250,6 +260,18 @@ def _Step(
     """One update: the new memory from the old one and this frame."""
     e = estimator
     n = len(points) if points.ndim == 2 else 0
+
+    def Refused(code: FitStatusCode, message: str) -> _Memory:
+        status = FitStatus(
+            valid=False,
+            code=code,
+            message=message,
+            time=t,
+            last_valid_time=memory.status.last_valid_time,
+            num_points=n,
+        )
+        return dataclasses.replace(memory, status=status)
+
     try:
         estimate = EstimateCentreline(
             points,
@@ -261,15 +283,27 @@ def _Step(
             params=e._params,
         )
     except CentrelineError as error:
-        status = FitStatus(
-            valid=False,
-            code=STATUS_CODE_OF_REFUSAL[error.code],
-            message=str(error),
-            time=t,
-            last_valid_time=memory.status.last_valid_time,
-            num_points=n,
+        return Refused(STATUS_CODE_OF_REFUSAL[error.code], str(error))
+    if memory.estimate is not None:
+        jump = float(
+            np.max(
+                np.linalg.norm(estimate.points - memory.estimate.points, axis=1)
+            )
         )
-        return dataclasses.replace(memory, status=status)
+        allowed = CentrelineJumpAllowance(
+            e._params,
+            length=e._length,
+            periods=(t - memory.status.last_valid_time) / e._period,
+            X_WG_last=memory.X_WG,
+            X_WG=X_WG,
+        )
+        if jump > allowed:
+            return Refused(
+                FitStatusCode.JUMP,
+                f"the centreline's points moved {1e3 * jump:.1f} mm since the "
+                f"last accepted estimate, more than the {1e3 * allowed:.1f} mm "
+                "the grasp's motion and the noise allow: an outlier frame.",
+            )
     status = FitStatus(
         valid=True,
         code=FitStatusCode.OK,
@@ -282,12 +316,42 @@ def _Step(
         inlier_fraction=estimate.inlier_fraction,
     )
     return _Memory(
-        estimate=estimate, points=estimate.Flattened(), status=status
+        estimate=estimate,
+        points=estimate.Flattened(),
+        status=status,
+        X_WG=RigidTransform(X_WG),
     )
+
+
+def CentrelineJumpAllowance(
+    params: CentrelineParams,
+    *,
+    length: float,
+    periods: float,
+    X_WG_last: RigidTransform,
+    X_WG: RigidTransform,
+) -> float:
+    """The farthest a centreline point may move between two accepted
+    estimates [m]: ``k max_jump + jump_motion_gain (|dp_G| + L |dtheta_G|)``
+    with k = max(1, ceil(periods)) (CentrelineParams).
+
+    Args:
+        params: the estimator's parameters.
+        length: the rod length L [m].
+        periods: camera periods since the last accepted estimate.
+        X_WG_last: the grasp pose then; X_WG: now.
+    """
+    k = max(1.0, math.ceil(periods - 1e-9))
+    turn = (X_WG.rotation() @ X_WG_last.rotation().inverse()).ToAngleAxis()
+    motion = np.linalg.norm(
+        X_WG.translation() - X_WG_last.translation()
+    ) + length * abs(turn.angle())
+    return k * params.max_jump + params.jump_motion_gain * motion
 
 
 __all__ = [
     "STATUS_CODE_OF_REFUSAL",
     "CentrelineEstimator",
+    "CentrelineJumpAllowance",
     "CentrelineEstimatorError",
 ]

@@ -50,6 +50,21 @@ class CentrelineParams:
             (a half turn of diameter c) come closer than c is refused: the
             rod touches or crosses itself and its points cannot be told
             apart. In rod radii r.
+        max_jump: the jump guard of the loop's CentrelineEstimator (not
+            of EstimateCentreline, which sees one frame): an estimate
+            whose points moved farther from the last accepted one than
+            ``k max_jump + jump_motion_gain (|dp_G| + L |dtheta_G|)`` is
+            refused as an outlier (FitStatusCode.JUMP), k >= 1 the camera
+            periods since the last accepted estimate and dp_G, dtheta_G
+            the grasp's move and turn since then [m]. The first term is
+            the estimate's noise (a few tenths of a millimetre a point)
+            with a wide margin, growing while the estimate is stale so an
+            occlusion during which the rod moved does not lock the
+            estimator out; inf disables the guard.
+        jump_motion_gain: how far a point of the rod may move per metre
+            of the grasp's motion (its turn counted as L |dtheta|),
+            dimensionless: the clamped elastica's points move less than
+            the grasp but can swing further near a buckling, hence 3.
     """
 
     num_points: int = 10
@@ -66,6 +81,8 @@ class CentrelineParams:
     min_inlier_fraction: float = 0.6
     max_length_error: float = 0.1
     contact_clearance: float = 1.0
+    max_jump: float = 0.01
+    jump_motion_gain: float = 3.0
 
     def Validate(self) -> None:
         """Raises CentrelineInputError naming the first invalid field."""
@@ -84,7 +101,13 @@ class CentrelineParams:
         for name in ("link_factor", "max_gap", "tolerance"):
             value = getattr(self, name)
             need(np.isfinite(value) and value > 0, name, "must be > 0.")
-        for name in ("voxel_size", "smoothing", "contact_clearance"):
+        need(self.max_jump > 0, "max_jump", "must be > 0 (inf: no guard).")
+        for name in (
+            "voxel_size",
+            "smoothing",
+            "contact_clearance",
+            "jump_motion_gain",
+        ):
             value = getattr(self, name)
             need(np.isfinite(value) and value >= 0, name, "must be >= 0.")
         need(self.link_factor >= 1.5, "link_factor", "must be >= 1.5.")
