@@ -29,15 +29,16 @@
 #   log-uniform), its length 0.97 to 1.03 of it, the clamp up to 1 cm from
 #   where the controller believes it (each axis within 1/sqrt(3) cm).
 # Duration 20 s; a converged task stops 3 s after converging.
-# The controller block: the base scenario (shape-30-scenarios.yaml, paper_bend
-# with the variant's controller.feature) and controller.jacobian.
+# The controller block: controller.feature and controller.jacobian, varied
+# together on the one base scenario (shape-30-scenarios.yaml, paper_bend).
 scenarios_file: shape-30-scenarios.yaml
-base_scenario: shape30_centerline
+base_scenario: shape30
 num_tasks: 30
 seed: 1100
 vary:
   duration: 20.0
   rod.radius: 0.006
+  controller.feature: centerline
   controller.jacobian: model_adaptive
   camera.config.noise_enabled: 1
   camera.config.subpixel: 0.08

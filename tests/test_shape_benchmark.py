@@ -51,7 +51,9 @@ def test_every_variant_samples_the_same_tasks(tasks):
             mine = dict(ours.parameters)
             other = dict(theirs.parameters)
             assert mine.pop("controller.jacobian") == jacobian
+            assert mine.pop("controller.feature") == feature
             other.pop("controller.jacobian")
+            other.pop("controller.feature")
             assert mine == other, (label, ours.index)
             if ours.index >= NUM_SCENARIOS_COMPARED:
                 continue
