@@ -29,6 +29,11 @@ fit's failure case of issue 11), and a near-straight rod (clamped
 horizontally, the grasp 0.488 m along the same axis and 3 cm below it: a
 shallow S, where the best arc is nearly straight).
 
+Tracking (``--tracking-only`` runs just this): the model Jacobian's
+TrackRodEquilibrium along a grasp path in the loop's steps, its stability
+check by the eigenvalue alone (now) against the full decomposition (the
+code up to d131958), interleaved in one run: the ratio is the speed-up.
+
 Time. On the same frames' points: `EstimateCentreline` against `FitArc`
 (the loop's arc fit, cold start) as the baseline, as a ratio in one run
 (absolute times move with the machine's load); and on synthetic tubes of
@@ -320,6 +325,63 @@ def SyntheticTiming(counts, repeats: int) -> dict:
     return out
 
 
+def TrackingTiming(steps: int, repeats: int) -> dict:
+    """The model Jacobian's rest-shape tracking (TrackRodEquilibrium, once
+    per 0.1 s in the loop) along a grasp path of paper_bend's rod, with its
+    stability check as it is (the eigenvalue alone, eigvalsh) and as it
+    was up to d131958 (the full eigh, its direction dropped): both on the
+    same path, interleaved, so the ratio is of one run on one load."""
+    import drake_shapeservo.mechanics.shape_jacobian as shape_jacobian
+    from drake_shapeservo.mechanics.rod_statics import SolveRodEquilibrium
+    from drake_shapeservo.mechanics.rod_stiffness import (
+        CalcConstrainedLowestStiffness,
+    )
+
+    scenario = LoadScenario("paper_bend")
+    X_WF = scenario.X_WF.GetDeterministicValue()
+    X_WG0 = GraspPoseAt(scenario, np.asarray(scenario.robot.q0))
+    # The loop's step: 3 mm and 0.01 rad per 0.1 s update.
+    path = [
+        RigidTransform(
+            RollPitchYaw(0.01 * k, 0.0, 0.0).ToRotationMatrix()
+            @ X_WG0.rotation(),
+            X_WG0.translation() + [0.003 * k, 0.0, 0.001 * k],
+        )
+        for k in range(steps + 1)
+    ]
+    start = SolveRodEquilibrium(scenario.rod, X_WF, path[0])
+
+    def Track():
+        solution = start
+        for X_WG in path[1:]:
+            solution = shape_jacobian.TrackRodEquilibrium(
+                scenario.rod, X_WF, solution, X_WG
+            )
+        return solution
+
+    now = shape_jacobian.CalcConstrainedLowestStiffnessValue
+
+    def Old(S, J_G):
+        return CalcConstrainedLowestStiffness(S, J_G)[0]
+
+    times = {"new": [], "old": []}
+    lowest = {}
+    for _ in range(repeats):
+        for name, fn in (("new", now), ("old", Old)):
+            shape_jacobian.CalcConstrainedLowestStiffnessValue = fn
+            t0 = time.perf_counter()
+            lowest[name] = Track().lowest_stiffness
+            times[name].append((time.perf_counter() - t0) / steps * 1e3)
+    shape_jacobian.CalcConstrainedLowestStiffnessValue = now
+    new, old = np.median(times["new"]), np.median(times["old"])
+    return {
+        "steps": steps,
+        "track_ms_per_update": {"new": round(new, 2), "old": round(old, 2)},
+        "speed_up": round(old / new, 2),
+        "lowest_stiffness_rel_diff": abs(lowest["new"] / lowest["old"] - 1),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", help="write the results here")
@@ -327,7 +389,15 @@ def main() -> None:
     parser.add_argument("--settle", type=float, default=0.4)
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--shapes", nargs="*", default=None)
+    parser.add_argument(
+        "--tracking-only",
+        action="store_true",
+        help="only the model Jacobian's tracking, new against old",
+    )
     args = parser.parse_args()
+    if args.tracking_only:
+        print(json.dumps(TrackingTiming(10, 3 if args.quick else 7), indent=1))
+        return
     frames = 3 if args.quick else args.frames
     shapes = Shapes()
     if args.shapes:
@@ -338,6 +408,7 @@ def main() -> None:
         "timing": SyntheticTiming(
             [500, 1000, 2000, 3000], 5 if args.quick else 20
         ),
+        "tracking": TrackingTiming(10, 3 if args.quick else 7),
     }
     text = json.dumps(results, indent=1)
     print(text)
