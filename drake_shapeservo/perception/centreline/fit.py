@@ -387,14 +387,20 @@ def _Finish(basis, fit, ordering, L, r, num_points, params):
 def _CheckNoContact(samples, s, distance):
     """Raises if parts of the curve more than a half turn of diameter
     `distance` apart along it come closer than `distance`."""
-    diff = samples[:, None, :] - samples[None, :, :]
-    chord = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    apart = np.abs(s[:, None] - s[None, :]) > 0.5 * math.pi * distance
-    close = apart & (chord < distance)
+    # The pairs within `distance` from a k-d tree, not all S^2 of them.
+    pairs = cKDTree(samples).query_pairs(distance, output_type="ndarray")
+    a, b = pairs[:, 0], pairs[:, 1]
+    chord = np.linalg.norm(samples[a] - samples[b], axis=1)
+    close = (np.abs(s[a] - s[b]) > 0.5 * math.pi * distance) & (
+        chord < distance
+    )
     if np.any(close):
-        a, b = np.argwhere(close)[0]
+        # The first pair in row-major order, as a full distance matrix
+        # would name it.
+        first = np.lexsort((b[close], a[close]))[0]
+        a, b, chord = a[close][first], b[close][first], chord[close][first]
         raise CentrelineFitError(
-            f"the fitted centreline comes within {chord[a, b]:.3f} m of "
+            f"the fitted centreline comes within {chord:.3f} m of "
             f"itself (at {s[a]:.3f} m and {s[b]:.3f} m along it; the rod is "
             f"{distance:.3f} m thick with clearance): the rod touches or "
             "crosses itself and its points cannot be told apart."

@@ -29,7 +29,7 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
@@ -112,7 +112,14 @@ def _Pieces(n: int, counts: np.ndarray, i, j):
     be rod, by label) of the voxel graph with links i, j: pieces holding
     less than _MIN_PIECE_FRACTION of the points are stray points (outliers
     the upstream filter left)."""
-    graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    # The CSR arrays directly (links sorted by their first voxel): scipy's
+    # COO constructor and conversion cost more than the components here.
+    order = np.argsort(i, kind="stable")
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(i, minlength=n), out=indptr[1:])
+    graph = csr_matrix(
+        (np.ones(len(i)), j[order].astype(np.int32), indptr), shape=(n, n)
+    )
     _, labels = connected_components(graph, directed=False)
     share = np.bincount(labels, weights=counts) / counts.sum()
     return labels, share >= _MIN_PIECE_FRACTION
