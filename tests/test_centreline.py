@@ -343,7 +343,7 @@ def test_a_curve_that_does_not_fit_the_rod_length_is_refused():
         (dict(points_W=np.full((50, 3), np.nan)), "non-finite"),
         (dict(radius=0.06), "slender"),
         (dict(radius=-1.0), "radius must be positive"),
-        (dict(length=0.2), "apart, not less than the rod length"),
+        (dict(length=0.2), "apart, more than the rod length 0.2 m allows"),
         (dict(X_WC=np.eye(4)), "RigidTransform"),
         (dict(params=CentrelineParams(loss="l1")), "loss"),
         (dict(params=CentrelineParams(num_points=0)), "num_points"),
@@ -581,3 +581,27 @@ def test_rendered_frame_with_the_arm_in_the_crop_box(shape30_clutter_frame):
     filtered = EstimateCentreline(clouds["on"], **args)
     assert filtered.num_clutter_points == 0
     np.testing.assert_allclose(dut.points, filtered.points, atol=5e-4)
+
+
+@pytest.mark.parametrize("short", [0.0, 0.01, 0.03])
+def test_taut_rod_with_chord_past_the_believed_length_is_straight(short):
+    # A near-straight rod (chord 0.999 of its length) whose believed length
+    # is up to 3 % short (shape-30's model mismatch): the chord is past the
+    # believed L, still a straight rod, not an error (the taut loop was
+    # refused every frame here). The points lie at equal fractions of the
+    # fitted curve's length, so they stay on the true ones.
+    F = np.array([-0.368, 0.30, 0.0])
+    curve = _Hermite(F, [0.5, 0, 0], F + [0.4995, 0, -0.004], [0.5, 0, 0])
+    true_length = float(CumulativeLength(curve)[-1])
+    chord = np.linalg.norm(curve[-1] - curve[0])
+    assert chord / true_length > 0.998
+    believed = true_length * (1.0 - short)
+    scene = dict(_Scene(curve), length=believed)
+    dut = EstimateCentreline(_Cloud(curve, noise=5e-4), **scene)
+    assert np.max(_Errors(curve, dut)) < 1e-3
+    assert dut.length == pytest.approx(true_length, rel=2e-3)
+    # Past the length check's tolerance it is still refused.
+    with pytest.raises(CentrelineInputError, match="more than the rod"):
+        EstimateCentreline(
+            _Cloud(curve), **dict(scene, length=0.85 * true_length)
+        )

@@ -96,7 +96,9 @@ def EstimateCentreline(
     """
     params = CentrelineParams() if params is None else params
     params.Validate()
-    points, ends, L, r = _CheckInput(points_W, X_WF, X_WG, X_WC, length, radius)
+    points, ends, L, r = _CheckInput(
+        points_W, X_WF, X_WG, X_WC, length, radius, params.max_length_error
+    )
     p_WF, t_F, p_WG, t_G, p_WC = ends
     if len(points) < params.min_points:
         raise TooFewCentrelinePointsError(
@@ -131,7 +133,7 @@ def EstimateCentreline(
     return _Finish(basis, fit, ordering, L, r, len(points), params)
 
 
-def _CheckInput(points_W, X_WF, X_WG, X_WC, length, radius):
+def _CheckInput(points_W, X_WF, X_WG, X_WC, length, radius, max_length_error):
     points = np.asarray(points_W, dtype=float)
     if points.ndim != 2 or points.shape[1] != 3:
         if points.size == 0:
@@ -166,10 +168,16 @@ def _CheckInput(points_W, X_WF, X_WG, X_WC, length, radius):
             "estimator models a slender rod (r < L / 10)."
         )
     p_WF, p_WG = X_WF.translation(), X_WG.translation()
-    if np.linalg.norm(p_WG - p_WF) >= L:
+    # A chord up to the length check's tolerance past L is a straight rod
+    # whose true length is a little more than the one believed (a model's
+    # length is uncertain; the weld gives under a taut rod's pull): the
+    # fit, at least as long as the chord, is accepted by the same check.
+    chord = float(np.linalg.norm(p_WG - p_WF))
+    if chord > (1.0 + max_length_error) * L:
         raise CentrelineInputError(
-            f"F and G are {np.linalg.norm(p_WG - p_WF):.3f} m apart, not "
-            f"less than the rod length {L} m: check the frames and length."
+            f"F and G are {chord:.3f} m apart, more than the rod length "
+            f"{L} m allows (a straight rod, +{100 * max_length_error:.0f}%"
+            "): check the frames and length."
         )
     ends = (
         p_WF,
