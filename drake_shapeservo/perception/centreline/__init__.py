@@ -12,8 +12,9 @@ poses (RigidTransform).
 Its modules, in the order the estimator runs them:
 
 - ``params``: `CentrelineParams`, every default once;
-- ``ordering``: voxel graph, geodesic order from F, the level-set test that
-  refuses what cannot be ordered, the coarse centreline;
+- ``ordering``: voxel graph, geodesic order from F, the clutter (pieces
+  off the rod's path from F to G), the level-set test that refuses what
+  cannot be ordered, the coarse centreline;
 - ``spline``: the cubic B-spline anchored at F and G with their tangents;
 - ``fit``: `EstimateCentreline`: the start, the robust tube fit, the checks
   and the resampling at equal arc length;

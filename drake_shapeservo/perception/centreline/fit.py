@@ -2,7 +2,9 @@
 
 The steps (docs/design.md 2.5):
 
-1. check the input; order the points (``ordering``), or refuse;
+1. check the input; order the points (``ordering``), or refuse; the
+   pieces of the cloud off the rod's path from F to G are clutter and are
+   left out of the fit;
 2. start: the anchored spline (``spline``) fitted, by linear least squares
    with the bending penalty, to the coarse centreline of the ordering;
 3. tube fit: Gauss-Newton with IRLS weights on the residual
@@ -123,11 +125,7 @@ def EstimateCentreline(
     )
     P = _FitToSkeleton(basis, P, ordering.skeleton, params.smoothing)
     # Clutter the ordering dropped (pieces off the rod) stays out of the fit.
-    rod_points = (
-        points
-        if ordering.num_clutter_points == 0
-        else (points[ordering.on_rod])
-    )
+    rod_points = points[ordering.on_rod]
     stride = max(1, math.ceil(len(rod_points) / params.max_fit_points))
     fit = _TubeFit(basis, P, rod_points[::stride], r, params)
     return _Finish(basis, fit, ordering, L, r, len(points), params)
