@@ -2,7 +2,9 @@
 
 The steps (docs/design.md 2.5):
 
-1. check the input; order the points (``ordering``), or refuse;
+1. check the input; order the points (``ordering``), or refuse; the
+   pieces of the cloud off the rod's path from F to G are clutter and are
+   left out of the fit;
 2. start: the anchored spline (``spline``) fitted, by linear least squares
    with the bending penalty, to the coarse centreline of the ordering;
 3. tube fit: Gauss-Newton with IRLS weights on the residual
@@ -96,7 +98,9 @@ def EstimateCentreline(
     """
     params = CentrelineParams() if params is None else params
     params.Validate()
-    points, ends, L, r = _CheckInput(points_W, X_WF, X_WG, X_WC, length, radius)
+    points, ends, L, r = _CheckInput(
+        points_W, X_WF, X_WG, X_WC, length, radius, params.max_length_error
+    )
     p_WF, t_F, p_WG, t_G, p_WC = ends
     if len(points) < params.min_points:
         raise TooFewCentrelinePointsError(
@@ -120,12 +124,14 @@ def EstimateCentreline(
         basis, p_WF=p_WF, t_F=t_F, p_WG=p_WG, t_G=t_G, length=L
     )
     P = _FitToSkeleton(basis, P, ordering.skeleton, params.smoothing)
-    stride = max(1, math.ceil(len(points) / params.max_fit_points))
-    fit = _TubeFit(basis, P, points[::stride], r, params)
+    # Clutter the ordering dropped (pieces off the rod) stays out of the fit.
+    rod_points = points[ordering.on_rod]
+    stride = max(1, math.ceil(len(rod_points) / params.max_fit_points))
+    fit = _TubeFit(basis, P, rod_points[::stride], r, params)
     return _Finish(basis, fit, ordering, L, r, len(points), params)
 
 
-def _CheckInput(points_W, X_WF, X_WG, X_WC, length, radius):
+def _CheckInput(points_W, X_WF, X_WG, X_WC, length, radius, max_length_error):
     points = np.asarray(points_W, dtype=float)
     if points.ndim != 2 or points.shape[1] != 3:
         if points.size == 0:
@@ -160,10 +166,16 @@ def _CheckInput(points_W, X_WF, X_WG, X_WC, length, radius):
             "estimator models a slender rod (r < L / 10)."
         )
     p_WF, p_WG = X_WF.translation(), X_WG.translation()
-    if np.linalg.norm(p_WG - p_WF) >= L:
+    # A chord up to the length check's tolerance past L is a straight rod
+    # whose true length is a little more than the one believed (a model's
+    # length is uncertain; the weld gives under a taut rod's pull): the
+    # fit, at least as long as the chord, is accepted by the same check.
+    chord = float(np.linalg.norm(p_WG - p_WF))
+    if chord > (1.0 + max_length_error) * L:
         raise CentrelineInputError(
-            f"F and G are {np.linalg.norm(p_WG - p_WF):.3f} m apart, not "
-            f"less than the rod length {L} m: check the frames and length."
+            f"F and G are {chord:.3f} m apart, more than the rod length "
+            f"{L} m allows (a straight rod, +{100 * max_length_error:.0f}%"
+            "): check the frames and length."
         )
     ends = (
         p_WF,
@@ -374,20 +386,27 @@ def _Finish(basis, fit, ordering, L, r, num_points, params):
         iterations=fit.iterations,
         max_gap=ordering.max_gap,
         control_points=fit.P,
+        num_clutter_points=ordering.num_clutter_points,
     )
 
 
 def _CheckNoContact(samples, s, distance):
     """Raises if parts of the curve more than a half turn of diameter
     `distance` apart along it come closer than `distance`."""
-    diff = samples[:, None, :] - samples[None, :, :]
-    chord = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    apart = np.abs(s[:, None] - s[None, :]) > 0.5 * math.pi * distance
-    close = apart & (chord < distance)
+    # The pairs within `distance` from a k-d tree, not all S^2 of them.
+    pairs = cKDTree(samples).query_pairs(distance, output_type="ndarray")
+    a, b = pairs[:, 0], pairs[:, 1]
+    chord = np.linalg.norm(samples[a] - samples[b], axis=1)
+    close = (np.abs(s[a] - s[b]) > 0.5 * math.pi * distance) & (
+        chord < distance
+    )
     if np.any(close):
-        a, b = np.argwhere(close)[0]
+        # The first pair in row-major order, as a full distance matrix
+        # would name it.
+        first = np.lexsort((b[close], a[close]))[0]
+        a, b, chord = a[close][first], b[close][first], chord[close][first]
         raise CentrelineFitError(
-            f"the fitted centreline comes within {chord[a, b]:.3f} m of "
+            f"the fitted centreline comes within {chord:.3f} m of "
             f"itself (at {s[a]:.3f} m and {s[b]:.3f} m along it; the rod is "
             f"{distance:.3f} m thick with clearance): the rod touches or "
             "crosses itself and its points cannot be told apart."
