@@ -17,6 +17,7 @@ from drake_shapeservo.perception.cloud_processing import (
     RodCloudExtractor,
 )
 from drake_shapeservo.perception.known_geometry import (
+    ROD_KEEP_TOLERANCE,
     TOOL_FRAME_INDEX,
     Ur3BodyModel,
 )
@@ -154,6 +155,50 @@ def test_tool_shapes_spare_the_rod_past_the_grasp_plane():
     assert not np.any(thick.InsideRobot(tips, UR3_HOME_Q))
 
 
+def test_the_tool_reaches_to_the_finger_tips():
+    # models/ur3/gripper.sdf: the finger tips reach 1 cm past G. Checked on
+    # the shapes themselves (margin 0): a point in a finger just short of
+    # the reach is robot, just past it is not.
+    model = Ur3BodyModel(X_WBase=RigidTransform(), margin=0.0)
+    assert model.tool_reach == pytest.approx(0.01, abs=1e-9)
+    X_WE = RigidTransform(model.X_WE(UR3_HOME_Q))
+    for dz, inside in ((-1e-4, True), (1e-4, False)):
+        z = -(model.tool_reach + dz)
+        fingers = np.array(
+            [X_WE.multiply([s, 0.0, z]) for s in (-0.015, 0.015)]
+        )
+        assert np.all(model.InsideRobot(fingers, UR3_HOME_Q) == inside)
+
+
+def test_past_the_finger_tips_the_rod_is_spared_by_the_margin():
+    # Past the tool's reach the tool is there only by the margin; a rod
+    # point offset from E's z axis (the camera's calibration error, a rod
+    # bent hard at G: task 57 and 59 of random-100) within that margin is
+    # kept. Inside the fingers the tight tube stays, and past the tips a
+    # point farther than the margin is still robot.
+    radius, margin = 0.005, 0.015
+    model = Ur3BodyModel(
+        X_WBase=RigidTransform(), margin=margin, rod_radius=radius
+    )
+    X_WE = RigidTransform(model.X_WE(UR3_HOME_Q))
+    keep = radius + ROD_KEEP_TOLERANCE
+    past = -(model.tool_reach + 0.005)
+
+    def At(z, radial):
+        # Along E's x: where the fingers are (they open along x).
+        return np.array([X_WE.multiply([s * radial, 0.0, z]) for s in (-1, 1)])
+
+    offset_rod = At(past, keep + 0.8 * margin)
+    assert not np.any(model.InsideRobot(offset_rod, UR3_HOME_Q))
+    # The same points are inside the grown finger shapes: without the rod
+    # they are robot.
+    bare = Ur3BodyModel(X_WBase=RigidTransform(), margin=margin)
+    assert np.all(bare.InsideRobot(offset_rod, UR3_HOME_Q))
+    assert np.all(model.InsideRobot(At(past, keep + 1.2 * margin), UR3_HOME_Q))
+    inside_fingers = At(-0.5 * model.tool_reach, keep + 0.003)
+    assert np.all(model.InsideRobot(inside_fingers, UR3_HOME_Q))
+
+
 def test_far_points_and_empty_clouds_are_kept(model):
     assert model.InsideRobot(np.zeros((0, 3)), UR3_HOME_Q).shape == (0,)
     far = np.full((5, 3), 5.0)
@@ -239,6 +284,37 @@ def test_rendered_arm_is_removed_and_the_rod_near_the_grasp_kept(view, which):
     near_G = rod & (np.linalg.norm(points - X_WE.translation(), axis=1) < 0.1)
     assert near_G.sum() > 50
     assert inside[near_G].mean() < 0.01
+
+
+def test_a_miscalibrated_camera_keeps_the_rod_near_the_grasp():
+    # random-100's camera is up to 1 cm and 2 deg off its calibration; the
+    # cloud is then offset from the robot model. Task 57's error (1 cm at
+    # G): the tight tube alone dropped 17 % of the rod within 5 cm of G at
+    # paper_bend's q0 (its last 2.5 cm); past the finger tips the margin
+    # spares it. The arm is still removed.
+    base = LoadScenario("paper_bend")
+    q = base.robot.q0
+    scenario, _, X_WC, _, points, nodes, X_WE = _RenderedFrame(base, q)
+    rod, _, robot = _Label(scenario, points, nodes)
+    X_CCbelieved = RigidTransform(
+        RollPitchYaw(np.radians([-1.05, 0.36, 0.9])),
+        [0.0019, -0.0055, 0.0039],
+    )
+    X_WWbelieved = X_WC.multiply(X_CCbelieved).multiply(X_WC.inverse())
+    seen = points @ X_WWbelieved.rotation().matrix().T
+    seen += X_WWbelieved.translation()
+    p_WG = X_WE.translation()
+    assert np.linalg.norm(X_WWbelieved.multiply(p_WG) - p_WG) > 0.009
+    model = Ur3BodyModel(
+        X_WBase=scenario.robot.X_WBase.GetDeterministicValue(),
+        margin=CloudFilterParams().self_filter_margin,
+        rod_radius=scenario.rod.radius,
+    )
+    inside = model.InsideRobot(seen, q)
+    near_G = rod & (np.linalg.norm(points - p_WG, axis=1) < 0.05)
+    assert near_G.sum() > 500
+    assert inside[near_G].mean() < 0.08
+    assert inside[robot].mean() >= 0.98
 
 
 def test_the_automatic_pipeline_keeps_only_the_rod():

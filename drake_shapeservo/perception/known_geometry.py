@@ -25,6 +25,15 @@ work on hardware as in simulation:
   reach 1 cm past G) and over its end face (up to z_E = rod radius +
   ROD_KEEP_TOLERANCE) they drop only points farther than the rod's radius
   plus ROD_KEEP_TOLERANCE from E's z axis (the rod's tangent at G).
+  Past the tool's own reach (:attr:`Ur3BodyModel.tool_reach`, the finger
+  tips) the tool is there only by the margin, and the rod is spared by
+  the same margin: points within the rod's radius plus ROD_KEEP_TOLERANCE
+  plus the margin of E's z axis are kept. The cloud is offset from the
+  robot by the camera's calibration error (up to 1 cm and 2 deg in
+  random-100), and a rod bent hard at G leaves the axis within the
+  margin's 1.5 cm; the tight tube alone dropped the rod's last 2.5 cm
+  there, where its bend makes the gripper's rotation visible to the fit
+  (docs/design.md 6, "No box").
 
 Both are pure functions of numpy arrays (no Drake framework types after
 construction). All lengths in metres; W is the world, B the UR3 base, E the
@@ -257,6 +266,8 @@ class Ur3BodyModel:
         # Bounding-sphere radius of each inflated shape, for culling.
         self._reach = np.linalg.norm(self._half, axis=1)
         self._X_6E = _PoseMatrix(X_Tool0Grasp())
+        self._tool_reach = _ToolReach(self._shapes, self._X_6E)
+        self._keep_past_tool = self._keep + self._margin
 
     @property
     def shapes(self) -> tuple[BodyShape, ...]:
@@ -266,6 +277,12 @@ class Ur3BodyModel:
     @property
     def margin(self) -> float:
         return self._margin
+
+    @property
+    def tool_reach(self) -> float:
+        """How far the tool's own shapes (not grown) reach past G along
+        E's -z, the rod's side [m]: the finger tips."""
+        return self._tool_reach
 
     def ShapePosesInWorld(self, q) -> np.ndarray:
         """(K, 4, 4): every shape's pose X_WS at joint positions q [rad]."""
@@ -322,13 +339,41 @@ class Ur3BodyModel:
             hit[box] &= (x[box] <= half[box, 0]) & (y[box] <= half[box, 1])
         tool = self._on_tool[near]
         if np.any(tool):
-            # Tool shapes spare the rod's tube up to its end face.
-            X_WE = X_WDh[-1] @ self._X_6E
-            d = points_W - X_WE[:3, 3]
-            z_E = d @ X_WE[:3, 2]
-            r2 = np.einsum("ij,ij->i", d, d) - z_E * z_E
-            hit[tool] &= (z_E > self._keep) | (r2 > self._keep**2)
+            hit[tool] &= ~self._OnRodTube(points_W, X_WDh[-1] @ self._X_6E)
         return np.any(hit, axis=0)
+
+    def _OnRodTube(self, points_W: np.ndarray, X_WE: np.ndarray):
+        """Mask (N,) of the points the tool's shapes spare: the rod's tube
+        about E's z axis up to its end face, grown by the margin past the
+        tool's own reach (module docstring)."""
+        d = points_W - X_WE[:3, 3]
+        z_E = d @ X_WE[:3, 2]
+        r2 = np.einsum("ij,ij->i", d, d) - z_E * z_E
+        tight = (z_E <= self._keep) & (r2 <= self._keep**2)
+        past_tool = (z_E < -self._tool_reach) & (r2 <= self._keep_past_tool**2)
+        return tight | past_tool
+
+
+def _ToolReach(shapes: tuple[BodyShape, ...], X_6E: np.ndarray) -> float:
+    """How far the tool's shapes reach along E's -z from G [m] (>= 0).
+
+    A box's extent along a unit direction u (in its frame) is
+    ``sum |u_i| h_i``; a cylinder's (axis z) ``|u_z| h + r |u_xy|``.
+    """
+    X_E6 = np.linalg.inv(X_6E)
+    reach = 0.0
+    for shape in shapes:
+        if shape.frame != TOOL_FRAME_INDEX:
+            continue
+        X_ES = X_E6 @ shape.X_KS
+        u = -X_ES[2, :3]  # E's -z in the shape's frame: row 2 of R_ES.
+        h = shape.half_extents
+        if shape.kind == "cylinder":
+            extent = abs(u[2]) * h[2] + h[0] * np.hypot(u[0], u[1])
+        else:
+            extent = float(np.abs(u) @ h)
+        reach = max(reach, -X_ES[2, 3] + extent)
+    return reach
 
 
 def _CheckJoints(q) -> np.ndarray:
