@@ -486,6 +486,8 @@ class ShapeServoController(LeafSystem):
         """The law's command for this sample; raises HoldError if J_S fails."""
         c = self._config
         try:
+            if c.track_grasp_offset:
+                model = model.WithGraspOffsetAt(sample.y, sample.X_WE)
             J_S = model.PoseShapeJacobian(
                 sample.y,
                 sample.X_WE,

@@ -79,6 +79,13 @@ class ControllerConfig:
         where the projected error vanishes (measured on paper_bend: 3.5 mm
         radius and centre error left, gripper 30 mm from the taught pose);
         the least-squares J_S on the full error reaches the taught shape.
+      track_grasp_offset: arc feature: evaluate J_S with the grasp offset
+        R_BE re-measured every update (``R_WB(y)^T R_WE``,
+        ArcShapeModel.WithGraspOffsetAt) instead of the start's constant.
+        Off by default (the paper's rigid attachment, docs/design.md 2.3);
+        random-100 turns it on: on short stiff rods bent far the start's
+        R_BE leaves the loop a lightly damped or undamped mode at the
+        target (docs/design.md 2.4, "The grasp offset").
       stale_timeout: an estimate older than this (s) makes the controller
         hold.
       period: update period of the controller, the pose integrator and the
@@ -131,6 +138,7 @@ class ControllerConfig:
     parametrization: str = "angular_velocity"
     coupling: str = "full"
     project_admissible: bool = False
+    track_grasp_offset: bool = False
     stale_timeout: float = 0.2
     period: float = 0.02
     allow_beyond_ur3_limits: bool = False

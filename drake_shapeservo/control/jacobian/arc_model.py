@@ -238,6 +238,31 @@ class ArcShapeModel(ImplicitShapeModel):
             R_WB0=R_WB0,
         )
 
+    def WithGraspOffsetAt(
+        self, y: np.ndarray, X_WE: RigidTransform
+    ) -> ArcShapeModel:
+        """This model with the grasp offset R_BE re-measured at (y, X_WE).
+
+        ``R_BE = R_WB(y)^T R_WE`` (:func:`BodyRotation`), so the orientation
+        equations h_O hold at the measured state; L, s, F and R_WB0 are
+        kept. A clamped rod is an elastica: its fitted arc's end frame B
+        turns against the gripper as the rod bends, so the start's R_BE
+        leaves h_O tens of degrees from zero on a short stiff rod bent far,
+        and J_S is then linearised off the model's own manifold
+        (docs/design.md 2.4, "The grasp offset").
+
+        Raises:
+            ShapeFeatureError: y malformed or G on the arc's axis.
+        """
+        R_WB = BodyRotation(y, X_WE.translation())
+        return ArcShapeModel(
+            p_WF=self._p_WF,
+            arc_length=self._L,
+            direction=self._s,
+            R_BE=R_WB.inverse() @ X_WE.rotation(),
+            R_WB0=self._R_WB0,
+        )
+
     # --- Implicit equations ----------------------------------------------
 
     def h_orientation(self, y, R_WE, p_WE) -> np.ndarray:
