@@ -62,6 +62,12 @@
 # elbow would have to be straighter than straight) stalled the loop at
 # the straight elbow; such a draw is now drawn again.
 #
+# The controller linearises its Jacobian at the grasp offset it measures
+# (controller.track_grasp_offset, docs/design.md 2.4, "The grasp offset"):
+# with the start's rigid offset, the loop at the taught target of a short
+# stiff rod bent far had an undamped mode (task 43: a 7 s limit cycle) or
+# a lightly damped one (57, 59).
+#
 # Only tasks a UR3 can hold: a task whose start or taught target needs
 # more than a joint's rated torque (the arm's weight and the rod's push,
 # sim/holding_torque.py) is drawn again, its rod and grasps (holding);
@@ -70,6 +76,7 @@ base_scenario: paper_bend
 num_tasks: 100
 seed: 100
 vary:
+  controller.track_grasp_offset: 1
   duration: 25.0
   rod.length: !Uniform {min: 0.35, max: 0.7}
   rod.radius: !Uniform {min: 0.004, max: 0.012}

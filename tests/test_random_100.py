@@ -93,6 +93,17 @@ def test_random_100_paper_is_random_100_with_the_papers_coupling(sampled):
         ) == (tasks[k].scenario_yaml)
 
 
+def test_random_100_linearises_at_the_measured_grasp_offset(sampled):
+    # docs/design.md 2.4, "The grasp offset": the start's rigid offset left
+    # task 43 an undamped mode at its target. Every task (and the paper's
+    # sweep, by the test above) tracks it; the default stays off.
+    _, base, _, scenarios = sampled
+    assert not base.controller.track_grasp_offset
+    assert {s.controller.track_grasp_offset for s in scenarios.values()} == {
+        True
+    }
+
+
 def test_every_task_is_valid_or_refused_for_a_named_reason(sampled):
     _, _, tasks, scenarios = sampled
     refused = [t for t in tasks if t.scenario_yaml is None]
