@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -258,6 +259,32 @@ def test_a_killed_worker_is_retried_once_then_recorded_crashed(tmp_path):
     assert result.summary.stats["counts"]["crashed"] == 2
 
 
+@pytest.fixture
+def default_sigint():
+    """SIGINT raising KeyboardInterrupt in this process, as in a fresh one.
+
+    The Ctrl-C tests send this process SIGINT. In one whole-suite run
+    (2026-12-16) both found it ignored or blocked, left so by an earlier
+    test not yet identified (each file alone passes); the fixture gives
+    these tests a fresh process's SIGINT, warns naming what it found, and
+    puts it back afterwards.
+    """
+    handler = signal.getsignal(signal.SIGINT)
+    blocked = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    if handler is not signal.default_int_handler or signal.SIGINT in blocked:
+        warnings.warn(
+            f"SIGINT was not a fresh process's (handler {handler!r}, "
+            f"blocked {signal.SIGINT in blocked}) before a Ctrl-C test: an "
+            "earlier test left it so.",
+            stacklevel=1,
+        )
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, handler)
+    if signal.SIGINT in blocked:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+
 def _InterruptAfter(out, num_records, timeout=60.0):
     """Sends this process SIGINT once ``num_records`` records exist."""
 
@@ -282,7 +309,9 @@ def _Alive(pid: int) -> bool:
     return True
 
 
-def test_ctrl_c_keeps_finished_records_and_resume_does_the_rest(tmp_path):
+def test_ctrl_c_keeps_finished_records_and_resume_does_the_rest(
+    tmp_path, default_sigint
+):
     spec = _WriteSpec(tmp_path, num_tasks=6, text=PLAIN_SPEC)
     out = tmp_path / "out"
     logs = tmp_path / "logs"
@@ -513,7 +542,7 @@ def test_command_line_helpers_run_a_sweep_and_report(tmp_path, capsys):
     assert RunSweepCommand(args) == 0
 
 
-def test_command_returns_130_after_ctrl_c(tmp_path, capsys):
+def test_command_returns_130_after_ctrl_c(tmp_path, capsys, default_sigint):
     # Many tasks, all refused at sampling (quick, no workers); Ctrl-C comes
     # once the first record is written.
     spec = tmp_path / "spec.yaml"
