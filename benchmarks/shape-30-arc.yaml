@@ -63,6 +63,13 @@ clamp:
     max: [-0.58, 0.01, 0.05]
   rpy_deg: [0.0, 180.0, 0.0]
 draws: 8
+# Targets on the start's arm configuration only (as random-100): the first
+# run at 1923c2b drew 6 targets the IK reached only with the elbow flipped
+# (joint moves of 4 to 7.4 rad), which no continuous motion from the start
+# reaches; they stalled at the straight elbow. Such draws are now redrawn.
+max_joint_move: 1.5708
+holding:
+  max_torque_ratio: 1.0
 rod_limits:
   damping_time_constant: 0.0048
   max_bending_moment: 5.0

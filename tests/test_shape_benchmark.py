@@ -3,6 +3,7 @@ variants sample the same 30 tasks and differ only in the controller."""
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load
 
@@ -86,3 +87,17 @@ def test_the_tasks_hold_mismatch_noise_and_wide_targets(tasks):
     assert sum(a > 40.0 for a in pitch) >= 5
     assert sum(a > 30.0 for a in roll) >= 5
     assert sum(x > 0.08 for x in forward) >= 5
+
+
+def test_every_target_is_on_the_start_arm_configuration(tasks):
+    # The closed loop moves the arm continuously from q0: a taught target
+    # the IK reaches only with the elbow flipped stalls at the straight
+    # elbow (6 of the first run's 30 tasks), so none may be drawn.
+    for task in tasks["model"]:
+        assert task.refusal is None, (task.index, task.refusal)
+        scenario = _Scenario(task)
+        q0 = np.array(scenario["robot"]["q0"])
+        q_taught = np.array(scenario["target"]["q_taught"])
+        assert np.abs(q_taught - q0).max() <= 1.5708, task.index
+        assert np.sign(q_taught[2]) == np.sign(q0[2]), task.index
+        assert task.parameters["holding_torque"]["target_ratio"] <= 1.0

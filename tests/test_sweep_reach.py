@@ -68,3 +68,26 @@ def test_a_record_gives_the_fraction_and_the_reason_the_note():
     sweep_task._AddRun(bent, _Run("not_converged", stuck[:2]), duration=25.0)
     assert bent["reason"] == "not_converged after 25.0 s"
     assert bent["straight_elbow_fraction"] == 0.0
+
+
+def test_the_record_keeps_every_scalar_metric_and_flat_dicts_of_them():
+    record = {"wall_time_s": {}}
+    run = _Run("converged", _Joints([-1.2]))
+    run["metrics"].update(
+        num_frames=30,
+        estimate_error_m={"median": 3e-4, "p95": 7e-4, "final": None},
+        final_point_errors_m=[1e-3, 2e-3],
+        nested={"a": {"b": 1.0}},
+    )
+    sweep_task._AddRun(record, run, duration=25.0)
+    kept = record["metrics"]
+    assert kept["num_frames"] == 30 and kept["outcome"] == "converged"
+    assert kept["estimate_error_m.median"] == 3e-4
+    assert kept["estimate_error_m.p95"] == 7e-4
+    assert kept["estimate_error_m.final"] is None
+    # Lists, deeper dicts and the record's own final_error are not copied.
+    assert not any(k.startswith(("final_point", "nested", "final_error"))
+                   for k in kept)
+    assert record["final_error"]["radius_m"] == 0.01
+    row = RecordRow({**record, "task": 0, "parameters": {}})
+    assert row["metrics.estimate_error_m.p95"] == 7e-4

@@ -273,6 +273,25 @@ def ClassifyRun(metrics: dict) -> tuple[str, str | None]:
     return outcome, metrics.get("outcome_description")
 
 
+def _IsScalar(value) -> bool:
+    return value is None or isinstance(value, (bool, int, float, str))
+
+
+def ScalarMetrics(metrics: dict) -> dict:
+    """Every scalar metric of a run, so whatever it measures reaches the
+    sweep's table: scalars as they are, a dict of scalars (e.g. the
+    centreline's ``estimate_error_m`` {median, p95, final}) as one key per
+    entry (``estimate_error_m.median``); lists and deeper dicts are left
+    to the run's own metrics.json."""
+    out = {}
+    for key, value in metrics.items():
+        if _IsScalar(value):
+            out[key] = value
+        elif isinstance(value, dict) and all(map(_IsScalar, value.values())):
+            out.update({f"{key}.{sub}": v for sub, v in value.items()})
+    return out
+
+
 def _AddRun(record: dict, run: dict, *, duration: float) -> None:
     metrics = run["metrics"]
     outcome, reason = ClassifyRun(metrics)
@@ -295,9 +314,7 @@ def _AddRun(record: dict, run: dict, *, duration: float) -> None:
     record["initial_true_shape_error_m"] = run["initial_true_shape_error_m"]
     record["simulated_s"] = run["simulated_s"]
     record["stopped_early"] = run["stopped_early"]
-    # Every scalar metric, so whatever the run measures reaches the table.
-    record["metrics"] = {
-        key: value
-        for key, value in metrics.items()
-        if value is None or isinstance(value, (bool, int, float, str))
-    }
+    # final_error is the record's own (its columns final_radius_m, ...).
+    record["metrics"] = ScalarMetrics(
+        {k: v for k, v in metrics.items() if k != "final_error"}
+    )
