@@ -17,7 +17,6 @@ import signal
 import sys
 import threading
 import time
-import warnings
 
 import numpy as np
 import pytest
@@ -263,21 +262,17 @@ def test_a_killed_worker_is_retried_once_then_recorded_crashed(tmp_path):
 def default_sigint():
     """SIGINT raising KeyboardInterrupt in this process, as in a fresh one.
 
-    The Ctrl-C tests send this process SIGINT. In one whole-suite run
-    (2026-12-16) both found it ignored or blocked, left so by an earlier
-    test not yet identified (each file alone passes); the fixture gives
-    these tests a fresh process's SIGINT, warns naming what it found, and
-    puts it back afterwards.
+    The Ctrl-C tests send this process SIGINT. A process started in the
+    background by a shell without job control (``pytest ... &`` in a
+    script, as CI launchers do) inherits SIGINT ignored, and Python keeps
+    an inherited SIG_IGN: the session-5 whole-suite run failed both tests
+    so (found in session 6: ``sh -c 'python -c "import signal;
+    print(signal.getsignal(signal.SIGINT))" &'`` prints 1, SIG_IGN; no
+    test of the suite changes it). The fixture gives these tests a fresh
+    process's SIGINT and puts back what it found.
     """
     handler = signal.getsignal(signal.SIGINT)
     blocked = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    if handler is not signal.default_int_handler or signal.SIGINT in blocked:
-        warnings.warn(
-            f"SIGINT was not a fresh process's (handler {handler!r}, "
-            f"blocked {signal.SIGINT in blocked}) before a Ctrl-C test: an "
-            "earlier test left it so.",
-            stacklevel=1,
-        )
     signal.signal(signal.SIGINT, signal.default_int_handler)
     yield
     signal.signal(signal.SIGINT, handler)
