@@ -4,12 +4,17 @@ the model Jacobian."""
 import copy
 import dataclasses
 
+import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem
 
 from drake_shapeservo.common.memory import (
+    DeclareMemoryAbstractOutputPort,
+    DeclareMemoryVectorOutputPort,
     DeclarePeriodicMemory,
     ImmutableMemory,
+    ReadMemory,
 )
 
 
@@ -35,6 +40,25 @@ class _Counter(LeafSystem):
 
 def _Memory(system, context):
     return context.get_abstract_state(system.index).get_value()
+
+
+class _Reporter(_Counter):
+    """A counter whose ports report its memory, and an input none uses."""
+
+    def __init__(self):
+        super().__init__(period=0.1, offset=0.0)
+        self.unused = self.DeclareVectorInputPort("unused", 1)
+        self.reads = 0
+        self.counts = DeclareMemoryVectorOutputPort(
+            self, self.index, "counts", 4, self._Read
+        )
+        self.times = DeclareMemoryAbstractOutputPort(
+            self, self.index, "times", (), lambda m: m.times
+        )
+
+    def _Read(self, memory):
+        self.reads += 1
+        return np.full((2, 2), memory.count)
 
 
 def test_copy_of_memory_is_itself():
@@ -68,3 +92,27 @@ def test_forced_update_is_the_same_step():
         .get_abstract_state(system.index)
         .get_value()
     )
+
+
+def test_memory_ports_report_their_field_and_depend_on_the_memory_alone():
+    system = _Reporter()
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    system.unused.FixValue(context, [1.0])
+    assert ReadMemory(context, system.index) == _Count(0, ())
+    np.testing.assert_array_equal(system.counts.Eval(context), [0] * 4)
+    assert system.times.Eval(context) == ()
+    assert isinstance(system.times.Allocate(), AbstractValue)
+    simulator.AdvanceTo(0.15)
+    # Updates at 0 and 0.1: the ports follow the memory, flattened.
+    np.testing.assert_array_equal(system.counts.Eval(context), [2] * 4)
+    assert [round(t, 9) for t in system.times.Eval(context)] == [0.0, 0.1]
+    # An input change leaves the memory's ports cached (the memory is
+    # their only prerequisite); a memory change recomputes them.
+    reads = system.reads
+    system.unused.FixValue(context, [2.0])
+    system.counts.Eval(context)
+    assert system.reads == reads
+    simulator.AdvanceTo(0.25)
+    np.testing.assert_array_equal(system.counts.Eval(context), [3] * 4)
+    assert system.reads == reads + 1

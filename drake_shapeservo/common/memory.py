@@ -9,7 +9,11 @@ update. This module holds what they share:
 - :class:`ImmutableMemory`, the base of such a dataclass: its copy is
   itself;
 - :func:`DeclarePeriodicMemory`, which declares the state and the update
-  that replaces it, periodic and the same as a forced event.
+  that replaces it, periodic and the same as a forced event;
+- :func:`ReadMemory`, the memory in a context;
+- :func:`DeclareMemoryVectorOutputPort` and
+  :func:`DeclareMemoryAbstractOutputPort`, an output port that reports one
+  field of the memory, depending on the memory alone.
 """
 
 from __future__ import annotations
@@ -17,11 +21,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TypeVar
 
+import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import (
     AbstractStateIndex,
+    BasicVector,
     Context,
     LeafSystem,
+    OutputPort,
     State,
 )
 
@@ -81,3 +88,74 @@ def DeclarePeriodicMemory(
 
 
 __all__ = ["DeclarePeriodicMemory", "ImmutableMemory"]
+
+
+def ReadMemory(context: Context, index: AbstractStateIndex):
+    """The memory held in abstract state ``index`` of ``context``."""
+    return context.get_abstract_state(index).get_value()
+
+
+def DeclareMemoryVectorOutputPort(
+    system: LeafSystem,
+    index: AbstractStateIndex,
+    name: str,
+    size: int,
+    read: Callable,
+) -> OutputPort:
+    """Declares a vector output port reporting ``read(memory)``.
+
+    Args:
+        system: the LeafSystem, during its construction.
+        index: its memory (DeclarePeriodicMemory's result).
+        name: the port's name.
+        size: the port's size; ``read`` returns an array of that many
+            entries (any shape: it is flattened).
+        read: the port's value from the memory, without side effects.
+
+    Returns:
+        The port. Its only prerequisite is the memory, so it is not
+        recomputed when an input changes between updates.
+    """
+
+    def Calc(context: Context, output: BasicVector) -> None:
+        output.SetFromVector(np.reshape(read(ReadMemory(context, index)), -1))
+
+    return system.DeclareVectorOutputPort(
+        name,
+        int(size),
+        Calc,
+        prerequisites_of_calc={system.abstract_state_ticket(index)},
+    )
+
+
+def DeclareMemoryAbstractOutputPort(
+    system: LeafSystem,
+    index: AbstractStateIndex,
+    name: str,
+    model_value,
+    read: Callable,
+) -> OutputPort:
+    """Declares an abstract output port reporting ``read(memory)``.
+
+    Args:
+        system: the LeafSystem, during its construction.
+        index: its memory (DeclarePeriodicMemory's result).
+        name: the port's name.
+        model_value: a value of the port's type (its allocation).
+        read: the port's value from the memory, of ``model_value``'s type,
+            without side effects.
+
+    Returns:
+        The port, depending on the memory alone (see
+        DeclareMemoryVectorOutputPort).
+    """
+
+    def Calc(context: Context, output: AbstractValue) -> None:
+        output.set_value(read(ReadMemory(context, index)))
+
+    return system.DeclareAbstractOutputPort(
+        name,
+        alloc=lambda: AbstractValue.Make(model_value),
+        calc=Calc,
+        prerequisites_of_calc={system.abstract_state_ticket(index)},
+    )

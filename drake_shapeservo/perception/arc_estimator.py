@@ -15,7 +15,6 @@ import math
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import (
-    BasicVector,
     Context,
     InputPort,
     LeafSystem,
@@ -26,8 +25,11 @@ from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
 from drake_shapeservo.common.memory import (
+    DeclareMemoryAbstractOutputPort,
+    DeclareMemoryVectorOutputPort,
     DeclarePeriodicMemory,
     ImmutableMemory,
+    ReadMemory,
 )
 from drake_shapeservo.perception.arc_fit import ArcFit, ArcFitError
 from drake_shapeservo.perception.rod_fit import (
@@ -152,18 +154,19 @@ class ArcEstimator(LeafSystem):
             offset=offset,
             step=self._NextMemory,
         )
-        ticket = {self.abstract_state_ticket(self._state_index)}
-        self._feature_port = self.DeclareVectorOutputPort(
+        self._feature_port = DeclareMemoryVectorOutputPort(
+            self,
+            self._state_index,
             "shape_feature",
             NUM_ARC_FEATURES,
-            self._CalcShapeFeature,
-            prerequisites_of_calc=ticket,
+            lambda memory: memory.y,
         )
-        self._status_port = self.DeclareAbstractOutputPort(
+        self._status_port = DeclareMemoryAbstractOutputPort(
+            self,
+            self._state_index,
             "fit_status",
-            alloc=lambda: AbstractValue.Make(FitStatus()),
-            calc=self._CalcFitStatus,
-            prerequisites_of_calc=ticket,
+            FitStatus(),
+            lambda memory: memory.status,
         )
 
     @property
@@ -233,13 +236,7 @@ class ArcEstimator(LeafSystem):
         return self._Memory(context).last_fit
 
     def _Memory(self, context: Context) -> _Memory:
-        return context.get_abstract_state(self._state_index).get_value()
-
-    def _CalcShapeFeature(self, context: Context, output: BasicVector):
-        output.SetFromVector(self._Memory(context).y)
-
-    def _CalcFitStatus(self, context: Context, output: AbstractValue):
-        output.set_value(self._Memory(context).status)
+        return ReadMemory(context, self._state_index)
 
     def _NextMemory(self, context: Context, memory: _Memory) -> _Memory:
         return _Step(

@@ -16,7 +16,6 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import (
-    BasicVector,
     Context,
     InputPort,
     LeafSystem,
@@ -26,8 +25,11 @@ from pydrake.systems.framework import (
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
 from drake_shapeservo.common.memory import (
+    DeclareMemoryAbstractOutputPort,
+    DeclareMemoryVectorOutputPort,
     DeclarePeriodicMemory,
     ImmutableMemory,
+    ReadMemory,
 )
 from drake_shapeservo.perception.centreline import (
     CentrelineError,
@@ -183,18 +185,19 @@ class CentrelineEstimator(LeafSystem):
             offset=offset,
             step=self._NextMemory,
         )
-        ticket = {self.abstract_state_ticket(self._state_index)}
-        self._centreline_port = self.DeclareVectorOutputPort(
+        self._centreline_port = DeclareMemoryVectorOutputPort(
+            self,
+            self._state_index,
             "centreline",
             size,
-            self._CalcCentreline,
-            prerequisites_of_calc=ticket,
+            lambda memory: memory.points,
         )
-        self._status_port = self.DeclareAbstractOutputPort(
+        self._status_port = DeclareMemoryAbstractOutputPort(
+            self,
+            self._state_index,
             "centreline_status",
-            alloc=lambda: AbstractValue.Make(FitStatus()),
-            calc=self._CalcStatus,
-            prerequisites_of_calc=ticket,
+            FitStatus(),
+            lambda memory: memory.status,
         )
 
     @property
@@ -229,13 +232,7 @@ class CentrelineEstimator(LeafSystem):
         return self._Memory(context).estimate
 
     def _Memory(self, context: Context) -> _Memory:
-        return context.get_abstract_state(self._state_index).get_value()
-
-    def _CalcCentreline(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._Memory(context).points)
-
-    def _CalcStatus(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self._Memory(context).status)
+        return ReadMemory(context, self._state_index)
 
     def _NextMemory(self, context: Context, memory: _Memory) -> _Memory:
         return _Step(

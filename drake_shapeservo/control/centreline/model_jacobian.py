@@ -20,7 +20,6 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import (
-    BasicVector,
     Context,
     InputPort,
     LeafSystem,
@@ -30,8 +29,11 @@ from pydrake.systems.framework import (
 from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.memory import (
+    DeclareMemoryAbstractOutputPort,
+    DeclareMemoryVectorOutputPort,
     DeclarePeriodicMemory,
     ImmutableMemory,
+    ReadMemory,
 )
 from drake_shapeservo.mechanics.rod_kinematics import RodModelError
 from drake_shapeservo.mechanics.rod_statics import (
@@ -190,26 +192,26 @@ class ModelShapeJacobian(LeafSystem):
             offset=offset,
             step=self._NextMemory,
         )
-        ticket = {self.abstract_state_ticket(self._state_index)}
-        self._J_port = self.DeclareVectorOutputPort(
+        self._J_port = DeclareMemoryVectorOutputPort(
+            self,
+            self._state_index,
             "shape_jacobian",
             rows * NUM_TWIST,
-            lambda c, out: out.SetFromVector(
-                self._Memory(c).jacobian.reshape(-1)
-            ),
-            prerequisites_of_calc=ticket,
+            lambda memory: memory.jacobian,
         )
-        self._points_port = self.DeclareVectorOutputPort(
+        self._points_port = DeclareMemoryVectorOutputPort(
+            self,
+            self._state_index,
             "model_centreline",
             rows,
-            self._CalcPoints,
-            prerequisites_of_calc=ticket,
+            lambda memory: memory.points,
         )
-        self._status_port = self.DeclareAbstractOutputPort(
+        self._status_port = DeclareMemoryAbstractOutputPort(
+            self,
+            self._state_index,
             "jacobian_status",
-            alloc=lambda: AbstractValue.Make(ModelJacobianStatus()),
-            calc=lambda c, out: out.set_value(self._Memory(c).status),
-            prerequisites_of_calc=ticket,
+            ModelJacobianStatus(),
+            lambda memory: memory.status,
         )
 
     @property
@@ -239,10 +241,7 @@ class ModelShapeJacobian(LeafSystem):
         return self._Memory(context).solution
 
     def _Memory(self, context: Context) -> _Memory:
-        return context.get_abstract_state(self._state_index).get_value()
-
-    def _CalcPoints(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._Memory(context).points)
+        return ReadMemory(context, self._state_index)
 
     def _NextMemory(self, context: Context, memory: _Memory) -> _Memory:
         t = context.get_time()
