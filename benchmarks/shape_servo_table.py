@@ -34,6 +34,8 @@ SUCCESS_TRUE_SHAPE_ERROR_M = 0.003
 SUCCESS_CONVERGENCE_S = 20.0
 #: The label of the arc servo's variant (the baseline of the last column).
 ARC_LABEL = "arc"
+#: The model-free variant (the baseline of the speed-up lines).
+BROYDEN_LABEL = "broyden"
 
 COLUMNS = (
     "variant",
@@ -44,6 +46,9 @@ COLUMNS = (
     "true_shape_error_p95_mm",
     "true_shape_error_measured",
     "convergence_time_median_s",
+    "convergence_time_p95_s",
+    "estimate_error_median_mm",
+    "estimate_error_p95_mm",
     "succeeds_where_arc_fails",
 )
 
@@ -97,6 +102,8 @@ def VariantRow(label: str, records: dict[int, dict]) -> dict:
         if t is not None
     ]
     successes = sum(Succeeded(r) for r in records.values())
+    medians = _MetricValues(records, "estimate_error_m.median")
+    p95s = _MetricValues(records, "estimate_error_m.p95")
     return {
         "variant": label,
         "tasks": len(records),
@@ -110,7 +117,35 @@ def VariantRow(label: str, records: dict[int, dict]) -> dict:
         ),
         "true_shape_error_measured": len(errors),
         "convergence_time_median_s": float(np.median(times)) if times else None,
+        "convergence_time_p95_s": (
+            float(np.percentile(times, 95)) if times else None
+        ),
+        "estimate_error_median_mm": (
+            1e3 * float(np.median(medians)) if medians else None
+        ),
+        "estimate_error_p95_mm": (
+            1e3 * float(np.percentile(p95s, 95)) if p95s else None
+        ),
     }
+
+
+def _MetricValues(records: dict[int, dict], key: str) -> list[float]:
+    """The finite values of one of the records' scalar metrics."""
+    values = (
+        _Finite((r.get("metrics") or {}).get(key)) for r in records.values()
+    )
+    return [v for v in values if v is not None]
+
+
+def SpeedUp(rows: list[dict], fast: str, slow: str) -> float | None:
+    """How many times faster variant ``fast`` converges than ``slow``: the
+    ratio of their median convergence times (None without both)."""
+    by = {row["variant"]: row for row in rows}
+    if fast not in by or slow not in by:
+        return None
+    a = by[fast]["convergence_time_median_s"]
+    b = by[slow]["convergence_time_median_s"]
+    return None if a is None or b is None or a <= 0 else b / a
 
 
 def WinsOverArc(records: dict[int, dict], arc: dict[int, dict]) -> list[int]:
@@ -158,6 +193,9 @@ def ToMarkdown(rows: list[dict]) -> str:
         "p95 [mm]",
         "measured",
         "convergence median [s]",
+        "p95 [s]",
+        "estimate error median [mm]",
+        "p95 [mm]",
         "succeeds where arc fails (tasks)",
     ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -169,8 +207,20 @@ def ToMarkdown(rows: list[dict]) -> str:
     lines.append("")
     lines.append(
         f"Success: true-shape error < {1e3 * SUCCESS_TRUE_SHAPE_ERROR_M:g} "
-        f"mm and converged within {SUCCESS_CONVERGENCE_S:g} s."
+        f"mm and converged within {SUCCESS_CONVERGENCE_S:g} s. Estimate "
+        "error: the largest distance of a frame's estimated centreline "
+        "points from the true ones, median over the task's frames (its "
+        "median over the tasks) and 95th percentile (over the tasks' 95th "
+        "percentiles); it includes each task's clamp fault, since the "
+        "estimate is anchored at the clamp the controller believes."
     )
+    for fast in ("model", "model_adaptive"):
+        ratio = SpeedUp(rows, fast, BROYDEN_LABEL)
+        if ratio is not None:
+            lines.append(
+                f"{fast} converges {ratio:.2f}x as fast as {BROYDEN_LABEL} "
+                "(median convergence times)."
+            )
     return "\n".join(lines) + "\n"
 
 

@@ -115,3 +115,37 @@ def test_a_directory_is_labelled_by_its_name(table, tmp_path, capsys):
     assert "| broyden | 1 | 1 | 100 % |" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="no such sweep output"):
         table.main([str(tmp_path / "missing")])
+
+
+def test_estimate_errors_and_the_speed_up_over_broyden(table, tmp_path):
+    def WithEstimate(record, median, p95):
+        record["metrics"] = {
+            "estimate_error_m.median": median,
+            "estimate_error_m.p95": p95,
+        }
+        return record
+
+    model = [
+        WithEstimate(_Record(0, time=1.0), 0.0003, 0.0006),
+        WithEstimate(_Record(1, time=2.0), 0.0005, 0.0010),
+        WithEstimate(_Record(2, time=3.0), None, None),  # no usable frame
+    ]
+    broyden = [_Record(0, time=6.0), _Record(1, time=10.0)]
+    variants = {
+        "model": table.ReadVariant(_Write(tmp_path / "m", model)),
+        "broyden": table.ReadVariant(_Write(tmp_path / "b", broyden)),
+    }
+    rows = table.Table(variants)
+    by = {row["variant"]: row for row in rows}
+    assert by["model"]["estimate_error_median_mm"] == pytest.approx(0.4)
+    assert by["model"]["estimate_error_p95_mm"] == pytest.approx(
+        0.6 + 0.95 * (1.0 - 0.6)
+    )
+    assert by["model"]["convergence_time_p95_s"] == pytest.approx(2.9)
+    assert by["broyden"]["estimate_error_median_mm"] is None
+    # Median convergence 2 s against 8 s.
+    assert table.SpeedUp(rows, "model", "broyden") == pytest.approx(4.0)
+    assert table.SpeedUp(rows, "model_adaptive", "broyden") is None
+    markdown = table.ToMarkdown(rows)
+    assert "model converges 4.00x as fast as broyden" in markdown
+    assert "| model | 3 | 3 | 100 % |" in markdown
