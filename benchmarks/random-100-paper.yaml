@@ -124,6 +124,11 @@ clamp:
   rpy_deg: [0.0, 180.0, 0.0]
 draws: 8
 max_joint_move: 1.5708
+# And with the elbow at least 15 deg from straight, the arm's singularity
+# at the edge of its reach (min_elbow_bend_deg): at d131958 task 17's
+# target was 5.6 deg from it and task 93's 10.4; the loop stalled there.
+# Both are drawn again; no other task changes.
+min_elbow_bend_deg: 15.0
 stop_when_converged_for: 3.0
 rod_limits:
   damping_time_constant: 0.0048

@@ -2,7 +2,9 @@
 list field with ``!DeterministicVector {value: []}`` (random-100's
 automatic perception crop)."""
 
+import dataclasses as dc
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +13,10 @@ from drake_shapeservo.scenario import LoadScenarioFromString
 from drake_shapeservo.sim.holding_torque import CalcTrueHoldingTorques
 from drake_shapeservo.sweep import LoadSweepSpec, TaskSampler
 from drake_shapeservo.sweep.spec import SweepSpecError
+
+RANDOM_100 = (
+    Path(__file__).resolve().parents[1] / "benchmarks" / "random-100.yaml"
+)
 
 # paper_bend's rod (L 0.5 m, radius 1 cm) holds its start with 0.35 of
 # wrist 2's rating per 100 MPa: E above about 290 MPa cannot be held.
@@ -198,4 +204,62 @@ def test_max_joint_move_is_a_positive_angle(tmp_path, move):
     path = tmp_path / "spec.yaml"
     path.write_text(f"base_scenario: paper_bend\nmax_joint_move: {move}\n")
     with pytest.raises(SweepSpecError, match="max_joint_move"):
+        LoadSweepSpec(path)
+
+
+def _ElbowFromStraightDeg(task) -> float:
+    elbow = _Scenario(task).target.q_taught[2]
+    return float(np.rad2deg(np.arcsin(abs(np.sin(elbow)))))
+
+
+def test_min_elbow_bend_redraws_a_target_at_the_straight_elbow():
+    # random-100 without its bound: task 17's target puts the elbow 5.6 deg
+    # from straight, the arm's singularity, where the closed loop stood on
+    # 93% of its frames (d131958); task 93's 10.4 deg. With the bound of
+    # 15 deg both are drawn again, and no other task changes (checked over
+    # all 100 when the bound was added; here task 16 stands for them).
+    spec, base = LoadSweepSpec(RANDOM_100)
+    assert spec.min_elbow_bend_deg == 15.0
+    free = TaskSampler(dc.replace(spec, min_elbow_bend_deg=None), base)
+    dut = TaskSampler(spec, base)
+    for k, away in ((17, 5.6), (93, 10.4)):
+        before, after = free.Sample(k), dut.Sample(k)
+        assert before.refusal is None and after.refusal is None
+        assert _ElbowFromStraightDeg(before) == pytest.approx(away, abs=0.1)
+        assert _ElbowFromStraightDeg(after) >= 15.0
+        assert before.parameters["target_grasp"].get("draws", 1) == 1
+        assert after.parameters["target_grasp"]["draws"] == 2
+    assert free.Sample(16).scenario_yaml == dut.Sample(16).scenario_yaml
+
+
+def test_min_elbow_bend_refuses_a_task_whose_every_draw_is_straight(
+    tmp_path,
+):
+    # A fixed target (the same on every draw), at the start grasp, with the
+    # bound 1 deg past its elbow's bend: every draw is refused, named.
+    text = """
+    base_scenario: paper_bend
+    num_tasks: 1
+    seed: 1
+    draws: 3
+    min_elbow_bend_deg: {bend}
+    target_grasp:
+      translation: [0.0, 0.0, 0.0]
+      rotation: !Rpy {{deg: [0.0, 0.0, 0.0]}}
+    """
+    bend = _ElbowFromStraightDeg(
+        _Sampler(tmp_path, text.format(bend=1.0)).Sample(0)
+    )
+    dut = _Sampler(tmp_path, text.format(bend=bend + 1.0)).Sample(0)
+    assert dut.refusal_type == "GraspUnreachableError"
+    assert "target_grasp: none of 3 draws was reachable" in dut.refusal
+    assert f"the elbow would be {bend:.1f} deg from straight" in dut.refusal
+    assert f"nearer than min_elbow_bend_deg {bend + 1.0:g}" in dut.refusal
+
+
+@pytest.mark.parametrize("bend", ["0.0", "-5", "90", ".nan"])
+def test_min_elbow_bend_is_an_angle_below_90_deg(tmp_path, bend):
+    path = tmp_path / "spec.yaml"
+    path.write_text(f"base_scenario: paper_bend\nmin_elbow_bend_deg: {bend}\n")
+    with pytest.raises(SweepSpecError, match="min_elbow_bend_deg"):
         LoadSweepSpec(path)

@@ -86,8 +86,9 @@ def test_the_record_keeps_every_scalar_metric_and_flat_dicts_of_them():
     assert kept["estimate_error_m.p95"] == 7e-4
     assert kept["estimate_error_m.final"] is None
     # Lists, deeper dicts and the record's own final_error are not copied.
-    assert not any(k.startswith(("final_point", "nested", "final_error"))
-                   for k in kept)
+    assert not any(
+        k.startswith(("final_point", "nested", "final_error")) for k in kept
+    )
     assert record["final_error"]["radius_m"] == 0.01
     row = RecordRow({**record, "task": 0, "parameters": {}})
     assert row["metrics.estimate_error_m.p95"] == 7e-4

@@ -61,6 +61,8 @@ class GraspUnreachableError(ShapeServoError, ValueError):
     """None of a task's grasp draws was reachable by the UR3."""
 
 
+_ELBOW = UR3_JOINT_NAMES.index("elbow_joint")
+
 SCENARIO_SEED_KEY = "seed"
 """Key of the scenario's noise seed in TaskSeed (overridden by a ``vary``
 entry for ``seed``)."""
@@ -391,7 +393,8 @@ class TaskSampler:
         """Draws grasp ``key`` and solves it to joints, nearest ``q_seed``.
 
         A pose the IK cannot reach (with spec.max_joint_move: within that
-        of every joint of ``q_seed``) is drawn again, up to spec.draws
+        of every joint of ``q_seed``; with spec.min_elbow_bend_deg: with
+        the elbow bent at least that far) is drawn again, up to spec.draws
         times in all, from the same generator.
 
         Returns:
@@ -419,9 +422,14 @@ class TaskSampler:
             if draws > 1:
                 parameters[key]["draws"] = draw
             try:
-                return X_WG, window.Solve(X_WG, q_seed=q_seed)
+                q = window.Solve(X_WG, q_seed=q_seed)
             except Ur3IkError as e:
                 unreachable = e
+                continue
+            straight = self._StraightElbow(q)
+            if straight is None:
+                return X_WG, q
+            unreachable = straight
         where = ""
         if move is not None:
             where = (
@@ -437,6 +445,22 @@ class TaskSampler:
             f"{key}: none of {draws} draws was reachable{where}; the last: "
             f"{unreachable}"
         ) from unreachable
+
+    def _StraightElbow(self, q: np.ndarray) -> GraspUnreachableError | None:
+        """Why q's elbow is too near straight for spec.min_elbow_bend_deg,
+        or None."""
+        bend = self._spec.min_elbow_bend_deg
+        if bend is None:
+            return None
+        elbow = float(q[_ELBOW])
+        away = np.rad2deg(np.arcsin(min(1.0, abs(np.sin(elbow)))))
+        if away >= bend:
+            return None
+        return GraspUnreachableError(
+            f"the elbow would be {away:.1f} deg from straight (q_elbow "
+            f"{np.rad2deg(elbow):.1f} deg), nearer than min_elbow_bend_deg "
+            f"{bend:g}: the arm's singularity at the edge of its reach"
+        )
 
     def _SampleClamp(
         self,

@@ -214,6 +214,14 @@ class SweepSpec:
         target the IK reaches only on another configuration (the elbow
         would have to be straighter than straight on the start's) is
         one it cannot reach.
+      min_elbow_bend_deg: if set, deg, in (0, 90): every grasp's elbow is
+        bent at least this far from straight (|sin q_elbow| at least its
+        sine), and a pose nearer straight is drawn again like an
+        unreachable one. A straight elbow is the arm's singularity at the
+        edge of its reach: differential IK cannot push the grasp further
+        out there, so a target at it stalls the loop (random-100's task 17
+        at d131958: its target's elbow 5.6 deg from straight, stood there
+        on 93% of frames).
       rod_limits: what every task's rod must satisfy beyond the ranges of
         its ``rod.*`` keys (RodLimits).
       holding: if set, every task's holding torques are recorded and a
@@ -243,6 +251,7 @@ class SweepSpec:
     target_grasp: Transform | None = None
     draws: int = 1
     max_joint_move: float | None = None
+    min_elbow_bend_deg: float | None = None
     rod_limits: RodLimits | None = None
     holding: HoldingLimits | None = None
     clamp: ClampPlacement | None = None
@@ -362,6 +371,12 @@ def CheckSweepSpec(spec: SweepSpec, base: Scenario, *, where: str) -> None:
         move is None or (np.isfinite(move) and move > 0),
         "max_joint_move",
         f"{move} must be a finite angle > 0 rad (or unset).",
+    )
+    bend = spec.min_elbow_bend_deg
+    need(
+        bend is None or (np.isfinite(bend) and 0.0 < bend < 90.0),
+        "min_elbow_bend_deg",
+        f"{bend} must be an angle in (0, 90) deg (or unset).",
     )
     ratio = None if spec.holding is None else spec.holding.max_torque_ratio
     need(
