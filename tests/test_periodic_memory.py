@@ -5,13 +5,13 @@ import copy
 import dataclasses
 
 import numpy as np
+import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem
 
 from drake_shapeservo.common.memory import (
-    DeclareMemoryAbstractOutputPort,
-    DeclareMemoryVectorOutputPort,
+    DeclareMemoryOutputPort,
     DeclarePeriodicMemory,
     ImmutableMemory,
     ReadMemory,
@@ -49,11 +49,11 @@ class _Reporter(_Counter):
         super().__init__(period=0.1, offset=0.0)
         self.unused = self.DeclareVectorInputPort("unused", 1)
         self.reads = 0
-        self.counts = DeclareMemoryVectorOutputPort(
-            self, self.index, "counts", 4, self._Read
+        self.counts = DeclareMemoryOutputPort(
+            self, self.index, "counts", self._Read, size=4
         )
-        self.times = DeclareMemoryAbstractOutputPort(
-            self, self.index, "times", (), lambda m: m.times
+        self.times = DeclareMemoryOutputPort(
+            self, self.index, "times", lambda m: m.times, model_value=()
         )
 
     def _Read(self, memory):
@@ -116,3 +116,12 @@ def test_memory_ports_report_their_field_and_depend_on_the_memory_alone():
     simulator.AdvanceTo(0.25)
     np.testing.assert_array_equal(system.counts.Eval(context), [3] * 4)
     assert system.reads == reads + 1
+
+
+def test_a_memory_port_is_a_vector_or_an_abstract_one_not_both():
+    system = _Counter(period=1.0, offset=0.0)
+    for kwargs in ({}, {"size": 1, "model_value": 0}):
+        with pytest.raises(TypeError, match="port 'x': give size"):
+            DeclareMemoryOutputPort(
+                system, system.index, "x", lambda m: m.count, **kwargs
+            )

@@ -11,9 +11,8 @@ update. This module holds what they share:
 - :func:`DeclarePeriodicMemory`, which declares the state and the update
   that replaces it, periodic and the same as a forced event;
 - :func:`ReadMemory`, the memory in a context;
-- :func:`DeclareMemoryVectorOutputPort` and
-  :func:`DeclareMemoryAbstractOutputPort`, an output port that reports one
-  field of the memory, depending on the memory alone.
+- :func:`DeclareMemoryOutputPort`, an output port that reports one field
+  of the memory, depending on the memory alone.
 """
 
 from __future__ import annotations
@@ -95,67 +94,57 @@ def ReadMemory(context: Context, index: AbstractStateIndex):
     return context.get_abstract_state(index).get_value()
 
 
-def DeclareMemoryVectorOutputPort(
+def DeclareMemoryOutputPort(
     system: LeafSystem,
     index: AbstractStateIndex,
     name: str,
-    size: int,
     read: Callable,
+    *,
+    size: int | None = None,
+    model_value=None,
 ) -> OutputPort:
-    """Declares a vector output port reporting ``read(memory)``.
+    """Declares an output port reporting ``read(memory)``: a vector port of
+    ``size`` entries, or an abstract one of ``model_value``'s type.
 
     Args:
         system: the LeafSystem, during its construction.
         index: its memory (DeclarePeriodicMemory's result).
         name: the port's name.
-        size: the port's size; ``read`` returns an array of that many
-            entries (any shape: it is flattened).
-        read: the port's value from the memory, without side effects.
+        read: the port's value from the memory, without side effects: an
+            array of ``size`` entries (any shape: it is flattened), or a
+            value of ``model_value``'s type.
+        size: the vector port's size.
+        model_value: the abstract port's model value (its allocation).
 
     Returns:
         The port. Its only prerequisite is the memory, so it is not
         recomputed when an input changes between updates.
+
+    Raises:
+        TypeError: neither or both of ``size`` and ``model_value`` given.
     """
+    if (size is None) == (model_value is None):
+        raise TypeError(
+            f"port '{name}': give size (a vector port) or model_value (an "
+            "abstract one), not both or neither."
+        )
+    ticket = {system.abstract_state_ticket(index)}
+    if size is not None:
 
-    def Calc(context: Context, output: BasicVector) -> None:
-        output.SetFromVector(np.reshape(read(ReadMemory(context, index)), -1))
+        def CalcVector(context: Context, output: BasicVector) -> None:
+            value = read(ReadMemory(context, index))
+            output.SetFromVector(np.reshape(value, -1))
 
-    return system.DeclareVectorOutputPort(
-        name,
-        int(size),
-        Calc,
-        prerequisites_of_calc={system.abstract_state_ticket(index)},
-    )
+        return system.DeclareVectorOutputPort(
+            name, int(size), CalcVector, prerequisites_of_calc=ticket
+        )
 
-
-def DeclareMemoryAbstractOutputPort(
-    system: LeafSystem,
-    index: AbstractStateIndex,
-    name: str,
-    model_value,
-    read: Callable,
-) -> OutputPort:
-    """Declares an abstract output port reporting ``read(memory)``.
-
-    Args:
-        system: the LeafSystem, during its construction.
-        index: its memory (DeclarePeriodicMemory's result).
-        name: the port's name.
-        model_value: a value of the port's type (its allocation).
-        read: the port's value from the memory, of ``model_value``'s type,
-            without side effects.
-
-    Returns:
-        The port, depending on the memory alone (see
-        DeclareMemoryVectorOutputPort).
-    """
-
-    def Calc(context: Context, output: AbstractValue) -> None:
+    def CalcValue(context: Context, output: AbstractValue) -> None:
         output.set_value(read(ReadMemory(context, index)))
 
     return system.DeclareAbstractOutputPort(
         name,
         alloc=lambda: AbstractValue.Make(model_value),
-        calc=Calc,
-        prerequisites_of_calc={system.abstract_state_ticket(index)},
+        calc=CalcValue,
+        prerequisites_of_calc=ticket,
     )

@@ -25,8 +25,7 @@ from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
 from drake_shapeservo.common.memory import (
-    DeclareMemoryAbstractOutputPort,
-    DeclareMemoryVectorOutputPort,
+    DeclareMemoryOutputPort,
     DeclarePeriodicMemory,
     ImmutableMemory,
     ReadMemory,
@@ -154,19 +153,19 @@ class ArcEstimator(LeafSystem):
             offset=offset,
             step=self._NextMemory,
         )
-        self._feature_port = DeclareMemoryVectorOutputPort(
+        self._feature_port = DeclareMemoryOutputPort(
             self,
             self._state_index,
             "shape_feature",
-            NUM_ARC_FEATURES,
             lambda memory: memory.y,
+            size=NUM_ARC_FEATURES,
         )
-        self._status_port = DeclareMemoryAbstractOutputPort(
+        self._status_port = DeclareMemoryOutputPort(
             self,
             self._state_index,
             "fit_status",
-            FitStatus(),
             lambda memory: memory.status,
+            model_value=FitStatus(),
         )
 
     @property

@@ -25,8 +25,7 @@ from pydrake.systems.framework import (
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
 from drake_shapeservo.common.memory import (
-    DeclareMemoryAbstractOutputPort,
-    DeclareMemoryVectorOutputPort,
+    DeclareMemoryOutputPort,
     DeclarePeriodicMemory,
     ImmutableMemory,
     ReadMemory,
@@ -185,19 +184,19 @@ class CentrelineEstimator(LeafSystem):
             offset=offset,
             step=self._NextMemory,
         )
-        self._centreline_port = DeclareMemoryVectorOutputPort(
+        self._centreline_port = DeclareMemoryOutputPort(
             self,
             self._state_index,
             "centreline",
-            size,
             lambda memory: memory.points,
+            size=size,
         )
-        self._status_port = DeclareMemoryAbstractOutputPort(
+        self._status_port = DeclareMemoryOutputPort(
             self,
             self._state_index,
             "centreline_status",
-            FitStatus(),
             lambda memory: memory.status,
+            model_value=FitStatus(),
         )
 
     @property

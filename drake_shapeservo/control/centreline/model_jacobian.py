@@ -29,8 +29,7 @@ from pydrake.systems.framework import (
 from drake_shapeservo.common.arc_feature import NUM_TWIST
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.memory import (
-    DeclareMemoryAbstractOutputPort,
-    DeclareMemoryVectorOutputPort,
+    DeclareMemoryOutputPort,
     DeclarePeriodicMemory,
     ImmutableMemory,
     ReadMemory,
@@ -192,26 +191,26 @@ class ModelShapeJacobian(LeafSystem):
             offset=offset,
             step=self._NextMemory,
         )
-        self._J_port = DeclareMemoryVectorOutputPort(
+        self._J_port = DeclareMemoryOutputPort(
             self,
             self._state_index,
             "shape_jacobian",
-            rows * NUM_TWIST,
             lambda memory: memory.jacobian,
+            size=rows * NUM_TWIST,
         )
-        self._points_port = DeclareMemoryVectorOutputPort(
+        self._points_port = DeclareMemoryOutputPort(
             self,
             self._state_index,
             "model_centreline",
-            rows,
             lambda memory: memory.points,
+            size=rows,
         )
-        self._status_port = DeclareMemoryAbstractOutputPort(
+        self._status_port = DeclareMemoryOutputPort(
             self,
             self._state_index,
             "jacobian_status",
-            ModelJacobianStatus(),
             lambda memory: memory.status,
+            model_value=ModelJacobianStatus(),
         )
 
     @property
