@@ -691,3 +691,33 @@ def test_inputs_may_be_object_arrays():
     )
     assert model.direction() == 1
     np.testing.assert_allclose(model.arc_length(), 2.0, rtol=1e-12)
+
+
+def test_the_default_initial_tolerance_grows_with_the_fitted_radius():
+    from drake_shapeservo.control.jacobian.arc_model import (
+        InitialStateTolerance,
+    )
+
+    def Y(r):
+        return np.r_[r, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+
+    assert InitialStateTolerance(Y(0.08)) == pytest.approx(0.03)
+    assert InitialStateTolerance(Y(0.12)) == pytest.approx(0.03)
+    assert InitialStateTolerance(Y(0.205)) == pytest.approx(0.05125)
+    # random-100's task 13: F 4.2 cm off a 0.205 m circle is an elastica's
+    # clamp, accepted by default; 5.2 cm is refused, with the tolerance.
+    r = 0.205
+    truth = _PlanarModel(p_WF=[r, 0.0, 0.0], arc_length=2.0 * r)
+    y = np.r_[r, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    X_WE0 = truth.PoseFromShape(y)
+    phis = np.linspace(0.0, 2.0, 52)[1:-1]
+    points = r * np.column_stack([np.cos(phis), np.sin(phis), np.zeros(50)])
+    ArcShapeModel.FromInitialState(points, y, X_WE0, [r, 0.0, 0.042])
+    with pytest.raises(
+        InfeasibleShapeError, match=r"F is 0\.0520 m .*\(tol 0\.05125 m\)"
+    ):
+        ArcShapeModel.FromInitialState(points, y, X_WE0, [r, 0.0, 0.052])
+    with pytest.raises(InfeasibleShapeError, match=r"\(tol 0\.04 m\)"):
+        ArcShapeModel.FromInitialState(
+            points, y, X_WE0, [r, 0.0, 0.042], tol=0.04
+        )

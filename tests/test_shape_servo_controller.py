@@ -302,9 +302,10 @@ def test_no_model_before_a_valid_frame():
     V, status = _Step(dut, context)
     assert status.held and not status.model_initialized
     assert dut.GetModel(context) is None
-    # An initial frame whose G is off the fitted circle is refused.
+    # An initial frame whose G is off the fitted circle (by more than the
+    # tolerance: 5 cm at the scene's r = 0.2 m) is refused.
     X_off = RigidTransform(
-        scene.X_WE.rotation(), scene.X_WE.translation() + [0.0, 0.0, 0.05]
+        scene.X_WE.rotation(), scene.X_WE.translation() + [0.0, 0.0, 0.06]
     )
     _FixInputs(dut, context, scene, X_WE=X_off)
     V, status = _Step(dut, context)

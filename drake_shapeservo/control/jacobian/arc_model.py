@@ -116,6 +116,34 @@ def BodyRotation(y: np.ndarray, p_WG: np.ndarray) -> RotationMatrix:
     return RotationMatrix(np.column_stack([X_B, np.cross(n, X_B), n]))
 
 
+INITIAL_TOLERANCE_M = 0.03
+"""The least distance of F or G from the first fitted circle that the arc
+model accepts, m (see InitialStateTolerance)."""
+
+INITIAL_TOLERANCE_PER_RADIUS = 0.25
+"""The tolerance's growth with the fitted radius (see
+InitialStateTolerance)."""
+
+
+def InitialStateTolerance(y0: np.ndarray) -> float:
+    """How far F and G may lie from the first fitted circle, m:
+    max(INITIAL_TOLERANCE_M, INITIAL_TOLERANCE_PER_RADIUS r0).
+
+    A clamped rod is an elastica, not an arc, and how far its clamped end
+    lies off the arc that fits it best grows with the rod: 1.5 cm on
+    paper_bend's rod (r0 about 0.16 m), 4.2 cm on random-100's task 13
+    (L 0.68 m, E 147 MPa, r0 0.205 m), which a fixed 3 cm refused, holding
+    the loop for the whole run (docs/design.md 2.4). A quarter of the
+    radius still refuses a fit that does not belong to the rod (its ends
+    a large share of the circle away).
+
+    Args:
+        y0: the fitted shape feature [r, p_C, n] (its radius is used).
+    """
+    y0 = _CheckY(y0)
+    return max(INITIAL_TOLERANCE_M, INITIAL_TOLERANCE_PER_RADIUS * y0[RADIUS])
+
+
 class ArcShapeModel(ImplicitShapeModel):
     """Implicit model h(y, X_WE) = 0 of a rod bent along a circular arc.
 
@@ -185,7 +213,7 @@ class ArcShapeModel(ImplicitShapeModel):
         p_WF: np.ndarray,
         *,
         min_fraction: float = 0.75,
-        tol: float = 0.03,
+        tol: float | None = None,
     ) -> ArcShapeModel:
         """Builds the model from the first fitted arc and gripper pose.
 
@@ -206,7 +234,8 @@ class ArcShapeModel(ImplicitShapeModel):
             X_WE0: Gripper pose at start-up (its origin is G).
             p_WF: Clamped end F in W, metres.
             min_fraction: See :func:`DetectDirection`.
-            tol: Largest distance (metres) of F and G from the fitted circle.
+            tol: Largest distance (metres) of F and G from the fitted
+                circle; None: :func:`InitialStateTolerance` of the fit.
 
         Raises:
             ShapeFeatureError: y0 malformed.
@@ -216,12 +245,14 @@ class ArcShapeModel(ImplicitShapeModel):
         y0 = _CheckY(y0)
         p_WG0 = X_WE0.translation()
         p_WF = np.asarray(p_WF, dtype=float)
+        tol = InitialStateTolerance(y0) if tol is None else float(tol)
         for name, p in (("F", p_WF), ("G", p_WG0)):
             dist = _DistanceToCircle(y0, p)
             if dist > tol:
                 raise InfeasibleShapeError(
                     f"{name} is {dist:.4f} m from the fitted circle (tol "
-                    f"{tol} m): the initial fit does not match the rod ends."
+                    f"{tol:.4g} m): the initial fit does not match the rod "
+                    "ends."
                 )
         p_WF = _ClosestPointOnCircle(y0, p_WF)
         s = DetectDirection(
