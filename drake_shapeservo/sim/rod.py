@@ -28,6 +28,8 @@ frame is the rod end frame at G. Drake accepts the massless intermediate
 bodies (they have massive outboard bodies), but rejects a massless terminal
 body (its mass matrix block is singular), so the end body gets a tiny mass
 and inertia (1e-3 of a segment's mass, a sphere of the rod's radius).
+`AddRodGraspWeld` welds a grasp adapter to it, whose rotational inertia
+keeps SAP's weld stiff (`GRASP_ADAPTER_ROTATIONAL_INERTIA`).
 
 Frames: segment i's body frame has its origin at node i on the centreline
 and z along the segment (towards G). F: origin at the clamped end, z the
@@ -54,6 +56,7 @@ from pydrake.multibody.tree import (
     RevoluteSpring,
     RigidBody,
     SpatialInertia,
+    UnitInertia,
 )
 from pydrake.systems.framework import Context
 
@@ -346,6 +349,52 @@ def _RegisterSegmentVisuals(
         )
 
 
+GRASP_ADAPTER_ROTATIONAL_INERTIA = 2.0e-3
+"""Rotational inertia [kg m^2] about G of the grasp adapter (isotropic).
+
+SAP makes a weld near-rigid with a regularisation proportional to the
+held bodies' mobility (its Delassus estimate, one number for all six
+equations of the weld, so rotational mobility softens translation too;
+beta = 0.1, not exposed in pydrake 1.51.1) and to h^2. The rod's end body
+has ~1e-10 kg m^2 of its own; what resists its rotation is node N's
+implicit joint damping, h d = h tau 2 k_b (7.8e-5 kg m^2 for a 6 mm rod
+at h = 2 ms). So the weld gave in proportion to the end reaction: 7.5 mm
+under 73 N (shape-30 task 13 held at its taught q; the 1 cm a closed loop
+reached there is that: 10 mm under 94 N), 2.1 mm under 108 N (the
+default rod pulled to a 0.9 L chord, world-fixed grasp), and it halved
+with h. The end body's mass hardly mattered (1000 times heavier: 2.1 ->
+1.96 mm); rotational inertia at G does: 1e-4 / 1e-3 / 1e-2 kg m^2 gave
+3.0 / 0.60 / 0.10 mm at task 13. With 2e-3 kg m^2: 0.35 mm there, 0.41 mm
+for the default rod at 108 N, 0.07 mm at paper_bend (was 0.32 mm).
+
+The adapter is welded to the end body by a tree weld (exact), its centre
+of mass at G, and has the end body's mass (milligrams: its weight is
+below 1e-4 N), so neither the rod's rest shape (a load on a held end
+only changes the grasp's reaction) nor the UR3's holding torques change
+(tests/test_grasp_weld.py). Dynamically it is part of the gripper, +2e-3
+kg m^2 about G (the wrist's own is ~5e-4 kg m^2 about the last axis; the
+servos are overdamped, their pole kp / kd unchanged): paper_bend's loop
+converges at 4.50 s instead of 4.63 s, its final errors within 0.06 mm
+and 0.004 deg of before. docs/design.md 3, 7.
+"""
+
+
+def _AddGraspAdapter(plant: MultibodyPlant, rod_model: RodModel) -> RigidBody:
+    """Welds the grasp adapter (GRASP_ADAPTER_ROTATIONAL_INERTIA) to the
+    rod's end body, its centre of mass at G."""
+    m = rod_model.end_body.default_mass()
+    g = GRASP_ADAPTER_ROTATIONAL_INERTIA / m  # unit inertia [m^2]
+    adapter = plant.AddRigidBody(
+        f"{rod_model.end_body.name()}_grasp_adapter",
+        rod_model.model_instance,
+        SpatialInertia(m, np.zeros(3), UnitInertia(g, g, g)),
+    )
+    plant.WeldFrames(
+        rod_model.end_body.body_frame(), adapter.body_frame(), RigidTransform()
+    )
+    return adapter
+
+
 def AddRodGraspWeld(
     plant: MultibodyPlant,
     rod_model: RodModel,
@@ -360,6 +409,8 @@ def AddRodGraspWeld(
             discrete_contact_approximation="sap")).
         rod_model: The rod, from `AddRod` on this plant.
         grasp_frame: The frame holding the rod (e.g. the gripper frame E).
+            A grasp adapter (`GRASP_ADAPTER_ROTATIONAL_INERTIA`) is welded
+            to the rod's end body first, so that the SAP weld holds.
             If it is fixed on the world body, a tiny anchor body welded to
             the world is added to the rod's model instance to carry the
             constraint (a world-body weld constraint crashes pydrake 1.51).
@@ -391,6 +442,7 @@ def AddRodGraspWeld(
         )
     if X_GraspRodEnd is None:
         X_GraspRodEnd = RigidTransform()
+    _AddGraspAdapter(plant, rod_model)
     body_A = grasp_frame.body()
     X_AP = grasp_frame.GetFixedPoseInBodyFrame() @ X_GraspRodEnd
     if body_A.index() == plant.world_body().index():
