@@ -393,6 +393,6 @@ def test_welded_rod_rests_at_the_static_equilibrium(grasp_on_world):
     gap = np.linalg.norm(
         rod.CalcEndPose(plant, context).translation() - X_WG.translation()
     )
-    assert gap < 1e-3  # SAP's weld is near-rigid: ~0.4 mm at ~22 N.
+    assert gap < 1e-3  # SAP's weld is near-rigid: ~0.08 mm at ~22 N.
     np.testing.assert_allclose(centerline, equilibrium.centerline, atol=1e-3)
     assert np.abs(plant.GetVelocities(context)).max() < 1e-4
