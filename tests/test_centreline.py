@@ -547,7 +547,11 @@ def shape30_clutter_frame():
     )
 
     spec_file = Path(__file__).parents[1] / "benchmarks/shape-30-model.yaml"
-    task = TaskSampler(*LoadSweepSpec(spec_file)).Sample(3)
+    spec, base = LoadSweepSpec(spec_file)
+    # The target as drawn before shape-30 kept targets on the start's arm
+    # configuration (4c94d5b redraws it): only its frame matters here.
+    spec = dc.replace(spec, max_joint_move=None, holding=None)
+    task = TaskSampler(spec, base).Sample(3)
     scenario = LoadScenarioFromString(
         task.scenario_yaml, ScenarioName(task.scenario_yaml)
     )
