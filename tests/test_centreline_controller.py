@@ -32,7 +32,10 @@ from drake_shapeservo.control.centreline.law import (
 )
 from drake_shapeservo.control.law import ServoLimits
 from drake_shapeservo.control.pose_integrator import IntegratePose
-from drake_shapeservo.scenario.controller import ControllerConfig
+from drake_shapeservo.scenario.controller import (
+    ControllerConfig,
+    ControllerConfigError,
+)
 
 M = 4
 L = 0.5
@@ -212,7 +215,9 @@ def test_adaptive_mode_learns_what_the_model_gets_wrong():
     wrong = 0.6 * A  # a model 40 % too weak
     target = _Reachable([0.1, 0.05, 0], [0.03, -0.02, 0.01])
     desired = _Points(A, s0, target)
-    config = _Config("model_adaptive", broyden_forgetting=1.0)
+    config = _Config(
+        "model_adaptive", broyden_forgetting=1.0, broyden_memory_time=math.inf
+    )
     dut = CentrelineServoController(config, length_scale=L)
     statuses, _, context = _Run(dut, A, s0, desired, J_model=wrong, steps=250)
     assert statuses[-1].jacobian_updates > 5
@@ -224,6 +229,49 @@ def test_adaptive_mode_learns_what_the_model_gets_wrong():
     assert np.linalg.norm((wrong + D - A) @ d) < 0.1 * np.linalg.norm(
         (wrong - A) @ d
     )
+
+
+def test_the_correction_decays_between_updates():
+    A, s0 = _Plant(2)
+    wrong = 0.6 * A
+    target = _Reachable([0.1, 0.05, 0], [0.03, -0.02, 0.01])
+    desired = _Points(A, s0, target)
+    tau = 0.5
+    config = _Config(
+        "model_adaptive", broyden_forgetting=1.0, broyden_memory_time=tau
+    )
+    dut = CentrelineServoController(config, length_scale=L)
+    statuses, X, context = _Run(dut, A, s0, desired, J_model=wrong, steps=150)
+    # It learned on the way and converged; then no motion, no update.
+    assert statuses[-1].jacobian_updates > 5
+    assert statuses[-1].max_point_error < 1e-2 * statuses[0].max_point_error
+    D = dut.GetLearnedJacobian(context).copy()
+    assert np.linalg.norm(D) > 0
+    # One more update without motion: D shrinks by exp(-period / tau).
+    t = 150 * dut.period
+    context.SetTime(t)
+    _Fix(
+        dut,
+        context,
+        points=_Points(A, s0, X),
+        desired=desired,
+        X=X,
+        status=_Status(t),
+        J=wrong,
+    )
+    _, status = _Step(dut, context)
+    assert status.jacobian_updates == statuses[-1].jacobian_updates
+    np.testing.assert_allclose(
+        dut.GetLearnedJacobian(context),
+        math.exp(-dut.period / tau) * D,
+        rtol=1e-12,
+    )
+
+
+@pytest.mark.parametrize("tau", [0.0, -1.0, math.nan])
+def test_the_memory_time_is_positive(tau):
+    with pytest.raises(ControllerConfigError, match="broyden_memory_time"):
+        _Config("model_adaptive", broyden_memory_time=tau).Validate()
 
 
 def test_small_motions_and_invalid_frames_make_no_update():

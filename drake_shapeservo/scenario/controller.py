@@ -116,6 +116,12 @@ class ControllerConfig:
       broyden_forgetting: model_adaptive: the share of the online
         correction (J - J_model) kept per Broyden update, in (0, 1]; 1
         keeps it for good, smaller values blend back towards the model.
+      broyden_memory_time: model_adaptive: between updates the correction
+        decays as exp(-dt / this), s (inf: it never decays). Updates need
+        the grasp to move; near the target it hardly does, so without a
+        decay a correction learned far away stays, and on a near-taut rod
+        (shape-30 task 13, on the stiff grasp weld) it drove the loop away
+        from a target the model alone reaches to 0.4 mm.
       broyden_min_motion: a Broyden update needs the grasp to have moved
         at least this far since the last one, m, as the norm of
         ``[l dtheta; dp]`` with l the rod length (a turn of 1 rad counts
@@ -150,6 +156,7 @@ class ControllerConfig:
     jacobian_period: float = 0.1
     broyden_forgetting: float = 0.98
     broyden_min_motion: float = 0.01
+    broyden_memory_time: float = 2.0
     exploration_linear_step: float = 0.01
     exploration_angular_step: float = 0.1
     exploration_settle: float = 0.3
@@ -257,6 +264,14 @@ class ControllerConfig:
                 raise ControllerConfigError(
                     field, f"must be finite and > 0; got {value!r}."
                 )
+        if not (
+            _IsReal(self.broyden_memory_time) and self.broyden_memory_time > 0
+        ):
+            raise ControllerConfigError(
+                "broyden_memory_time",
+                f"must be > 0 s (inf: no decay); got "
+                f"{self.broyden_memory_time!r}.",
+            )
         for field in ("centreline_damping", "exploration_settle"):
             value = getattr(self, field)
             if not (_IsReal(value) and 0.0 <= value < math.inf):

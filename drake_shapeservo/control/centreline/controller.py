@@ -464,10 +464,25 @@ class CentrelineServoController(LeafSystem):
             )
         if self._mode == "model":
             return sample.J_model, memory
+        if self._mode == "model_adaptive":
+            memory = self._Decay(sample, memory)
         memory = self._Learn(sample, memory)
         if self._mode == "model_adaptive":
             return sample.J_model + memory.learned, memory
         return memory.learned, memory
+
+    def _Decay(self, sample: _Sample, memory: _Memory) -> _Memory:
+        """The memory with the correction D decayed by exp(-dt / tau) since
+        the previous update (tau: broyden_memory_time)."""
+        if memory.last_pose is None or memory.learned is None:
+            return memory
+        dt = sample.t - memory.last_pose[0]
+        tau = self._config.broyden_memory_time
+        if not dt > 0 or math.isinf(tau):
+            return memory
+        return dataclasses.replace(
+            memory, learned=math.exp(-dt / tau) * memory.learned
+        )
 
     def _Learn(self, sample: _Sample, memory: _Memory) -> _Memory:
         """The memory after Broyden's update from the last pair to this
