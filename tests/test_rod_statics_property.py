@@ -338,8 +338,9 @@ def _CheckHeld(setup: _Setup, solution) -> dict:
     held = _HoldInPlant(setup, solution.q)
     # SAP's weld is a regularised constraint: within the first 10 ms it
     # gives under the end reaction (0.24 to 6.1 mm over 40 sampled rest
-    # shapes at h = 2 ms: the light rod end sets the regularisation, not
-    # the statics), and the rod follows its end, more and more slowly
+    # shapes at h = 2 ms, measured before the grasp adapter of sim/rod.py
+    # cut the give 5-20x: the rod end's mobility sets the regularisation,
+    # not the statics), and the rod follows its end, more and more slowly
     # where it is soft (a near-taut planar S: 0.64 mm at G, 2.8 mm along
     # the rod, settling over ~1 s). So the rest shape is held if, once the
     # rod has followed that give, it moves by less than 1 mm, comes to

@@ -411,7 +411,9 @@ def test_the_sap_plant_settles_by_the_jacobian():
     # gives under the end reaction, so the end moves by a little less
     # than the weld: against the twist the end did make, J V is within
     # 0.13 % (1 mm) and 0.09 % (1 mrad) of the plant's change, the second
-    # order of the step; against the weld's twist within 0.8 % and 1.4 %.
+    # order of the step; against the weld's twist within 0.8 % and 1.4 %
+    # (both measured before the grasp adapter of sim/rod.py stiffened the
+    # weld 5-20x; the test's bounds hold either way).
     config, X_WF, X_WG, gravity, solution = _Case("paper_bend")
     dut = CalcRodShapeJacobian(config, X_WF, solution, gravity=gravity)
     s = dut.arc_lengths
