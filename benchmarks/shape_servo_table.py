@@ -137,15 +137,24 @@ def _MetricValues(records: dict[int, dict], key: str) -> list[float]:
     return [v for v in values if v is not None]
 
 
-def SpeedUp(rows: list[dict], fast: str, slow: str) -> float | None:
-    """How many times faster variant ``fast`` converges than ``slow``: the
-    ratio of their median convergence times (None without both)."""
-    by = {row["variant"]: row for row in rows}
-    if fast not in by or slow not in by:
-        return None
-    a = by[fast]["convergence_time_median_s"]
-    b = by[slow]["convergence_time_median_s"]
-    return None if a is None or b is None or a <= 0 else b / a
+def SpeedUp(
+    fast: dict[int, dict], slow: dict[int, dict]
+) -> tuple[float, int] | None:
+    """How many times faster the variant of records ``fast`` converges than
+    that of ``slow``: the median over the tasks both converged on of the
+    ratio of their convergence times, and how many tasks that is (None
+    without any), so that neither side is timed on tasks of its own."""
+    ratios = []
+    for k in sorted(fast.keys() & slow.keys()):
+        times = [
+            _Finite(r.get("convergence_time_s"))
+            if r.get("outcome") == "converged"
+            else None
+            for r in (fast[k], slow[k])
+        ]
+        if None not in times and times[0] > 0:
+            ratios.append(times[1] / times[0])
+    return (float(np.median(ratios)), len(ratios)) if ratios else None
 
 
 def WinsOverArc(records: dict[int, dict], arc: dict[int, dict]) -> list[int]:
@@ -183,19 +192,36 @@ def _Cell(value) -> str:
     return str(value)
 
 
-def ToMarkdown(rows: list[dict]) -> str:
+def SpeedUpLines(variants: dict[str, dict[int, dict]]) -> list[str]:
+    """The model-based variants' speed-up over broyden, a line each."""
+    lines = []
+    for fast in ("model", "model_adaptive"):
+        if fast not in variants or BROYDEN_LABEL not in variants:
+            continue
+        speed = SpeedUp(variants[fast], variants[BROYDEN_LABEL])
+        if speed is not None:
+            ratio, count = speed
+            lines.append(
+                f"{fast} converges {ratio:.2f}x as fast as {BROYDEN_LABEL} "
+                f"(median ratio of convergence times over the {count} "
+                "tasks both converged on)."
+            )
+    return lines
+
+
+def ToMarkdown(rows: list[dict], notes: list[str] = ()) -> str:
     head = [
         "variant",
         "tasks",
         "success",
         "success rate",
         "true-shape error median [mm]",
-        "p95 [mm]",
+        "true-shape error p95 [mm]",
         "measured",
         "convergence median [s]",
-        "p95 [s]",
+        "convergence p95 [s]",
         "estimate error median [mm]",
-        "p95 [mm]",
+        "estimate error p95 [mm]",
         "succeeds where arc fails (tasks)",
     ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -214,13 +240,7 @@ def ToMarkdown(rows: list[dict]) -> str:
         "percentiles); it includes each task's clamp fault, since the "
         "estimate is anchored at the clamp the controller believes."
     )
-    for fast in ("model", "model_adaptive"):
-        ratio = SpeedUp(rows, fast, BROYDEN_LABEL)
-        if ratio is not None:
-            lines.append(
-                f"{fast} converges {ratio:.2f}x as fast as {BROYDEN_LABEL} "
-                "(median convergence times)."
-            )
+    lines.extend(notes)
     return "\n".join(lines) + "\n"
 
 
@@ -262,7 +282,7 @@ def main(argv=None) -> int:
         for label, d in _ParseVariants(args.variants).items()
     }
     rows = Table(variants)
-    markdown = ToMarkdown(rows)
+    markdown = ToMarkdown(rows, SpeedUpLines(variants))
     if args.output is not None:
         args.output.mkdir(parents=True, exist_ok=True)
         (args.output / "shape_servo_table.md").write_text(markdown)

@@ -721,3 +721,22 @@ def test_the_default_initial_tolerance_grows_with_the_fitted_radius():
         ArcShapeModel.FromInitialState(
             points, y, X_WE0, [r, 0.0, 0.042], tol=0.04
         )
+
+
+def test_the_initial_tolerance_is_capped_for_a_nearly_straight_rod():
+    from drake_shapeservo.control.jacobian.arc_model import (
+        InitialStateTolerance,
+    )
+
+    # A fitted radius has no bound (a rod near straight): the tolerance
+    # stops at 6 cm, so a fit 20 cm off the rod's clamp is still refused.
+    r = 2.0
+    y = np.r_[r, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    assert InitialStateTolerance(y) == pytest.approx(0.06)
+    truth = _PlanarModel(p_WF=[r, 0.0, 0.0], arc_length=0.25 * r)
+    X_WE0 = truth.PoseFromShape(y)
+    phis = np.linspace(0.0, 0.25, 52)[1:-1]
+    points = r * np.column_stack([np.cos(phis), np.sin(phis), np.zeros(50)])
+    ArcShapeModel.FromInitialState(points, y, X_WE0, [r, 0.0, 0.059])
+    with pytest.raises(InfeasibleShapeError, match=r"\(tol 0\.06 m\)"):
+        ArcShapeModel.FromInitialState(points, y, X_WE0, [r, 0.0, 0.2])

@@ -268,6 +268,40 @@ def test_the_correction_decays_between_updates():
     )
 
 
+def test_the_correction_decays_through_held_updates_too():
+    A, s0 = _Plant(2)
+    target = _Reachable([0.1, 0.05, 0], [0.03, -0.02, 0.01])
+    desired = _Points(A, s0, target)
+    tau = 0.5
+    config = _Config(
+        "model_adaptive", broyden_forgetting=1.0, broyden_memory_time=tau
+    )
+    dut = CentrelineServoController(config, length_scale=L)
+    # Frames 100-109 invalid: the controller holds, then resumes.
+    gap = set(range(100, 110))
+    statuses, _, context = _Run(
+        dut, A, s0, desired, J_model=0.6 * A, steps=110, invalid=gap
+    )
+    assert all(statuses[k].held for k in gap)
+    held_D = dut.GetLearnedJacobian(context).copy()
+    assert np.linalg.norm(held_D) > 0
+    # Held updates leave D as the last valid one left it ...
+    _, _, before = _Run(dut, A, s0, desired, J_model=0.6 * A, steps=100)
+    np.testing.assert_array_equal(dut.GetLearnedJacobian(before), held_D)
+    # ... and the next valid update decays it for the whole gap (11
+    # periods since the last decay at frame 99), with no Broyden update
+    # (the grasp stood still while held).
+    statuses, _, after = _Run(
+        dut, A, s0, desired, J_model=0.6 * A, steps=111, invalid=gap
+    )
+    assert statuses[-1].jacobian_updates == statuses[99].jacobian_updates
+    np.testing.assert_allclose(
+        dut.GetLearnedJacobian(after),
+        math.exp(-11 * dut.period / tau) * held_D,
+        rtol=1e-12,
+    )
+
+
 @pytest.mark.parametrize("tau", [0.0, -1.0, math.nan])
 def test_the_memory_time_is_positive(tau):
     with pytest.raises(ControllerConfigError, match="broyden_memory_time"):
@@ -338,7 +372,9 @@ def test_estimates_are_paired_with_the_pose_at_their_own_time():
     (interpolated), so a model that is right learns next to no correction;
     paired with the update's pose, the lags would teach it a wrong one."""
     A, s0 = _Plant(5)
-    config = _Config("model_adaptive", broyden_forgetting=1.0)
+    config = _Config(
+        "model_adaptive", broyden_forgetting=1.0, broyden_memory_time=math.inf
+    )
     dut = CentrelineServoController(config, length_scale=L)
     context = dut.CreateDefaultContext()
     period = dut.period
@@ -514,7 +550,9 @@ def test_status_fields_of_commands_and_holds():
 def test_adaptive_mode_commands_with_the_model_plus_its_correction():
     A, s0 = _Plant(7)
     wrong = 0.5 * A
-    config = _Config("model_adaptive", broyden_forgetting=1.0)
+    config = _Config(
+        "model_adaptive", broyden_forgetting=1.0, broyden_memory_time=math.inf
+    )
     dut = CentrelineServoController(config, length_scale=L)
     context = dut.CreateDefaultContext()
     desired = s0 + 0.01

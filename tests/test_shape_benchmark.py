@@ -93,11 +93,14 @@ def test_every_target_is_on_the_start_arm_configuration(tasks):
     # The closed loop moves the arm continuously from q0: a taught target
     # the IK reaches only with the elbow flipped stalls at the straight
     # elbow (6 of the first run's 30 tasks), so none may be drawn.
+    spec, _ = LoadSweepSpec(BENCHMARKS / "shape-30-model.yaml")
+    assert spec.max_joint_move == pytest.approx(np.pi / 2, abs=1e-4)
     for task in tasks["model"]:
         assert task.refusal is None, (task.index, task.refusal)
         scenario = _Scenario(task)
         q0 = np.array(scenario["robot"]["q0"])
         q_taught = np.array(scenario["target"]["q_taught"])
-        assert np.abs(q_taught - q0).max() <= 1.5708, task.index
+        assert np.abs(q_taught - q0).max() <= spec.max_joint_move, task.index
         assert np.sign(q_taught[2]) == np.sign(q0[2]), task.index
-        assert task.parameters["holding_torque"]["target_ratio"] <= 1.0
+        held = task.parameters["holding_torque"]["target_ratio"]
+        assert held <= spec.holding.max_torque_ratio

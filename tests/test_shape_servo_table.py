@@ -143,9 +143,18 @@ def test_estimate_errors_and_the_speed_up_over_broyden(table, tmp_path):
     )
     assert by["model"]["convergence_time_p95_s"] == pytest.approx(2.9)
     assert by["broyden"]["estimate_error_median_mm"] is None
-    # Median convergence 2 s against 8 s.
-    assert table.SpeedUp(rows, "model", "broyden") == pytest.approx(4.0)
-    assert table.SpeedUp(rows, "model_adaptive", "broyden") is None
-    markdown = table.ToMarkdown(rows)
-    assert "model converges 4.00x as fast as broyden" in markdown
+    # Per task both converged on: 6 s / 1 s and 10 s / 2 s; task 2 only
+    # the model converged on, so it is not timed against broyden.
+    assert table.SpeedUp(variants["model"], variants["broyden"]) == (
+        pytest.approx(5.5),
+        2,
+    )
+    assert table.SpeedUp(variants["model"], {}) is None
+    lines = table.SpeedUpLines(variants)
+    assert lines == [
+        "model converges 5.50x as fast as broyden (median ratio of "
+        "convergence times over the 2 tasks both converged on)."
+    ]
+    markdown = table.ToMarkdown(rows, lines)
+    assert lines[0] in markdown
     assert "| model | 3 | 3 | 100 % |" in markdown

@@ -208,8 +208,9 @@ def test_max_joint_move_is_a_positive_angle(tmp_path, move):
 
 
 def _ElbowFromStraightDeg(task) -> float:
-    elbow = _Scenario(task).target.q_taught[2]
-    return float(np.rad2deg(np.arcsin(abs(np.sin(elbow)))))
+    # The angle to the nearest multiple of pi (straight or folded).
+    elbow = abs(_Scenario(task).target.q_taught[2]) % np.pi
+    return float(np.rad2deg(min(elbow, np.pi - elbow)))
 
 
 def test_min_elbow_bend_redraws_a_target_at_the_straight_elbow():
@@ -253,7 +254,10 @@ def test_min_elbow_bend_refuses_a_task_whose_every_draw_is_straight(
     dut = _Sampler(tmp_path, text.format(bend=bend + 1.0)).Sample(0)
     assert dut.refusal_type == "GraspUnreachableError"
     assert "target_grasp: none of 3 draws was reachable" in dut.refusal
-    assert f"the elbow would be {bend:.1f} deg from straight" in dut.refusal
+    assert (
+        f"the elbow would be {bend:.1f} deg from straight or folded"
+        in dut.refusal
+    )
     assert f"nearer than min_elbow_bend_deg {bend + 1.0:g}" in dut.refusal
 
 

@@ -86,9 +86,6 @@ def DeclarePeriodicMemory(
     return index
 
 
-__all__ = ["DeclarePeriodicMemory", "ImmutableMemory"]
-
-
 def ReadMemory(context: Context, index: AbstractStateIndex):
     """The memory held in abstract state ``index`` of ``context``."""
     return context.get_abstract_state(index).get_value()
@@ -148,3 +145,11 @@ def DeclareMemoryOutputPort(
         calc=CalcValue,
         prerequisites_of_calc=ticket,
     )
+
+
+__all__ = [
+    "DeclareMemoryOutputPort",
+    "DeclarePeriodicMemory",
+    "ImmutableMemory",
+    "ReadMemory",
+]

@@ -457,9 +457,10 @@ class TaskSampler:
         if away >= bend:
             return None
         return GraspUnreachableError(
-            f"the elbow would be {away:.1f} deg from straight (q_elbow "
-            f"{np.rad2deg(elbow):.1f} deg), nearer than min_elbow_bend_deg "
-            f"{bend:g}: the arm's singularity at the edge of its reach"
+            f"the elbow would be {away:.1f} deg from straight or folded "
+            f"(q_elbow {np.rad2deg(elbow):.1f} deg), nearer than "
+            f"min_elbow_bend_deg {bend:g}: the arm's singularity (straight: "
+            "the edge of its reach)"
         )
 
     def _SampleClamp(

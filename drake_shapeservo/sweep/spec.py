@@ -215,13 +215,13 @@ class SweepSpec:
         would have to be straighter than straight on the start's) is
         one it cannot reach.
       min_elbow_bend_deg: if set, deg, in (0, 90): every grasp's elbow is
-        bent at least this far from straight (|sin q_elbow| at least its
-        sine), and a pose nearer straight is drawn again like an
-        unreachable one. A straight elbow is the arm's singularity at the
-        edge of its reach: differential IK cannot push the grasp further
-        out there, so a target at it stalls the loop (random-100's task 17
-        at d131958: its target's elbow 5.6 deg from straight, stood there
-        on 93% of frames).
+        bent at least this far from straight and from folded (|sin
+        q_elbow| at least its sine), and a pose nearer either is drawn
+        again like an unreachable one. A straight elbow is the arm's
+        singularity at the edge of its reach: differential IK cannot push
+        the grasp further out there, so a target at it stalls the loop
+        (random-100's task 17 at d131958: its target's elbow 5.6 deg from
+        straight, stood there on 93% of frames).
       rod_limits: what every task's rod must satisfy beyond the ranges of
         its ``rod.*`` keys (RodLimits).
       holding: if set, every task's holding torques are recorded and a

@@ -161,6 +161,9 @@ class _Memory(ImmutableMemory):
     # The previous update's (time, X_WE), to pair an estimate with the
     # pose at its own time.
     last_pose: tuple | None = None
+    # model_adaptive: when the correction was last decayed, s (held
+    # updates do not decay it; the next one decays it for the whole gap).
+    decayed_at: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -473,15 +476,19 @@ class CentrelineServoController(LeafSystem):
 
     def _Decay(self, sample: _Sample, memory: _Memory) -> _Memory:
         """The memory with the correction D decayed by exp(-dt / tau) since
-        the previous update (tau: broyden_memory_time)."""
-        if memory.last_pose is None or memory.learned is None:
-            return memory
-        dt = sample.t - memory.last_pose[0]
+        it was last decayed (tau: broyden_memory_time), held updates in
+        between included."""
+        if memory.decayed_at is None or memory.learned is None:
+            return dataclasses.replace(memory, decayed_at=sample.t)
+        dt = sample.t - memory.decayed_at
         tau = self._config.broyden_memory_time
-        if not dt > 0 or math.isinf(tau):
+        if not dt > 0:
             return memory
+        factor = 0.0 if math.isinf(tau) else dt / tau
         return dataclasses.replace(
-            memory, learned=math.exp(-dt / tau) * memory.learned
+            memory,
+            learned=math.exp(-factor) * memory.learned,
+            decayed_at=sample.t,
         )
 
     def _Learn(self, sample: _Sample, memory: _Memory) -> _Memory:

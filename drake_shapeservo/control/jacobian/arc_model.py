@@ -117,17 +117,20 @@ def BodyRotation(y: np.ndarray, p_WG: np.ndarray) -> RotationMatrix:
 
 
 INITIAL_TOLERANCE_M = 0.03
-"""The least distance of F or G from the first fitted circle that the arc
-model accepts, m (see InitialStateTolerance)."""
+"""The tolerance's floor, m (see InitialStateTolerance)."""
 
 INITIAL_TOLERANCE_PER_RADIUS = 0.25
 """The tolerance's growth with the fitted radius (see
 InitialStateTolerance)."""
 
+INITIAL_TOLERANCE_MAX_M = 0.06
+"""The tolerance's cap, m (see InitialStateTolerance)."""
+
 
 def InitialStateTolerance(y0: np.ndarray) -> float:
     """How far F and G may lie from the first fitted circle, m:
-    max(INITIAL_TOLERANCE_M, INITIAL_TOLERANCE_PER_RADIUS r0).
+    INITIAL_TOLERANCE_PER_RADIUS r0 between INITIAL_TOLERANCE_M and
+    INITIAL_TOLERANCE_MAX_M (3 cm, r0 / 4, 6 cm).
 
     A clamped rod is an elastica, not an arc, and how far its clamped end
     lies off the arc that fits it best grows with the rod: 1.5 cm on
@@ -135,13 +138,15 @@ def InitialStateTolerance(y0: np.ndarray) -> float:
     (L 0.68 m, E 147 MPa, r0 0.205 m), which a fixed 3 cm refused, holding
     the loop for the whole run (docs/design.md 2.4). A quarter of the
     radius still refuses a fit that does not belong to the rod (its ends
-    a large share of the circle away).
+    a large share of the circle away); the cap keeps the check alive on a
+    nearly straight rod, whose fitted radius has no bound.
 
     Args:
         y0: the fitted shape feature [r, p_C, n] (its radius is used).
     """
     y0 = _CheckY(y0)
-    return max(INITIAL_TOLERANCE_M, INITIAL_TOLERANCE_PER_RADIUS * y0[RADIUS])
+    grown = INITIAL_TOLERANCE_PER_RADIUS * y0[RADIUS]
+    return min(max(INITIAL_TOLERANCE_M, grown), INITIAL_TOLERANCE_MAX_M)
 
 
 class ArcShapeModel(ImplicitShapeModel):
