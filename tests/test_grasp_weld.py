@@ -9,16 +9,13 @@ inertia at G stiffens it (docs/design.md 3, 7).
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import FixedOffsetFrame, JacobianWrtVariable
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from welded_rod import BuildWeldedRod
 
 from drake_shapeservo.scenario.rod import RodConfig
 from drake_shapeservo.sim.rod import (
     GRASP_ADAPTER_ROTATIONAL_INERTIA,
-    AddRod,
-    AddRodGraspWeld,
     RodJointStiffnesses,
     SolveRodEquilibrium,
 )
@@ -38,18 +35,7 @@ def _TautGrasp(config: RodConfig) -> RigidTransform:
 
 
 def _WeldedRod(config: RodConfig, X_WG: RigidTransform):
-    builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(
-        MultibodyPlantConfig(
-            time_step=0.002, discrete_contact_approximation="sap"
-        ),
-        builder,
-    )
-    rod = AddRod(plant, config, X_PF=_X_WF)
-    grasp = plant.AddFrame(FixedOffsetFrame("grasp", plant.world_frame(), X_WG))
-    AddRodGraspWeld(plant, rod, grasp)
-    plant.Finalize()
-    return builder.Build(), plant, rod
+    return BuildWeldedRod(config, _X_WF, X_WG)
 
 
 # The default rod (1 cm radius) and shape-30 task 13's (6 mm, its damping).

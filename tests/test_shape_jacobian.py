@@ -11,13 +11,11 @@ from hypothesis import strategies as st
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import (
-    AddMultibodyPlant,
     MultibodyPlant,
-    MultibodyPlantConfig,
 )
-from pydrake.multibody.tree import FixedOffsetFrame, JacobianWrtVariable
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from welded_rod import BuildWeldedRod
 
 from drake_shapeservo.mechanics.rod_kinematics import (
     GRAVITY_W,
@@ -43,7 +41,6 @@ from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.scenario.rod import RodConfig
 from drake_shapeservo.sim.rod import (
     AddRod,
-    AddRodGraspWeld,
     RodEquilibriumError,
     SolveRodEquilibrium,
 )
@@ -384,18 +381,8 @@ def _SettleInPlant(config, X_WF, X_WG, q, duration=1.5):
     """The rod's joint angles and end pose after `duration` s in the SAP
     plant (h = 2 ms, the rod's own damping) with its end welded at X_WG,
     starting at rest at q."""
-    builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(
-        MultibodyPlantConfig(
-            time_step=0.002, discrete_contact_approximation="sap"
-        ),
-        builder,
-    )
-    rod = AddRod(plant, config, X_PF=X_WF)
-    grasp = plant.AddFrame(FixedOffsetFrame("grasp", plant.world_frame(), X_WG))
-    AddRodGraspWeld(plant, rod, grasp)
-    plant.Finalize()
-    simulator = Simulator(builder.Build())
+    diagram, plant, rod = BuildWeldedRod(config, X_WF, X_WG)
+    simulator = Simulator(diagram)
     context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
     rod.SetPositions(plant, context, q)
     simulator.AdvanceTo(duration)
