@@ -99,6 +99,13 @@ def _Step(dut, context):
     )
 
 
+def _StepAt(dut, context, t, **inputs):
+    """One forced update at time t with the inputs of _Fix: (V, status)."""
+    context.SetTime(t)
+    _Fix(dut, context, **inputs)
+    return _Step(dut, context)
+
+
 def _Run(dut, A, s0, desired, *, J_model=None, steps, X=X0, invalid=()):
     """Closes the loop on the linear plant; returns the statuses and X."""
     context = dut.CreateDefaultContext()
@@ -249,17 +256,16 @@ def test_the_correction_decays_between_updates():
     assert np.linalg.norm(D) > 0
     # One more update without motion: D shrinks by exp(-period / tau).
     t = 150 * dut.period
-    context.SetTime(t)
-    _Fix(
+    _, status = _StepAt(
         dut,
         context,
+        t,
         points=_Points(A, s0, X),
         desired=desired,
         X=X,
         status=_Status(t),
         J=wrong,
     )
-    _, status = _Step(dut, context)
     assert status.jacobian_updates == statuses[-1].jacobian_updates
     np.testing.assert_allclose(
         dut.GetLearnedJacobian(context),
@@ -383,17 +389,16 @@ def test_estimates_are_paired_with_the_pose_at_their_own_time():
         t = k * period
         lag = (k % 3) * 0.45 * period if k else 0.0
         X_e = IntegratePose(X_prev, V, period - lag) if k else X0
-        context.SetTime(t)
-        _Fix(
+        V, status = _StepAt(
             dut,
             context,
+            t,
             points=_Points(A, s0, X_e),
             desired=s0 + 0.03,
             X=X,
             status=_Status(t - lag),
             J=A,
         )
-        V, status = _Step(dut, context)
         X_prev, X = X, IntegratePose(X, V, period)
     assert status.jacobian_updates > 3
     D = dut.GetLearnedJacobian(context)
@@ -569,17 +574,16 @@ def test_adaptive_mode_commands_with_the_model_plus_its_correction():
         (0.04, X2, 0.02, X1),
         (0.06, X3, 0.02, X1),
     ):
-        context.SetTime(t)
-        _Fix(
+        V, status = _StepAt(
             dut,
             context,
+            t,
             points=_Points(A, s0, X_estimate),
             desired=desired,
             X=X,
             status=_Status(estimate_time),
             J=wrong,
         )
-        V, status = _Step(dut, context)
         updates.append(status.jacobian_updates)
     assert updates == [0, 1, 1, 1]
     D = dut.GetLearnedJacobian(context)

@@ -32,6 +32,18 @@ _PLANT = MakeUr3ControllerPlant()
 _X0 = RigidTransform(RotationMatrix.MakeYRotation(0.4), [0.3, -0.2, 0.3])
 
 
+def _PoseController(builder, *, period, robot=None, **kwargs):
+    """AddGripperPoseController on the UR3 plant with a controller period,
+    s (the robot config defaulted)."""
+    return AddGripperPoseController(
+        builder,
+        controller_plant=_PLANT,
+        robot=RobotConfig() if robot is None else robot,
+        controller=ControllerConfig(period=period),
+        **kwargs,
+    )
+
+
 def _Step(dut, context):
     discrete = context.get_discrete_state().Clone()
     dut.CalcForcedDiscreteVariableUpdate(context, discrete)
@@ -175,12 +187,7 @@ def test_leash():
 def _IdealRobotDiagram(*, desired, q0, time_step=0.01, robot=None):
     """DiffIK whose joint command is fed back as the measured position."""
     builder = DiagramBuilder()
-    ports = AddGripperPoseController(
-        builder,
-        controller_plant=_PLANT,
-        robot=RobotConfig() if robot is None else robot,
-        controller=ControllerConfig(period=time_step),
-    )
+    ports = _PoseController(builder, period=time_step, robot=robot)
     builder.Connect(ports.position_commanded, ports.position_measured)
     builder.ExportInput(ports.X_WE_desired, "X_WE_desired")
     builder.ExportOutput(ports.position_commanded, "ur3.position")
@@ -197,11 +204,9 @@ def _IdealRobotDiagram(*, desired, q0, time_step=0.01, robot=None):
 
 def test_diff_ik_ports_and_initialisation():
     builder = DiagramBuilder()
-    ports = AddGripperPoseController(
+    ports = _PoseController(
         builder,
-        controller_plant=_PLANT,
-        robot=RobotConfig(),
-        controller=ControllerConfig(period=0.01),
+        period=0.01,
     )
     assert ports.diff_ik.get_parameters().get_time_step() == 0.01
     assert ports.X_WE_desired.get_name() == "X_AE_desired"
@@ -299,11 +304,9 @@ def test_integrator_and_diff_ik_follow_constant_velocity():
     fk = builder.AddNamedSystem(
         "fk", GripperPoseFromJoints(controller_plant=_PLANT)
     )
-    ports = AddGripperPoseController(
+    ports = _PoseController(
         builder,
-        controller_plant=_PLANT,
-        robot=RobotConfig(),
-        controller=ControllerConfig(period=dt),
+        period=dt,
     )
     builder.Connect(ports.position_commanded, ports.position_measured)
     builder.Connect(
@@ -552,11 +555,9 @@ def test_a_joint_locked_by_equal_limits_is_accepted():
 
 def test_diff_ik_default_name_and_frame_choice():
     builder = DiagramBuilder()
-    ports = AddGripperPoseController(
+    ports = _PoseController(
         builder,
-        controller_plant=_PLANT,
-        robot=RobotConfig(),
-        controller=ControllerConfig(period=0.01),
+        period=0.01,
     )
     assert ports.diff_ik.get_name() == "diff_ik"
     # With frame_E="tool0" the integrator servoes tool0: at tool0's own
@@ -564,11 +565,9 @@ def test_diff_ik_default_name_and_frame_choice():
     X_tool0 = Ur3DhForwardKinematics(UR3_HOME_Q)
     for frame_E, moves in (("tool0", False), (None, True)):
         builder = DiagramBuilder()
-        ports = AddGripperPoseController(
+        ports = _PoseController(
             builder,
-            controller_plant=_PLANT,
-            robot=RobotConfig(),
-            controller=ControllerConfig(period=0.01),
+            period=0.01,
             frame_E=frame_E,
             name="ik",
         )
