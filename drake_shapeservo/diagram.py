@@ -123,14 +123,25 @@ def MakeShapeServoStation(
     if hardware:
         return MakeHardwareStation(scenario)
     station, _ = MakeSimulatedStation(scenario, meshcat=meshcat)
-    if scenario.faults.HasImageFaults():
-        station = WithImageFaults(
-            station,
-            scenario.faults,
-            camera=scenario.camera.config,
-            seed=scenario.seed,
-        )
-    return station
+    return WithScenarioFaults(scenario, station)
+
+
+def WithScenarioFaults(scenario: Scenario, station: Diagram) -> Diagram:
+    """The simulated station as the loop sees it: its images through
+    sim.faults.WithImageFaults when ``scenario.faults`` has latency or
+    dropped frames, else the station itself.
+
+    For a station built beforehand (MakeSimulatedStation), e.g. one the
+    start was measured on, before it is handed to BuildShapeServoDiagram.
+    """
+    if not scenario.faults.HasImageFaults():
+        return station
+    return WithImageFaults(
+        station,
+        scenario.faults,
+        camera=scenario.camera.config,
+        seed=scenario.seed,
+    )
 
 
 def _AddMeasurement(

@@ -452,3 +452,35 @@ def test_joint_limit_fraction():
     q[3, 0] = -1.0
     assert JointLimitFraction(q, lower, upper) == 0.5
     assert np.isnan(JointLimitFraction(np.zeros((0, 6)), lower, upper))
+
+
+def test_the_loop_runs_on_the_station_its_start_was_measured_on(
+    scenario, shapes, monkeypatch
+):
+    """BuildClosedLoop builds one station for an explicit target (issue
+    10: set-up under 2 s): the start is measured on it and the loop runs
+    it; the shape measured there is the one a station of its own gives."""
+    import drake_shapeservo.closed_loop.build as build
+
+    built = []
+
+    def Counting(*args, **kwargs):
+        built.append(MakeSimulatedStation(*args, **kwargs))
+        return built[-1]
+
+    monkeypatch.setattr(build, "MakeSimulatedStation", Counting)
+    initial, y_desired = shapes
+    loop = BuildClosedLoop(scenario)
+    assert len(built) == 1
+    assert loop.systems.station is built[0][0]
+    # A station of its own renders the same images up to the order in
+    # which tied depths are drawn (docs/design.md 3): micrometres.
+    np.testing.assert_allclose(loop.initial.y, initial.y, atol=2e-5)
+    np.testing.assert_allclose(loop.y_desired, y_desired, atol=2e-5)
+
+
+def test_a_station_built_elsewhere_is_refused_for_a_measurement(scenario):
+    station = MakeSimulatedStation(scenario)
+    q = np.asarray(scenario.robot.q0) + 0.01
+    with pytest.raises(TargetError, match="was built at robot.q0"):
+        MeasureShape(scenario, q, station=station)

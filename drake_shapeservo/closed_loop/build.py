@@ -17,9 +17,14 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from drake_shapeservo.closed_loop.errors import ClosedLoopArgumentError
 from drake_shapeservo.closed_loop.replay import DrawReplayScene
 from drake_shapeservo.closed_loop.run_log import AddRunLoggers, RunLoggers
-from drake_shapeservo.diagram import BuildShapeServoDiagram, ShapeServoSystems
+from drake_shapeservo.diagram import (
+    BuildShapeServoDiagram,
+    ShapeServoSystems,
+    WithScenarioFaults,
+)
 from drake_shapeservo.hardware.lcm_connection import MakeDrakeLcm
 from drake_shapeservo.scenario import Scenario
+from drake_shapeservo.sim.station import MakeSimulatedStation
 from drake_shapeservo.targets.centreline import (
     MeasureCentreline,
     ResolveCentrelineTargets,
@@ -129,11 +134,18 @@ def BuildClosedLoop(
         return _BuildCentrelineLoop(scenario, meshcat)
     else:
         link_lost_timeout = None
-        initial = MeasureShape(scenario, np.asarray(scenario.robot.q0))
+        # The start is measured on the station the loop then runs: one
+        # station build (and rest-shape solve) fewer a run.
+        station = MakeSimulatedStation(scenario, meshcat=meshcat)
+        q0 = np.asarray(scenario.robot.q0)
+        initial = MeasureShape(scenario, q0, station=station)
         if y_desired is None:
             y_desired = ResolveTarget(scenario, initial=initial)
         loop, systems = BuildShapeServoDiagram(
-            scenario, np.asarray(y_desired, dtype=float), meshcat=meshcat
+            scenario,
+            np.asarray(y_desired, dtype=float),
+            meshcat=meshcat,
+            station=WithScenarioFaults(scenario, station[0]),
         )
         if meshcat is not None:
             DrawReplayScene(meshcat, scenario, initial, y_desired)
@@ -180,10 +192,15 @@ def _BuildCentrelineLoop(scenario: Scenario, meshcat) -> ClosedLoop:
       TargetError: a centreline cannot be measured, a file is refused, or
         the target kind gives no centreline.
     """
-    initial = MeasureCentreline(scenario, np.asarray(scenario.robot.q0))
+    station = MakeSimulatedStation(scenario, meshcat=meshcat)
+    q0 = np.asarray(scenario.robot.q0)
+    initial = MeasureCentreline(scenario, q0, station=station)
     targets = ResolveCentrelineTargets(scenario)
     loop, systems = BuildShapeServoDiagram(
-        scenario, centreline_desired=targets.shapes, meshcat=meshcat
+        scenario,
+        centreline_desired=targets.shapes,
+        meshcat=meshcat,
+        station=WithScenarioFaults(scenario, station[0]),
     )
     return _WithLoggers(
         scenario,

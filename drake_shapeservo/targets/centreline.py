@@ -14,6 +14,7 @@ import dataclasses as dc
 
 import numpy as np
 from pydrake.math import RigidTransform
+from pydrake.systems.framework import Diagram
 
 from drake_shapeservo.perception.centreline import (
     CentrelineError,
@@ -23,6 +24,7 @@ from drake_shapeservo.perception.centreline import (
 from drake_shapeservo.robot.ik import Ur3GraspIk, Ur3IkError
 from drake_shapeservo.scenario import Scenario
 from drake_shapeservo.scenario.target import CentrelineShape
+from drake_shapeservo.sim.station import StationParts
 from drake_shapeservo.targets.centreline_sources import (
     CentrelineTargetFromFile,
     ResolveCentrelineSequence,
@@ -68,7 +70,11 @@ def CentrelineEstimatorArgs(scenario: Scenario) -> dict:
 
 
 def MeasureCentreline(
-    scenario: Scenario, q: np.ndarray, *, num_frames: int = 5
+    scenario: Scenario,
+    q: np.ndarray,
+    *,
+    num_frames: int = 5,
+    station: tuple[Diagram, StationParts] | None = None,
 ) -> MeasuredCentreline:
     """Measures the rod's centreline with the robot held at q (simulation).
 
@@ -76,12 +82,16 @@ def MeasureCentreline(
       scenario: the set-up; its camera noise and seed apply.
       q: UR3 joint positions (6,), rad.
       num_frames: noisy frames averaged.
+      station: a station built at q to render with (RenderRodFrames).
 
     Raises:
       TargetError: a frame's centreline cannot be estimated (the refusal's
-        reason is in the message).
+        reason is in the message), or the given station was built at
+        another configuration.
     """
-    frames = RenderRodFrames(scenario, q, num_frames=num_frames)
+    frames = RenderRodFrames(
+        scenario, q, num_frames=num_frames, station=station
+    )
     extractor = MakeRodCloudExtractor(scenario)
     args = CentrelineEstimatorArgs(scenario)
     estimates = []

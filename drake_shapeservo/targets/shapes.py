@@ -14,6 +14,7 @@ import warnings
 
 import numpy as np
 from pydrake.math import RigidTransform
+from pydrake.systems.framework import Diagram
 
 from drake_shapeservo.common.arc_feature import ArcFeatureErrors
 from drake_shapeservo.common.errors import ShapeServoError
@@ -34,7 +35,7 @@ from drake_shapeservo.scenario.target import (
     TargetNormalizedWarning,
 )
 from drake_shapeservo.sim.camera import CameraIntrinsicsFromConfig
-from drake_shapeservo.sim.station import MakeSimulatedStation
+from drake_shapeservo.sim.station import MakeSimulatedStation, StationParts
 from drake_shapeservo.targets.projection import (
     FormatTargetYaml,
     NearestFeasibleTarget,
@@ -148,18 +149,35 @@ class RenderedRodFrames:
 
 
 def RenderRodFrames(
-    scenario: Scenario, q: np.ndarray, *, num_frames: int
+    scenario: Scenario,
+    q: np.ndarray,
+    *,
+    num_frames: int,
+    station: tuple[Diagram, StationParts] | None = None,
 ) -> RenderedRodFrames:
     """Renders the simulated camera's frames with the robot held at q, the
     rod at its rest shape there (one noise draw a frame, frame k at k / fps).
 
+    Args:
+      scenario: the set-up.
+      q: UR3 joint positions (6,), rad.
+      num_frames: frames to render.
+      station: a simulated station of this scenario already built at q
+        (``MakeSimulatedStation`` with ``robot.q0`` = q), to render in a
+        context of its own instead of building one: the loop measures its
+        start on the station it then runs (closed_loop.build).
+
     Raises:
       StationBuildError: the rod cannot rest there.
+      TargetError: the given station was built at another configuration.
     """
-    at_q = dc.replace(
-        scenario, robot=dc.replace(scenario.robot, q0=list(map(float, q)))
-    )
-    station, parts = MakeSimulatedStation(at_q)
+    if station is None:
+        at_q = dc.replace(
+            scenario, robot=dc.replace(scenario.robot, q0=list(map(float, q)))
+        )
+        station = MakeSimulatedStation(at_q)
+    station, parts = station
+    _CheckBuiltAt(parts, q)
     context = station.CreateDefaultContext()
     noise = station.GetSubsystemByName("camera0_noise")
     fps = scenario.camera.config.fps
@@ -180,8 +198,24 @@ def RenderRodFrames(
     )
 
 
+def _CheckBuiltAt(parts: StationParts, q: np.ndarray) -> None:
+    """Raises TargetError unless the station's arm starts at q."""
+    q_built = parts.plant.GetDefaultPositions(parts.ur3)
+    if not np.array_equal(q_built, np.asarray(q, dtype=float)):
+        raise TargetError(
+            f"the station given to render at q = {np.round(q, 4)} was built "
+            f"at robot.q0 = {np.round(q_built, 4)}: build it at q "
+            "(MakeSimulatedStation of the scenario with robot.q0 = q), or "
+            "pass no station."
+        )
+
+
 def MeasureShape(
-    scenario: Scenario, q: np.ndarray, *, num_frames: int = 5
+    scenario: Scenario,
+    q: np.ndarray,
+    *,
+    num_frames: int = 5,
+    station: tuple[Diagram, StationParts] | None = None,
 ) -> MeasuredShape:
     """Measures the rod's arc with the robot held at q (simulation).
 
@@ -189,11 +223,15 @@ def MeasureShape(
       scenario: the set-up; its camera noise and seed apply.
       q: UR3 joint positions (6,), rad.
       num_frames: noisy frames averaged.
+      station: a station built at q to render with (RenderRodFrames).
 
     Raises:
-      TargetError: the rod cannot rest there or the camera cannot fit it.
+      TargetError: the rod cannot rest there or the camera cannot fit it,
+        or the given station was built at another configuration.
     """
-    frames = RenderRodFrames(scenario, q, num_frames=num_frames)
+    frames = RenderRodFrames(
+        scenario, q, num_frames=num_frames, station=station
+    )
     extractor = MakeRodCloudExtractor(scenario)
     fits = []
     for depth in frames.depths:
