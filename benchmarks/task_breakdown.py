@@ -16,12 +16,16 @@ Phases, timed by wrapping the project's functions in the child process
 - imports: ``import drake_shapeservo.sweep.task`` (the whole closed loop;
   a sweep's forkserver does it once before it forks its workers);
 - scenario parsing: LoadScenarioFromString of the task's YAML;
-- target / initial measurement: targets.MeasureShape at q_taught / q0
-  (each builds a station: models parsed, the rod's rest shape solved,
-  the holding torques checked, frames rendered and fitted);
-- diagram build: diagram.BuildShapeServoDiagram (the station again and the
-  loop's controller plants);
-- simulation: closed_loop.SimulateClosedLoop; measuring: MeasureClosedLoop;
+- target measurement: targets.MeasureShape at q_taught (a station built
+  there: models parsed, the rod's rest shape solved, the holding torques
+  checked; frames rendered and fitted);
+- the loop's station: sim.station.MakeSimulatedStation at q0, built once
+  (closed_loop.BuildClosedLoop): the start is measured on it and the loop
+  runs it;
+- start measurement: targets.MeasureShape at q0 on that station;
+- diagram build: diagram.BuildShapeServoDiagram (the loop around the
+  station, the controller plants);
+- simulation: closed_loop.SimulateClosedLoop; measuring: MeasureRun;
 - rest of the task: the record, the log read, the true-shape error;
 
 and, inside those ("of which"): every rest-shape solve
@@ -50,22 +54,24 @@ PHASES = (
         "drake_shapeservo.sweep.task",
         "LoadScenarioFromString",
     ),
+    ("target measurement", "drake_shapeservo.sweep.task", "MeasureShape"),
     (
-        "measurement (target, initial)",
-        "drake_shapeservo.targets.shapes",
+        "the loop's station (q0)",
+        "drake_shapeservo.closed_loop.build",
+        "MakeSimulatedStation",
+    ),
+    (
+        "start measurement",
+        "drake_shapeservo.closed_loop.build",
         "MeasureShape",
     ),
-    ("diagram build", "drake_shapeservo.diagram", "BuildShapeServoDiagram"),
     (
-        "simulation",
-        "drake_shapeservo.closed_loop.simulate",
-        "SimulateClosedLoop",
+        "diagram build",
+        "drake_shapeservo.closed_loop.build",
+        "BuildShapeServoDiagram",
     ),
-    (
-        "measuring the run",
-        "drake_shapeservo.closed_loop.measure",
-        "MeasureClosedLoop",
-    ),
+    ("simulation", "drake_shapeservo.sweep.task", "SimulateClosedLoop"),
+    ("measuring the run", "drake_shapeservo.sweep.task", "MeasureRun"),
 )
 PARTS = (
     ("station builds", "drake_shapeservo.sim.station", "MakeSimulatedStation"),
@@ -84,9 +90,18 @@ PARTS = (
 )
 
 
-def _Instrument(module_name: str, attribute: str, label: str, totals: dict):
-    """Replaces a function by a timing wrapper in every loaded module of
-    the project that holds it (its home and every ``from ... import``)."""
+def _Instrument(
+    module_name: str,
+    attribute: str,
+    label: str,
+    totals: dict,
+    *,
+    everywhere: bool,
+):
+    """Replaces a function by a timing wrapper: in every loaded module of
+    the project that holds it (its home and every ``from ... import``), or
+    (``everywhere`` False) only in ``module_name``, where the phase's call
+    is made, so that phases do not nest."""
     module = sys.modules[module_name]
     original = getattr(module, attribute)
 
@@ -101,6 +116,9 @@ def _Instrument(module_name: str, attribute: str, label: str, totals: dict):
             entry[1] += 1
             entry[2] += time.process_time() - cpu
 
+    if not everywhere:
+        setattr(module, attribute, Timed)
+        return
     for name, other in list(sys.modules.items()):
         if not name.startswith("drake_shapeservo") or other is None:
             continue
@@ -127,8 +145,12 @@ def _Child(spec_path: str, tasks: list[int], duration: float) -> None:
     sampler = TaskSampler(spec, base)
     yamls = [sampler.Sample(k).scenario_yaml for k in tasks]
     totals = {}
-    for label, module, attribute in PHASES + PARTS:
-        _Instrument(module, attribute, label, totals)
+    # Parts first: a phase then wraps a part's wrapper where both are the
+    # same function (the loop's station build), and both count it.
+    for label, module, attribute in PARTS:
+        _Instrument(module, attribute, label, totals, everywhere=True)
+    for label, module, attribute in PHASES:
+        _Instrument(module, attribute, label, totals, everywhere=False)
     task_fn = task_module.RunScenarioTask
     for k, text in zip(tasks, yamls, strict=True):
         if text is None:

@@ -35,7 +35,6 @@ torque to stand still, holding the arm's weight and the rod's push
 
 import dataclasses as dc
 import re
-from collections.abc import Callable
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -89,40 +88,6 @@ from drake_shapeservo.sim.rod import (
 
 # Share of the rod's centreline nodes the camera must see at the start.
 _MIN_VISIBLE_FRACTION = 0.9
-
-RestShapeSolver = Callable[..., RodEquilibriumSolution]
-"""A function with SolveRodEquilibrium's signature and results:
-``(config, X_WF, X_WG, *, gravity) -> RodEquilibriumSolution``."""
-
-# What station builds solve the rod's rest shape with in this process
-# (SetRestShapeSolver). Never state of a system: it is read only while a
-# station is built.
-_rest_shape_solver: RestShapeSolver = SolveRodEquilibrium
-
-
-def SetRestShapeSolver(solver: RestShapeSolver | None) -> RestShapeSolver:
-    """Sets the function station builds solve rest shapes with, in this
-    process; returns the one it replaces.
-
-    A station build solves the rod's rest shape at its q0 (MakeSimulatedStation,
-    RestRodPositions). A sweep worker builds three stations a task, two at
-    the same q0, and sets a memo here (sweep.worker_cache). The solver must
-    return what SolveRodEquilibrium returns for the same arguments (the memo
-    returns a copy of that very solution), so that no station changes.
-
-    Args:
-        solver: the solver; None restores SolveRodEquilibrium.
-    """
-    global _rest_shape_solver
-    previous = _rest_shape_solver
-    _rest_shape_solver = SolveRodEquilibrium if solver is None else solver
-    return previous
-
-
-def GetRestShapeSolver() -> RestShapeSolver:
-    """The function station builds solve rest shapes with (see
-    SetRestShapeSolver)."""
-    return _rest_shape_solver
 
 
 class StationBuildError(ShapeServoError, ValueError):
@@ -229,7 +194,7 @@ def _RestRod(
     try:
         # The grasp weld puts the rod end frame G on the grasp frame E
         # (AddRodGraspWeld's X_GraspRodEnd is the identity): X_WG = X_WE.
-        solution = _rest_shape_solver(
+        solution = SolveRodEquilibrium(
             scenario.rod, X_WF, X_WE, gravity=scenario.gravity
         )
     except RodEquilibriumError as e:

@@ -108,7 +108,6 @@ retries it once more before recording it ``crashed``.
 Modules: ``spec`` (the schema and its checks), ``sampling`` (task k,
 grasp poses solved by ``robot.ik``), ``task`` (one task in a worker,
 and the adapter to the closed loop), ``executors`` (local pool, Dask),
-``worker_cache`` (what a worker solves once: the rod's rest shapes),
 ``records`` (files), ``runner`` (RunSweep), ``progress``, ``summary``,
 and the command line in :mod:`drake_shapeservo.cli.sweep`.
 """

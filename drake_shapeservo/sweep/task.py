@@ -36,7 +36,6 @@ from drake_shapeservo.closed_loop.run import MeasureRun
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.robot.ur3 import UR3_JOINT_NAMES
 from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
-from drake_shapeservo.sweep.worker_cache import InstallWorkerCaches
 from drake_shapeservo.targets.shapes import MeasureShape
 
 OUTCOMES = (
@@ -211,7 +210,6 @@ def RunScenarioTask(
         "metrics": {},
         "worker": {"host": socket.gethostname(), "pid": os.getpid()},
     }
-    InstallWorkerCaches()
     try:
         scenario = LoadScenarioFromString(
             scenario_yaml, ScenarioName(scenario_yaml)
