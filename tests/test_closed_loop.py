@@ -484,3 +484,25 @@ def test_a_station_built_elsewhere_is_refused_for_a_measurement(scenario):
     q = np.asarray(scenario.robot.q0) + 0.01
     with pytest.raises(TargetError, match="was built at robot.q0"):
         MeasureShape(scenario, q, station=station)
+
+
+def test_measured_frames_are_the_stations_own_frames(scenario):
+    """RenderRodFrames renders the still scene once and draws each frame's
+    noise on it: the frames are bit for bit the station's noise stage at
+    t = k / fps, and distinct (one noise draw a frame)."""
+    from drake_shapeservo.targets.shapes import RenderRodFrames
+
+    station, parts = MakeSimulatedStation(scenario)
+    q0 = np.asarray(scenario.robot.q0)
+    frames = RenderRodFrames(
+        scenario, q0, num_frames=3, station=(station, parts)
+    )
+    context = station.CreateDefaultContext()
+    noise = station.GetSubsystemByName("camera0_noise")
+    for k, depth in enumerate(frames.depths):
+        context.SetTime(k / scenario.camera.config.fps)
+        image = noise.get_output_port().Eval(
+            noise.GetMyContextFromRoot(context)
+        )
+        np.testing.assert_array_equal(depth, np.asarray(image.data).squeeze())
+    assert len({depth.tobytes() for depth in frames.depths}) == 3

@@ -180,13 +180,20 @@ def RenderRodFrames(
     _CheckBuiltAt(parts, q)
     context = station.CreateDefaultContext()
     noise = station.GetSubsystemByName("camera0_noise")
+    # The scene stands still, so one render serves every frame: the clean
+    # image goes to the noise stage in a context of its own (the station's
+    # seed), which draws frame k's noise at t = k / fps as in the loop.
+    in_station = noise.GetMyContextFromRoot(context)
+    frame_context = noise.CreateDefaultContext()
+    noise.SetSeed(frame_context, noise.GetSeed(in_station))
+    noise.get_depth_image_input_port().FixValue(
+        frame_context, noise.get_depth_image_input_port().Eval(in_station)
+    )
     fps = scenario.camera.config.fps
     depths = []
     for k in range(num_frames):
-        context.SetTime(k / fps)
-        image = noise.get_output_port().Eval(
-            noise.GetMyContextFromRoot(context)
-        )
+        frame_context.SetTime(k / fps)
+        image = noise.get_output_port().Eval(frame_context)
         depths.append(np.array(image.data).squeeze())
     nodes = station.GetOutputPort("rod.centerline").Eval(context)
     return RenderedRodFrames(
