@@ -48,6 +48,7 @@ def _Run(outcome, q):
         "simulated_s": 25.0,
         "stopped_early": False,
         "straight_elbow_fraction": StraightElbowFraction(q),
+        "swept_angle_deg": {"start": 181.0, "target": 150.0},
     }
 
 

@@ -9,8 +9,10 @@
   empty for other targets),
   convergence time, wall times, real-time factor, every sampled parameter
   as ``p:<key>`` (vectors and poses one column per component:
-  ``p:camera.look_from[0]``, ``p:target_grasp.angle_deg``) and every scalar
-  metric of the run as ``metrics.<key>``;
+  ``p:camera.look_from[0]``, ``p:target_grasp.angle_deg``), the derived
+  quantities that may explain an outcome as ``d:<key>`` (DerivedQuantities:
+  the start's and target's swept angles) and every scalar metric of the
+  run as ``metrics.<key>``;
 - ``failures.csv`` and ``failures.md`` (its title names the coupling):
   the tasks that did not converge,
   grouped by outcome, error type and reason (numbers in the reason masked
@@ -26,8 +28,9 @@
   of the wall times;
 - ``summary.md``: those quantiles as a table (``SummaryTable``; the
   command prints it);
-- ``success_by_parameter.png``: per sampled parameter that varies, the
-  success rate in bins of it (and the share refused);
+- ``success_by_parameter.png``: per sampled parameter and derived
+  quantity that varies, the success rate in bins of it (and the share
+  refused);
 - ``final_error_cdf.png``: CDFs of the final radius, centre and normal
   errors, of the true-shape error and of the convergence time.
 """
@@ -188,9 +191,22 @@ def RecordRow(record: dict) -> dict:
     )
     for key, value in FlattenParameters(record.get("parameters", {})).items():
         row[f"p:{key}"] = value
+    for key, value in DerivedQuantities(record).items():
+        row[f"d:{key}"] = value
     for key, value in (record.get("metrics") or {}).items():
         row[f"metrics.{key}"] = value
     return row
+
+
+def DerivedQuantities(record: dict) -> dict:
+    """A task's derived, not sampled, quantities that may explain its
+    outcome, by column name (without ``d:``): the start's and target's
+    swept angles (sweep.task.SweptAnglesDeg), None where not recorded."""
+    swept = record.get("swept_angle_deg") or {}
+    return {
+        "start_swept_angle_deg": swept.get("start"),
+        "target_swept_angle_deg": swept.get("target"),
+    }
 
 
 def WithinGoal(record: dict) -> bool | None:
@@ -372,8 +388,10 @@ def _Columns(rows: list) -> list[str]:
         for key in row:
             if key not in _CORE_COLUMNS:
                 extra.setdefault(key, None)
-    params = [k for k in extra if k.startswith("p:")]
-    return columns + params + [k for k in extra if not k.startswith("p:")]
+    params = [k for k in extra if k.startswith(("p:", "d:"))]
+    return (
+        columns + params + [k for k in extra if not k.startswith(("p:", "d:"))]
+    )
 
 
 def _Csv(rows: list, columns: list) -> str:
@@ -390,7 +408,7 @@ def _Csv(rows: list, columns: list) -> str:
 def _VaryingParameters(rows: list) -> list[str]:
     names = []
     for key in _Columns(rows):
-        if not key.startswith("p:"):
+        if not key.startswith(("p:", "d:")):
             continue
         values = {
             row.get(key)
@@ -451,10 +469,12 @@ def _SuccessFigure(rows: list) -> Figure | None:
             ax.annotate(f"n={n}", (xi, 1.02), ha="center", fontsize=7)
         ax.set_xticks(x, labels, fontsize=7, rotation=30)
         ax.set_ylim(0.0, 1.12)
-        ax.set_title(name[2:], fontsize=9)
+        ax.set_title(name[2:] if name.startswith("p:") else name, fontsize=9)
         if i == 0:
             ax.legend(fontsize=7, loc="lower left")
-    figure.suptitle("Success rate against each sampled parameter")
+    figure.suptitle(
+        "Success rate against each sampled parameter (and derived, d:)"
+    )
     return figure
 
 

@@ -17,6 +17,7 @@ what happened:
   this function's.
 """
 
+import math
 import os
 import re
 import socket
@@ -33,6 +34,7 @@ from drake_shapeservo.closed_loop import (
     SimulateClosedLoop,
 )
 from drake_shapeservo.closed_loop.run import MeasureRun
+from drake_shapeservo.common.arc_feature import RADIUS
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.robot.ur3 import UR3_JOINT_NAMES
 from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
@@ -79,6 +81,24 @@ def ReachLimitNote(fraction: float | None) -> str:
     )
 
 
+def SweptAnglesDeg(loop) -> dict:
+    """The arcs' swept angles L / r, degrees, of an arc-feature loop: the
+    start it measured (``start``) and its target (``target``); both None
+    for a centreline loop (its shapes are no arcs).
+
+    A derived quantity of a task, not a sampled one, recorded because the
+    paper's decoupled Jacobian (docs/design.md 2.3) is singular at a half
+    circle (180 deg): its figures show the success rate against it.
+    """
+    if loop.scenario.controller.feature != "arc":
+        return {"start": None, "target": None}
+    length = loop.scenario.rod.length
+    return {
+        "start": math.degrees(length / float(loop.initial.y[RADIUS])),
+        "target": math.degrees(length / float(loop.y_desired[RADIUS])),
+    }
+
+
 def RunScenario(
     scenario: Scenario, *, stop_when_converged_for: float | None = None
 ) -> dict:
@@ -102,7 +122,8 @@ def RunScenario(
       measurement, the Diagram) and simulating, ``simulated_s``: the
       simulated time, s, ``stopped_early``: whether the early stop
       ended it before ``scenario.duration``, and
-      ``straight_elbow_fraction``: StraightElbowFraction of the run}.
+      ``straight_elbow_fraction``: StraightElbowFraction of the run,
+      ``swept_angle_deg``: SweptAnglesDeg of the loop}.
 
     Raises:
       ShapeServoError: the set-up was refused (or, AnalysisInputError, the
@@ -140,6 +161,7 @@ def RunScenario(
         "simulated_s": simulated,
         "stopped_early": stopped,
         "straight_elbow_fraction": StraightElbowFraction(log.q),
+        "swept_angle_deg": SweptAnglesDeg(loop),
     }
 
 
@@ -187,7 +209,8 @@ def RunScenarioTask(
       ``total``}, ``simulated_s``, ``stopped_early`` and
       ``straight_elbow_fraction`` (RunScenario; a run that did not
       converge and stood at the straight elbow says so in its reason,
-      ReachLimitNote),
+      ReachLimitNote), ``swept_angle_deg`` {``start``, ``target``}
+      (SweptAnglesDeg),
       ``metrics`` (every scalar metric of the run) and
       ``worker`` {``host``, ``pid``}.
     """
@@ -207,6 +230,7 @@ def RunScenarioTask(
         "simulated_s": None,
         "stopped_early": None,
         "straight_elbow_fraction": None,
+        "swept_angle_deg": {"start": None, "target": None},
         "metrics": {},
         "worker": {"host": socket.gethostname(), "pid": os.getpid()},
     }
@@ -298,6 +322,7 @@ def _AddRun(record: dict, run: dict, *, duration: float) -> None:
         reason += ReachLimitNote(elbow)
     record.update(outcome=outcome, reason=reason)
     record["straight_elbow_fraction"] = elbow
+    record["swept_angle_deg"] = run["swept_angle_deg"]
     for key in (
         "final_error",
         "convergence_time_s",
