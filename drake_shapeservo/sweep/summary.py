@@ -443,9 +443,18 @@ def _SuccessFigure(rows: list) -> Figure | None:
     ncols = min(3, len(names))
     nrows = math.ceil(len(names) / ncols)
     # Fixed margins: constrained layout would double the drawing time.
-    figure = Figure(figsize=(4.2 * ncols, 3.2 * nrows))
+    height = 3.2 * nrows
+    figure = Figure(figsize=(4.2 * ncols, height))
+    # Margins in inches (the title and the first row's titles 0.8, the last
+    # row's labels 0.45), so that a tall figure of many rows has no band of
+    # white at the top.
     figure.subplots_adjust(
-        left=0.08, right=0.98, bottom=0.14, top=0.86, hspace=0.6, wspace=0.3
+        left=0.08,
+        right=0.98,
+        bottom=0.45 / height,
+        top=1.0 - 0.8 / height,
+        hspace=0.6,
+        wspace=0.3,
     )
     for i, name in enumerate(names):
         ax = figure.add_subplot(nrows, ncols, i + 1)
@@ -473,7 +482,8 @@ def _SuccessFigure(rows: list) -> Figure | None:
         if i == 0:
             ax.legend(fontsize=7, loc="lower left")
     figure.suptitle(
-        "Success rate against each sampled parameter (and derived, d:)"
+        "Success rate against each sampled parameter (and derived, d:)",
+        y=1.0 - 0.15 / height,
     )
     return figure
 
