@@ -54,6 +54,137 @@ class CircleState:
         return self.R[:, 2].copy()
 
 
+# Row signs and scales of the Jacobian rows Evaluation.NormalEquations
+# builds: its rows are J's divided by these (a sign or a power of two, so
+# undoing them is exact), which saves the negations and halvings.
+_ROW_SCALE = np.array([1.0, -1.0, -1.0, 1.0, 1.0, 0.5, 1.0])
+_ROW_SCALE2 = np.outer(_ROW_SCALE, _ROW_SCALE)
+
+
+class Evaluation:
+    """The residuals of the points at one circle, and what their Jacobian
+    needs (built only on request: a rejected or superseded trial step
+    never pays for it).
+
+    Attributes:
+        res: residuals, shape (c, N): c = 2 (plain: z and e) or 1 (tube).
+        cost: their unweighted sum of squares.
+    """
+
+    __slots__ = ("res", "cost", "_loc", "_k", "_u", "_e", "_e2", "_s2", "_d")
+
+    def __init__(self, state, PT, tube):
+        RT = state.R.T
+        loc = RT @ PT
+        loc -= (RT @ state.p0)[:, None]
+        a, b, z = loc
+        k = state.k
+        s2 = a * a
+        s2 += b * b
+        g = s2 * k
+        g -= b + b
+        u = g * k
+        u += 1.0
+        if not u.min() >= 1e-24:  # Round-off at the centre (or NaN).
+            np.maximum(u, 1e-24, out=u)
+        np.sqrt(u, out=u)
+        e = u + 1.0
+        np.divide(g, e, out=e)
+        e2 = e * e
+        if tube > 0.0:
+            d = z * z
+            d += e2
+            np.sqrt(d, out=d)
+            res = (d - tube)[None, :]
+        else:
+            d = None
+            res = np.empty((2, PT.shape[1]))
+            res[0] = z
+            res[1] = e
+        rf = res.ravel()
+        self.res = res
+        self.cost = float(rf @ rf)
+        self._loc, self._k, self._u = loc, k, u
+        self._e, self._e2, self._s2, self._d = e, e2, s2, d
+
+    def _ScaledJacobian(self):
+        """``[J / _ROW_SCALE; r]``, shape (7, c * N): the Jacobian w.r.t.
+        the 6 local increments, in the order of ``res.ravel()``, its rows
+        divided by _ROW_SCALE, and the residuals as the last row."""
+        a, b, z = self._loc
+        k, u, e, s2 = self._k, self._u, self._e, self._s2
+        n = a.shape[0]
+        # e = g / (1 + u): (e_a, e_b) = (k a, k b - 1) / u and
+        # e_k = (s2 - e^2) / (2 u). Chain rule through d(a, b, z)/dtheta
+        # (see Apply for the increments): a: (0, 0, 0, -z, b, 0),
+        # b: (-1, 0, z, 0, -a, 0), z: (0, -1, -b, a, 0, 0); so de/dw_n =
+        # e_a b - e_b a = a / u.
+        if self._d is not None:
+            A = np.empty((7, n))
+            d = self._d
+            if not d.min() >= 1e-15:
+                d = np.maximum(d, 1e-15)
+            dinv = np.divide(1.0, d)
+            cz = np.multiply(z, dinv, out=A[1])  # d(dist)/dz, row 1 * -1
+            ce = np.multiply(e, dinv, out=dinv)  # d(dist)/de
+            c = np.divide(ce, u, out=A[4])
+            ck = c * k
+            # Row 0: -ce e_b = c - ck b.
+            np.multiply(ck, b, out=A[0])
+            np.subtract(c, A[0], out=A[0])
+            # Row 2 * -1: -(ce e_b z - cz b) = J0 z + cz b.
+            np.multiply(A[0], z, out=A[2])
+            A[2] += cz * b
+            # Row 3: cz a - ce e_a z = a (cz - ck z).
+            np.multiply(ck, z, out=ck)
+            np.subtract(cz, ck, out=ck)
+            np.multiply(ck, a, out=A[3])
+            # Row 5 * 2: ce (s2 - e^2) / u.
+            np.subtract(s2, self._e2, out=A[5])
+            A[5] *= c
+            # Row 4: ce a / u.
+            A[4] *= a
+            A[6] = self.res[0]
+            return A
+        A = np.zeros((7, 2 * n))
+        inv_u = np.divide(1.0, u)
+        ki = inv_u * k
+        Az, Ae = A[:, :n], A[:, n:]
+        Az[1] = 1.0  # Row 1 * -1 (z: -1).
+        Az[2] = b  # Row 2 * -1 (z: -b).
+        Az[3] = a
+        # e: row 0 -e_b = 1/u - ki b; row 2 * -1: -e_b z; row 3 -e_a z;
+        # row 4 a / u; row 5 * 2 (s2 - e^2) / u.
+        np.multiply(ki, b, out=Ae[0])
+        np.subtract(inv_u, Ae[0], out=Ae[0])
+        np.multiply(Ae[0], z, out=Ae[2])
+        np.multiply(z, -ki, out=Ae[3])
+        Ae[3] *= a
+        np.multiply(a, inv_u, out=Ae[4])
+        np.subtract(s2, self._e2, out=Ae[5])
+        Ae[5] *= inv_u
+        A[6] = self.res.ravel()
+        return A
+
+    def Jacobian(self):
+        """The Jacobian of ``res.ravel()`` w.r.t. the 6 local increments,
+        shape (6, c * N)."""
+        return self._ScaledJacobian()[:6] * _ROW_SCALE[:6, None]
+
+    def NormalEquations(self, w):
+        """``(J^T W J, J^T W r)`` with the weights w (N,), None for 1."""
+        A = self._ScaledJacobian()
+        if w is None:
+            # A @ A.T would run BLAS's syrk, three times slower here on
+            # a 7 x N matrix than gemm on a copy.
+            M = A @ A.copy().T
+        else:
+            Aw = A * (w if self.res.shape[0] == 1 else np.tile(w, 2))
+            M = Aw @ A.T
+        M *= _ROW_SCALE2
+        return M[:6, :6], M[:6, 6]
+
+
 def Residuals(state, PT, tube, want_jac):
     """Residuals (and Jacobian w.r.t. the 6 local increments).
 
@@ -62,61 +193,8 @@ def Residuals(state, PT, tube, want_jac):
     (6, c, N) flattened to (6, c * N) in the same order as r.ravel(), or
     None when ``want_jac`` is false.
     """
-    RT = state.R.T
-    loc = RT @ PT
-    loc -= (RT @ state.p0)[:, None]
-    a, b, z = loc
-    k = state.k
-    s2 = a * a + b * b
-    g = k * s2 - 2.0 * b
-    u = np.sqrt(np.maximum(1.0 + k * g, 1e-24))
-    e = g / (1.0 + u)
-    n = PT.shape[1]
-    if tube > 0.0:
-        d = np.sqrt(z * z + e * e)
-        res = (d - tube)[None, :]
-    else:
-        res = np.empty((2, n))
-        res[0] = z
-        res[1] = e
-    if not want_jac:
-        return res, None
-    inv_u = 1.0 / u
-    # (e_a, e_b) = (k a, k b - 1) / u, e_k = (s2 - e^2) / (2 u).
-    e_a, e_b = loc[:2] * (k * inv_u)
-    e_b -= inv_u
-    e_k = (s2 - e * e) * (0.5 * inv_u)
-    # Chain rule through d(a, b, z)/dtheta (see Apply for the increments):
-    # a: (0, 0, 0, -z, b, 0), b: (-1, 0, z, 0, -a, 0), z: (0, -1, -b, a, 0, 0).
-    if tube > 0.0:
-        return res, _TubeJacobian(a, b, z, d, e, e_a, e_b, e_k)
-    J = np.zeros((6, 2, n))
-    J[1, 0] = -1.0
-    np.negative(b, out=J[2, 0])
-    J[3, 0] = a
-    np.negative(e_b, out=J[0, 1])
-    np.multiply(e_b, z, out=J[2, 1])
-    np.multiply(e_a, z, out=J[3, 1])
-    J[3, 1] *= -1.0
-    np.multiply(e_a, b, out=J[4, 1])
-    J[4, 1] -= e_b * a
-    J[5, 1] = e_k
-    return res, J.reshape(6, 2 * n)
-
-
-def _TubeJacobian(a, b, z, d, e, e_a, e_b, e_k):
-    """Jacobian (6, N) of ``sqrt(z^2 + e^2) - rho`` from that of (z, e)."""
-    dinv = 1.0 / np.maximum(d, 1e-15)
-    cz = z * dinv
-    ce = e * dinv
-    J = np.empty((6, a.shape[0]))
-    J[0] = -ce * e_b
-    J[1] = -cz
-    J[2] = ce * e_b * z - cz * b
-    J[3] = cz * a - ce * e_a * z
-    J[4] = ce * (e_a * b - e_b * a)
-    J[5] = ce * e_k
-    return J
+    ev = Evaluation(state, PT, tube)
+    return ev.res, (ev.Jacobian() if want_jac else None)
 
 
 def Distances(res):

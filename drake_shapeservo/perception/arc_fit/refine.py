@@ -31,12 +31,13 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from drake_shapeservo.perception.arc_fit.circle import (
     NUM_PARAMS,
     Apply,
     CircleState,
-    Residuals,
+    Evaluation,
 )
 from drake_shapeservo.perception.arc_fit.result import ArcFitError
 from drake_shapeservo.perception.arc_fit.robust import RobustScale, Weights
@@ -80,26 +81,34 @@ def Cost(res, w):
     return float(w @ (res * res).sum(axis=0))
 
 
-def _NormalEquations(J, res, w):
-    """``(J^T W J, J^T W r)``."""
-    rf = res.ravel()
-    if w is None:
-        return J @ J.T, J @ rf
-    Jw = J * (w if res.shape[0] == 1 else np.tile(w, res.shape[0]))
-    return Jw @ J.T, Jw @ rf
+def _EvalCost(ev, w):
+    """The cost of an Evaluation (its own unweighted one for w None)."""
+    return ev.cost if w is None else Cost(ev.res, w)
+
+
+def _Solve(H, g):
+    """``H^-1 g`` by LAPACK's gesv, as np.linalg.solve (same result) with
+    a fifth of its overhead on a 6 x 6 system.
+
+    Raises:
+        np.linalg.LinAlgError: H is singular.
+    """
+    _, _, x, info = _dgesv(H, g)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return x
 
 
 @dataclasses.dataclass
 class _Step:
-    # The outcome of _TryStep: an accepted trial (with its residuals,
-    # Jacobian and cost), or the final state (accepted False).
+    # The outcome of _TryStep: an accepted trial (with its evaluation and
+    # cost), or the final state (accepted False).
     state: CircleState
     accepted: bool
     lam: float
     delta: np.ndarray | None = None
     step_norm: float = math.nan
-    res: np.ndarray | None = None
-    J: np.ndarray | None = None
+    ev: Evaluation | None = None
     cost: float = math.nan
 
 
@@ -111,33 +120,35 @@ def _TryStep(state, PT, tube, w, H, grad, cost, lam, w_change, step_scale):
     decrease ``-grad . delta = delta^T H delta`` is compared with the cost;
     below ``_PRED_TOL`` (relative) the step is the last one: it is taken
     without re-evaluating the residuals (it changes them by less than
-    ``_PRED_TOL`` relative), saving one evaluation per fit.
+    ``_PRED_TOL`` relative), saving one evaluation per fit. A trial's
+    Jacobian is built only once the trial is the next iterate (Refine).
     """
     diag = None
     for _ in range(_MAX_DAMPING_TRIES):
         try:
             if lam == 0.0:
-                delta = -np.linalg.solve(H, grad)
+                delta = -_Solve(H, grad)
             else:
                 if diag is None:
                     diag = H.diagonal()
                     diag = np.maximum(
                         diag, 1e-15 * max(float(diag.max()), 1e-300)
                     )
-                delta = -np.linalg.solve(H + np.diag(lam * diag), grad)
+                delta = -_Solve(H + np.diag(lam * diag), grad)
         except np.linalg.LinAlgError:
             lam = max(10.0 * lam, 1e-6)
             continue
-        step_norm = math.sqrt(float(np.square(delta * step_scale).sum()))
+        scaled = delta * step_scale
+        step_norm = math.sqrt(float(scaled @ scaled))
         if lam == 0.0 and w_change < 1e-6:
             pred = -float(grad @ delta)
             if pred <= _PRED_TOL * cost or step_norm < 1e-12:
                 return _Step(state=Apply(state, delta), accepted=False, lam=lam)
         trial = Apply(state, delta)
-        res_t, J_t = Residuals(trial, PT, tube, True)
-        cost_t = Cost(res_t, w)
+        ev_t = Evaluation(trial, PT, tube)
+        cost_t = _EvalCost(ev_t, w)
         if cost_t <= cost:
-            return _Step(trial, True, lam, delta, step_norm, res_t, J_t, cost_t)
+            return _Step(trial, True, lam, delta, step_norm, ev_t, cost_t)
         lam = max(4.0 * lam, 1e-4)
     # No decrease possible: at the minimum to round-off.
     return _Step(state=state, accepted=False, lam=lam)
@@ -149,24 +160,23 @@ def _Extrapolate(state, step, PT, tube, w):
     about the chord). Doubles the step while the cost keeps decreasing;
     returns the step, updated."""
     alpha = 1.0
-    extrapolated = False
     for _ in range(6):
         trial2 = Apply(state, 2.0 * alpha * step.delta)
-        res2, _ = Residuals(trial2, PT, tube, False)
-        cost2 = Cost(res2, w)
+        ev2 = Evaluation(trial2, PT, tube)
+        cost2 = _EvalCost(ev2, w)
         if cost2 >= step.cost:
             break
         alpha *= 2.0
-        step.state, step.cost = trial2, cost2
-        extrapolated = True
-    if extrapolated:
-        step.res, step.J = Residuals(step.state, PT, tube, True)
+        step.state, step.ev, step.cost = trial2, ev2, cost2
     return step
 
 
 def Refine(state, PT, tube, loss, length_scale, max_iterations) -> Refinement:
     """Gauss-Newton with Levenberg-Marquardt fallback (IRLS for robust
     losses), from ``state`` on the points PT (3, N).
+
+    Every iterate's residuals are evaluated once (by the trial step that
+    reached it) and its Jacobian once, for its normal equations.
 
     Args:
         length_scale: the points' RMS distance from their centroid (m),
@@ -175,7 +185,8 @@ def Refine(state, PT, tube, loss, length_scale, max_iterations) -> Refinement:
     Raises:
         ArcFitError: no convergence in ``max_iterations``.
     """
-    res, J = Residuals(state, PT, tube, True)
+    ev = Evaluation(state, PT, tube)
+    res = ev.res
     scale = RobustScale(res) if loss != "linear" else 1.0
     w = Weights(res, loss, scale)
     # Dimensionless step: lengths / L, angles, curvature * L.
@@ -184,8 +195,8 @@ def Refine(state, PT, tube, loss, length_scale, max_iterations) -> Refinement:
     prev_step = math.inf
     w_change = 0.0
     for it in range(1, max_iterations + 1):
-        H, grad = _NormalEquations(J, res, w)
-        cost = Cost(res, w)
+        H, grad = ev.NormalEquations(w)
+        cost = _EvalCost(ev, w)
         step = _TryStep(
             state, PT, tube, w, H, grad, cost, lam, w_change, step_scale
         )
@@ -197,7 +208,8 @@ def Refine(state, PT, tube, loss, length_scale, max_iterations) -> Refinement:
         prev_step = step.step_norm
         state = step.state
         lam = 0.0 if lam < 1e-6 else lam / 10.0
-        res, J = step.res, step.J
+        ev = step.ev
+        res = ev.res
         if loss != "linear":
             w_new = Weights(res, loss, RobustScale(res))
             w_change = float(np.abs(w_new - w).max())
@@ -206,7 +218,7 @@ def Refine(state, PT, tube, loss, length_scale, max_iterations) -> Refinement:
             step.step_norm < 1e-12 or cost - step.cost <= _PRED_TOL * cost
         ):
             # Fallback when the prediction is off.
-            H, _ = _NormalEquations(J, res, w)
+            H, _ = ev.NormalEquations(w)
             return Refinement(state, it, H, w, res)
     raise ArcFitError(
         f"FitArc: Levenberg-Marquardt did not converge in "
