@@ -59,6 +59,7 @@ class CircleState:
 # undoing them is exact), which saves the negations and halvings.
 _ROW_SCALE = np.array([1.0, -1.0, -1.0, 1.0, 1.0, 0.5, 1.0])
 _ROW_SCALE2 = np.outer(_ROW_SCALE, _ROW_SCALE)
+_Min = np.minimum.reduce  # ndarray.min without its Python wrapper.
 
 
 class Evaluation:
@@ -85,7 +86,7 @@ class Evaluation:
         g -= b + b
         u = g * k
         u += 1.0
-        if not u.min() >= 1e-24:  # Round-off at the centre (or NaN).
+        if not _Min(u) >= 1e-24:  # Round-off at the centre (or NaN).
             np.maximum(u, 1e-24, out=u)
         np.sqrt(u, out=u)
         e = u + 1.0
@@ -122,7 +123,7 @@ class Evaluation:
         if self._d is not None:
             A = np.empty((7, n))
             d = self._d
-            if not d.min() >= 1e-15:
+            if not _Min(d) >= 1e-15:
                 d = np.maximum(d, 1e-15)
             dinv = np.divide(1.0, d)
             cz = np.multiply(z, dinv, out=A[1])  # d(dist)/dz, row 1 * -1
@@ -215,9 +216,9 @@ def Cross(u, v):
     )
 
 
-def _Rodrigues(w):
-    """Rotation matrix of the rotation vector w (exact, closed form)."""
-    wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+def _Rodrigues(wx, wy, wz):
+    """Rotation matrix of the rotation vector w (exact, closed form), as
+    three row tuples."""
     th2 = wx * wx + wy * wy + wz * wz
     if th2 < 1e-24:
         sa, cb = 1.0, 0.5
@@ -226,22 +227,30 @@ def _Rodrigues(w):
         sa, cb = math.sin(th) / th, (1.0 - math.cos(th)) / th2
     # I + sa K + cb K^2 with K = [w]x and K^2 = w w^T - th2 I.
     c = 1.0 - cb * th2
-    return np.array(
-        (
-            (c + cb * wx * wx, cb * wx * wy - sa * wz, cb * wx * wz + sa * wy),
-            (cb * wx * wy + sa * wz, c + cb * wy * wy, cb * wy * wz - sa * wx),
-            (cb * wx * wz - sa * wy, cb * wy * wz + sa * wx, c + cb * wz * wz),
-        )
+    return (
+        (c + cb * wx * wx, cb * wx * wy - sa * wz, cb * wx * wz + sa * wy),
+        (cb * wx * wy + sa * wz, c + cb * wy * wy, cb * wy * wz - sa * wx),
+        (cb * wx * wz - sa * wy, cb * wy * wz + sa * wx, c + cb * wz * wz),
     )
 
 
 def Apply(state, delta):
     """The increment of Residuals: P0 moves along the old m and n, the frame
     turns by the small rotation (w_t, w_m, w_n) about its own axes; the
-    rotation is exact (Rodrigues), so R stays orthonormal to round-off."""
-    R = state.R
-    return CircleState(
-        p0=state.p0 + R[:, 1:] @ delta[:2],
-        R=_Rodrigues(R @ delta[2:5]) @ R,
-        k=state.k + float(delta[5]),
-    )
+    rotation is exact (Rodrigues), so R stays orthonormal to round-off.
+
+    In Python floats: on 3-vectors and 3 x 3 matrices numpy's per-call
+    overhead is most of the cost."""
+    R = state.R.tolist()
+    d_m, d_n, w_t, w_m, w_n, d_k = delta.tolist()
+    p0 = [
+        p + r[1] * d_m + r[2] * d_n
+        for p, r in zip(state.p0.tolist(), R, strict=True)
+    ]
+    w = [r[0] * w_t + r[1] * w_m + r[2] * w_n for r in R]
+    cols = tuple(zip(*R, strict=True))
+    R_new = [
+        [q[0] * c[0] + q[1] * c[1] + q[2] * c[2] for c in cols]
+        for q in _Rodrigues(*w)
+    ]
+    return CircleState(p0=np.array(p0), R=np.array(R_new), k=state.k + d_k)

@@ -47,6 +47,7 @@ from drake_shapeservo.perception.arc_fit.refine import (
     NoiseCorrectedTube,
     Refine,
     Refinement,
+    Solve,
 )
 from drake_shapeservo.perception.arc_fit.result import ArcFit, ArcFitError
 from drake_shapeservo.perception.arc_fit.robust import Inliers
@@ -268,7 +269,7 @@ def _CurvatureStd(fit: Refinement, min_curvature_snr: float) -> float:
             raise ArcFitError("FitArc: the points lie on a straight line.")
         return math.nan
     try:
-        cov_kk = float(np.linalg.solve(H, _E_K)[CURVATURE])
+        cov_kk = float(Solve(H, _E_K)[CURVATURE])
     except np.linalg.LinAlgError:
         cov_kk = math.inf
     # cov_kk H_kk = 1 / (1 - R^2), R the curvature's correlation with
@@ -386,7 +387,7 @@ def _SweptAngle(ST, normal):
         return 0.0
     s0 = ST[:, 0]
     u = s0 - (s0 @ normal) * normal
-    u = u / np.linalg.norm(u)
+    u = u / math.sqrt(float(u @ u))
     v = Cross(normal, u)
     ang = np.sort(np.arctan2(v @ ST, u @ ST))
     gaps = np.diff(ang)

@@ -86,7 +86,7 @@ def _EvalCost(ev, w):
     return ev.cost if w is None else Cost(ev.res, w)
 
 
-def _Solve(H, g):
+def Solve(H, g):
     """``H^-1 g`` by LAPACK's gesv, as np.linalg.solve (same result) with
     a fifth of its overhead on a 6 x 6 system.
 
@@ -127,14 +127,14 @@ def _TryStep(state, PT, tube, w, H, grad, cost, lam, w_change, step_scale):
     for _ in range(_MAX_DAMPING_TRIES):
         try:
             if lam == 0.0:
-                delta = -_Solve(H, grad)
+                delta = -Solve(H, grad)
             else:
                 if diag is None:
                     diag = H.diagonal()
                     diag = np.maximum(
                         diag, 1e-15 * max(float(diag.max()), 1e-300)
                     )
-                delta = -_Solve(H + np.diag(lam * diag), grad)
+                delta = -Solve(H + np.diag(lam * diag), grad)
         except np.linalg.LinAlgError:
             lam = max(10.0 * lam, 1e-6)
             continue

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.linalg.lapack import dsyevd as _dsyevd
 
 from drake_shapeservo.perception.arc_fit.circle import CircleState, Cross
 from drake_shapeservo.perception.arc_fit.result import ArcFitError
@@ -34,7 +35,11 @@ def CentredScatter(P):
     PT = P.T.copy()
     origin = PT.sum(axis=1) / P.shape[0]
     PT -= origin[:, None]
-    evals, evecs = np.linalg.eigh(PT @ PT.T)
+    # np.linalg.eigh runs the same LAPACK routine (same result), with four
+    # times its overhead on a 3 x 3 matrix.
+    evals, evecs, info = _dsyevd(PT @ PT.T, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
     return PT, origin, evals, evecs
 
 
@@ -99,22 +104,32 @@ def ClosedFormStart(PT, evals, evecs) -> CircleState:
     return CircleState(p0=-s * R[:, 1], R=R, k=k)
 
 
+def _Norm(v):
+    # np.linalg.norm of a 3-vector (the same sqrt(v . v)), without its
+    # overhead.
+    return math.sqrt(float(v @ v))
+
+
 def StartFromCircle(PT, center, radius, normal) -> CircleState:
     """State of a given circle; PT: centred points as columns (3, N), and
     the circle in the same (centred) coordinates."""
-    n = normal / np.linalg.norm(normal)
+    n = normal / _Norm(normal)
     # P0: the circle point nearest the centroid (the origin), in the plane.
     v = -center
     v = v - (v @ n) * n
-    if np.linalg.norm(v) < 1e-12 * radius:
+    if _Norm(v) < 1e-12 * radius:
         v = PT[:, 0] - center
         v = v - (v @ n) * n
-    if np.linalg.norm(v) == 0.0:
+    if _Norm(v) == 0.0:
         v = Cross(n, [1.0, 0.0, 0.0])
-        if np.linalg.norm(v) < 0.1:
+        if _Norm(v) < 0.1:
             v = Cross(n, [0.0, 1.0, 0.0])
-    v = v / np.linalg.norm(v)
+    v = v / _Norm(v)
     p0 = center + radius * v
     m = -v
     t = Cross(m, n)
-    return CircleState(p0=p0, R=np.stack((t, m, n), axis=1), k=1.0 / radius)
+    R = np.empty((3, 3))
+    R[:, 0] = t
+    R[:, 1] = m
+    R[:, 2] = n
+    return CircleState(p0=p0, R=R, k=1.0 / radius)
