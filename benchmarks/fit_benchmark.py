@@ -30,14 +30,34 @@ On identical seeded clouds in one run it measures
   see the arc module's docstring), with standard errors.
 
 ``--quick`` takes well under a minute, the full run a few minutes.
+
+``--against DIR`` instead compares the per-frame fit of the closed loop
+with an older implementation, in one process (the machine's speed swings
+by 2x from hour to hour; interleaving frame by frame cancels that): FitArc
+of the checkout at DIR (default /tmp/fitbase, the pinned commit b89472a
+before the fit was made faster: ``git worktree add --detach /tmp/fitbase
+b89472a``) and of this checkout, each on the same frames, alternating
+which runs first, timed by process CPU time. The frames are a loop-like
+sequence (tube surface points of a rod of radius 1 cm bending from
+r = 0.25 m to 0.17 m over 120 frames, 150 degrees seen, 2 mm noise, 2000
+points, each frame warm-started from the previous fit, as ArcEstimator
+does), or ``--frames FILE``: a pickle of a list of dicts with ``points``
+(N, 3), ``tube_radius`` and ``previous`` (an ArcFit or None), e.g.
+recorded from a run of the loop. It reports ms per frame of both, their
+ratio, and how far the two fits are apart (max |y_new - y_old| and
+frames whose iteration counts or refusals differ).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
+import pickle
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -357,11 +377,135 @@ def _Headline(rows):
         )
 
 
+def _LoadFitArc(root: Path):
+    """FitArc of the checkout at ``root``: imported with ``root`` first on
+    sys.path, then every drake_shapeservo module is forgotten, so that the
+    next import loads another checkout; the function keeps its own
+    modules."""
+    for name in [m for m in sys.modules if m.split(".")[0] == _PACKAGE]:
+        del sys.modules[name]
+    sys.path.insert(0, str(root))
+    try:
+        module = importlib.import_module(f"{_PACKAGE}.perception.arc_fit")
+    finally:
+        sys.path.remove(str(root))
+    for name in [m for m in sys.modules if m.split(".")[0] == _PACKAGE]:
+        del sys.modules[name]
+    return module.FitArc, Path(module.__file__)
+
+
+_PACKAGE = "drake_shapeservo"
+
+
+def _LoopFrames(rng, count=120, n=2000):
+    """Point clouds (N, 3) of a loop-like sequence: a tube of radius 1 cm
+    about an arc bending from r = 0.25 to 0.17 m, 150 degrees seen from
+    one side, 2 mm noise, its pose drifting a little per frame."""
+    R0, C0 = _Pose(rng)
+    frames = []
+    for i in range(count):
+        s = i / max(count - 1, 1)
+        radius = 0.25 - 0.08 * s
+        R = R0 @ Rotation.from_rotvec([0.0, 0.2 * s, 0.1 * s]).as_matrix()
+        C = C0 + np.array([0.02, -0.01, 0.03]) * s
+        local = _TubeSurface(rng, n, 150, np.eye(3), np.zeros(3), 0.01, 0.0)
+        # Scale the arc (not the tube) to the frame's radius.
+        rho_in = np.hypot(local[:, 0], local[:, 1])
+        local[:, :2] *= ((rho_in - RADIUS + radius) / rho_in)[:, None]
+        P = local @ R.T + C + 0.002 * rng.standard_normal((n, 3))
+        frames.append(dict(points=P, tube_radius=0.01, previous=None))
+    return frames
+
+
+def _FitFrame(fit_arc, frame, previous):
+    """One loop frame's fit (FitRodPoints's call with the default
+    PerceptionConfig): the fit, or the ArcFitError's message."""
+    try:
+        return fit_arc(
+            frame["points"],
+            tube_radius=frame["tube_radius"],
+            normal_hint=None if previous is None else previous.normal,
+            initial=previous,
+            seed=0,
+        )
+    except ValueError as error:
+        return str(error)
+
+
+def _AgainstBase(base: Path, frames_file: str | None, repeats: int):
+    """Per-frame fit time, this checkout against ``base``, in one run."""
+    old, old_file = _LoadFitArc(base)
+    new, new_file = _LoadFitArc(Path(__file__).resolve().parent.parent)
+    if frames_file is None:
+        frames = _LoopFrames(np.random.default_rng(20240611))
+        chained = True
+    else:
+        with open(frames_file, "rb") as f:
+            frames = pickle.load(f)
+        chained = False
+    print(f"old: {old_file}\nnew: {new_file}\n{len(frames)} frames")
+    times = {"old": [], "new": []}
+    worst, iter_diff, refusal_diff = 0.0, 0, 0
+    for rep in range(repeats):
+        prev = {"old": None, "new": None}
+        for i, frame in enumerate(frames):
+            order = ("old", "new") if (i + rep) % 2 else ("new", "old")
+            fits = {}
+            for name in order:
+                fit_arc = old if name == "old" else new
+                previous = prev[name] if chained else frame["previous"]
+                t0 = time.process_time()
+                fits[name] = _FitFrame(fit_arc, frame, previous)
+                times[name].append(time.process_time() - t0)
+                if chained and not isinstance(fits[name], str):
+                    prev[name] = fits[name]
+            a, b = fits["old"], fits["new"]
+            if isinstance(a, str) or isinstance(b, str):
+                refusal_diff += a != b
+                continue
+            worst = max(worst, float(np.abs(a.y - b.y).max()))
+            iter_diff += a.iterations != b.iterations
+    t_old = 1e3 * float(np.mean(times["old"]))
+    t_new = 1e3 * float(np.mean(times["new"]))
+    result = dict(
+        frames=len(frames),
+        repeats=repeats,
+        old_ms_per_frame=t_old,
+        new_ms_per_frame=t_new,
+        ratio=t_new / t_old,
+        max_abs_dy=worst,
+        frames_iterations_differ=iter_diff,
+        frames_refusals_differ=refusal_diff,
+    )
+    print(
+        f"ms per frame (CPU): old {t_old:.3f}, new {t_new:.3f}, new / old "
+        f"{t_new / t_old:.3f}; max |y_new - y_old| {worst:.3g}; frames "
+        f"with other iteration counts {iter_diff}, other refusals "
+        f"{refusal_diff}"
+    )
+    return result
+
+
 def Main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", help="write the results to this file")
     parser.add_argument("--quick", action="store_true", help="fewer trials")
+    parser.add_argument(
+        "--against",
+        nargs="?",
+        const="/tmp/fitbase",
+        help="compare the loop's per-frame fit with the checkout at this "
+        "path (default /tmp/fitbase) instead",
+    )
+    parser.add_argument("--frames", help="pickled frames for --against")
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    if args.against is not None:
+        result = _AgainstBase(Path(args.against), args.frames, args.repeats)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(result, f, indent=2)
+        return
     q = 5 if args.quick else 1
     rng = np.random.default_rng(20240611)
     results = {"gaussian": _GaussianTable(rng, q)}

@@ -18,6 +18,7 @@ from drake_shapeservo.perception.arc_fit.circle import (
     Apply,
     CircleState,
     Distances,
+    Evaluation,
     Residuals,
 )
 from drake_shapeservo.perception.arc_fit.ransac import (
@@ -30,6 +31,7 @@ from drake_shapeservo.perception.arc_fit.refine import (
     NoiseCorrectedTube,
     Refine,
     Refinement,
+    Solve,
 )
 from drake_shapeservo.perception.arc_fit.robust import (
     InlierCut,
@@ -478,6 +480,72 @@ def test_residual_jacobian_matches_finite_differences(k, tube):
             J[i], (plus - minus).ravel() / (2 * h), atol=1e-7, err_msg=i
         )
     assert Residuals(state, PT, tube, False)[1] is None
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize("tube", [0.0, 0.01])
+def test_normal_equations_are_those_of_the_jacobian(tube, weighted):
+    # Evaluation.NormalEquations builds J with rows rescaled by signs and
+    # powers of two and undoes it on H: it must equal J^T W J and J^T W r
+    # of the Jacobian checked against finite differences above.
+    state = _RandomCircleState(14, 3.0)
+    rng = np.random.default_rng(15)
+    PT = state.p0[:, None] + state.R @ rng.uniform(-0.2, 0.2, (3, 40))
+    w = rng.uniform(0.1, 1.0, 40) if weighted else None
+    res, J = Residuals(state, PT, tube, True)
+    Jw = J if w is None else J * np.tile(w, res.shape[0])
+    H, grad = Evaluation(state, PT, tube).NormalEquations(w)
+    np.testing.assert_allclose(H, Jw @ J.T, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(grad, Jw @ res.ravel(), rtol=1e-12, atol=1e-14)
+    assert Evaluation(state, PT, tube).cost == pytest.approx(
+        float(res.ravel() @ res.ravel()), rel=1e-14
+    )
+
+
+def test_apply_turns_the_frame_by_the_exact_rotation():
+    # Large increments too: P0 moves along the old m and n, R turns by
+    # exp([R w]x), k changes by dk.
+    state = _RandomCircleState(16, 2.0)
+    delta = np.array([0.03, -0.02, 0.7, -1.1, 0.4, 0.5])
+    new = Apply(state, delta)
+    R = state.R
+    np.testing.assert_allclose(
+        new.p0, state.p0 + 0.03 * R[:, 1] - 0.02 * R[:, 2], atol=1e-15
+    )
+    turn = Rotation.from_rotvec(R @ delta[2:5]).as_matrix()
+    np.testing.assert_allclose(new.R, turn @ R, atol=1e-14)
+    assert new.k == 2.5
+    tiny = Apply(state, np.r_[0.0, 0.0, 1e-13, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(tiny.R, R, atol=1e-12)
+
+
+def test_solve_is_numpys_and_raises_on_a_singular_matrix():
+    rng = np.random.default_rng(17)
+    J = rng.standard_normal((6, 30))
+    H, g = J @ J.T, rng.standard_normal(6)
+    np.testing.assert_array_equal(Solve(H, g), np.linalg.solve(H, g))
+    with pytest.raises(np.linalg.LinAlgError):
+        Solve(np.diag([1.0, 2.0, 0.0, 1.0, 1.0, 1.0]), g)
+
+
+def test_refine_builds_each_iterates_jacobian_once(monkeypatch):
+    # Each iterate's residuals come from the trial step that reached it and
+    # its Jacobian is built once, for its normal equations: no rebuild
+    # after an accepted or extrapolated step, none for rejected trials.
+    P, _ = _Arc(200, 30, sigma=0.002, seed=1)
+    PT, length_scale, start = _CentredProblem(P)
+    built = []
+    scaled = Evaluation._ScaledJacobian
+
+    def Counting(self):
+        built.append(self)
+        return scaled(self)
+
+    monkeypatch.setattr(Evaluation, "_ScaledJacobian", Counting)
+    fit = Refine(start, PT, 0.0, "linear", length_scale, 100)
+    assert fit.iterations >= 3
+    assert len(built) == len({id(ev) for ev in built})
+    assert len(built) <= fit.iterations + 1
 
 
 def test_residuals_are_signed_distances():
