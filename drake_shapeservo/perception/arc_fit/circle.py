@@ -78,10 +78,10 @@ class Evaluation:
         RT = state.R.T
         loc = RT @ PT
         loc -= (RT @ state.p0)[:, None]
-        a, b, z = loc
+        b = loc[1]
         k = state.k
-        s2 = a * a
-        s2 += b * b
+        sq = loc * loc  # a^2, b^2, z^2 in one call
+        s2 = sq[0] + sq[1]
         g = s2 * k
         g -= b + b
         u = g * k
@@ -93,14 +93,14 @@ class Evaluation:
         np.divide(g, e, out=e)
         e2 = e * e
         if tube > 0.0:
-            d = z * z
+            d = sq[2]
             d += e2
             np.sqrt(d, out=d)
             res = (d - tube)[None, :]
         else:
             d = None
             res = np.empty((2, PT.shape[1]))
-            res[0] = z
+            res[0] = loc[2]
             res[1] = e
         rf = res.ravel()
         self.res = res
@@ -241,16 +241,34 @@ def Apply(state, delta):
 
     In Python floats: on 3-vectors and 3 x 3 matrices numpy's per-call
     overhead is most of the cost."""
-    R = state.R.tolist()
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = state.R.tolist()
     d_m, d_n, w_t, w_m, w_n, d_k = delta.tolist()
-    p0 = [
-        p + r[1] * d_m + r[2] * d_n
-        for p, r in zip(state.p0.tolist(), R, strict=True)
-    ]
-    w = [r[0] * w_t + r[1] * w_m + r[2] * w_n for r in R]
-    cols = tuple(zip(*R, strict=True))
-    R_new = [
-        [q[0] * c[0] + q[1] * c[1] + q[2] * c[2] for c in cols]
-        for q in _Rodrigues(*w)
-    ]
-    return CircleState(p0=np.array(p0), R=np.array(R_new), k=state.k + d_k)
+    px, py, pz = state.p0.tolist()
+    (q00, q01, q02), (q10, q11, q12), (q20, q21, q22) = _Rodrigues(
+        r00 * w_t + r01 * w_m + r02 * w_n,
+        r10 * w_t + r11 * w_m + r12 * w_n,
+        r20 * w_t + r21 * w_m + r22 * w_n,
+    )
+    p0 = (
+        px + r01 * d_m + r02 * d_n,
+        py + r11 * d_m + r12 * d_n,
+        pz + r21 * d_m + r22 * d_n,
+    )
+    R = (
+        (
+            q00 * r00 + q01 * r10 + q02 * r20,
+            q00 * r01 + q01 * r11 + q02 * r21,
+            q00 * r02 + q01 * r12 + q02 * r22,
+        ),
+        (
+            q10 * r00 + q11 * r10 + q12 * r20,
+            q10 * r01 + q11 * r11 + q12 * r21,
+            q10 * r02 + q11 * r12 + q12 * r22,
+        ),
+        (
+            q20 * r00 + q21 * r10 + q22 * r20,
+            q20 * r01 + q21 * r11 + q22 * r21,
+            q20 * r02 + q21 * r12 + q22 * r22,
+        ),
+    )
+    return CircleState(p0=np.array(p0), R=np.array(R), k=state.k + d_k)
