@@ -14,14 +14,18 @@ The nine implicit equations
     h_O = [X_B - R_WE R_BE^T e_x ;  Z_B - R_WE R_BE^T e_z]          (6)
     h_P = [wrap(theta - s L / r) ;  n . d_C ;  d_C . d_C - r^2]     (3)
 
-are solved together: ``J_S = -pinv(dh/dx) dh/dy`` with dh/dy, dh/dx by
-automatic differentiation. On admissible shape velocities (|n| = 1 and F on
+are solved together: ``J_S = -pinv(dh/dx) dh/dy`` with dh/dy, dh/dx in
+closed form (:func:`ArcImplicitJacobians`; the paper's coupling, and
+``derivatives="autodiff"`` as the reference, by automatic
+differentiation). On admissible shape velocities (|n| = 1 and F on
 the arc preserved; see :meth:`ArcShapeModel.AdmissibleProjector`) J_S equals
 the derivative of the explicit map :meth:`ArcShapeModel.PoseFromShape`.
 Project commanded shape velocities onto the admissible directions first.
 """
 
 from __future__ import annotations
+
+from typing import Literal
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix, acos
@@ -30,6 +34,7 @@ from drake_shapeservo.common.arc_feature import (
     CENTER,
     NORMAL,
     NUM_ARC_FEATURES,
+    NUM_TWIST,
     RADIUS,
 )
 from drake_shapeservo.common.errors import ShapeServoError
@@ -38,6 +43,7 @@ from drake_shapeservo.control.jacobian.branch import (
     PaperCaseFromDirection,
     PaperTableTheta,
     SignedSweptAngle,
+    SignedSweptAngleGradient,
     SweepAngle,
     WrapToPi,
 )
@@ -46,6 +52,8 @@ from drake_shapeservo.control.jacobian.implicit import (
     ImplicitModelError,
     ImplicitShapeModel,
     SolvePoseShapeJacobian,
+    ZyzColumnsFromAngular,
+    _CheckParametrization,
 )
 from drake_shapeservo.scenario.controller import (
     COUPLINGS,
@@ -58,6 +66,18 @@ from drake_shapeservo.scenario.controller import (
 _PAPER_ETA_MAX = 1.0 - 1e-8
 
 
+Derivatives = Literal["closed_form", "autodiff"]
+DERIVATIVES: tuple[str, ...] = ("closed_form", "autodiff")
+"""How ArcShapeModel differentiates its equations (docs/design.md 2.3)."""
+
+
+def _CheckDerivatives(derivatives: str) -> None:
+    if derivatives not in DERIVATIVES:
+        raise ImplicitModelError(
+            f"Unknown derivatives {derivatives!r}; use one of {DERIVATIVES}."
+        )
+
+
 class ShapeFeatureError(ShapeServoError, ValueError):
     """A shape feature y is malformed (shape, NaN, r <= 0, n = 0)."""
 
@@ -68,6 +88,97 @@ class InfeasibleShapeError(ShapeServoError, ValueError):
 
 class SingularBranchError(ShapeServoError, RuntimeError):
     """The paper's arccos form is singular (theta = 0 or pi)."""
+
+
+# Rows of h = [h_O (6); h_P (3)] (docs/design.md 2.3) and the columns of
+# dh/dx (orientation coordinates, then p_WE).
+NUM_ARC_EQUATIONS = 9
+"""Number of implicit equations of the arc model, h = [h_O (6); h_P (3)]."""
+_ROWS_X_B = slice(0, 3)
+_ROWS_Z_B = slice(3, 6)
+_ROW_THETA, _ROW_PLANE, _ROW_CIRCLE = 6, 7, 8
+_COLS_ORIENTATION = slice(0, 3)
+_COLS_POSITION = slice(3, 6)
+
+
+def _Skew3(v) -> np.ndarray:
+    """[v]x (3, 3) of a float 3-vector: [v]x u = v x u."""
+    vx, vy, vz = v
+    return np.array(((0.0, -vz, vy), (vz, 0.0, -vx), (-vy, vx, 0.0)))
+
+
+def ArcImplicitJacobians(
+    y: np.ndarray,
+    R_WE: np.ndarray,
+    p_WE: np.ndarray,
+    *,
+    p_WF: np.ndarray,
+    arc_length: float,
+    direction: int,
+    R_BE: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """dh/dy and dh/dx of the arc model's nine equations, in closed form.
+
+    docs/design.md 2.3 ("The Jacobians in closed form"). The same
+    quantities :func:`EvalWithGradients` computes by autodiff from
+    :meth:`ArcShapeModel.h` with the "angular_velocity" parametrisation,
+    at any (y, X_WE), on or off the model's manifold h = 0. With
+    ``d_C = p_WE - p_C``, ``c_x = R_WE R_BE^T e_x``,
+    ``c_z = R_WE R_BE^T e_z`` and theta the signed swept angle
+    (:func:`SignedSweptAngleGradient`; wrap has derivative 1):
+
+        h_O,x = d_C / r - c_x:      d/dr = -d_C / r^2, d/dp_C = -I / r,
+                                    d/dp_WE = I / r,   d/dw = [c_x]x
+        h_O,z = n - c_z:            d/dn = I,          d/dw = [c_z]x
+        wrap(theta - s L / r):      d/dr = s L / r^2, d/d(p_C, n, p_WE) from
+                                    theta
+        n . d_C:                    d/dp_C = -n, d/dn = d_C, d/dp_WE = n
+        d_C . d_C - r^2:            d/dr = -2 r, d/dp_C = -2 d_C,
+                                    d/dp_WE = 2 d_C
+
+    The orientation coordinate w is the world-frame rotation perturbation
+    ``R_WE(w) = (I + [w]x) R_WE`` at w = 0, so ``d(R c)/dw = -[R c]x``.
+
+    Args:
+        y: Shape feature [r, p_C (3), n (3)] in W (r > 0; n used as given).
+        R_WE: Gripper orientation in W (3, 3).
+        p_WE: Gripper origin G in W (3,), metres.
+        p_WF: Clamped end F in W (3,), metres.
+        arc_length: L, metres.
+        direction: s = +1 or -1.
+        R_BE: Orientation of E in the body frame B (3, 3).
+
+    Returns:
+        (J1 = dh/dy (9, 7), J2 = dh/dx (9, 6)); J2's columns are w (rad)
+        then p_WE (m), the rows [h_O (6); h_P (3)].
+    """
+    y = np.asarray(y, dtype=float)
+    p_WE = np.asarray(p_WE, dtype=float)
+    r = float(y[RADIUS])
+    n = y[NORMAL]
+    d_C = p_WE - y[CENTER]
+    R_WB = np.asarray(R_WE, dtype=float) @ np.asarray(R_BE, dtype=float).T
+    theta_y, theta_G = SignedSweptAngleGradient(y, p_WE, p_WF=p_WF)
+    J1 = np.zeros((NUM_ARC_EQUATIONS, NUM_ARC_FEATURES))
+    J2 = np.zeros((NUM_ARC_EQUATIONS, NUM_TWIST))
+    inv_r = 1.0 / r
+    identity = np.eye(3)
+    J1[_ROWS_X_B, RADIUS] = -d_C * (inv_r * inv_r)
+    J1[_ROWS_X_B, CENTER] = -inv_r * identity
+    J2[_ROWS_X_B, _COLS_ORIENTATION] = _Skew3(R_WB[:, 0].tolist())
+    J2[_ROWS_X_B, _COLS_POSITION] = inv_r * identity
+    J1[_ROWS_Z_B, NORMAL] = identity
+    J2[_ROWS_Z_B, _COLS_ORIENTATION] = _Skew3(R_WB[:, 2].tolist())
+    J1[_ROW_THETA] = theta_y
+    J1[_ROW_THETA, RADIUS] = direction * arc_length * (inv_r * inv_r)
+    J2[_ROW_THETA, _COLS_POSITION] = theta_G
+    J1[_ROW_PLANE, CENTER] = -n
+    J1[_ROW_PLANE, NORMAL] = d_C
+    J2[_ROW_PLANE, _COLS_POSITION] = n
+    J1[_ROW_CIRCLE, RADIUS] = -2.0 * r
+    J1[_ROW_CIRCLE, CENTER] = -2.0 * d_C
+    J2[_ROW_CIRCLE, _COLS_POSITION] = 2.0 * d_C
+    return J1, J2
 
 
 def _CheckY(y) -> np.ndarray:
@@ -364,6 +475,56 @@ class ArcShapeModel(ImplicitShapeModel):
 
     # --- Jacobians -------------------------------------------------------
 
+    def CalcJacobians(
+        self,
+        y: np.ndarray,
+        X_WE: RigidTransform,
+        *,
+        parametrization: Parametrization = "angular_velocity",
+        derivatives: Derivatives = "closed_form",
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Returns (J1 = dh/dy (9, 7), J2 = dh/dx (9, 6)) of :meth:`h`.
+
+        Args:
+            y: Shape feature [r, p_C, n] in W.
+            X_WE: Gripper pose in W (origin at G).
+            parametrization: "angular_velocity" (default) or "zyz".
+            derivatives: "closed_form" (default,
+                :func:`ArcImplicitJacobians`, docs/design.md 2.3) or
+                "autodiff" (:func:`EvalWithGradients` on :meth:`h`, the
+                reference the closed form is tested against).
+
+        Raises:
+            ShapeFeatureError: y malformed.
+            ImplicitModelError: unknown option.
+            EulerSingularityError: "zyz" at sin(x2) ~ 0.
+        """
+        y = _CheckY(y)
+        _CheckDerivatives(derivatives)
+        if derivatives == "autodiff":
+            _, J1, J2 = EvalWithGradients(
+                self.h, y, X_WE, parametrization=parametrization
+            )
+            return J1, J2
+        return self._ClosedFormJacobians(y, X_WE, parametrization)
+
+    def _ClosedFormJacobians(self, y, X_WE, parametrization):
+        """(J1, J2) by ArcImplicitJacobians; y already checked."""
+        _CheckParametrization(parametrization)
+        R_WE = X_WE.rotation().matrix()
+        J1, J2 = ArcImplicitJacobians(
+            y,
+            R_WE,
+            X_WE.translation(),
+            p_WF=self._p_WF,
+            arc_length=self._L,
+            direction=self._s,
+            R_BE=self._R_BE,
+        )
+        if parametrization == "zyz":
+            J2 = ZyzColumnsFromAngular(J2, R_WE)
+        return J1, J2
+
     def PoseShapeJacobian(
         self,
         y: np.ndarray,
@@ -372,6 +533,7 @@ class ArcShapeModel(ImplicitShapeModel):
         parametrization: Parametrization = "angular_velocity",
         coupling: Coupling = "full",
         damping: float = 0.0,
+        derivatives: Derivatives = "closed_form",
     ) -> np.ndarray:
         """Returns J_S (6, 7), ``xdot = J_S ydot``.
 
@@ -390,6 +552,10 @@ class ArcShapeModel(ImplicitShapeModel):
                 from the arccos form of h_P (case from Table 2), each block
                 ``-pinv(J2_block) J1_block``, derivatives by autodiff.
             damping: Damped-least-squares factor (>= 0) applied to J2.
+            derivatives: how "full" differentiates h: "closed_form"
+                (default, :func:`ArcImplicitJacobians`) or "autodiff" (the
+                reference); see :meth:`CalcJacobians`. "paper" always uses
+                autodiff.
 
         Raises:
             ShapeFeatureError: y malformed.
@@ -402,10 +568,14 @@ class ArcShapeModel(ImplicitShapeModel):
             raise ImplicitModelError(
                 f"Unknown coupling {coupling!r}; use one of {COUPLINGS}."
             )
+        _CheckDerivatives(derivatives)
         if coupling == "full":
-            _, J1, J2 = EvalWithGradients(
-                self.h, y, X_WE, parametrization=parametrization
-            )
+            if derivatives == "autodiff":
+                _, J1, J2 = EvalWithGradients(
+                    self.h, y, X_WE, parametrization=parametrization
+                )
+            else:
+                J1, J2 = self._ClosedFormJacobians(y, X_WE, parametrization)
             return SolvePoseShapeJacobian(J1, J2, damping=damping)
         return self._PaperPoseShapeJacobian(
             y, X_WE, parametrization=parametrization, damping=damping

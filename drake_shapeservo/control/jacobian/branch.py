@@ -73,6 +73,66 @@ def SignedSweptAngle(y: np.ndarray, p_WG: np.ndarray, *, p_WF: np.ndarray):
     return atan2(np.dot(np.cross(f, d_C), n), np.dot(f, d_C))
 
 
+def SignedSweptAngleGradient(
+    y: np.ndarray, p_WG: np.ndarray, *, p_WF: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The derivatives of :func:`SignedSweptAngle`, in closed form (floats).
+
+    docs/design.md 2.3. With ``f = p_F - p_C``, ``d_C = p_G - p_C``,
+    ``a = (f x d_C) . n``, ``b = f . d_C`` and ``q = a^2 + b^2``,
+    theta = atan2(a, b) has ``dtheta = (b da - a db) / q``:
+
+        dtheta/dr   = 0
+        dtheta/dp_C = (b n x (d_C - f) + a (f + d_C)) / q
+        dtheta/dn   = b (f x d_C) / q
+        dtheta/dp_G = (b n x f - a f) / q
+
+    n is used as given (not normalised), as SignedSweptAngle does. Undefined
+    (division by zero) when G or F sits on the centre (q = 0).
+
+    Args:
+        y: Shape feature [r, p_C (3), n (3)], metres, world frame W.
+        p_WG: Grasped end G in W (3,), metres.
+        p_WF: Clamped end F in W (3,), metres.
+
+    Returns:
+        (dtheta/dy (7,) in rad per unit of y, dtheta/dp_WG (3,) in rad/m).
+    """
+    # Python floats: scalar arithmetic on them is cheaper than on numpy's.
+    y = np.asarray(y, dtype=float)
+    cx, cy, cz = y[CENTER].tolist()
+    nx, ny, nz = y[NORMAL].tolist()
+    Fx, Fy, Fz = np.asarray(p_WF, dtype=float).tolist()
+    Gx, Gy, Gz = np.asarray(p_WG, dtype=float).tolist()
+    fx, fy, fz = Fx - cx, Fy - cy, Fz - cz
+    dx, dy, dz = Gx - cx, Gy - cy, Gz - cz
+    # f x d_C, written out: np.cross costs tens of microseconds on 3-vectors.
+    ux, uy, uz = fy * dz - fz * dy, fz * dx - fx * dz, fx * dy - fy * dx
+    a = ux * nx + uy * ny + uz * nz
+    b = fx * dx + fy * dy + fz * dz
+    q = a * a + b * b
+    # n x (d_C - f) and n x f.
+    ex, ey, ez = dx - fx, dy - fy, dz - fz
+    grad_y = np.empty(NUM_ARC_FEATURES)
+    grad_y[RADIUS] = 0.0
+    grad_y[CENTER] = (
+        b * (ny * ez - nz * ey) + a * (fx + dx),
+        b * (nz * ex - nx * ez) + a * (fy + dy),
+        b * (nx * ey - ny * ex) + a * (fz + dz),
+    )
+    grad_y[NORMAL] = (b * ux, b * uy, b * uz)
+    grad_y /= q
+    grad_G = np.array(
+        (
+            b * (ny * fz - nz * fy) - a * fx,
+            b * (nz * fx - nx * fz) - a * fy,
+            b * (nx * fy - ny * fx) - a * fz,
+        )
+    )
+    grad_G /= q
+    return grad_y, grad_G
+
+
 def _Check(y, points_W=None):
     y = np.asarray(y, dtype=float).reshape(-1)
     if (

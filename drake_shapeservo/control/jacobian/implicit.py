@@ -192,6 +192,33 @@ def _CheckZyz(x2: float) -> None:
         )
 
 
+def ZyzColumnsFromAngular(J2: np.ndarray, R_WE) -> np.ndarray:
+    """dh/dx for the "zyz" parametrisation from dh/dx for "angular_velocity".
+
+    ``R_WE(x) = R_Z(x1) R_Y(x2) R_Z(x3)`` has ``dR/dx_i = [E(x) e_i]x R``
+    (:func:`ZyzRateMatrix`: ``w_WE = E(x) xdot``), so the Euler columns are
+    the angular columns times E(x); the position columns are unchanged. A
+    closed-form model (docs/design.md 2.3) differentiates once, with
+    respect to the angular perturbation, and converts here.
+
+    Args:
+        J2: (p, 6) dh/dx with columns [w (3); p_WE (3)].
+        R_WE: Gripper orientation in W (RotationMatrix or 3x3).
+
+    Returns:
+        (p, 6) dh/dx with columns [x1, x2, x3 (rad); p_WE (m)].
+
+    Raises:
+        EulerSingularityError: sin(x2) ~ 0 (warns near it), as
+            EvalWithGradients does.
+    """
+    x = ZyzFromRotationMatrix(R_WE)
+    _CheckZyz(x[1])
+    J2 = np.array(J2, dtype=float)
+    J2[:, :3] = J2[:, :3] @ ZyzRateMatrix(x)
+    return J2
+
+
 def EvalWithGradients(
     func: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
     y: np.ndarray,
