@@ -16,7 +16,12 @@ from pydrake.autodiffutils import InitializeAutoDiff
 from pydrake.common.eigen_geometry import AngleAxis, Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_shapeservo.common.arc_feature import NORMAL, NUM_ARC_FEATURES, RADIUS
+from drake_shapeservo.common.arc_feature import (
+    CENTER,
+    NORMAL,
+    NUM_ARC_FEATURES,
+    RADIUS,
+)
 from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
 from drake_shapeservo.control import controller as controller_module
 from drake_shapeservo.control.jacobian import arc_model
@@ -296,3 +301,15 @@ def test_closed_form_solves_to_the_same_pose_shape_jacobian():
         model.PoseShapeJacobian(y, X_WE, damping=1e-3),
         SolvePoseShapeJacobian(J1, J2, damping=1e-3),
     )
+
+
+def test_signed_angle_gradient_is_nan_where_theta_is_undefined():
+    """G at the centre: atan2(0, 0) has no derivative; NaN, silently, as
+    autodiff gives, rather than a ZeroDivisionError or a warning."""
+    model, y, _, _ = _Arc(10, 2.0, 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        grad_y, grad_G = SignedSweptAngleGradient(
+            y, y[CENTER], p_WF=model.p_WF()
+        )
+    assert np.isnan(grad_y).all() and np.isnan(grad_G).all()

@@ -40,25 +40,46 @@ def ArcFeatureErrors(y, y_desired) -> dict[str, np.ndarray]:
     """
     y = np.array(y, dtype=float, ndmin=2)
     y_d = np.array(y_desired, dtype=float, ndmin=2)
-    bad = ~(np.all(np.isfinite(y), axis=1) & np.all(np.isfinite(y_d), axis=1))
+    bad = ~(np.isfinite(y).all(axis=1) & np.isfinite(y_d).all(axis=1))
     with np.errstate(invalid="ignore", divide="ignore"):
-        n = y[:, NORMAL] / np.linalg.norm(y[:, NORMAL], axis=1, keepdims=True)
-        n_d = y_d[:, NORMAL] / np.linalg.norm(
-            y_d[:, NORMAL], axis=1, keepdims=True
-        )
-    bad |= ~(np.all(np.isfinite(n), axis=1) & np.all(np.isfinite(n_d), axis=1))
-    d_center = np.abs(y[:, CENTER] - y_d[:, CENTER])
+        n = y[:, NORMAL] / _RowNorms(y[:, NORMAL], keepdims=True)
+        n_d = y_d[:, NORMAL] / _RowNorms(y_d[:, NORMAL], keepdims=True)
+    bad |= ~(np.isfinite(n).all(axis=1) & np.isfinite(n_d).all(axis=1))
+    d_center = y[:, CENTER] - y_d[:, CENTER]
+    abs_center = np.abs(d_center)
     errors = {
         "radius_m": np.abs(y[:, RADIUS] - y_d[:, RADIUS]),
-        "center_m": np.linalg.norm(y[:, CENTER] - y_d[:, CENTER], axis=1),
-        "center_x_m": d_center[:, 0],
-        "center_y_m": d_center[:, 1],
-        "center_z_m": d_center[:, 2],
+        "center_m": _RowNorms(d_center),
+        "center_x_m": abs_center[:, 0],
+        "center_y_m": abs_center[:, 1],
+        "center_z_m": abs_center[:, 2],
         "normal_rad": np.arctan2(
-            np.linalg.norm(np.cross(n, n_d), axis=1), np.sum(n * n_d, axis=1)
+            _RowNorms(_RowCross(n, n_d)), np.add.reduce(n * n_d, axis=1)
         ),
-        "norm": np.linalg.norm(y - y_d, axis=1),
+        "norm": _RowNorms(y - y_d),
     }
     for value in errors.values():
         value[bad] = np.nan
     return errors
+
+
+# The two helpers do what np.linalg.norm(x, axis=1) and np.cross do on
+# (K, 3) rows, with the same ufuncs in the same order (so the same bits),
+# without those functions' argument handling, which costs most of the
+# time on the controller's one row per update.
+
+
+def _RowNorms(x: np.ndarray, *, keepdims: bool = False) -> np.ndarray:
+    """Euclidean norms of the rows of a 2-D float array."""
+    return np.sqrt(np.add.reduce(x * x, axis=1, keepdims=keepdims))
+
+
+def _RowCross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of two (K, 3) float arrays, (K, 3)."""
+    c = np.empty(a.shape)
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    c[:, 0] = a1 * b2 - a2 * b1
+    c[:, 1] = a2 * b0 - a0 * b2
+    c[:, 2] = a0 * b1 - a1 * b0
+    return c

@@ -23,6 +23,8 @@ therefore only consistent in its cases 1 and 2 (in 3 and 4 it needs
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.math import atan2, cos, sin
@@ -87,8 +89,9 @@ def SignedSweptAngleGradient(
         dtheta/dn   = b (f x d_C) / q
         dtheta/dp_G = (b n x f - a f) / q
 
-    n is used as given (not normalised), as SignedSweptAngle does. Undefined
-    (division by zero) when G or F sits on the centre (q = 0).
+    n is used as given (not normalised), as SignedSweptAngle does. NaN
+    where q = 0 (G on the arc's axis, or F or G at the centre), as
+    autodiff gives.
 
     Args:
         y: Shape feature [r, p_C (3), n (3)], metres, world frame W.
@@ -111,6 +114,9 @@ def SignedSweptAngleGradient(
     a = ux * nx + uy * ny + uz * nz
     b = fx * dx + fy * dy + fz * dz
     q = a * a + b * b
+    if q == 0.0:
+        # atan2's derivative at (0, 0) is 0 / 0: NaN, as autodiff gives.
+        q = math.nan
     # n x (d_C - f) and n x f.
     ex, ey, ez = dx - fx, dy - fy, dz - fz
     grad_y = np.empty(NUM_ARC_FEATURES)
