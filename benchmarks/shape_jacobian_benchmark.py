@@ -5,7 +5,7 @@ of the static solve.
 Run by hand (not part of CI):
 
     python benchmarks/shape_jacobian_benchmark.py [--json out.json]
-        [--repeats 50]
+        [--repeats 50] [--arc-repeats 500]
 
 At paper_bend's taught rest shape (20 segments, M = 10 points) it measures
 
@@ -28,6 +28,24 @@ At paper_bend's taught rest shape (20 segments, M = 10 points) it measures
   minimisation alone, without SolveRodEquilibrium's verification and
   stability check (``fd_slsqp_only_ms``, ``ratio_slsqp_only``).
 
+It also measures the arc model's pose-shape Jacobian, what the arc
+controller evaluates every update (docs/design.md 2.3), at the arc
+through paper_bend's taught rest shape (the circle through F, the
+middle and G; the model from FromInitialState at that state, the
+controller's default damping), the two derivative paths interleaved
+call by call in one run:
+
+* ``arc_closed_form_ms``, ``arc_autodiff_ms``: one
+  ``ArcShapeModel.PoseShapeJacobian`` with ``derivatives="closed_form"``
+  (the default) and ``"autodiff"`` (EvalWithGradients, the reference),
+  median over ``--arc-repeats`` calls, and ``arc_ratio`` =
+  autodiff / closed form (``arc_min_ratio``: of the fastest calls);
+* ``arc_jacobians_closed_form_ms``, ``arc_jacobians_autodiff_ms``,
+  ``arc_jacobians_ratio``: the same for ``CalcJacobians`` alone (J1, J2,
+  without the pseudo-inverse both paths share);
+* ``arc_max_relative_difference``: the largest entry of the J_S
+  difference over the largest entry of J_S (rounding: ~1e-16).
+
 Absolute times move with the machine's load (``load_average``, the
 1-minute load when the run ends); the ratio is within one run.
 """
@@ -43,6 +61,7 @@ import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 
+from drake_shapeservo.control.jacobian import ArcShapeModel
 from drake_shapeservo.mechanics.rod_kinematics import (
     CalcCenterlinePoints,
     CalcRodKinematics,
@@ -53,6 +72,7 @@ from drake_shapeservo.mechanics.shape_jacobian import (
     TrackRodEquilibrium,
 )
 from drake_shapeservo.scenario import LoadScenario
+from drake_shapeservo.scenario.controller import ControllerConfig
 from drake_shapeservo.sim.rod import SolveRodEquilibrium
 from drake_shapeservo.sim.station import GraspPoseAt
 
@@ -117,10 +137,68 @@ def _MedianMs(function, repeats):
     return float(np.median(times)), result
 
 
+def _CircleThrough(a, b, c):
+    """The arc feature [r, p_C, n] of the circle through three points."""
+    u, v = b - a, c - a
+    w = np.cross(u, v)
+    p_C = a + (np.cross(w, u) * (v @ v) + np.cross(v, w) * (u @ u)) / (
+        2.0 * (w @ w)
+    )
+    return np.concatenate(
+        [[np.linalg.norm(a - p_C)], p_C, w / np.linalg.norm(w)]
+    )
+
+
+def ArcJacobianNumbers(config, X_WF, X_WG, solution, repeats):
+    """The arc model's J_S, closed form against autodiff (module doc)."""
+    kinematics = CalcRodKinematics(config, X_WF, solution.q)
+    points = CalcCenterlinePoints(
+        config, kinematics, np.linspace(0.0, config.length, 41)
+    )
+    y = _CircleThrough(points[0], points[20], points[-1])
+    model = ArcShapeModel.FromInitialState(points, y, X_WG, points[0])
+    damping = ControllerConfig().damping
+    paths = {
+        "closed_form": lambda: model.PoseShapeJacobian(
+            y, X_WG, damping=damping
+        ),
+        "autodiff": lambda: model.PoseShapeJacobian(
+            y, X_WG, damping=damping, derivatives="autodiff"
+        ),
+        "jacobians_closed_form": lambda: model.CalcJacobians(y, X_WG),
+        "jacobians_autodiff": lambda: model.CalcJacobians(
+            y, X_WG, derivatives="autodiff"
+        ),
+    }
+    times = {name: [] for name in paths}
+    for _ in range(repeats):  # Interleaved: the load moves both alike.
+        for name, function in paths.items():
+            start = time.perf_counter()
+            function()
+            times[name].append(time.perf_counter() - start)
+    ms = {name: 1e3 * np.array(t) for name, t in times.items()}
+    median = {name: float(np.median(t)) for name, t in ms.items()}
+    J_closed, J_autodiff = paths["closed_form"](), paths["autodiff"]()
+    return {
+        "arc_closed_form_ms": median["closed_form"],
+        "arc_autodiff_ms": median["autodiff"],
+        "arc_ratio": median["autodiff"] / median["closed_form"],
+        "arc_min_ratio": float(ms["autodiff"].min() / ms["closed_form"].min()),
+        "arc_jacobians_closed_form_ms": median["jacobians_closed_form"],
+        "arc_jacobians_autodiff_ms": median["jacobians_autodiff"],
+        "arc_jacobians_ratio": median["jacobians_autodiff"]
+        / median["jacobians_closed_form"],
+        "arc_max_relative_difference": float(
+            np.abs(J_closed - J_autodiff).max() / np.abs(J_autodiff).max()
+        ),
+    }
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--json", help="write the numbers to this file")
     parser.add_argument("--repeats", type=int, default=50)
+    parser.add_argument("--arc-repeats", type=int, default=500)
     args = parser.parse_args()
     scenario = LoadScenario("paper_bend")
     config = scenario.rod
@@ -168,6 +246,9 @@ def main():
         "ratio_slsqp_only": raw_ms / ift_ms,
         "max_column_difference_slsqp_only": Difference(raw),
     }
+    numbers.update(
+        ArcJacobianNumbers(config, X_WF, X_WG, solution, args.arc_repeats)
+    )
     for key, value in numbers.items():
         print(f"{key:34s} {value:.4g}")
     if args.json:
