@@ -538,3 +538,37 @@ def test_command_arrays_are_float_copies():
     assert dut.shape_velocity_command.dtype == np.float64
     V[1] = 5
     assert dut.V_WE[1] == 1.0
+
+
+def _SpeedLimitScaleBefore(V_WE, limits):
+    """SpeedLimitScale as it was, with np.linalg.norm (the reference)."""
+    scale = 1.0
+    for part, cap in (
+        (V_WE[:3], limits.max_angular_speed),
+        (V_WE[3:], limits.max_linear_speed),
+    ):
+        norm = float(np.linalg.norm(part))
+        if norm > 0.0:
+            scale = min(scale, cap / norm)
+    return scale
+
+
+@given(
+    V=arrays(
+        np.float64,
+        6,
+        elements=st.one_of(
+            st.floats(-1e3, 1e3), st.floats(-1e-150, 1e-150), st.just(1e200)
+        ),
+    ),
+    w_cap=st.floats(1e-3, 10.0),
+    v_cap=st.floats(1e-3, 10.0),
+)
+@settings(max_examples=300, deadline=None)
+def test_speed_limit_scale_is_bit_identical_to_np_linalg_norm(V, w_cap, v_cap):
+    """The norms by sqrt(v . v) keep np.linalg.norm's bits, and the law
+    scales with the same factor."""
+    limits = ServoLimits(max_linear_speed=v_cap, max_angular_speed=w_cap)
+    expected = _SpeedLimitScaleBefore(V, limits)
+    assert SpeedLimitScale(V, limits) == expected
+    assert SpeedLimitScale(list(V), limits) == expected

@@ -199,8 +199,8 @@ def CheckEstimateInputs(
             f"(timeout {stale_timeout} s)",
         )
     if not (
-        all(np.all(np.isfinite(v)) for v in vectors)
-        and np.all(np.isfinite(X_WE.GetAsMatrix34()))
+        all(np.isfinite(v).all() for v in vectors)
+        and np.isfinite(X_WE.GetAsMatrix34()).all()
     ):
         raise HoldError(REASON_NON_FINITE_INPUT)
 
@@ -451,7 +451,7 @@ class ShapeServoController(LeafSystem):
                 saturated=command.saturated,
                 scale=command.scale,
                 model_initialized=True,
-                V_WE=tuple(float(v) for v in command.V_WE),
+                V_WE=tuple(command.V_WE.tolist()),
                 **errors,
             )
             V_WE = command.V_WE

@@ -252,12 +252,23 @@ def SpeedLimitScale(V_WE: np.ndarray, limits: ServoLimits) -> float:
         ``min(1, w_max / |w_WE|, v_max / |v_WE|)`` (a zero part imposes no
         cap).
     """
+    V_WE = np.asarray(V_WE, dtype=float)
+    return _ScaleFromNorms(_Norm(V_WE[:3]), _Norm(V_WE[3:]), limits)
+
+
+def _Norm(v: np.ndarray) -> float:
+    """np.linalg.norm of a 1-D float array, to the bit (it computes
+    sqrt(v.dot(v)) too), without its argument handling."""
+    return math.sqrt(v.dot(v))
+
+
+def _ScaleFromNorms(w_norm: float, v_norm: float, limits: ServoLimits) -> float:
+    """SpeedLimitScale from |w_WE| (rad/s) and |v_WE| (m/s)."""
     scale = 1.0
-    for part, cap in (
-        (V_WE[:3], limits.max_angular_speed),
-        (V_WE[3:], limits.max_linear_speed),
+    for norm, cap in (
+        (w_norm, limits.max_angular_speed),
+        (v_norm, limits.max_linear_speed),
     ):
-        norm = float(np.linalg.norm(part))
         if norm > 0.0:
             scale = min(scale, cap / norm)
     return scale
@@ -310,7 +321,7 @@ def ComputeServoVelocity(
     inputs = [y, y_desired, ydot_desired, J_S]
     if projector is not None:
         inputs.append(projector)
-    if not all(np.all(np.isfinite(a)) for a in inputs):
+    if not all(np.isfinite(a).all() for a in inputs):
         return _Hold(REASON_NON_FINITE_INPUT)
 
     with np.errstate(over="ignore", invalid="ignore"):
@@ -321,12 +332,13 @@ def ComputeServoVelocity(
         # A non-finite u makes V_WE non-finite too (inf * 0 is NaN), and a
         # non-finite entry a non-finite norm; the norms can also overflow
         # on their own, from entries near 1e154 up.
-        w_norm = float(np.linalg.norm(V_WE[:3]))
-        v_norm = float(np.linalg.norm(V_WE[3:]))
+        w_norm = _Norm(V_WE[:3])
+        v_norm = _Norm(V_WE[3:])
     if not (math.isfinite(w_norm) and math.isfinite(v_norm)):
         return _Hold(REASON_NON_FINITE_OUTPUT)
 
-    scale = SpeedLimitScale(V_WE, limits)
+    # The norms once: SpeedLimitScale(V_WE, limits) would repeat them.
+    scale = _ScaleFromNorms(w_norm, v_norm, limits)
     saturated = scale < 1.0
     if saturated:
         V_WE = scale * V_WE
