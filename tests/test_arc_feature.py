@@ -139,6 +139,8 @@ def _AssertRowBitIdentical(y, y_d):
             assert np.float64(dut[key]).tobytes() == value[0].tobytes(), key
 
 
+# Extreme entries: numpy warns (overflow, inf - inf) as it always did.
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @given(y=_features, y_d=_features)
 @example(y=[0.2, 0.1, 0.2, 0.3, 0.0, 0.0, 1.0], y_d=[0.2] * 4 + [0, 0, -1.0])
 @example(y=[0.2, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0], y_d=[0.2] * 7)
@@ -149,6 +151,8 @@ def test_row_errors_are_bit_identical_to_the_array_errors(y, y_d):
     _AssertRowBitIdentical(y, y_d)
 
 
+# Extreme entries: numpy warns (overflow, inf - inf) as it always did.
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @given(
     y=st.lists(st.floats(-1.0, 1.0), min_size=NUM_ARC_FEATURES, max_size=7),
     step=st.floats(1e-12, 1e-1),

@@ -553,6 +553,8 @@ def _SpeedLimitScaleBefore(V_WE, limits):
     return scale
 
 
+# Extreme entries: numpy warns (overflow, inf - inf) as it always did.
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @given(
     V=arrays(
         np.float64,
