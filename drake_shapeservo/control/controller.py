@@ -33,7 +33,7 @@ from pydrake.systems.framework import Context, LeafSystem, State
 from drake_shapeservo.common.arc_feature import (
     NUM_ARC_FEATURES,
     NUM_TWIST,
-    ArcFeatureErrors,
+    ArcFeatureErrorsOfRow,
 )
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus
@@ -199,20 +199,20 @@ def CheckEstimateInputs(
             f"(timeout {stale_timeout} s)",
         )
     if not (
-        all(np.all(np.isfinite(v)) for v in vectors)
-        and np.all(np.isfinite(X_WE.GetAsMatrix34()))
+        all(np.isfinite(v).all() for v in vectors)
+        and np.isfinite(X_WE.GetAsMatrix34()).all()
     ):
         raise HoldError(REASON_NON_FINITE_INPUT)
 
 
 def _StatusErrors(y: np.ndarray, y_desired: np.ndarray) -> dict[str, float]:
     """The status's error fields between two (7,) features (NaN if unusable)."""
-    errors = ArcFeatureErrors(y, y_desired)
+    errors = ArcFeatureErrorsOfRow(y, y_desired)
     return {
-        "shape_error_norm": float(errors["norm"][0]),
-        "radius_error": float(errors["radius_m"][0]),
-        "center_error": float(errors["center_m"][0]),
-        "normal_angle_error": float(errors["normal_rad"][0]),
+        "shape_error_norm": errors["norm"],
+        "radius_error": errors["radius_m"],
+        "center_error": errors["center_m"],
+        "normal_angle_error": errors["normal_rad"],
     }
 
 
@@ -451,7 +451,7 @@ class ShapeServoController(LeafSystem):
                 saturated=command.saturated,
                 scale=command.scale,
                 model_initialized=True,
-                V_WE=tuple(float(v) for v in command.V_WE),
+                V_WE=tuple(command.V_WE.tolist()),
                 **errors,
             )
             V_WE = command.V_WE
