@@ -4,7 +4,8 @@ Sweeps record each arc task's start and target swept angles L / r
 (sweep.task.SweptAnglesDeg) since c772de1. For an output directory written
 before, this measures them again from every task's scenario file, the way
 the task did (targets.MeasureShape at robot.q0; the target through
-targets.ResolveTarget, a taught one measured at q_taught), fills them into
+targets.ResolveTarget, a taught one measured at q_taught; a task whose
+set-up was refused keeps none), fills them into
 copies of the records and writes the summary of those copies, figures
 included, into ``--output`` (the sweep's own files are not touched)::
 
@@ -18,7 +19,6 @@ fits as a task's set-up does: about 1 s a task.
 
 import argparse
 import copy
-import math
 import os
 import sys
 from pathlib import Path
@@ -33,15 +33,18 @@ BINS_DEG = (0.0, 120.0, 150.0, 165.0, 175.0, 185.0, 195.0, 360.0)
 
 
 def _Angles(scenario) -> dict:
+    """The task's SweptAnglesDeg, measured as its set-up measured (None for
+    a task whose set-up is refused: it never ran)."""
+    from drake_shapeservo.common.errors import ShapeServoError
+    from drake_shapeservo.sweep.task import SweptAnglesDeg
     from drake_shapeservo.targets.shapes import MeasureShape, ResolveTarget
 
-    initial = MeasureShape(scenario, np.asarray(scenario.robot.q0))
-    y_desired = ResolveTarget(scenario, initial=initial)
-    length = scenario.rod.length
-    return {
-        "start": math.degrees(length / float(initial.y[0])),
-        "target": math.degrees(length / float(y_desired[0])),
-    }
+    try:
+        initial = MeasureShape(scenario, np.asarray(scenario.robot.q0))
+        y_desired = ResolveTarget(scenario, initial=initial)
+    except ShapeServoError:
+        return {"start": None, "target": None}
+    return SweptAnglesDeg(scenario, initial, y_desired)
 
 
 def WithSweptAngles(sweep_dir: Path) -> list:

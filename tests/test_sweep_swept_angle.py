@@ -3,12 +3,14 @@
 
 import dataclasses as dc
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from pydrake.common.schema import Transform
 from pydrake.common.yaml import yaml_dump_typed
 
+from drake_shapeservo.common.arc_feature import RADIUS
+from drake_shapeservo.control.jacobian import ArcShapeModel
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.sweep import RunScenarioTask
 from drake_shapeservo.sweep import summary as sweep_summary
@@ -17,25 +19,44 @@ from drake_shapeservo.sweep.task import SweptAnglesDeg
 from drake_shapeservo.targets.shapes import MeasureShape
 
 
-def _Loop(feature, length, r_start, r_target):
-    y = np.array([r_start, 0.4, 0.0, 0.3, 0.0, 1.0, 0.0])
-    y_d = y.copy()
-    y_d[0] = r_target
-    return SimpleNamespace(
-        scenario=SimpleNamespace(
-            controller=SimpleNamespace(feature=feature),
-            rod=SimpleNamespace(length=length),
-        ),
-        initial=SimpleNamespace(y=y),
-        y_desired=y_d,
+def _Start(scenario):
+    return MeasureShape(scenario, np.asarray(scenario.robot.q0))
+
+
+def test_the_swept_angle_is_the_models_arc_length_over_the_radius():
+    scenario = LoadScenario("paper_bend")
+    start = _Start(scenario)
+    model = ArcShapeModel.FromInitialState(
+        start.points,
+        start.y,
+        start.X_WE,
+        scenario.X_WF.GetDeterministicValue().translation(),
     )
+    y_desired = start.y.copy()
+    y_desired[RADIUS] *= 2.0
+    angles = SweptAnglesDeg(scenario, start, y_desired)
+    expected = math.degrees(model.arc_length() / start.y[RADIUS])
+    assert angles["start"] == pytest.approx(expected, rel=1e-12)
+    assert angles["target"] == pytest.approx(expected / 2.0, rel=1e-12)
+    # The model's arc runs from F projected onto the circle: not the rod's
+    # length, within a few degrees of it on paper_bend's half circle.
+    nominal = math.degrees(scenario.rod.length / start.y[RADIUS])
+    assert angles["start"] != nominal
+    assert abs(angles["start"] - nominal) < 10.0
 
 
-def test_the_swept_angle_is_the_rod_length_over_the_radius():
-    angles = SweptAnglesDeg(_Loop("arc", 0.5, 0.5 / math.pi, 0.25))
-    assert angles["start"] == pytest.approx(180.0)
-    assert angles["target"] == pytest.approx(math.degrees(2.0))
-    assert SweptAnglesDeg(_Loop("centerline", 0.5, 0.1, 0.2)) == {
+def test_no_swept_angle_without_a_model():
+    scenario = LoadScenario("paper_bend")
+    start = _Start(scenario)
+    # A clamp believed 0.3 m out of the plane lies far off the circle.
+    far = dc.replace(
+        scenario,
+        X_WF=Transform(
+            translation=scenario.X_WF.GetDeterministicValue().translation()
+            + [0.0, 0.3, 0.0]
+        ),
+    )
+    assert SweptAnglesDeg(far, start, start.y) == {
         "start": None,
         "target": None,
     }
@@ -79,10 +100,9 @@ def test_a_task_records_the_swept_angles_of_its_start_and_target():
         yaml_dump_typed(scenario, child_name=scenario.name)
     )
     assert record["outcome"] != "crashed", record.get("traceback")
-    start = MeasureShape(scenario, np.asarray(scenario.robot.q0))
-    expected = math.degrees(scenario.rod.length / start.y[0])
+    expected = SweptAnglesDeg(scenario, _Start(scenario), _Start(scenario).y)
     swept = record["swept_angle_deg"]
     # paper_bend starts near a half circle; an initial target is the start.
-    assert swept["start"] == pytest.approx(expected, abs=0.05)
+    assert swept["start"] == pytest.approx(expected["start"], abs=1e-9)
     assert swept["target"] == pytest.approx(swept["start"], abs=1e-9)
     assert 150.0 < swept["start"] < 200.0

@@ -36,9 +36,10 @@ from drake_shapeservo.closed_loop import (
 from drake_shapeservo.closed_loop.run import MeasureRun
 from drake_shapeservo.common.arc_feature import RADIUS
 from drake_shapeservo.common.errors import ShapeServoError
+from drake_shapeservo.control.jacobian import ArcShapeModel
 from drake_shapeservo.robot.ur3 import UR3_JOINT_NAMES
 from drake_shapeservo.scenario import LoadScenarioFromString, Scenario
-from drake_shapeservo.targets.shapes import MeasureShape
+from drake_shapeservo.targets.shapes import MeasuredShape, MeasureShape
 
 OUTCOMES = (
     "converged",
@@ -81,22 +82,44 @@ def ReachLimitNote(fraction: float | None) -> str:
     )
 
 
-def SweptAnglesDeg(loop) -> dict:
-    """The arcs' swept angles L / r, degrees, of an arc-feature loop: the
-    start it measured (``start``) and its target (``target``); both None
-    for a centreline loop (its shapes are no arcs).
+def SweptAnglesDeg(
+    scenario: Scenario, initial: MeasuredShape, y_desired: np.ndarray
+) -> dict:
+    """The arc model's swept angles, degrees: ``start`` (the first fitted
+    circle's sweep from F to G) and ``target`` (the model's arc length L
+    over the target's radius); both None when the model cannot be built
+    from the start (the controller then holds: model_init_failed).
 
-    A derived quantity of a task, not a sampled one, recorded because the
-    paper's decoupled Jacobian (docs/design.md 2.3) is singular at a half
-    circle (180 deg): its figures show the success rate against it.
+    The model is the controller's (ArcShapeModel.FromInitialState on the
+    start's points and arc, F the believed clamp): its L = r0 sweep0 is the
+    arc from F projected onto the circle, not the rod's length (an
+    elastica's clamp lies off its best arc). A derived quantity of a task,
+    not a sampled one, recorded because the paper's decoupled Jacobian
+    (docs/design.md 2.3) is singular where this angle is 180 deg: the
+    sweep's figures show the success rate against it.
     """
+    try:
+        model = ArcShapeModel.FromInitialState(
+            initial.points,
+            initial.y,
+            initial.X_WE,
+            scenario.X_WF.GetDeterministicValue().translation(),
+        )
+    except ShapeServoError:
+        return {"start": None, "target": None}
+    length = model.arc_length()
+    return {
+        "start": math.degrees(length / float(initial.y[RADIUS])),
+        "target": math.degrees(length / float(y_desired[RADIUS])),
+    }
+
+
+def _LoopSweptAnglesDeg(loop) -> dict:
+    """SweptAnglesDeg of an arc-feature loop; None for a centreline loop
+    (its shapes are no arcs)."""
     if loop.scenario.controller.feature != "arc":
         return {"start": None, "target": None}
-    length = loop.scenario.rod.length
-    return {
-        "start": math.degrees(length / float(loop.initial.y[RADIUS])),
-        "target": math.degrees(length / float(loop.y_desired[RADIUS])),
-    }
+    return SweptAnglesDeg(loop.scenario, loop.initial, loop.y_desired)
 
 
 def RunScenario(
@@ -161,7 +184,7 @@ def RunScenario(
         "simulated_s": simulated,
         "stopped_early": stopped,
         "straight_elbow_fraction": StraightElbowFraction(log.q),
-        "swept_angle_deg": SweptAnglesDeg(loop),
+        "swept_angle_deg": _LoopSweptAnglesDeg(loop),
     }
 
 
