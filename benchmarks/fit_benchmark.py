@@ -42,8 +42,10 @@ sequence (tube surface points of a rod of radius 1 cm bending from
 r = 0.25 m to 0.17 m over 120 frames, 150 degrees seen, 2 mm noise, 2000
 points, each frame warm-started from the previous fit, as ArcEstimator
 does), or ``--frames FILE``: a pickle of a list of dicts with ``points``
-(N, 3), ``tube_radius`` and ``previous`` (an ArcFit or None), e.g.
-recorded from a run of the loop. It reports ms per frame of both, their
+(N, 3), ``tube_radius`` and ``previous`` (an ArcFit or None), as
+``--record FILE`` writes them from a run of the closed loop (default
+paper_bend, 4 s: its 120 frames, each fit's points, tube radius and
+warm start). It reports ms per frame of both, their
 ratio, and how far the two fits are apart (max |y_new - y_old| and
 frames whose iteration counts or refusals differ).
 """
@@ -54,6 +56,7 @@ import argparse
 import importlib
 import json
 import math
+import os
 import pickle
 import sys
 import time
@@ -432,6 +435,42 @@ def _FitFrame(fit_arc, frame, previous):
         return str(error)
 
 
+def RecordLoopFrames(path: str, scenario_name: str, duration: float) -> int:
+    """Runs the closed loop and pickles every frame's fit input (the
+    points, tube radius and previous fit FitRodPoints hands FitArc) to
+    ``path``, for --frames; returns the number of frames."""
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+    import drake_shapeservo.perception.rod_fit as rod_fit
+    from drake_shapeservo.closed_loop.build import BuildClosedLoop
+    from drake_shapeservo.closed_loop.simulate import SimulateClosedLoop
+    from drake_shapeservo.scenario import LoadScenario
+
+    frames = []
+    fit_arc = rod_fit.FitArc
+
+    def Recording(points, *, tube_radius, initial=None, **kwargs):
+        frames.append(
+            dict(
+                points=np.array(points),
+                tube_radius=tube_radius,
+                previous=initial,
+            )
+        )
+        return fit_arc(
+            points, tube_radius=tube_radius, initial=initial, **kwargs
+        )
+
+    loop = BuildClosedLoop(LoadScenario(scenario_name))
+    rod_fit.FitArc = Recording
+    try:
+        SimulateClosedLoop(loop, duration=duration, progress=False)
+    finally:
+        rod_fit.FitArc = fit_arc
+    with open(path, "wb") as f:
+        pickle.dump(frames, f)
+    return len(frames)
+
+
 def _AgainstBase(base: Path, frames_file: str | None, repeats: int):
     """Per-frame fit time, this checkout against ``base``, in one run."""
     old, old_file = _LoadFitArc(base)
@@ -498,8 +537,20 @@ def Main():
         "path (default /tmp/fitbase) instead",
     )
     parser.add_argument("--frames", help="pickled frames for --against")
+    parser.add_argument(
+        "--record",
+        metavar="FILE",
+        help="run the closed loop (--scenario, --duration) and pickle its "
+        "frames' fit inputs to FILE, for --frames",
+    )
+    parser.add_argument("--scenario", default="paper_bend")
+    parser.add_argument("--duration", type=float, default=4.0)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    if args.record:
+        n = RecordLoopFrames(args.record, args.scenario, args.duration)
+        print(f"{n} frames of {args.scenario} recorded to {args.record}")
+        return
     if args.against is not None:
         result = _AgainstBase(Path(args.against), args.frames, args.repeats)
         if args.json:

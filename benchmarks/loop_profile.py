@@ -8,17 +8,20 @@ machine) of
 - the station's own work, which the loop cannot avoid: the plant step and
   the Systems framework (the C++ time of ``Simulator.AdvanceTo``), the
   depth render (RenderEngineVtk in software GL: the C++ time of the
-  camera's input evaluation), the depth noise, the camera scene's frame
-  poses and the true centreline output;
+  camera's input evaluation), the depth noise and the camera scene's
+  frame poses;
 - the loop's own work: the cloud processing (and, of it, the
   k-nearest-neighbour query), the arc fit, the controller (its Jacobian
-  and law), the pose integrator and forward kinematics, the run's log,
-  and the rest (Python glue between systems);
+  and law, and the forward kinematics it evaluates first in a step), the
+  pose integrator, the run's log (with the true centreline it alone
+  reads), and the rest (Python glue between systems);
 
 and so the loop's speed as a share of the station's (station's own work
 over the total; 1 if the loop's own work cost nothing).
-cProfile slows Python code (the loop's own work) more than C++ code, so
-the shares are upper bounds for the loop's own work::
+A component's time is its function's cumulative time, so a cached value
+(the forward kinematics, X_WE) counts where it is first evaluated in a
+step. cProfile slows Python code (the loop's own work) more than C++ code,
+so the shares are upper bounds for the loop's own work::
 
     python benchmarks/loop_profile.py [--scenario paper_bend] [--duration 4]
 """
@@ -42,7 +45,12 @@ _ADVANCE = "<built-in method pydrake.systems.analysis.AdvanceTo>"
 _COMPONENTS = (
     ("depth noise", "sim/depth_noise.py", "ApplyDepthNoise", True),
     ("camera scene poses", "sim/camera.py", "_CalcFramePoses", True),
-    ("true centreline output", "sim/station.py", "_CalcCenterline", True),
+    (
+        "true centreline (for the log)",
+        "sim/station.py",
+        "_CalcCenterline",
+        False,
+    ),
     (
         "cloud processing",
         "perception/depth_cloud_processor.py",
@@ -52,7 +60,6 @@ _COMPONENTS = (
     ("arc fit", "perception/arc_estimator.py", "_Step", False),
     ("controller", "control/controller.py", "_Update", False),
     ("pose integrator", "control/pose_integrator.py", "_Update", False),
-    ("forward kinematics", "control/kinematics.py", "_CalcX_WE", False),
     ("run log", "closed_loop/run_log.py", "_CalcVector", False),
 )
 _NN = ("perception/cloud_processing.py", "NearestNeighbours")
@@ -65,8 +72,9 @@ def _Find(stats: dict, suffix: str, function: str):
     return None
 
 
-def Breakdown(stats: pstats.Stats, total_cpu: float) -> list:
-    """(label, CPU s, station's own?) per component, the rest last."""
+def Breakdown(stats: pstats.Stats, total: float) -> list:
+    """(label, s, station's own?) per component, the rest last: cProfile's
+    seconds (wall clock), ``total`` the run's."""
     raw = stats.stats
     rows = []
     advance = [v for k, v in raw.items() if k[2] == _ADVANCE]
@@ -91,8 +99,8 @@ def Breakdown(stats: pstats.Stats, total_cpu: float) -> list:
         rows.append((label, value[3] if value else 0.0, own))
     nn = _Find(raw, *_NN)
     rows.append(("  of which k-nearest neighbours", nn[3] if nn else 0.0, None))
-    counted = sum(cpu for _, cpu, own in rows if own is not None)
-    rows.append(("rest (Python glue)", max(total_cpu - counted, 0.0), False))
+    counted = sum(s for _, s, own in rows if own is not None)
+    rows.append(("rest (Python glue)", max(total - counted, 0.0), False))
     return rows
 
 
@@ -109,26 +117,26 @@ def main(argv=None) -> int:
     # cProfile's own clock (wall time) for the total too, so the parts add
     # up to it; a CPU-time profiler's clock calls would slow Python more.
     profile = cProfile.Profile()
-    cpu = time.perf_counter()
+    wall = time.perf_counter()
     profile.enable()
     log = SimulateClosedLoop(loop, duration=args.duration, progress=False)
     profile.disable()
-    cpu = time.perf_counter() - cpu
-    rows = Breakdown(pstats.Stats(profile), cpu)
+    wall = time.perf_counter() - wall
+    rows = Breakdown(pstats.Stats(profile), wall)
     per_s = 1.0 / args.duration
     print(
         f"loop profile: {args.scenario}, {args.duration:g} s simulated, "
-        f"{cpu * per_s:.3f} s per simulated s under cProfile (RTF "
+        f"{wall * per_s:.3f} s per simulated s under cProfile (RTF "
         f"{log.real_time_factor:.2f}); load {os.getloadavg()[0]:.2f}"
     )
     print(f"{'component':<34} {'s / sim s':>13} {'share':>6}")
     for label, seconds, own in rows:
         tag = "" if own is None else ("  station" if own else "  loop")
-        print(f"{label:<34} {seconds * per_s:13.3f} {seconds / cpu:6.1%}{tag}")
+        print(f"{label:<34} {seconds * per_s:13.3f} {seconds / wall:6.1%}{tag}")
     station = sum(s for _, s, own in rows if own)
     print(
-        f"station's own work: {station / cpu:.1%} of the loop's time, so "
-        f"the loop runs at about {station / cpu:.2f} of the station's speed"
+        f"station's own work: {station / wall:.1%} of the loop's time, so "
+        f"the loop runs at about {station / wall:.2f} of the station's speed"
         " (1.00 if its own work cost nothing)"
     )
     return 0

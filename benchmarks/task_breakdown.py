@@ -23,10 +23,14 @@ Phases, timed by wrapping the project's functions in the child process
   (closed_loop.BuildClosedLoop): the start is measured on it and the loop
   runs it;
 - start measurement: targets.MeasureShape at q0 on that station;
+- target resolution: targets.ResolveTarget, for a target that is not
+  taught (checked against the start's arc model; a taught one is measured
+  above);
 - diagram build: diagram.BuildShapeServoDiagram (the loop around the
   station, the controller plants);
 - simulation: closed_loop.SimulateClosedLoop; measuring: MeasureRun;
-- rest of the task: the record, the log read, the true-shape error;
+- rest of the task: the record, the log read, the true-shape error (and
+  a centreline loop's start and target measurements, not timed apart);
 
 and, inside those ("of which"): every rest-shape solve
 (sim.rod.SolveRodEquilibrium), model parsing (robot.ur3.AddUr3 and the
@@ -47,7 +51,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SPEC = ROOT / "benchmarks" / "random-100.yaml"
 
-# (label, module, attribute): wrapped at every module that holds it.
+# (label, module, attribute): a phase is wrapped in that module alone, where
+# its call is made (_Instrument); a part in every module that holds it.
 PHASES = (
     (
         "scenario parsing",
@@ -64,6 +69,11 @@ PHASES = (
         "start measurement",
         "drake_shapeservo.closed_loop.build",
         "MeasureShape",
+    ),
+    (
+        "target resolution (not taught)",
+        "drake_shapeservo.closed_loop.build",
+        "ResolveTarget",
     ),
     (
         "diagram build",

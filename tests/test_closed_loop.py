@@ -473,10 +473,9 @@ def test_the_loop_runs_on_the_station_its_start_was_measured_on(
     loop = BuildClosedLoop(scenario)
     assert len(built) == 1
     assert loop.systems.station is built[0][0]
-    # A station of its own renders the same images up to the order in
-    # which tied depths are drawn (docs/design.md 3): micrometres.
-    np.testing.assert_allclose(loop.initial.y, initial.y, atol=2e-5)
-    np.testing.assert_allclose(loop.y_desired, y_desired, atol=2e-5)
+    # The same start and target as measured on a station of their own.
+    np.testing.assert_array_equal(loop.initial.y, initial.y)
+    np.testing.assert_array_equal(loop.y_desired, y_desired)
 
 
 def test_a_station_built_elsewhere_is_refused_for_a_measurement(scenario):
