@@ -10,10 +10,11 @@ import warnings
 
 import numpy as np
 import pytest
+from arc_states import FeedArcController, RandomArcModel
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pydrake.autodiffutils import InitializeAutoDiff
-from pydrake.common.eigen_geometry import AngleAxis, Quaternion
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_shapeservo.common.arc_feature import (
@@ -22,13 +23,11 @@ from drake_shapeservo.common.arc_feature import (
     NUM_ARC_FEATURES,
     RADIUS,
 )
-from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
 from drake_shapeservo.control import controller as controller_module
 from drake_shapeservo.control.jacobian import arc_model
 from drake_shapeservo.control.jacobian.arc_model import (
     NUM_ARC_EQUATIONS,
     ArcImplicitJacobians,
-    ArcShapeModel,
 )
 from drake_shapeservo.control.jacobian.branch import (
     SignedSweptAngle,
@@ -49,21 +48,9 @@ _RTOL = 1e-10
 
 
 def _Arc(seed, sweep, s):
-    """A feasible shape y, its model and pose, as test_arc_model builds
-    them: random radius, centre, normal, F on the circle, grasp offset."""
-    rng = np.random.default_rng(seed)
-    r = rng.uniform(0.05, 0.5)
-    p_C = rng.normal(size=3) * 0.3
-    n = rng.normal(size=3)
-    n /= np.linalg.norm(n)
-    u = np.cross(n, rng.normal(size=3))
-    u /= np.linalg.norm(u)
-    q = rng.normal(size=4)
-    R_BE = RotationMatrix(Quaternion(q / np.linalg.norm(q)))
-    model = ArcShapeModel(
-        p_WF=p_C + r * u, arc_length=r * sweep, direction=s, R_BE=R_BE
-    )
-    y = np.concatenate([[r], p_C, n])
+    """A feasible shape y, its model and pose (arc_states.RandomArcModel,
+    as test_arc_model builds them)."""
+    model, y, rng = RandomArcModel(seed, sweep, s)
     return model, y, model.PoseFromShape(y), rng
 
 
@@ -260,24 +247,7 @@ def test_default_controller_update_runs_the_closed_form(counted):
         ControllerConfig(), model=model
     )
     context = dut.CreateDefaultContext()
-    dut.get_shape_feature_input_port().FixValue(context, y)
-    dut.get_fit_status_input_port().FixValue(
-        context,
-        FitStatus(
-            valid=True,
-            code=FitStatusCode.OK,
-            message="",
-            time=0.0,
-            last_valid_time=0.0,
-            num_points=60,
-        ),
-    )
-    dut.get_rod_points_input_port().FixValue(context, np.zeros((0, 3)))
-    dut.get_shape_feature_desired_input_port().FixValue(context, y + 1e-3)
-    dut.get_shape_feature_rate_desired_input_port().FixValue(
-        context, np.zeros(NUM_ARC_FEATURES)
-    )
-    dut.get_X_WE_measured_input_port().FixValue(context, X_WE)
+    FeedArcController(dut, context, y=y, y_d=y + 1e-3, X_WE=X_WE)
     state = context.Clone().get_mutable_state()
     dut.CalcForcedUnrestrictedUpdate(context, state)
     status = state.get_abstract_state(0).get_value().status

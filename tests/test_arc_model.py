@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from arc_states import RandomArcModel
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
-from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_shapeservo.control.jacobian.arc_model import (
@@ -29,19 +29,7 @@ from drake_shapeservo.control.jacobian.implicit import (
 
 def _Setup(seed, sweep, s):
     """A feasible shape y, its model and an admissible shape velocity."""
-    rng = np.random.default_rng(seed)
-    r = rng.uniform(0.05, 0.5)
-    p_C = rng.normal(size=3) * 0.3
-    n = rng.normal(size=3)
-    n /= np.linalg.norm(n)
-    u = np.cross(n, rng.normal(size=3))
-    u /= np.linalg.norm(u)
-    q = rng.normal(size=4)
-    R_BE = RotationMatrix(Quaternion(q / np.linalg.norm(q)))
-    dut = ArcShapeModel(
-        p_WF=p_C + r * u, arc_length=r * sweep, direction=s, R_BE=R_BE
-    )
-    y = np.concatenate([[r], p_C, n])
+    dut, y, rng = RandomArcModel(seed, sweep, s)
     ydot = dut.AdmissibleProjector(y) @ rng.normal(size=7)
     return dut, y, ydot
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from arc_states import RandomCircle
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pydrake.autodiffutils import AutoDiffXd, InitializeAutoDiff
@@ -23,12 +24,7 @@ from drake_shapeservo.control.jacobian.branch import (
 def _Arc(seed, sweep, s, num_points=200, noise=0.0):
     """A random circle, F on it, G at angle s*sweep, points from F to G."""
     rng = np.random.default_rng(seed)
-    r = rng.uniform(0.05, 0.5)
-    p_C = rng.normal(size=3) * 0.3
-    n = rng.normal(size=3)
-    n /= np.linalg.norm(n)
-    u = np.cross(n, rng.normal(size=3))
-    u /= np.linalg.norm(u)
+    r, p_C, n, u = RandomCircle(rng)
     w = np.cross(n, u)
 
     def At(phi):

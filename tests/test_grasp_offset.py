@@ -3,11 +3,11 @@
 docs/design.md 2.4, "The grasp offset")."""
 
 import numpy as np
+from arc_states import FeedArcController
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_shapeservo.common.arc_feature import NUM_ARC_FEATURES
-from drake_shapeservo.common.fit_status import FitStatus, FitStatusCode
 from drake_shapeservo.control.controller import ShapeServoController
 from drake_shapeservo.control.jacobian import ArcShapeModel
 from drake_shapeservo.control.law import (
@@ -73,24 +73,7 @@ def _Command(model, y, X_WE, **config_fields):
     dut = ShapeServoController(config, model=model)
     context = dut.CreateDefaultContext()
     y_d = y + 0.01 * np.arange(1, NUM_ARC_FEATURES + 1) / NUM_ARC_FEATURES
-    dut.get_shape_feature_input_port().FixValue(context, y)
-    dut.get_fit_status_input_port().FixValue(
-        context,
-        FitStatus(
-            valid=True,
-            code=FitStatusCode.OK,
-            message="",
-            time=0.0,
-            last_valid_time=0.0,
-            num_points=60,
-        ),
-    )
-    dut.get_rod_points_input_port().FixValue(context, np.zeros((0, 3)))
-    dut.get_shape_feature_desired_input_port().FixValue(context, y_d)
-    dut.get_shape_feature_rate_desired_input_port().FixValue(
-        context, np.zeros(NUM_ARC_FEATURES)
-    )
-    dut.get_X_WE_measured_input_port().FixValue(context, X_WE)
+    FeedArcController(dut, context, y=y, y_d=y_d, X_WE=X_WE)
     state = context.Clone().get_mutable_state()
     dut.CalcForcedUnrestrictedUpdate(context, state)
     context.SetDiscreteState(0, state.get_discrete_state().value(0))
