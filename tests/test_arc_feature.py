@@ -2,8 +2,6 @@
 
 import numpy as np
 import pytest
-from hypothesis import example, given, settings
-from hypothesis import strategies as st
 
 from drake_shapeservo.common.arc_feature import (
     CENTER,
@@ -11,8 +9,6 @@ from drake_shapeservo.common.arc_feature import (
     NUM_ARC_FEATURES,
     RADIUS,
     ArcFeatureErrors,
-    ArcFeatureErrorsOfRow,
-    ArcFeatureShapeError,
 )
 
 
@@ -113,62 +109,3 @@ def test_errors_are_bit_identical_to_the_numpy_norm_and_cross(rows):
     single = ArcFeatureErrors(y[0], y_d[0])
     for key, value in _ArcFeatureErrorsBefore(y[0], y_d[0]).items():
         np.testing.assert_array_equal(single[key], value, err_msg=key)
-
-
-_entries = st.one_of(
-    st.floats(-1e3, 1e3),
-    st.floats(-1e-6, 1e-6),
-    st.floats(allow_nan=True, allow_infinity=True),
-    st.sampled_from([0.0, -0.0, 1e-300, 1e200]),
-)
-_features = st.lists(
-    _entries, min_size=NUM_ARC_FEATURES, max_size=NUM_ARC_FEATURES
-)
-
-
-def _AssertRowBitIdentical(y, y_d):
-    dut = ArcFeatureErrorsOfRow(y, y_d)
-    expected = ArcFeatureErrors(y, y_d)
-    assert dut.keys() == expected.keys()
-    for key, value in expected.items():
-        assert isinstance(dut[key], float), key
-        if np.isnan(value[0]):
-            assert np.isnan(dut[key]), key
-        else:
-            # Bits, not values: the sign of a zero counts too.
-            assert np.float64(dut[key]).tobytes() == value[0].tobytes(), key
-
-
-# Extreme entries: numpy warns (overflow, inf - inf) as it always did.
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@given(y=_features, y_d=_features)
-@example(y=[0.2, 0.1, 0.2, 0.3, 0.0, 0.0, 1.0], y_d=[0.2] * 4 + [0, 0, -1.0])
-@example(y=[0.2, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0], y_d=[0.2] * 7)
-@example(y=[0.2, 0.1, 0.2, 0.3, 1e200, 1e200, 0.0], y_d=[0.2] * 7)
-@settings(max_examples=500, deadline=None)
-def test_row_errors_are_bit_identical_to_the_array_errors(y, y_d):
-    """ArcFeatureErrorsOfRow gives ArcFeatureErrors' numbers to the bit."""
-    _AssertRowBitIdentical(y, y_d)
-
-
-# Extreme entries: numpy warns (overflow, inf - inf) as it always did.
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@given(
-    y=st.lists(st.floats(-1.0, 1.0), min_size=NUM_ARC_FEATURES, max_size=7),
-    step=st.floats(1e-12, 1e-1),
-    seed=st.integers(0, 2**31),
-)
-@settings(max_examples=500, deadline=None)
-def test_row_errors_are_bit_identical_near_the_target(y, step, seed):
-    """The controller's case: y close to y_d, angles near 0 and pi."""
-    rng = np.random.default_rng(seed)
-    y = np.array(y)
-    y_d = y + step * rng.normal(size=y.size)
-    _AssertRowBitIdentical(y, y_d)
-    y_d[NORMAL] = -y_d[NORMAL]
-    _AssertRowBitIdentical(y, y_d)
-
-
-def test_row_errors_refuse_a_feature_of_the_wrong_size():
-    with pytest.raises(ArcFeatureShapeError, match="7 entries each"):
-        ArcFeatureErrorsOfRow(np.zeros(6), np.zeros(7))

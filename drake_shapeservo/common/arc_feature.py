@@ -5,11 +5,7 @@ the unit normal n of the arc's plane (3, frame W). A gripper twist has 6
 entries, angular velocity first: ``[w_WE; v_WE]`` (docs/design.md 2.3).
 """
 
-import math
-
 import numpy as np
-
-from drake_shapeservo.common.errors import ShapeServoError
 
 NUM_ARC_FEATURES = 7
 """Entries of the arc feature y = [r, p_C, n]."""
@@ -67,96 +63,10 @@ def ArcFeatureErrors(y, y_desired) -> dict[str, np.ndarray]:
     return errors
 
 
-class ArcFeatureShapeError(ShapeServoError, ValueError):
-    """An arc feature does not have NUM_ARC_FEATURES entries."""
-
-
-_NAN_ERRORS = dict.fromkeys(
-    (
-        "radius_m",
-        "center_m",
-        "center_x_m",
-        "center_y_m",
-        "center_z_m",
-        "normal_rad",
-        "norm",
-    ),
-    math.nan,
-)
-
-
-def ArcFeatureErrorsOfRow(y, y_desired) -> dict[str, float]:
-    """:func:`ArcFeatureErrors` of one pair of (7,) features, as floats.
-
-    The same numbers, to the bit, as ``ArcFeatureErrors(y, y_desired)[key]
-    [0]``: the same operations in the same order (numpy sums a row of
-    fewer than 8 entries from +0.0, left to right), on Python floats, which a
-    controller's every update can afford where numpy's per-call cost on
-    3-vectors is most of the time. The angle uses np.arctan2, whose
-    results differ from math.atan2's in the last bit.
-
-    Args:
-        y: (7,) feature ``[r, p_C, n]`` in W (m).
-        y_desired: (7,) desired feature.
-
-    Returns:
-        The keys of ArcFeatureErrors, each a float; all NaN if an entry is
-        not finite or a normal is zero.
-
-    Raises:
-        ArcFeatureShapeError: y or y_desired without 7 entries.
-    """
-    a = np.asarray(y, dtype=float).reshape(-1).tolist()
-    b = np.asarray(y_desired, dtype=float).reshape(-1).tolist()
-    if len(a) != NUM_ARC_FEATURES or len(b) != NUM_ARC_FEATURES:
-        raise ArcFeatureShapeError(
-            f"y and y_desired must be [r, p_C, n] with {NUM_ARC_FEATURES} "
-            f"entries each, got {len(a)} and {len(b)}."
-        )
-    if not all(map(math.isfinite, a + b)):
-        return dict(_NAN_ERRORS)
-    n = _Normalised(a[NORMAL])
-    n_d = _Normalised(b[NORMAL])
-    if n is None or n_d is None:
-        return dict(_NAN_ERRORS)
-    dx, dy, dz = (p - q for p, q in zip(a[CENTER], b[CENTER], strict=True))
-    d = [p - q for p, q in zip(a, b, strict=True)]
-    norm_sq = 0.0
-    for v in d:
-        norm_sq += v * v
-    cx = n[1] * n_d[2] - n[2] * n_d[1]
-    cy = n[2] * n_d[0] - n[0] * n_d[2]
-    cz = n[0] * n_d[1] - n[1] * n_d[0]
-    # numpy's sum starts from +0.0: n . n_d of zero products is +0.0, and
-    # atan2(0, +0.0) = 0 where atan2(0, -0.0) would be pi.
-    dot = 0.0 + n[0] * n_d[0] + n[1] * n_d[1] + n[2] * n_d[2]
-    return {
-        "radius_m": abs(a[RADIUS] - b[RADIUS]),
-        "center_m": math.sqrt(dx * dx + dy * dy + dz * dz),
-        "center_x_m": abs(dx),
-        "center_y_m": abs(dy),
-        "center_z_m": abs(dz),
-        "normal_rad": float(
-            np.arctan2(math.sqrt(cx * cx + cy * cy + cz * cz), dot)
-        ),
-        "norm": math.sqrt(norm_sq),
-    }
-
-
-def _Normalised(v: list) -> list | None:
-    """v / |v| for a list of 3 finite floats; None if that is not finite
-    (a zero vector), as ArcFeatureErrors' NaN rows."""
-    norm = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if norm == 0.0:
-        return None
-    u = [x / norm for x in v]
-    return u if all(map(math.isfinite, u)) else None
-
-
 # The two helpers do what np.linalg.norm(x, axis=1) and np.cross do on
 # (K, 3) rows, with the same ufuncs in the same order (so the same bits),
 # without those functions' argument handling, which costs most of the
-# time on the controller's one row per update.
+# time on the controller's one row per update (its status errors).
 
 
 def _RowNorms(x: np.ndarray, *, keepdims: bool = False) -> np.ndarray:

@@ -33,7 +33,7 @@ from pydrake.systems.framework import Context, LeafSystem, State
 from drake_shapeservo.common.arc_feature import (
     NUM_ARC_FEATURES,
     NUM_TWIST,
-    ArcFeatureErrorsOfRow,
+    ArcFeatureErrors,
 )
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.common.fit_status import FitStatus
@@ -207,12 +207,12 @@ def CheckEstimateInputs(
 
 def _StatusErrors(y: np.ndarray, y_desired: np.ndarray) -> dict[str, float]:
     """The status's error fields between two (7,) features (NaN if unusable)."""
-    errors = ArcFeatureErrorsOfRow(y, y_desired)
+    errors = ArcFeatureErrors(y, y_desired)
     return {
-        "shape_error_norm": errors["norm"],
-        "radius_error": errors["radius_m"],
-        "center_error": errors["center_m"],
-        "normal_angle_error": errors["normal_rad"],
+        "shape_error_norm": float(errors["norm"][0]),
+        "radius_error": float(errors["radius_m"][0]),
+        "center_error": float(errors["center_m"][0]),
+        "normal_angle_error": float(errors["normal_rad"][0]),
     }
 
 

@@ -499,17 +499,16 @@ class ArcShapeModel(ImplicitShapeModel):
             ImplicitModelError: unknown option.
             EulerSingularityError: "zyz" at sin(x2) ~ 0.
         """
-        y = _CheckY(y)
         _CheckDerivatives(derivatives)
+        return self._Jacobians(_CheckY(y), X_WE, parametrization, derivatives)
+
+    def _Jacobians(self, y, X_WE, parametrization, derivatives):
+        """CalcJacobians for a checked y and derivatives option."""
         if derivatives == "autodiff":
             _, J1, J2 = EvalWithGradients(
                 self.h, y, X_WE, parametrization=parametrization
             )
             return J1, J2
-        return self._ClosedFormJacobians(y, X_WE, parametrization)
-
-    def _ClosedFormJacobians(self, y, X_WE, parametrization):
-        """(J1, J2) by ArcImplicitJacobians; y already checked."""
         _CheckParametrization(parametrization)
         R_WE = X_WE.rotation().matrix()
         J1, J2 = ArcImplicitJacobians(
@@ -570,12 +569,7 @@ class ArcShapeModel(ImplicitShapeModel):
             )
         _CheckDerivatives(derivatives)
         if coupling == "full":
-            if derivatives == "autodiff":
-                _, J1, J2 = EvalWithGradients(
-                    self.h, y, X_WE, parametrization=parametrization
-                )
-            else:
-                J1, J2 = self._ClosedFormJacobians(y, X_WE, parametrization)
+            J1, J2 = self._Jacobians(y, X_WE, parametrization, derivatives)
             return SolvePoseShapeJacobian(J1, J2, damping=damping)
         return self._PaperPoseShapeJacobian(
             y, X_WE, parametrization=parametrization, damping=damping
