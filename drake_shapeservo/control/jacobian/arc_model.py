@@ -48,12 +48,12 @@ from drake_shapeservo.control.jacobian.branch import (
     WrapToPi,
 )
 from drake_shapeservo.control.jacobian.implicit import (
+    CheckParametrization,
     EvalWithGradients,
     ImplicitModelError,
     ImplicitShapeModel,
     SolvePoseShapeJacobian,
     ZyzColumnsFromAngular,
-    _CheckParametrization,
 )
 from drake_shapeservo.scenario.controller import (
     COUPLINGS,
@@ -509,7 +509,7 @@ class ArcShapeModel(ImplicitShapeModel):
                 self.h, y, X_WE, parametrization=parametrization
             )
             return J1, J2
-        _CheckParametrization(parametrization)
+        CheckParametrization(parametrization)
         R_WE = X_WE.rotation().matrix()
         J1, J2 = ArcImplicitJacobians(
             y,

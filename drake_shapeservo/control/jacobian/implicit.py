@@ -166,7 +166,10 @@ def DampedPseudoInverse(A: np.ndarray, *, damping: float = 0.0) -> np.ndarray:
     return (Vt.T * (sigma / (sigma**2 + damping**2))) @ U.T
 
 
-def _CheckParametrization(parametrization: Parametrization) -> None:
+def CheckParametrization(parametrization: Parametrization) -> None:
+    """Raises ImplicitModelError unless ``parametrization`` is one of
+    PARAMETRIZATIONS (the pose-error parametrisations of docs/design.md
+    2.3)."""
     if parametrization not in PARAMETRIZATIONS:
         raise ImplicitModelError(
             f"Unknown parametrization {parametrization!r}; use one of "
@@ -243,7 +246,7 @@ def EvalWithGradients(
         ImplicitModelError: unknown parametrization.
         EulerSingularityError: "zyz" at sin(x2) ~ 0.
     """
-    _CheckParametrization(parametrization)
+    CheckParametrization(parametrization)
     y = np.asarray(y, dtype=float).reshape(-1)
     m = y.size
     R_WE = X_WE.rotation().matrix()
