@@ -134,18 +134,14 @@ def BuildClosedLoop(
         return _BuildCentrelineLoop(scenario, meshcat)
     else:
         link_lost_timeout = None
-        # The start is measured on the station the loop then runs: one
-        # station build (and rest-shape solve) fewer a run.
-        station = MakeSimulatedStation(scenario, meshcat=meshcat)
-        q0 = np.asarray(scenario.robot.q0)
-        initial = MeasureShape(scenario, q0, station=station)
+        station, initial = _StationAndStart(scenario, meshcat, MeasureShape)
         if y_desired is None:
             y_desired = ResolveTarget(scenario, initial=initial)
         loop, systems = BuildShapeServoDiagram(
             scenario,
             np.asarray(y_desired, dtype=float),
             meshcat=meshcat,
-            station=WithScenarioFaults(scenario, station[0]),
+            station=station,
         )
         if meshcat is not None:
             DrawReplayScene(meshcat, scenario, initial, y_desired)
@@ -159,6 +155,16 @@ def BuildClosedLoop(
         link_lost_timeout=link_lost_timeout,
         meshcat=meshcat,
     )
+
+
+def _StationAndStart(scenario: Scenario, meshcat, measure):
+    """The loop's simulated station (built at robot.q0, wrapped in the
+    scenario's faults) and the start measured on it with ``measure``
+    (MeasureShape or MeasureCentreline): one station build (and rest-shape
+    solve) a run serves both (docs/design.md 6, "A task's set-up")."""
+    station = MakeSimulatedStation(scenario, meshcat=meshcat)
+    initial = measure(scenario, np.asarray(scenario.robot.q0), station=station)
+    return WithScenarioFaults(scenario, station[0]), initial
 
 
 def _WithLoggers(scenario, loop, systems, **fields) -> ClosedLoop:
@@ -192,15 +198,13 @@ def _BuildCentrelineLoop(scenario: Scenario, meshcat) -> ClosedLoop:
       TargetError: a centreline cannot be measured, a file is refused, or
         the target kind gives no centreline.
     """
-    station = MakeSimulatedStation(scenario, meshcat=meshcat)
-    q0 = np.asarray(scenario.robot.q0)
-    initial = MeasureCentreline(scenario, q0, station=station)
+    station, initial = _StationAndStart(scenario, meshcat, MeasureCentreline)
     targets = ResolveCentrelineTargets(scenario)
     loop, systems = BuildShapeServoDiagram(
         scenario,
         centreline_desired=targets.shapes,
         meshcat=meshcat,
-        station=WithScenarioFaults(scenario, station[0]),
+        station=station,
     )
     return _WithLoggers(
         scenario,
