@@ -14,6 +14,11 @@ in ONE invocation, alternating subprocesses of
 - ``station``: this checkout's station alone holding q0 with the camera on
   (the camera-on, holding case of station_benchmark.py: same plant, same
   renders, no perception or control),
+- ``replay``: this checkout's station alone, camera on, replaying the
+  joint commands of one closed-loop run of this checkout (recorded in the
+  same subprocess first, untimed): the plant moves and the rod bends as
+  in the loop, so the plant's work per step is the loop's (a moving,
+  bending rod costs the solver more than a still one),
 
 each with PYTHONPATH set to its checkout, ``--repeats`` times in the order
 new, old, station (reversed on every other round, so that neither side
@@ -24,7 +29,10 @@ scenario's own duration, 15 s) and reports its real-time factor
 (simulated s / wall s of the simulation alone; set-up is not timed). The
 report gives the median RTF of each, the ratio new / old (the speed-up)
 and the loop's share of the station's speed, loop RTF / station RTF (1 if
-perception and control cost nothing), each also per round.
+perception and control cost nothing), against the holding and the
+replaying station, each also per round. The replaying station is the
+denominator that measures what the definition says: with it, a loop whose
+perception and control cost nothing would score 1.
 
 ``--clock cpu`` times every run by its process's CPU time instead of the
 wall clock (simulated s per CPU s): when other jobs share the cores, a
@@ -111,6 +119,89 @@ def _StationRtf(scenario_name: str, duration: float | None) -> dict:
     return {"rtf": duration / (time.perf_counter() - t0)}
 
 
+def _LoopCommands(scenario, duration: float | None):
+    """The joint commands of one closed-loop run (untimed): (times (K,),
+    commands (K, 6), duration, q_end): the station's ``ur3.position``
+    input after every simulator step, the time simulated and the UR3's
+    measured joint positions [rad] at its end."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import EventStatus
+
+    from drake_shapeservo.closed_loop.build import BuildClosedLoop
+
+    duration = scenario.duration if duration is None else duration
+    loop = BuildClosedLoop(scenario)
+    station = loop.systems.station
+    command = station.GetInputPort("ur3.position")
+    times, commands = [], []
+
+    def record(root_context):
+        context = station.GetMyContextFromRoot(root_context)
+        times.append(root_context.get_time())
+        commands.append(np.array(command.Eval(context)))
+        return EventStatus.Succeeded()
+
+    simulator = Simulator(loop.diagram)
+    simulator.set_monitor(record)
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    q_end = station.GetOutputPort("ur3.position_measured").Eval(
+        station.GetMyContextFromRoot(simulator.get_context())
+    )
+    # The monitor also runs at Initialize (t = 0), and steps can end a
+    # round-off apart (k / fps against sums of 2 ms): keep the last.
+    times = np.array(times)
+    last = np.r_[np.diff(times) > 1e-12, True]
+    return times[last], np.array(commands)[last], duration, np.array(q_end)
+
+
+def _ReplayRtf(scenario_name: str, duration: float | None) -> dict:
+    """In a worker: the station alone, camera on, replaying the joint
+    commands of one closed-loop run of this checkout (recorded first,
+    untimed): the same plant motion, renders and noise as in the loop, so
+    loop RTF / this RTF is the share of the loop's time that is the
+    station's (1 if perception and control cost nothing)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from drake_shapeservo.diagram import WithScenarioFaults
+    from drake_shapeservo.scenario import LoadScenario
+    from drake_shapeservo.sim.station import MakeSimulatedStation
+
+    scenario = LoadScenario(scenario_name)
+    times, commands, duration, q_loop_end = _LoopCommands(scenario, duration)
+    # The command seen after the step ending at t_k is the one the plant's
+    # next update uses: hold it from just after t_k.
+    trajectory = PiecewisePolynomial.ZeroOrderHold(
+        np.concatenate([[0.0], times + 1e-9]),
+        np.vstack([commands[:1], commands]).T,
+    )
+    station, parts = MakeSimulatedStation(scenario)
+    station = WithScenarioFaults(scenario, station)
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("station", station)
+    source = builder.AddNamedSystem("commands", TrajectorySource(trajectory))
+    builder.Connect(
+        source.get_output_port(), station.GetInputPort("ur3.position")
+    )
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    t0 = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    rtf = duration / (time.perf_counter() - t0)
+    q_end = station.GetOutputPort("ur3.position_measured").Eval(
+        station.GetMyContextFromRoot(simulator.get_context())
+    )
+    return {
+        "rtf": rtf,
+        # How far the replayed arm ends from where the loop's arm ended:
+        # the replay's check (small: the same commands, up to one step).
+        "q_end_vs_loop_rad": float(np.max(np.abs(q_end - q_loop_end))),
+    }
+
+
 def _Worker(args) -> int:
     if args.clock == "cpu":
         # Every RTF here (the old RunClosedLoop's and SimulateClosedLoop's
@@ -119,7 +210,11 @@ def _Worker(args) -> int:
         # time other processes hold the cores (renders are inline, so the
         # process's CPU time is all its work).
         time.perf_counter = time.process_time
-    measure = {"loop": _LoopRtf, "station": _StationRtf}[args.worker]
+    measure = {
+        "loop": _LoopRtf,
+        "station": _StationRtf,
+        "replay": _ReplayRtf,
+    }[args.worker]
     result = measure(args.scenario, args.duration)
     sys.stdout.write("RESULT " + json.dumps(result) + "\n")
     return 0
@@ -165,6 +260,7 @@ def _Measure(args) -> dict:
         )
     runs = [("new", "loop", _NEW_ROOT), ("old", "loop", base)]
     runs.append(("station", "station", _NEW_ROOT))
+    runs.append(("replay", "replay", _NEW_ROOT))
     rounds = []
     for r in range(args.repeats):
         order = runs if r % 2 == 0 else runs[::-1]
@@ -192,11 +288,14 @@ def _Measure(args) -> dict:
         "speedup_new_vs_old": median["new"] / median["old"],
         "loop_vs_station_new": median["new"] / median["station"],
         "loop_vs_station_old": median["old"] / median["station"],
+        "loop_vs_replay_new": median["new"] / median["replay"],
+        "loop_vs_replay_old": median["old"] / median["replay"],
         "per_round": [
             {
                 "rtf": {k: v["rtf"] for k, v in row.items()},
                 "speedup": row["new"]["rtf"] / row["old"]["rtf"],
                 "loop_vs_station": row["new"]["rtf"] / row["station"]["rtf"],
+                "loop_vs_replay": row["new"]["rtf"] / row["replay"]["rtf"],
             }
             for row in rounds
         ],
@@ -215,20 +314,24 @@ def _PrintReport(result: dict) -> None:
     )
     print(
         f"  median RTF: new {m['new']:.3f}, old {m['old']:.3f}, "
-        f"station alone (camera on) {m['station']:.3f}"
+        f"station alone (camera on) {m['station']:.3f}, station "
+        f"replaying the loop's commands {m['replay']:.3f}"
     )
     print(f"  speed-up new / old: {result['speedup_new_vs_old']:.2f}x")
     print(
         "  loop RTF / station RTF: new "
         f"{result['loop_vs_station_new']:.3f}, old "
-        f"{result['loop_vs_station_old']:.3f}"
+        f"{result['loop_vs_station_old']:.3f} (holding); against the "
+        f"replaying station: new {result['loop_vs_replay_new']:.3f}, old "
+        f"{result['loop_vs_replay_old']:.3f}"
     )
     for k, row in enumerate(result["per_round"]):
         print(
             f"  round {k + 1}: new {row['rtf']['new']:.3f} old "
             f"{row['rtf']['old']:.3f} station {row['rtf']['station']:.3f} "
-            f"-> {row['speedup']:.2f}x, loop/station "
-            f"{row['loop_vs_station']:.3f}"
+            f"replay {row['rtf']['replay']:.3f} -> {row['speedup']:.2f}x, "
+            f"loop/station {row['loop_vs_station']:.3f}, loop/replay "
+            f"{row['loop_vs_replay']:.3f}"
         )
 
 
@@ -257,7 +360,9 @@ def main(argv=None) -> int:
         "CPU time (robust when other jobs share the cores)",
     )
     parser.add_argument(
-        "--worker", choices=("loop", "station"), help=argparse.SUPPRESS
+        "--worker",
+        choices=("loop", "station", "replay"),
+        help=argparse.SUPPRESS,
     )
     args = parser.parse_args(argv)
     if args.worker:
