@@ -251,6 +251,19 @@ def _RunChunk(workers: list, chunk: list, on_result) -> None:
         raise errors[0]
 
 
+def Turns(labels: list, first: int, count: int, chunk: int) -> list:
+    """[(label, task indices)] in the order the checkouts take turns: the
+    tasks in chunks of ``chunk``, each chunk run by every checkout, the
+    order reversed every other chunk (ABBA), so that a load that rises or
+    falls through the run weighs on both alike."""
+    indices = list(range(first, first + count))
+    turns = []
+    for turn, start in enumerate(range(0, count, chunk)):
+        order = labels if turn % 2 == 0 else labels[::-1]
+        turns += [(label, indices[start : start + chunk]) for label in order]
+    return turns
+
+
 def _Commit(checkout: Path) -> str:
     """The checkout's commit (``+dirty`` with uncommitted changes)."""
     try:
@@ -279,7 +292,7 @@ def RunBenchmark(
     *,
     workers: int = 1,
     chunk: int = 10,
-    stream=sys.stderr,
+    stream=None,
 ) -> dict:
     """Times tasks first..first+count-1 on each checkout.
 
@@ -289,13 +302,14 @@ def RunBenchmark(
       first, count: the tasks.
       workers: processes per checkout running at once.
       chunk: tasks per checkout's turn.
-      stream: where progress goes.
+      stream: where progress goes (default sys.stderr).
 
     Returns:
       label -> {``dir``, ``commit``, ``package``, ``warm_up``, ``tasks``
       (one dict per task: ``task``, ``sampling_s``, ``setup_s``,
       ``cpu_s``, ``status``, ``reason``, ``pid``)}.
     """
+    stream = sys.stderr if stream is None else stream
     groups = {
         label: [_Worker(Path(d), spec, first, count) for _ in range(workers)]
         for label, d in checkouts.items()
@@ -320,28 +334,23 @@ def RunBenchmark(
                     f"--tasks {first} {count}: the spec has tasks 0 to "
                     f"{num_tasks - 1}"
                 )
-        indices = list(range(first, first + count))
-        chunks = [indices[i : i + chunk] for i in range(0, count, chunk)]
-        labels = list(groups)
         lock = threading.Lock()
-        for turn, tasks in enumerate(chunks):
-            order = labels if turn % 2 == 0 else labels[::-1]
-            for label in order:
+        for label, tasks in Turns(list(groups), first, count, chunk):
 
-                def Keep(result, label=label):
-                    with lock:
-                        done = results[label]["tasks"]
-                        done.append(result)
-                        setup = result["setup_s"]
-                        took = "-" if setup is None else f"{setup:.2f} s"
-                        print(
-                            f"[{label}] task {len(done)} of {count} (index "
-                            f"{result['task']}): {took} {result['status']}",
-                            file=stream,
-                            flush=True,
-                        )
+            def Keep(result, label=label):
+                with lock:
+                    done = results[label]["tasks"]
+                    done.append(result)
+                    setup = result["setup_s"]
+                    took = "-" if setup is None else f"{setup:.2f} s"
+                    print(
+                        f"[{label}] task {len(done)} of {count} (index "
+                        f"{result['task']}): {took} {result['status']}",
+                        file=stream,
+                        flush=True,
+                    )
 
-                _RunChunk(groups[label], tasks, Keep)
+            _RunChunk(groups[label], tasks, Keep)
     finally:
         for group in groups.values():
             for worker in group:
