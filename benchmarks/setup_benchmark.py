@@ -417,7 +417,8 @@ def _Row(label: str, stats: dict | None) -> str:
 
 def Report(results: dict, summaries: dict) -> str:
     """The printed table: per checkout its statistics, then the ratios of
-    the first checkout's medians and p95s over the second's."""
+    the first checkout's medians and p95s (and median CPU time) over the
+    second's."""
     lines = []
     for label, entry in results.items():
         summary = summaries[label]
@@ -446,10 +447,12 @@ def Report(results: dict, summaries: dict) -> str:
     if len(labels) == 2:
         new, old = (summaries[label]["all"] for label in labels)
         if new and old:
+            cpu_new, cpu_old = (summaries[k]["cpu_median_s"] for k in labels)
             lines.append(
                 f"ratio {labels[0]}/{labels[1]} (all tasks): median "
                 f"{new['median'] / old['median']:.2f}, p95 "
-                f"{new['p95'] / old['p95']:.2f}"
+                f"{new['p95'] / old['p95']:.2f}; of the median CPU s "
+                f"{cpu_new / cpu_old:.2f} (less swayed by other load)"
             )
     return "\n".join(lines)
 

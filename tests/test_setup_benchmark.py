@@ -134,7 +134,11 @@ def test_refusals_count_with_their_time_and_are_reported_apart(bench):
     assert summary["refused_at_sampling"] == [11]
     assert summary["crashed"] == [12]
     entry = {"dir": "/x", "commit": "abc", "package": "/x/p", "tasks": tasks}
-    half = [dict(t, setup_s=t["setup_s"] / 2) for t in tasks if t["setup_s"]]
+    half = [
+        dict(t, setup_s=t["setup_s"] / 2, cpu_s=t["cpu_s"] / 2)
+        for t in tasks
+        if t["setup_s"]
+    ]
     other = dict(entry, tasks=half)
     report = bench.Report(
         {"this": entry, "against": other},
@@ -143,4 +147,7 @@ def test_refusals_count_with_their_time_and_are_reported_apart(bench):
     assert "refused task 10 (3.00 s): reason 10" in report
     assert "refused_at_sampling: tasks [11]" in report
     assert "crashed: tasks [12]" in report
-    assert "ratio this/against (all tasks): median 2.00, p95 2.00" in report
+    assert (
+        "ratio this/against (all tasks): median 2.00, p95 2.00; of the "
+        "median CPU s 2.00" in report
+    )
