@@ -24,9 +24,11 @@ from drake_shapeservo.mechanics.rod_kinematics import (
     RodJointName,
     RodJointPositionsForCenterline,
     RodJointStiffnesses,
+    RodModelError,
 )
 from drake_shapeservo.mechanics.rod_stiffness import (
     CalcConstrainedLowestStiffness,
+    CalcConstrainedLowestStiffnessValue,
     CalcRodLoadedStiffness,
 )
 from drake_shapeservo.scenario.rod import RodConfig
@@ -68,6 +70,10 @@ class RodEquilibriumSolution:
             at G, holding the rod end (zero for a free end): the wrench
             the grasp applies to the rod; the rod pushes back on the grasp
             with -end_wrench.
+        solver: What found it: "newton" (`SolveRodEquilibrium`'s Newton
+            iteration, or `TrackRodEquilibrium`'s Newton steps), "slsqp"
+            (a held end: the former solver, and Newton's fallback) or
+            "bfgs" (a free end).
     """
 
     q: np.ndarray
@@ -80,6 +86,7 @@ class RodEquilibriumSolution:
     relative_residual: float
     lowest_stiffness: float
     end_wrench: np.ndarray
+    solver: str
 
 
 class _RodStatics:
@@ -161,11 +168,19 @@ def _HermiteGuess(config, X_WF, X_WG):
     h01 = -2 * u**3 + 3 * u**2
     h11 = u**3 - u**2
 
+    # The curve is affine in T: fixed + T tangent; so are its chords,
+    # which the bisection below measures 50 times.
+    fixed = h00 * p0 + h01 * p1
+    tangent = h10 * t0 + h11 * t1
+    fixed_chords = np.diff(fixed, axis=0)
+    tangent_chords = np.diff(tangent, axis=0)
+
     def curve(T):
-        return h00 * p0 + h10 * T * t0 + h01 * p1 + h11 * T * t1
+        return fixed + T * tangent
 
     def arc_length(T):
-        return np.sum(np.linalg.norm(np.diff(curve(T), axis=0), axis=1))
+        chords = fixed_chords + T * tangent_chords
+        return np.sum(np.sqrt(np.einsum("ij,ij->i", chords, chords)))
 
     T_lo, T_hi = 0.0, 4.0 * L
     if arc_length(T_lo) > L or arc_length(T_hi) < L:
@@ -207,6 +222,7 @@ def SolveRodEquilibrium(
     q_guess: np.ndarray | None = None,
     tolerance: float = DEFAULT_EQUILIBRIUM_TOLERANCE,
     exclusion_radius: float | None = None,
+    method: str = "newton",
 ) -> RodEquilibriumSolution:
     """Static rest shape of the rod with F clamped and G clamped or free.
 
@@ -215,9 +231,13 @@ def SolveRodEquilibrium(
     over the joint angles. With X_WG, the end frame is constrained to X_WG
     (position, and the Gibbs vector tan(theta / 2) k of R_WG*^T R_WG for
     orientation, which vanishes only at the target: the skew part
-    sin(theta) k would also vanish a half turn away) and SLSQP solves the
-    constrained problem; with X_WG = None (free end) BFGS solves the
-    unconstrained one. The result is then verified: the end
+    sin(theta) k would also vanish a half turn away) and Newton steps on
+    the constrained problem's optimality conditions solve it (the analytic
+    loaded stiffness as the Hessian, a merit line search; a handful of
+    steps where SLSQP took tens: docs/design.md 3, Statics); if they do
+    not reach a verified, stable rest shape, SLSQP solves it from the same
+    guess, as before. With X_WG = None (free end) BFGS solves the
+    unconstrained problem. The result is then verified: the end
     constraint must hold to 1e-9 m / 1e-8 rad, and at every joint the
     generalized force left after removing the best-fit end reaction (least
     squares over the constraint Jacobian) must be below `tolerance` times
@@ -240,37 +260,81 @@ def SolveRodEquilibrium(
             that the grasp point G must stay out of (default: the rod's
             diameter 2 rho, inside which the rod's two end sections would
             overlap). Ignored for a free end.
+        method: "newton" (default: Newton, falling back to SLSQP) or
+            "slsqp" (SLSQP alone, the solver before Newton: to compare
+            with, or should Newton ever find a different rest shape than
+            expected). Either way the result is verified alike; the
+            solution's `solver` says which found it. Ignored for a free
+            end (BFGS).
 
     Returns:
         The verified equilibrium.
 
     Raises:
+        RodModelError: method is neither "newton" nor "slsqp".
         RodEquilibriumError: The grasp is out of the rod's reach (as far
             from the clamp as the rod is long, or inside the exclusion
             sphere), or the solve did not reach a verified, stable
             equilibrium.
     """
     config.Validate()
+    if method not in _METHODS:
+        raise RodModelError(
+            f"method must be one of {', '.join(map(repr, _METHODS))}; got "
+            f"{method!r}."
+        )
     if X_WG is not None:
         _CheckEndGap(config, X_WF, X_WG, exclusion_radius)
     statics = _RodStatics(config, X_WF, gravity)
     q_guess = _InitialGuess(config, X_WF, X_WG, q_guess, statics.num_positions)
-    minimize = _Minimizer(statics, X_WG)
+    if method == "newton" and X_WG is not None:
+        try:
+            return _SolveStable(
+                statics,
+                q_guess,
+                X_WG,
+                tolerance,
+                _NewtonMinimizer(statics, X_WG, tolerance),
+                "newton",
+            )
+        except RodEquilibriumError:
+            # Newton did not reach a verified, stable rest shape within
+            # its iterations: solve as before, from the same guess.
+            pass
+    return _SolveStable(
+        statics,
+        q_guess,
+        X_WG,
+        tolerance,
+        _Minimizer(statics, X_WG),
+        "bfgs" if X_WG is None else "slsqp",
+    )
+
+
+_METHODS = ("newton", "slsqp")
+
+
+def _SolveStable(statics, q_guess, X_WG, tolerance, minimize, solver):
+    """Minimizes from q_guess, restarts from an unstable equilibrium along
+    its softest direction, and verifies the result (`SolveRodEquilibrium`).
+    """
+    config = statics.config
     result = minimize(q_guess)
     # A solve can end on an unstable equilibrium, e.g. a planar S that a
     # planar guess and the problem's symmetry keep in its plane although
     # it would buckle out of it: step along the softest direction and
     # solve again until the rest shape is stable.
-    lowest, direction = _LowestStiffness(statics, result.x, X_WG)
+    lowest = _LowestStiffnessValue(statics, result.x, X_WG)
     for _ in range(_MAX_UNSTABLE_RESTARTS):
         if lowest >= -_UNSTABLE_STIFFNESS * config.BendingStiffness():
             break
+        _, direction = _LowestStiffness(statics, result.x, X_WG)
         result = minimize(
             result.x + _RESTART_STEP * direction / np.abs(direction).max()
         )
-        lowest, direction = _LowestStiffness(statics, result.x, X_WG)
+        lowest = _LowestStiffnessValue(statics, result.x, X_WG)
     return _VerifyEquilibrium(
-        statics, result.x, X_WG, tolerance, result.message, lowest
+        statics, result.x, X_WG, tolerance, result.message, lowest, solver
     )
 
 
@@ -313,6 +377,188 @@ def _Minimizer(statics: _RodStatics, X_WG: RigidTransform | None):
     )
 
 
+# SolveRodEquilibrium's Newton iteration (docs/design.md 3, Statics): at
+# most _NEWTON_MAX_ITERATIONS steps; converged when the end is within
+# _NEWTON_POSE_TOLERANCE [m, rad] of the grasp and the static residual
+# within _NEWTON_RESIDUAL_FRACTION of the acceptance tolerance (both far
+# inside the verification's 1e-9 m / 1e-8 rad and tolerance). The reduced
+# Hessian's eigenvalues are kept above _NEWTON_MIN_CURVATURE k_b (their
+# magnitude where negative), a step turns no joint by more than
+# _NEWTON_MAX_STEP rad, and the line search halves the step at most
+# _NEWTON_MAX_HALVINGS times.
+_NEWTON_MAX_ITERATIONS = 40
+_NEWTON_POSE_TOLERANCE = 1e-12
+_NEWTON_RESIDUAL_FRACTION = 1e-3
+_NEWTON_MIN_CURVATURE = 1e-3
+_NEWTON_MAX_STEP = 0.5
+_NEWTON_MAX_HALVINGS = 30
+
+
+class _NewtonError(RodEquilibriumError):
+    """The Newton iteration stopped short of a converged rest shape."""
+
+
+def _NewtonMinimizer(
+    statics: _RodStatics, X_WG: RigidTransform, tolerance: float
+):
+    """A function q_start -> scipy.optimize.OptimizeResult minimizing the
+    potential energy under the end pose constraint by Newton steps on its
+    optimality (KKT) conditions; raises _NewtonError when they do not
+    converge.
+
+    Each step solves the KKT system [[H, A^T], [A, 0]] by its null space
+    (A the constraint's Jacobian, `_EndPoseConstraint`, SVD): the range
+    part meets the linearized end pose, the null-space part is Newton's
+    on the reduced Hessian Z^T H Z. H is the analytic loaded stiffness S
+    at the best-fit end reaction (`CalcRodLoadedStiffness`): on the null
+    space of A (that of J_G) it is the Lagrangian's Hessian, whatever the
+    orientation coordinates' curvature, so near a rest shape the step is
+    Newton's and converges quadratically. Far from one, negative and tiny
+    eigenvalues of the reduced Hessian are replaced by their magnitude,
+    at least _NEWTON_MIN_CURVATURE k_b, so that the step descends; an
+    l1-penalty merit (energy + mu |c|_1) line search with a second-order
+    correction (against the Maratos effect) globalizes it.
+    """
+    config = statics.config
+    k_b = config.BendingStiffness()
+    # Energies in k_b (rad^2), the end position in L: O(1) numbers.
+    row = np.concatenate([np.full(3, 1.0 / config.length), np.ones(3)])
+    c_fun, c_jac = _EndPoseConstraint(statics, X_WG)
+    target = _NEWTON_RESIDUAL_FRACTION * tolerance
+
+    def Converged(q, c):
+        if np.abs(c[:3]).max() > _NEWTON_POSE_TOLERANCE or (
+            2.0 * np.abs(c[3:]).max() > _NEWTON_POSE_TOLERANCE
+        ):
+            return False
+        reaction, residual, _, _ = _Residual(statics, q, X_WG)
+        ratios = np.abs(residual) / _LoadScales(statics, reaction)
+        return bool(ratios.max() <= target)
+
+    def Merit(q, mu):
+        return statics.Energy(q) / k_b + mu * np.abs(row * c_fun(q)).sum()
+
+    def Minimize(q0):
+        q = np.array(q0, dtype=float)
+        mu = 0.0
+        for iteration in range(_NEWTON_MAX_ITERATIONS + 1):
+            c = c_fun(q)
+            if Converged(q, c):
+                return scipy.optimize.OptimizeResult(
+                    x=q,
+                    success=True,
+                    nit=iteration,
+                    message=f"Newton converged in {iteration} steps",
+                )
+            if iteration == _NEWTON_MAX_ITERATIONS:
+                break
+            A = row[:, None] * c_jac(q)
+            g = statics.Gradient(q) / k_b
+            step, multipliers = _NewtonStep(statics, q, g, row * c, A)
+            mu = _Penalty(mu, multipliers, float(g @ step), row * c)
+            q = _MeritLineSearch(
+                q,
+                step,
+                g,
+                row * c,
+                mu,
+                lambda x, mu=mu: Merit(x, mu),
+                lambda x: row * c_fun(x),
+                A,
+            )
+        raise _NewtonError(
+            f"Newton did not converge in {_NEWTON_MAX_ITERATIONS} steps"
+        )
+
+    return Minimize
+
+
+def _NewtonStep(statics, q, g, c, A):
+    """(joint step (n,), constraint multipliers (6,)) of one Newton step at
+    q, in the scaled units of `_NewtonMinimizer` (g = energy gradient / k_b,
+    c and A the scaled end constraint and its Jacobian)."""
+    kinematics = statics.Kinematics(q)
+    J_G = CalcRodEndJacobian(kinematics)
+    reaction, *_ = np.linalg.lstsq(J_G.T, statics.Gradient(q), rcond=None)
+    S = (
+        CalcRodLoadedStiffness(
+            statics.config, kinematics, reaction, statics.g_W
+        )
+        / statics.config.BendingStiffness()
+    )
+    U, sigma, Vt = np.linalg.svd(A)
+    m = len(sigma)
+    if not sigma[-1] > 1e-12 * sigma[0]:
+        raise _NewtonError("the end constraint's Jacobian lost rank")
+    Y, Z = Vt[:m].T, Vt[m:].T
+    step = -Y @ ((U.T @ c) / sigma)
+    reduced = Z.T @ S @ Z
+    reduced = 0.5 * (reduced + reduced.T)
+    rhs = Z.T @ (g + S @ step)
+    step = step - Z @ np.linalg.solve(_PositiveDefinite(reduced), rhs)
+    largest = np.abs(step).max()
+    if largest > _NEWTON_MAX_STEP:
+        step *= _NEWTON_MAX_STEP / largest
+    # First-order multipliers of the scaled problem: g = A^T multipliers.
+    multipliers = U @ ((Vt[:m] @ g) / sigma)
+    return step, multipliers
+
+
+def _Penalty(mu, multipliers, descent, c):
+    """The merit's penalty weight: never decreased, above the multipliers'
+    largest magnitude (so that the l1 merit is exact), and large enough
+    that the step descends it (descent = g . step)."""
+    mu = max(mu, 1.1 * np.abs(multipliers).max() + 1e-3)
+    violation = np.abs(c).sum()
+    if violation > 0.0 and descent > 0.0:
+        mu = max(mu, 2.0 * descent / violation)
+    return mu
+
+
+def _PositiveDefinite(H):
+    """H (symmetric) if its eigenvalues are at least _NEWTON_MIN_CURVATURE,
+    else H shifted so that its lowest one is the larger of that and its
+    magnitude. (A Cholesky factorization tests it: LAPACK's threaded
+    eigenvector back transformation costs up to 90 ms on a loaded 2-core
+    machine, `rod_stiffness`.)"""
+    n = H.shape[0]
+    try:
+        np.linalg.cholesky(H - _NEWTON_MIN_CURVATURE * np.eye(n))
+        return H
+    except np.linalg.LinAlgError:
+        lowest = float(np.linalg.eigvalsh(H)[0])
+    shift = max(_NEWTON_MIN_CURVATURE, abs(lowest)) - lowest
+    return H + shift * np.eye(n)
+
+
+def _MeritLineSearch(q, step, g, c, mu, merit, constraint, A):
+    """The next Newton iterate, from q along step (scaled units of
+    `_NewtonMinimizer`; merit(x) = energy / k_b + mu |c(x)|_1, constraint
+    the scaled c): q + step if it decreases the merit enough (Armijo, with
+    an allowance for rounding near the solution), else the second-order
+    correction q + step - A^+ c(q + step), else q + alpha step, alpha
+    halved until it does."""
+    phi = merit(q)
+    slope = float(g @ step) - mu * np.abs(c).sum()
+    allowance = 1e-12 * (1.0 + abs(phi))
+    x = q + step
+    if merit(x) <= phi + _ARMIJO * slope + allowance:
+        return x
+    corrected = x - np.linalg.lstsq(A, constraint(x), rcond=None)[0]
+    if merit(corrected) <= phi + _ARMIJO * slope + allowance:
+        return corrected
+    alpha = 1.0
+    for _ in range(_NEWTON_MAX_HALVINGS):
+        alpha *= 0.5
+        x = q + alpha * step
+        if merit(x) <= phi + _ARMIJO * alpha * slope + allowance:
+            return x
+    raise _NewtonError("the line search found no decrease of the merit")
+
+
+_ARMIJO = 1e-4
+
+
 def _LowestStiffness(
     statics: _RodStatics, q: np.ndarray, X_WG: RigidTransform | None
 ) -> tuple[float, np.ndarray]:
@@ -321,18 +567,34 @@ def _LowestStiffness(
     energy's second variation along the end constraint (all directions for
     a free end), from the analytic loaded stiffness at the best-fit end
     reaction (`rod_stiffness`). Negative: the equilibrium is unstable."""
+    return CalcConstrainedLowestStiffness(*_LoadedStiffness(statics, q, X_WG))
+
+
+def _LowestStiffnessValue(
+    statics: _RodStatics, q: np.ndarray, X_WG: RigidTransform | None
+) -> float:
+    """`_LowestStiffness`'s eigenvalue alone, to rounding: without the
+    eigenvector, which costs up to 90 ms on a loaded machine
+    (`rod_stiffness`) and is needed only to restart from an unstable
+    equilibrium."""
+    return CalcConstrainedLowestStiffnessValue(
+        *_LoadedStiffness(statics, q, X_WG)
+    )
+
+
+def _LoadedStiffness(statics, q, X_WG):
+    """(S at the best-fit end reaction, J_G or None for a free end) at q."""
     kinematics = statics.Kinematics(q)
     if X_WG is None:
-        S = CalcRodLoadedStiffness(
-            statics.config, kinematics, np.zeros(6), statics.g_W
-        )
-        return CalcConstrainedLowestStiffness(S, None)
-    J_G = CalcRodEndJacobian(kinematics)
-    reaction, *_ = np.linalg.lstsq(J_G.T, statics.Gradient(q), rcond=None)
+        J_G = None
+        reaction = np.zeros(6)
+    else:
+        J_G = CalcRodEndJacobian(kinematics)
+        reaction, *_ = np.linalg.lstsq(J_G.T, statics.Gradient(q), rcond=None)
     S = CalcRodLoadedStiffness(
         statics.config, kinematics, reaction, statics.g_W
     )
-    return CalcConstrainedLowestStiffness(S, J_G)
+    return S, J_G
 
 
 def _CheckEndGap(
@@ -463,24 +725,32 @@ def _LoadScales(statics: _RodStatics, reaction: np.ndarray) -> np.ndarray:
     return np.repeat(node_scale, 3)
 
 
-def _VerifyEquilibrium(statics, q, X_WG, tolerance, message, lowest):
+def _Residual(statics, q, X_WG):
+    """(reaction, residual, position_error, orientation_error) at q: the
+    best-fit end reaction (zero for a free end), the generalized force
+    it leaves, and the end's distance and angle from X_WG."""
     grad = statics.Gradient(q)
-    X = statics.EndPose(q)
     if X_WG is None:
-        reaction = np.zeros(6)
-        residual = grad
-        position_error = orientation_error = 0.0
-    else:
-        J = statics.EndJacobian(q)
-        # At rest K q - tau_g = J^T wrench: the end reaction wrench.
-        reaction, *_ = np.linalg.lstsq(J.T, grad, rcond=None)
-        residual = grad - J.T @ reaction
-        position_error = float(
-            np.linalg.norm(X.translation() - X_WG.translation())
-        )
-        orientation_error = float(
-            (X_WG.rotation().inverse() @ X.rotation()).ToAngleAxis().angle()
-        )
+        return np.zeros(6), grad, 0.0, 0.0
+    X = statics.EndPose(q)
+    J = statics.EndJacobian(q)
+    # At rest K q - tau_g = J^T wrench: the end reaction wrench.
+    reaction, *_ = np.linalg.lstsq(J.T, grad, rcond=None)
+    residual = grad - J.T @ reaction
+    position_error = float(np.linalg.norm(X.translation() - X_WG.translation()))
+    orientation_error = float(
+        (X_WG.rotation().inverse() @ X.rotation()).ToAngleAxis().angle()
+    )
+    return reaction, residual, position_error, orientation_error
+
+
+def _VerifyEquilibrium(
+    statics, q, X_WG, tolerance, message, lowest, solver="newton"
+):
+    reaction, residual, position_error, orientation_error = _Residual(
+        statics, q, X_WG
+    )
+    X = statics.EndPose(q)
     scales = _LoadScales(statics, reaction)
     ratios = np.abs(residual) / scales
     worst = int(np.argmax(ratios))
@@ -522,6 +792,7 @@ def _VerifyEquilibrium(statics, q, X_WG, tolerance, message, lowest):
         relative_residual=relative_residual,
         lowest_stiffness=lowest,
         end_wrench=reaction,
+        solver=solver,
     )
 
 
