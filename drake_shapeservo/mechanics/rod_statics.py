@@ -10,6 +10,7 @@ the end kinematics are computed here in numpy; they are the plant's
 import dataclasses
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 from pydrake.math import RigidTransform
 
@@ -381,17 +382,17 @@ def _Minimizer(statics: _RodStatics, X_WG: RigidTransform | None):
 # most _NEWTON_MAX_ITERATIONS steps; converged when the end is within
 # _NEWTON_POSE_TOLERANCE [m, rad] of the grasp and the static residual
 # within _NEWTON_RESIDUAL_FRACTION of the acceptance tolerance (both far
-# inside the verification's 1e-9 m / 1e-8 rad and tolerance). The reduced
-# Hessian's eigenvalues are kept above _NEWTON_MIN_CURVATURE k_b (their
-# magnitude where negative), a step turns no joint by more than
-# _NEWTON_MAX_STEP rad, and the line search halves the step at most
-# _NEWTON_MAX_HALVINGS times.
-_NEWTON_MAX_ITERATIONS = 40
+# inside the verification's 1e-9 m / 1e-8 rad and tolerance). A step that
+# would turn a joint by more than _NEWTON_MAX_STEP rad means the guess is
+# far from a rest shape: SLSQP takes over. (The steps of random-100's
+# rest-shape solves from their Hermite guesses are at most 0.1 rad; over
+# 290 set-ups of tests/test_rod_statics_property.py, Newton solved 84 and
+# gave the rest to SLSQP, 0.25 rad 51, 1 rad 128 of 150.)
+_NEWTON_MAX_ITERATIONS = 16
 _NEWTON_POSE_TOLERANCE = 1e-12
 _NEWTON_RESIDUAL_FRACTION = 1e-3
-_NEWTON_MIN_CURVATURE = 1e-3
 _NEWTON_MAX_STEP = 0.5
-_NEWTON_MAX_HALVINGS = 30
+_ARMIJO = 1e-4
 
 
 class _NewtonError(RodEquilibriumError):
@@ -403,8 +404,8 @@ def _NewtonMinimizer(
 ):
     """A function q_start -> scipy.optimize.OptimizeResult minimizing the
     potential energy under the end pose constraint by Newton steps on its
-    optimality (KKT) conditions; raises _NewtonError when they do not
-    converge.
+    optimality (KKT) conditions; raises _NewtonError unless they converge
+    from q_start as Newton's do near a stable rest shape.
 
     Each step solves the KKT system [[H, A^T], [A, 0]] by its null space
     (A the constraint's Jacobian, `_EndPoseConstraint`, SVD): the range
@@ -412,12 +413,17 @@ def _NewtonMinimizer(
     on the reduced Hessian Z^T H Z. H is the analytic loaded stiffness S
     at the best-fit end reaction (`CalcRodLoadedStiffness`): on the null
     space of A (that of J_G) it is the Lagrangian's Hessian, whatever the
-    orientation coordinates' curvature, so near a rest shape the step is
-    Newton's and converges quadratically. Far from one, negative and tiny
-    eigenvalues of the reduced Hessian are replaced by their magnitude,
-    at least _NEWTON_MIN_CURVATURE k_b, so that the step descends; an
-    l1-penalty merit (energy + mu |c|_1) line search with a second-order
-    correction (against the Maratos effect) globalizes it.
+    orientation coordinates' curvature, so the step is Newton's and
+    converges quadratically. A step must descend an l1-penalty merit
+    (energy + mu |c|_1, Armijo), or do so with a second-order correction
+    (against the Maratos effect). The iteration gives up, rather than
+    globalizing itself, where the reduced Hessian is not positive
+    definite, a step is too long or the merit does not descend: from a
+    guess that far from a rest shape, a rod with several stable rest
+    shapes can end in either, and SLSQP, which takes over, ends where it
+    always did (Newton with eigenvalue modification and backtracking
+    ended in another stable rest shape than SLSQP's in 3 of 290 sampled
+    set-ups of tests/test_rod_statics_property.py).
     """
     config = statics.config
     k_b = config.BendingStiffness()
@@ -493,12 +499,21 @@ def _NewtonStep(statics, q, g, c, A):
     Y, Z = Vt[:m].T, Vt[m:].T
     step = -Y @ ((U.T @ c) / sigma)
     reduced = Z.T @ S @ Z
-    reduced = 0.5 * (reduced + reduced.T)
     rhs = Z.T @ (g + S @ step)
-    step = step - Z @ np.linalg.solve(_PositiveDefinite(reduced), rhs)
-    largest = np.abs(step).max()
-    if largest > _NEWTON_MAX_STEP:
-        step *= _NEWTON_MAX_STEP / largest
+    try:
+        # Cholesky: a test of positive definiteness that costs 0.1 ms,
+        # where LAPACK's eigendecomposition can take 90 ms on a loaded
+        # 2-core machine (`rod_stiffness`).
+        factor = np.linalg.cholesky(0.5 * (reduced + reduced.T))
+    except np.linalg.LinAlgError:
+        raise _NewtonError(
+            "the energy is not convex along the end constraint here"
+        ) from None
+    step = step - Z @ _CholeskySolve(factor, rhs)
+    if np.abs(step).max() > _NEWTON_MAX_STEP:
+        raise _NewtonError(
+            f"a step would turn a joint by more than {_NEWTON_MAX_STEP} rad"
+        )
     # First-order multipliers of the scaled problem: g = A^T multipliers.
     multipliers = U @ ((Vt[:m] @ g) / sigma)
     return step, multipliers
@@ -515,20 +530,11 @@ def _Penalty(mu, multipliers, descent, c):
     return mu
 
 
-def _PositiveDefinite(H):
-    """H (symmetric) if its eigenvalues are at least _NEWTON_MIN_CURVATURE,
-    else H shifted so that its lowest one is the larger of that and its
-    magnitude. (A Cholesky factorization tests it: LAPACK's threaded
-    eigenvector back transformation costs up to 90 ms on a loaded 2-core
-    machine, `rod_stiffness`.)"""
-    n = H.shape[0]
-    try:
-        np.linalg.cholesky(H - _NEWTON_MIN_CURVATURE * np.eye(n))
-        return H
-    except np.linalg.LinAlgError:
-        lowest = float(np.linalg.eigvalsh(H)[0])
-    shift = max(_NEWTON_MIN_CURVATURE, abs(lowest)) - lowest
-    return H + shift * np.eye(n)
+def _CholeskySolve(factor, rhs):
+    """x with L L^T x = rhs, L = factor (lower triangular)."""
+    return scipy.linalg.solve_triangular(
+        factor.T, scipy.linalg.solve_triangular(factor, rhs, lower=True)
+    )
 
 
 def _MeritLineSearch(q, step, g, c, mu, merit, constraint, A):
@@ -536,27 +542,18 @@ def _MeritLineSearch(q, step, g, c, mu, merit, constraint, A):
     `_NewtonMinimizer`; merit(x) = energy / k_b + mu |c(x)|_1, constraint
     the scaled c): q + step if it decreases the merit enough (Armijo, with
     an allowance for rounding near the solution), else the second-order
-    correction q + step - A^+ c(q + step), else q + alpha step, alpha
-    halved until it does."""
+    correction q + step - A^+ c(q + step) if that does; else raises
+    _NewtonError."""
     phi = merit(q)
     slope = float(g @ step) - mu * np.abs(c).sum()
-    allowance = 1e-12 * (1.0 + abs(phi))
+    bound = phi + _ARMIJO * slope + 1e-12 * (1.0 + abs(phi))
     x = q + step
-    if merit(x) <= phi + _ARMIJO * slope + allowance:
+    if merit(x) <= bound:
         return x
     corrected = x - np.linalg.lstsq(A, constraint(x), rcond=None)[0]
-    if merit(corrected) <= phi + _ARMIJO * slope + allowance:
+    if merit(corrected) <= bound:
         return corrected
-    alpha = 1.0
-    for _ in range(_NEWTON_MAX_HALVINGS):
-        alpha *= 0.5
-        x = q + alpha * step
-        if merit(x) <= phi + _ARMIJO * alpha * slope + allowance:
-            return x
-    raise _NewtonError("the line search found no decrease of the merit")
-
-
-_ARMIJO = 1e-4
+    raise _NewtonError("a Newton step did not descend the merit")
 
 
 def _LowestStiffness(
