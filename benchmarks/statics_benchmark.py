@@ -12,7 +12,8 @@ shape, so that the machine's load falls on all alike), by
 
 - newton: ``SolveRodEquilibrium`` (Newton, falling back to SLSQP);
 - slsqp: ``SolveRodEquilibrium(..., method="slsqp")``, the former solver
-  in today's module;
+  in today's module (with its faster Hermite guess and stability check:
+  slsqp against former measures those, newton against slsqp the solver);
 - former: ``SolveRodEquilibrium`` of rod_statics.py at ``--baseline``
   (default 25a7546, the commit before Newton), read with ``git show``
   and imported beside today's (skipped with ``--baseline ''``);
@@ -20,14 +21,15 @@ shape, so that the machine's load falls on all alike), by
 and the benchmark prints each one's median, 95th percentile and largest
 wall time, their ratios to newton's, the largest node distance between
 newton's rest shape and each other's, how often newton fell back to
-SLSQP, and any shape where the solvers disagree on solving or refusing::
+SLSQP, any shape where the solvers disagree on solving or refusing, and
+the five shapes the slowest solver took longest on::
 
     nice python benchmarks/statics_benchmark.py [--spec SPEC] [--tasks 100]
                                                 [--baseline COMMIT]
 
 The tasks' sampling (which itself solves these rest shapes for the
 holding torques, with today's solver) is timed apart and not counted.
-About 3 minutes at the defaults on a loaded 2-core machine.
+About 1.5 minutes at the defaults on a loaded 2-core machine.
 """
 
 import argparse
@@ -173,6 +175,17 @@ def Report(problems, runs) -> None:
         print(
             f"shapes solved by one of newton and {name} only: "
             f"{', '.join(disagreements) or 'none'}"
+        )
+    slowest = "slsqp" if "former" not in runs else "former"
+    times = runs[slowest][0]
+    print(f"the 5 slowest rest shapes of {slowest}:")
+    for i in np.argsort(times)[::-1][:5]:
+        rod = problems[i][1]
+        print(
+            f"  {problems[i][0]:18s} (L {rod.length:.2f} m, radius "
+            f"{1e3 * rod.radius:.1f} mm, E {rod.youngs_modulus / 1e6:.0f} "
+            f"MPa): {1e3 * times[i]:6.1f} ms, newton "
+            f"{1e3 * newton_times[i]:5.1f} ms"
         )
     residuals = [r.relative_residual for r in solved]
     print(

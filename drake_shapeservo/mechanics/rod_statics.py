@@ -298,9 +298,10 @@ def SolveRodEquilibrium(
                 _NewtonMinimizer(statics, X_WG, tolerance),
                 "newton",
             )
-        except RodEquilibriumError:
-            # Newton did not reach a verified, stable rest shape within
-            # its iterations: solve as before, from the same guess.
+        except (RodEquilibriumError, np.linalg.LinAlgError):
+            # Newton did not reach a verified, stable rest shape (or its
+            # linear algebra failed, on a non-finite guess): solve as
+            # before, from the same guess.
             pass
     return _SolveStable(
         statics,
@@ -385,9 +386,10 @@ def _Minimizer(statics: _RodStatics, X_WG: RigidTransform | None):
 # inside the verification's 1e-9 m / 1e-8 rad and tolerance). A step that
 # would turn a joint by more than _NEWTON_MAX_STEP rad means the guess is
 # far from a rest shape: SLSQP takes over. (The steps of random-100's
-# rest-shape solves from their Hermite guesses are at most 0.1 rad; over
-# 290 set-ups of tests/test_rod_statics_property.py, Newton solved 84 and
-# gave the rest to SLSQP, 0.25 rad 51, 1 rad 128 of 150.)
+# rest-shape solves from their Hermite guesses are at most 0.1 rad. From
+# theirs, Newton solved 84 of 290 sampled set-ups of
+# tests/test_rod_statics_property.py, all as SLSQP did, and left the rest
+# to SLSQP; at 0.25 rad it solved 25, at 1 rad 64 of 144 of them.)
 _NEWTON_MAX_ITERATIONS = 16
 _NEWTON_POSE_TOLERANCE = 1e-12
 _NEWTON_RESIDUAL_FRACTION = 1e-3
