@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
 from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_shapeservo.mechanics import rod_statics
@@ -34,6 +35,7 @@ from tests.test_rod_statics_property import (
     _HALF_TURN_CASE,
     _PLANAR_S_CASE,
     _MakeSetup,
+    _SetupParameters,
 )
 
 
@@ -179,6 +181,36 @@ def test_newton_reaches_the_slsqp_rest_shape(name):
     assert dut.lowest_stiffness == pytest.approx(
         slsqp.lowest_stiffness, rel=1e-5
     )
+
+
+@settings(
+    max_examples=12,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(_SetupParameters())
+def test_over_sampled_setups_newton_and_slsqp_agree(p):
+    # The property test's set-ups: whichever solver the default ends with,
+    # the rest shape (or the refusal) is SLSQP's.
+    config, X_WF, X_WG, gravity = _Sampled(p)
+    results = []
+    for method in ("newton", "slsqp"):
+        try:
+            results.append(
+                SolveRodEquilibrium(
+                    config, X_WF, X_WG, gravity=gravity, method=method
+                )
+            )
+        except RodEquilibriumError as e:
+            results.append(str(e))
+    dut, slsqp = results
+    if isinstance(slsqp, str):
+        assert dut == slsqp
+        return
+    assert _NodeDistance(dut, slsqp) < 1e-8
+    if dut.solver == "slsqp":
+        np.testing.assert_array_equal(dut.q, slsqp.q)
 
 
 @pytest.mark.parametrize("name", ["soft paper_bend q0", "long twisted U"])

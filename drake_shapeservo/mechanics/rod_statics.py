@@ -2,9 +2,10 @@
 
 `SolveRodEquilibrium` minimises the rod's potential energy (springs plus
 gravity; `rod_kinematics`) over the joint angles, with the grasp end held
-at a pose or free, and verifies the result. The energy, its gradient and
-the end kinematics are computed here in numpy; they are the plant's
-(`sim.rod.AddRod`), which `tests/test_shape_jacobian.py` checks.
+at a pose (Newton steps on the optimality conditions, SLSQP where they do
+not converge) or free (BFGS), and verifies the result. The energy, its
+gradient and the end kinematics are computed here in numpy; they are the
+plant's (`sim.rod.AddRod`), which `tests/test_shape_jacobian.py` checks.
 """
 
 import dataclasses
