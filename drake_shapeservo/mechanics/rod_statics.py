@@ -235,8 +235,8 @@ def SolveRodEquilibrium(
     orientation, which vanishes only at the target: the skew part
     sin(theta) k would also vanish a half turn away) and Newton steps on
     the constrained problem's optimality conditions solve it (the analytic
-    loaded stiffness as the Hessian, a merit line search; a handful of
-    steps where SLSQP took tens: docs/design.md 3, Statics); if they do
+    loaded stiffness as the Hessian, a merit line search; 3 or 4 steps
+    where SLSQP takes 12 to 59: docs/design.md 3, Statics); if they do
     not reach a verified, stable rest shape, SLSQP solves it from the same
     guess, as before. With X_WG = None (free end) BFGS solves the
     unconstrained problem. The result is then verified: the end
