@@ -172,12 +172,10 @@ def _ReplayRtf(scenario_name: str, duration: float | None) -> dict:
 
     scenario = LoadScenario(scenario_name)
     times, commands, duration, q_loop_end = _LoopCommands(scenario, duration)
-    # The command seen after the step ending at t_k is the one the plant's
-    # next update uses: hold it from just after t_k.
-    trajectory = PiecewisePolynomial.ZeroOrderHold(
-        np.concatenate([[0.0], times + 1e-9]),
-        np.vstack([commands[:1], commands]).T,
-    )
+    # The monitor runs at the end of a step, before the updates due at its
+    # time t_k: the command it saw is the one the plant's update at t_k
+    # reads. Hold it from just before t_k.
+    trajectory = PiecewisePolynomial.ZeroOrderHold(times - 1e-9, commands.T)
     station, parts = MakeSimulatedStation(scenario)
     station = WithScenarioFaults(scenario, station)
     builder = DiagramBuilder()
@@ -197,7 +195,7 @@ def _ReplayRtf(scenario_name: str, duration: float | None) -> dict:
     return {
         "rtf": rtf,
         # How far the replayed arm ends from where the loop's arm ended:
-        # the replay's check (small: the same commands, up to one step).
+        # the replay's check (0: the same commands at the same steps).
         "q_end_vs_loop_rad": float(np.max(np.abs(q_end - q_loop_end))),
     }
 
