@@ -250,7 +250,7 @@ def test_a_failed_newton_falls_back_to_slsqp_from_the_same_guess(
         _NewtonMinimizer(statics, X_WG, 1e-6)(q0)
     dut = SolveRodEquilibrium(config, X_WF, X_WG, gravity=gravity)
     assert dut.solver == "slsqp"
-    # The former path, step for step.
+    # The fallback is method="slsqp" from the same guess, step for step.
     np.testing.assert_array_equal(dut.q, slsqp.q)
 
 
@@ -377,3 +377,32 @@ def test_newton_is_the_default_of_the_plants_users():
     config, X_WF, X_WG, gravity = _CASES["paper_bend q0"]()
     dut = Reexported(dataclasses.replace(config), X_WF, X_WG, gravity=gravity)
     assert dut.solver == "newton"
+
+
+def test_newton_converges_quadratically(monkeypatch):
+    # Each step's largest joint change is at most C times the square of
+    # the one before (Newton's rate: here 2.2e-2, 2.2e-4, 7.4e-8 rad); a
+    # linearly converging method's last step would be far above C s^2.
+    steps = []
+    line_search = rod_statics._MeritLineSearch
+
+    def Recording(q, step, *args):
+        steps.append(float(np.abs(step).max()))
+        return line_search(q, step, *args)
+
+    monkeypatch.setattr(rod_statics, "_MeritLineSearch", Recording)
+    config, X_WF, X_WG, gravity = _CASES["paper_bend q0"]()
+    dut = SolveRodEquilibrium(config, X_WF, X_WG, gravity=gravity)
+    assert dut.solver == "newton"
+    assert len(steps) >= 3
+    for before, after in zip(steps[1:-1], steps[2:], strict=True):
+        assert after <= 10.0 * before**2
+
+
+def test_a_non_finite_newton_step_falls_back():
+    # A NaN in the reduced Hessian's factor gives a NaN step: Newton gives
+    # up (and SolveRodEquilibrium falls back to SLSQP) instead of raising
+    # scipy's ValueError past the fallback.
+    factor = np.array([[1.0, 0.0], [np.nan, 1.0]])
+    with pytest.raises(rod_statics._NewtonError, match="not finite"):
+        rod_statics._CholeskySolve(factor, np.ones(2))

@@ -73,9 +73,10 @@ class RodEquilibriumSolution:
             the grasp applies to the rod; the rod pushes back on the grasp
             with -end_wrench.
         solver: What found it: "newton" (`SolveRodEquilibrium`'s Newton
-            iteration, or `TrackRodEquilibrium`'s Newton steps), "slsqp"
-            (a held end: the former solver, and Newton's fallback) or
-            "bfgs" (a free end).
+            iteration), "slsqp" (a held end: the former solver, and
+            Newton's fallback), "bfgs" (a free end) or "tracked"
+            (`shape_jacobian.TrackRodEquilibrium`'s Newton steps from a
+            nearby rest shape).
     """
 
     q: np.ndarray
@@ -232,21 +233,21 @@ def SolveRodEquilibrium(
     (springs + gravity, `rod_kinematics`; analytic gradient K q - tau_g)
     over the joint angles. With X_WG, the end frame is constrained to X_WG
     (position, and the Gibbs vector tan(theta / 2) k of R_WG*^T R_WG for
-    orientation, which vanishes only at the target: the skew part
-    sin(theta) k would also vanish a half turn away) and Newton steps on
-    the constrained problem's optimality conditions solve it (the analytic
-    loaded stiffness as the Hessian, a merit line search; 3 or 4 steps
-    where SLSQP takes 12 to 59: docs/design.md 3, Statics); if they do
-    not reach a verified, stable rest shape, SLSQP solves it from the same
-    guess, as before. With X_WG = None (free end) BFGS solves the
-    unconstrained problem. The result is then verified: the end
-    constraint must hold to 1e-9 m / 1e-8 rad, and at every joint the
-    generalized force left after removing the best-fit end reaction (least
-    squares over the constraint Jacobian) must be below `tolerance` times
-    that joint's load scale (see `RodEquilibriumSolution`). The rest shape
-    must also be stable (positive `lowest_stiffness`): a solve that ends on
-    an unstable equilibrium restarts from it, displaced along its softest
-    direction.
+    orientation, which vanishes only at the target: the skew part sin(theta)
+    k would also vanish a half turn away) and Newton steps on the
+    constrained problem's optimality conditions solve it (the analytic
+    loaded stiffness as the Hessian, a merit line search; on random-100's
+    rest shapes 3 or 4 steps where SLSQP takes 12 to 27, more on twisted
+    shapes: docs/design.md 3, Statics); if they do not reach a verified,
+    stable rest shape, SLSQP solves it from the same guess. With X_WG = None
+    (free end) BFGS solves the unconstrained problem. The result is then
+    verified: the end constraint must hold to 1e-9 m / 1e-8 rad, and at
+    every joint the generalized force left after removing the best-fit end
+    reaction (least squares over the constraint Jacobian) must be below
+    `tolerance` times that joint's load scale (see
+    `RodEquilibriumSolution`). The rest shape must also be stable (positive
+    `lowest_stiffness`): a solve that ends on an unstable equilibrium
+    restarts from it, displaced along its softest direction.
 
     Args:
         config: The rod.
@@ -390,7 +391,9 @@ def _Minimizer(statics: _RodStatics, X_WG: RigidTransform | None):
 # rest-shape solves from their Hermite guesses are at most 0.1 rad. From
 # theirs, Newton solved 84 of 290 sampled set-ups of
 # tests/test_rod_statics_property.py, all as SLSQP did, and left the rest
-# to SLSQP; at 0.25 rad it solved 25, at 1 rad 64 of 144 of them.)
+# to SLSQP: evidence on that sample, not a guarantee that Newton and
+# SLSQP never end in different stable rest shapes of a rod that has
+# several.)
 _NEWTON_MAX_ITERATIONS = 16
 _NEWTON_POSE_TOLERANCE = 1e-12
 _NEWTON_RESIDUAL_FRACTION = 1e-3
@@ -534,10 +537,18 @@ def _Penalty(mu, multipliers, descent, c):
 
 
 def _CholeskySolve(factor, rhs):
-    """x with L L^T x = rhs, L = factor (lower triangular)."""
-    return scipy.linalg.solve_triangular(
-        factor.T, scipy.linalg.solve_triangular(factor, rhs, lower=True)
+    """x with L L^T x = rhs, L = factor (lower triangular); raises
+    _NewtonError (and so falls back to SLSQP) if x is not finite."""
+    x = scipy.linalg.solve_triangular(
+        factor.T,
+        scipy.linalg.solve_triangular(
+            factor, rhs, lower=True, check_finite=False
+        ),
+        check_finite=False,
     )
+    if not np.all(np.isfinite(x)):
+        raise _NewtonError("a Newton step is not finite")
+    return x
 
 
 def _MeritLineSearch(q, step, g, c, mu, merit, constraint, A):
@@ -744,9 +755,7 @@ def _Residual(statics, q, X_WG):
     return reaction, residual, position_error, orientation_error
 
 
-def _VerifyEquilibrium(
-    statics, q, X_WG, tolerance, message, lowest, solver="newton"
-):
+def _VerifyEquilibrium(statics, q, X_WG, tolerance, message, lowest, solver):
     reaction, residual, position_error, orientation_error = _Residual(
         statics, q, X_WG
     )

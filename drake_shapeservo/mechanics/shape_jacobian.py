@@ -296,5 +296,11 @@ def TrackRodEquilibrium(
         )
     lowest = CalcConstrainedLowestStiffnessValue(S, J_G)
     return _VerifyEquilibrium(
-        statics, q, X_WG, tolerance, "tracked by Newton steps", lowest
+        statics,
+        q,
+        X_WG,
+        tolerance,
+        "tracked by Newton steps",
+        lowest,
+        "tracked",
     )
