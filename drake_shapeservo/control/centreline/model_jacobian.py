@@ -42,6 +42,7 @@ from drake_shapeservo.mechanics.rod_statics import (
 )
 from drake_shapeservo.mechanics.shape_jacobian import (
     CalcRodShapeJacobian,
+    SingularRestShapeError,
     TrackRodEquilibrium,
 )
 from drake_shapeservo.scenario.rod import RodConfig
@@ -292,7 +293,8 @@ class ModelShapeJacobian(LeafSystem):
                     gravity=self._gravity,
                 )
                 return solution, METHOD_TRACKED, note
-            except RodEquilibriumError as e:
+            except (RodEquilibriumError, SingularRestShapeError) as e:
+                # A singular KKT matrix on the way stops the tracking too.
                 note = f"tracking failed, solved instead: {e}"
         solution = SolveRodEquilibrium(
             self._rod,
