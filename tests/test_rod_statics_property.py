@@ -469,7 +469,7 @@ def test_a_shape_off_the_rest_shape_is_refused_naming_the_joint(gravity):
     _, solution = _Solve(setup)
     # Converged: the solution passes its own verification again.
     statics, q = _Unconverged(setup, solution, 0.0)
-    _VerifyEquilibrium(statics, q, setup.X_WG, 1e-6, "converged", 1.0)
+    _VerifyEquilibrium(statics, q, setup.X_WG, 1e-6, "converged", 1.0, "newton")
     # 1e-4 rad off, on the constraint: the residual is ~1e-4 of the loads.
     statics, q = _Unconverged(setup, solution, 1e-4)
     with pytest.raises(
@@ -477,7 +477,9 @@ def test_a_shape_off_the_rest_shape_is_refused_naming_the_joint(gravity):
         match=r"not at rest; joint rod_node\d+_[zxy] is left with an "
         r"unbalanced torque of .* N m, .* of the load it carries",
     ):
-        _VerifyEquilibrium(statics, q, setup.X_WG, 1e-6, "stopped early", 1.0)
+        _VerifyEquilibrium(
+            statics, q, setup.X_WG, 1e-6, "stopped early", 1.0, "newton"
+        )
 
 
 def test_load_scales_add_bending_weight_and_reaction():

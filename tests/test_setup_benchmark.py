@@ -5,6 +5,7 @@ synthetic times."""
 import importlib.util
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -69,13 +70,28 @@ def test_main_times_each_task_up_to_the_simulation(
 
 
 def test_against_takes_turns_by_chunks(bench, spec_file, tmp_path, capsys):
+    # The other checkout: a copy of this one's package and models, so that
+    # the report shows which package each side imported.
+    other = tmp_path / "other"
+    for name in ("drake_shapeservo", "models"):
+        shutil.copytree(
+            ROOT / name,
+            other / name,
+            ignore=shutil.ignore_patterns("__pycache__"),
+        )
     out = tmp_path / "times.json"
     argv = ["--spec", str(spec_file), "--tasks", "0", "2", "--chunk", "1"]
-    argv += ["--against", str(ROOT), "--json", str(out)]
+    argv += ["--against", str(other), "--json", str(out)]
     assert bench.main(argv) == 0
     captured = capsys.readouterr()
     data = json.loads(out.read_text())
     assert set(data["checkouts"]) == {"this", "against"}
+    assert Path(data["checkouts"]["this"]["package"]) == (
+        ROOT / "drake_shapeservo"
+    )
+    assert Path(data["checkouts"]["against"]["package"]) == (
+        other / "drake_shapeservo"
+    )
     pids = set()
     for entry in data["checkouts"].values():
         assert [r["task"] for r in entry["tasks"]] == [0, 1]
