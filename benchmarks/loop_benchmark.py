@@ -91,10 +91,34 @@ def _LoopRtf(scenario_name: str, duration: float | None) -> dict:
     }
 
 
-def _StationRtf(scenario_name: str, duration: float | None) -> dict:
-    """In a worker: the station alone, camera on, holding q0."""
+def _StationSimulator(station, source):
+    """An initialized Simulator of ``station`` with its ``ur3.position``
+    input fed by the system ``source``."""
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("station", station)
+    builder.AddNamedSystem("commands", source)
+    builder.Connect(
+        source.get_output_port(), station.GetInputPort("ur3.position")
+    )
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    return simulator
+
+
+def _MeasuredJoints(station, simulator) -> np.ndarray:
+    """The UR3's measured joint positions [rad] in the simulator's state."""
+    return np.array(
+        station.GetOutputPort("ur3.position_measured").Eval(
+            station.GetMyContextFromRoot(simulator.get_context())
+        )
+    )
+
+
+def _StationRtf(scenario_name: str, duration: float | None) -> dict:
+    """In a worker: the station alone, camera on, holding q0."""
     from pydrake.systems.primitives import ConstantVectorSource
 
     from drake_shapeservo.scenario import LoadScenario
@@ -103,16 +127,9 @@ def _StationRtf(scenario_name: str, duration: float | None) -> dict:
     scenario = LoadScenario(scenario_name)
     duration = scenario.duration if duration is None else duration
     station, _ = MakeSimulatedStation(scenario)
-    builder = DiagramBuilder()
-    builder.AddNamedSystem("station", station)
-    source = builder.AddNamedSystem(
-        "q0", ConstantVectorSource(np.asarray(scenario.robot.q0))
+    simulator = _StationSimulator(
+        station, ConstantVectorSource(np.asarray(scenario.robot.q0))
     )
-    builder.Connect(
-        source.get_output_port(), station.GetInputPort("ur3.position")
-    )
-    simulator = Simulator(builder.Build())
-    simulator.Initialize()
     simulator.AdvanceTo(_SETTLE)
     t0 = time.perf_counter()
     simulator.AdvanceTo(_SETTLE + duration)
@@ -145,14 +162,12 @@ def _LoopCommands(scenario, duration: float | None):
     simulator.set_monitor(record)
     simulator.Initialize()
     simulator.AdvanceTo(duration)
-    q_end = station.GetOutputPort("ur3.position_measured").Eval(
-        station.GetMyContextFromRoot(simulator.get_context())
-    )
+    q_end = _MeasuredJoints(station, simulator)
     # The monitor also runs at Initialize (t = 0), and steps can end a
     # round-off apart (k / fps against sums of 2 ms): keep the last.
     times = np.array(times)
     last = np.r_[np.diff(times) > 1e-12, True]
-    return times[last], np.array(commands)[last], duration, np.array(q_end)
+    return times[last], np.array(commands)[last], duration, q_end
 
 
 def _ReplayRtf(scenario_name: str, duration: float | None) -> dict:
@@ -161,8 +176,6 @@ def _ReplayRtf(scenario_name: str, duration: float | None) -> dict:
     untimed): the same plant motion, renders and noise as in the loop, so
     loop RTF / this RTF is the share of the loop's time that is the
     station's (1 if perception and control cost nothing)."""
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
@@ -176,22 +189,12 @@ def _ReplayRtf(scenario_name: str, duration: float | None) -> dict:
     # time t_k: the command it saw is the one the plant's update at t_k
     # reads. Hold it from just before t_k.
     trajectory = PiecewisePolynomial.ZeroOrderHold(times - 1e-9, commands.T)
-    station, parts = MakeSimulatedStation(scenario)
-    station = WithScenarioFaults(scenario, station)
-    builder = DiagramBuilder()
-    builder.AddNamedSystem("station", station)
-    source = builder.AddNamedSystem("commands", TrajectorySource(trajectory))
-    builder.Connect(
-        source.get_output_port(), station.GetInputPort("ur3.position")
-    )
-    simulator = Simulator(builder.Build())
-    simulator.Initialize()
+    station = WithScenarioFaults(scenario, MakeSimulatedStation(scenario)[0])
+    simulator = _StationSimulator(station, TrajectorySource(trajectory))
     t0 = time.perf_counter()
     simulator.AdvanceTo(duration)
     rtf = duration / (time.perf_counter() - t0)
-    q_end = station.GetOutputPort("ur3.position_measured").Eval(
-        station.GetMyContextFromRoot(simulator.get_context())
-    )
+    q_end = _MeasuredJoints(station, simulator)
     return {
         "rtf": rtf,
         # How far the replayed arm ends from where the loop's arm ended:

@@ -466,7 +466,7 @@ def _NewtonMinimizer(
                 break
             A = row[:, None] * c_jac(q)
             g = statics.Gradient(q) / k_b
-            step, multipliers = _NewtonStep(statics, q, g, row * c, A)
+            step, multipliers = _NewtonStep(statics, q, X_WG, g, row * c, A)
             mu = _Penalty(mu, multipliers, float(g @ step), row * c)
             q = _MeritLineSearch(
                 q,
@@ -485,19 +485,13 @@ def _NewtonMinimizer(
     return Minimize
 
 
-def _NewtonStep(statics, q, g, c, A):
+def _NewtonStep(statics, q, X_WG, g, c, A):
     """(joint step (n,), constraint multipliers (6,)) of one Newton step at
-    q, in the scaled units of `_NewtonMinimizer` (g = energy gradient / k_b,
-    c and A the scaled end constraint and its Jacobian)."""
-    kinematics = statics.Kinematics(q)
-    J_G = CalcRodEndJacobian(kinematics)
-    reaction, *_ = np.linalg.lstsq(J_G.T, statics.Gradient(q), rcond=None)
-    S = (
-        CalcRodLoadedStiffness(
-            statics.config, kinematics, reaction, statics.g_W
-        )
-        / statics.config.BendingStiffness()
-    )
+    q towards the grasp X_WG, in the scaled units of `_NewtonMinimizer`
+    (g = energy gradient / k_b, c and A the scaled end constraint and its
+    Jacobian); the Hessian is `_LoadedStiffness`'s, the stability check's."""
+    S, _ = _LoadedStiffness(statics, q, X_WG)
+    S = S / statics.config.BendingStiffness()
     U, sigma, Vt = np.linalg.svd(A)
     m = len(sigma)
     if not sigma[-1] > 1e-12 * sigma[0]:
