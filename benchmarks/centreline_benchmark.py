@@ -331,8 +331,7 @@ def TrackingTiming(steps: int, repeats: int) -> dict:
     stability check as it is (the eigenvalue alone, eigvalsh) and as it
     was up to d131958 (the full eigh, its direction dropped): both on the
     same path, interleaved, so the ratio is of one run on one load."""
-    import drake_shapeservo.mechanics.shape_jacobian as shape_jacobian
-    from drake_shapeservo.mechanics.rod_statics import SolveRodEquilibrium
+    import drake_shapeservo.mechanics.rod_statics as rod_statics
     from drake_shapeservo.mechanics.rod_stiffness import (
         CalcConstrainedLowestStiffness,
     )
@@ -349,17 +348,17 @@ def TrackingTiming(steps: int, repeats: int) -> dict:
         )
         for k in range(steps + 1)
     ]
-    start = SolveRodEquilibrium(scenario.rod, X_WF, path[0])
+    start = rod_statics.SolveRodEquilibrium(scenario.rod, X_WF, path[0])
 
     def Track():
         solution = start
         for X_WG in path[1:]:
-            solution = shape_jacobian.TrackRodEquilibrium(
+            solution = rod_statics.TrackRodEquilibrium(
                 scenario.rod, X_WF, solution, X_WG
             )
         return solution
 
-    now = shape_jacobian.CalcConstrainedLowestStiffnessValue
+    now = rod_statics.CalcConstrainedLowestStiffnessValue
 
     def Old(S, J_G):
         return CalcConstrainedLowestStiffness(S, J_G)[0]
@@ -368,11 +367,11 @@ def TrackingTiming(steps: int, repeats: int) -> dict:
     lowest = {}
     for _ in range(repeats):
         for name, fn in (("new", now), ("old", Old)):
-            shape_jacobian.CalcConstrainedLowestStiffnessValue = fn
+            rod_statics.CalcConstrainedLowestStiffnessValue = fn
             t0 = time.perf_counter()
             lowest[name] = Track().lowest_stiffness
             times[name].append((time.perf_counter() - t0) / steps * 1e3)
-    shape_jacobian.CalcConstrainedLowestStiffnessValue = now
+    rod_statics.CalcConstrainedLowestStiffnessValue = now
     new, old = np.median(times["new"]), np.median(times["old"])
     return {
         "steps": steps,

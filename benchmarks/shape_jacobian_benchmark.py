@@ -66,11 +66,12 @@ from drake_shapeservo.mechanics.rod_kinematics import (
     CalcCenterlinePoints,
     CalcRodKinematics,
 )
-from drake_shapeservo.mechanics.rod_statics import _Minimizer, _RodStatics
-from drake_shapeservo.mechanics.shape_jacobian import (
-    CalcRodShapeJacobian,
+from drake_shapeservo.mechanics.rod_statics import (
     TrackRodEquilibrium,
+    _Minimizer,
+    _RodStatics,
 )
+from drake_shapeservo.mechanics.shape_jacobian import CalcRodShapeJacobian
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.scenario.controller import ControllerConfig
 from drake_shapeservo.sim.rod import SolveRodEquilibrium

@@ -106,30 +106,6 @@ def test_a_far_jump_falls_back_to_a_full_solve():
     np.testing.assert_allclose(J, _Expected(far).J, atol=1e-5)
 
 
-def test_a_singular_tracking_step_falls_back_to_a_full_solve(monkeypatch):
-    # TrackRodEquilibrium raises SingularRestShapeError (a RodModelError,
-    # not a RodEquilibriumError) when its KKT matrix is singular on the
-    # way: the Jacobian is then solved for, as after any failed tracking.
-    from drake_shapeservo.control.centreline import model_jacobian
-    from drake_shapeservo.mechanics.shape_jacobian import (
-        SingularRestShapeError,
-    )
-
-    dut = _Dut()
-    context = dut.CreateDefaultContext()
-    _Update(dut, context, X_WG, 0.0)
-
-    def Singular(*args, **kwargs):
-        raise SingularRestShapeError("singular KKT matrix (test)")
-
-    monkeypatch.setattr(model_jacobian, "TrackRodEquilibrium", Singular)
-    moved = RigidTransform(X_WG.rotation(), X_WG.translation() + [0.004, 0, 0])
-    J, _, status = _Update(dut, context, moved, 0.1)
-    assert status.valid and status.method == METHOD_SOLVED
-    assert "singular KKT matrix (test)" in status.message
-    np.testing.assert_allclose(J, _Expected(moved).J, atol=1e-5)
-
-
 def test_unreachable_grasp_keeps_the_last_jacobian():
     dut = _Dut()
     context = dut.CreateDefaultContext()

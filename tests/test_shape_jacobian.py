@@ -2,6 +2,7 @@
 and the implicit-function-theorem shape Jacobian against finite
 differences of the static solve (docs/design.md 3)."""
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -27,6 +28,7 @@ from drake_shapeservo.mechanics.rod_kinematics import (
     RodModelError,
 )
 from drake_shapeservo.mechanics.rod_statics import (
+    TrackRodEquilibrium,
     _EndPoseConstraint,
     _RodStatics,
 )
@@ -35,7 +37,6 @@ from drake_shapeservo.mechanics.shape_jacobian import (
     CalcRodLoadedStiffness,
     CalcRodShapeJacobian,
     SingularRestShapeError,
-    TrackRodEquilibrium,
 )
 from drake_shapeservo.scenario import LoadScenario
 from drake_shapeservo.scenario.rod import RodConfig
@@ -479,3 +480,13 @@ def test_tracking_too_far_or_out_of_reach_is_refused():
     )
     with pytest.raises(RodEquilibriumError, match="out of the rod's reach"):
         TrackRodEquilibrium(config, X_WF, solution, out)
+
+
+def test_tracking_from_a_broken_rest_shape_is_refused_as_such():
+    # Whatever stops the Newton steps (here their linear algebra, on a
+    # non-finite start) is a RodEquilibriumError, the one error the model
+    # Jacobian answers with a full solve (control/centreline).
+    config, X_WF, X_WG, gravity, solution = _Case("paper_bend")
+    broken = dataclasses.replace(solution, q=np.full_like(solution.q, np.nan))
+    with pytest.raises(RodEquilibriumError, match="not tracked"):
+        TrackRodEquilibrium(config, X_WF, broken, X_WG, gravity=gravity)

@@ -75,7 +75,7 @@ class RodEquilibriumSolution:
         solver: What found it: "newton" (`SolveRodEquilibrium`'s Newton
             iteration), "slsqp" (a held end: the former solver, and
             Newton's fallback), "bfgs" (a free end) or "tracked"
-            (`shape_jacobian.TrackRodEquilibrium`'s Newton steps from a
+            (`TrackRodEquilibrium`'s Newton steps from a
             nearby rest shape).
     """
 
@@ -94,8 +94,11 @@ class RodEquilibriumSolution:
 
 class _RodStatics:
     """Potential energy, its gradient and end kinematics of the rod, as
-    functions of the joint angles; the kinematics of the last q asked for
-    are kept (`Set`)."""
+    functions of the joint angles. The kinematics of the last q asked for
+    are kept (`Set`), and so are its gradient, end Jacobian and best-fit
+    end reaction (read-only arrays), which a Newton step, its convergence
+    test, the constraint's Jacobian, the stability check and the
+    verification all ask for at the same q."""
 
     def __init__(self, config: RodConfig, X_WF: RigidTransform, gravity: bool):
         config.Validate()
@@ -107,11 +110,22 @@ class _RodStatics:
         self.num_positions = len(self.stiffness)
         self._q = None
         self._kinematics = None
+        self._kept = {}
 
     def Set(self, q):
         if self._q is None or not np.array_equal(q, self._q):
             self._kinematics = CalcRodKinematics(self.config, self.X_WF, q)
             self._q = np.array(q)
+            self._kept = {}
+
+    def _Kept(self, name, calc):
+        """calc() at the last q set, computed once (read-only)."""
+        if name not in self._kept:
+            value = calc()
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+            self._kept[name] = value
+        return self._kept[name]
 
     def Kinematics(self, q=None):
         """The RodKinematics at q (default: the last q set)."""
@@ -121,10 +135,13 @@ class _RodStatics:
 
     def Energy(self, q):
         self.Set(q)
-        q = np.asarray(q)
-        return 0.5 * float(
-            np.sum(self.stiffness * q * q)
-        ) + CalcRodGravityEnergy(self.config, self._kinematics, self.g_W)
+        return self._Kept(
+            "energy",
+            lambda: (
+                0.5 * float(np.sum(self.stiffness * self._q * self._q))
+                + CalcRodGravityEnergy(self.config, self._kinematics, self.g_W)
+            ),
+        )
 
     def GravityForces(self, q):
         """Generalized gravity forces tau_g [N m], one per joint: the
@@ -135,16 +152,33 @@ class _RodStatics:
         return np.einsum("ij,ij->i", self._kinematics.axes_W, moment)
 
     def Gradient(self, q):
-        return self.stiffness * np.asarray(q) - self.GravityForces(q)
+        self.Set(q)
+        return self._Kept(
+            "gradient",
+            lambda: self.stiffness * self._q - self.GravityForces(self._q),
+        )
 
     def EndPose(self, q):
         self.Set(q)
-        return self._kinematics.X_WG()
+        return self._Kept("end_pose", self._kinematics.X_WG)
 
     def EndJacobian(self, q):
         """6 x n Jacobian [w; v] of frame G in W w.r.t. the rod angles."""
         self.Set(q)
-        return CalcRodEndJacobian(self._kinematics)
+        return self._Kept(
+            "end_jacobian", lambda: CalcRodEndJacobian(self._kinematics)
+        )
+
+    def Reaction(self, q):
+        """(gradient (n,), end Jacobian J_G (6, n), reaction (6,)) at q:
+        the end reaction wrench [N m; N] (W, at G) that best balances the
+        gradient, least squares over J_G^T (at rest K q - tau_g = J_G^T
+        reaction)."""
+        grad, J = self.Gradient(q), self.EndJacobian(q)
+        reaction = self._Kept(
+            "reaction", lambda: np.linalg.lstsq(J.T, grad, rcond=None)[0]
+        )
+        return grad, J, reaction
 
     def Centerline(self):
         """Node positions p_WN [m], (N+1, 3), at the last q set."""
@@ -318,6 +352,66 @@ def SolveRodEquilibrium(
 _METHODS = ("newton", "slsqp")
 
 
+def TrackRodEquilibrium(
+    config: RodConfig,
+    X_WF: RigidTransform,
+    solution: RodEquilibriumSolution,
+    X_WG: RigidTransform,
+    *,
+    gravity: bool = True,
+    max_iterations: int = 8,
+    tolerance: float = DEFAULT_EQUILIBRIUM_TOLERANCE,
+) -> RodEquilibriumSolution:
+    """The rest shape at the grasp X_WG, followed from a rest shape at a
+    nearby grasp by `SolveRodEquilibrium`'s Newton steps, started from
+    that rest shape instead of a guess, and without the SLSQP fallback (so
+    that a controller can keep a rest shape, and with it its shape
+    Jacobian, current every frame: `shape_jacobian`).
+
+    The result is verified as `SolveRodEquilibrium`'s is (end pose, static
+    residual against each joint's load scale, stability); its `solver` is
+    "tracked".
+
+    Args:
+        config: The rod (as solved).
+        X_WF: Pose of the clamp frame F in W (as solved).
+        solution: The rest shape to start from.
+        X_WG: The new grasp pose.
+        gravity: Whether gravity acts (as in the solve).
+        max_iterations: Newton steps allowed.
+        tolerance: Static residual accepted, as in `SolveRodEquilibrium`.
+
+    Returns:
+        The verified rest shape at X_WG.
+
+    Raises:
+        RodEquilibriumError: The grasp is out of reach, Newton did not
+            converge (the grasp moved too far for tracking: solve with
+            `SolveRodEquilibrium` instead), or the result is not a
+            verified, stable rest shape.
+    """
+    _CheckEndGap(config, X_WF, X_WG, None)
+    statics = _RodStatics(config, X_WF, gravity)
+    minimize = _NewtonMinimizer(statics, X_WG, tolerance, max_iterations)
+    try:
+        result = minimize(np.asarray(solution.q, dtype=float))
+    except (_NewtonError, np.linalg.LinAlgError) as e:
+        raise RodEquilibriumError(
+            "Rod equilibrium not tracked: Newton steps from the last rest "
+            f"shape did not reach the new grasp ({e}). The grasp moved too "
+            "far for tracking: solve with SolveRodEquilibrium."
+        ) from e
+    return _VerifyEquilibrium(
+        statics,
+        result.x,
+        X_WG,
+        tolerance,
+        "tracked by Newton steps",
+        _LowestStiffnessValue(statics, result.x, X_WG),
+        "tracked",
+    )
+
+
 def _SolveStable(statics, q_guess, X_WG, tolerance, minimize, solver):
     """Minimizes from q_guess, restarts from an unstable equilibrium along
     its softest direction, and verifies the result (`SolveRodEquilibrium`).
@@ -406,12 +500,16 @@ class _NewtonError(RodEquilibriumError):
 
 
 def _NewtonMinimizer(
-    statics: _RodStatics, X_WG: RigidTransform, tolerance: float
+    statics: _RodStatics,
+    X_WG: RigidTransform,
+    tolerance: float,
+    max_iterations: int | None = None,
 ):
     """A function q_start -> scipy.optimize.OptimizeResult minimizing the
     potential energy under the end pose constraint by Newton steps on its
     optimality (KKT) conditions; raises _NewtonError unless they converge
-    from q_start as Newton's do near a stable rest shape.
+    from q_start, in at most max_iterations steps (None:
+    _NEWTON_MAX_ITERATIONS), as Newton's do near a stable rest shape.
 
     Each step solves the KKT system [[H, A^T], [A, 0]] by its null space
     (A the constraint's Jacobian, `_EndPoseConstraint`, SVD): the range
@@ -431,6 +529,8 @@ def _NewtonMinimizer(
     ended in another stable rest shape than SLSQP's in 3 of 290 sampled
     set-ups of tests/test_rod_statics_property.py).
     """
+    if max_iterations is None:
+        max_iterations = _NEWTON_MAX_ITERATIONS
     config = statics.config
     k_b = config.BendingStiffness()
     # Energies in k_b (rad^2), the end position in L: O(1) numbers.
@@ -453,7 +553,7 @@ def _NewtonMinimizer(
     def Minimize(q0):
         q = np.array(q0, dtype=float)
         mu = 0.0
-        for iteration in range(_NEWTON_MAX_ITERATIONS + 1):
+        for iteration in range(max_iterations + 1):
             c = c_fun(q)
             if Converged(q, c):
                 return scipy.optimize.OptimizeResult(
@@ -462,7 +562,7 @@ def _NewtonMinimizer(
                     nit=iteration,
                     message=f"Newton converged in {iteration} steps",
                 )
-            if iteration == _NEWTON_MAX_ITERATIONS:
+            if iteration == max_iterations:
                 break
             A = row[:, None] * c_jac(q)
             g = statics.Gradient(q) / k_b
@@ -478,9 +578,7 @@ def _NewtonMinimizer(
                 lambda x: row * c_fun(x),
                 A,
             )
-        raise _NewtonError(
-            f"Newton did not converge in {_NEWTON_MAX_ITERATIONS} steps"
-        )
+        raise _NewtonError(f"Newton did not converge in {max_iterations} steps")
 
     return Minimize
 
@@ -589,15 +687,13 @@ def _LowestStiffnessValue(
 
 def _LoadedStiffness(statics, q, X_WG):
     """(S at the best-fit end reaction, J_G or None for a free end) at q."""
-    kinematics = statics.Kinematics(q)
     if X_WG is None:
         J_G = None
         reaction = np.zeros(6)
     else:
-        J_G = CalcRodEndJacobian(kinematics)
-        reaction, *_ = np.linalg.lstsq(J_G.T, statics.Gradient(q), rcond=None)
+        _, J_G, reaction = statics.Reaction(q)
     S = CalcRodLoadedStiffness(
-        statics.config, kinematics, reaction, statics.g_W
+        statics.config, statics.Kinematics(q), reaction, statics.g_W
     )
     return S, J_G
 
@@ -734,13 +830,10 @@ def _Residual(statics, q, X_WG):
     """(reaction, residual, position_error, orientation_error) at q: the
     best-fit end reaction (zero for a free end), the generalized force
     it leaves, and the end's distance and angle from X_WG."""
-    grad = statics.Gradient(q)
     if X_WG is None:
-        return np.zeros(6), grad, 0.0, 0.0
+        return np.zeros(6), statics.Gradient(q), 0.0, 0.0
+    grad, J, reaction = statics.Reaction(q)
     X = statics.EndPose(q)
-    J = statics.EndJacobian(q)
-    # At rest K q - tau_g = J^T wrench: the end reaction wrench.
-    reaction, *_ = np.linalg.lstsq(J.T, grad, rcond=None)
     residual = grad - J.T @ reaction
     position_error = float(np.linalg.norm(X.translation() - X_WG.translation()))
     orientation_error = float(

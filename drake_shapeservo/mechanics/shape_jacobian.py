@@ -20,9 +20,10 @@ here (`CalcRodLoadedStiffness`); the system is solved once for the six
 unit twists. The M centreline points' Jacobian (`rod_kinematics`) then
 maps dq to the (3 M x 6) shape Jacobian.
 
-The same KKT matrix is the Newton matrix of the statics: `TrackRodEquilibrium`
-follows a rest shape to a nearby grasp in a few Newton steps (no SLSQP),
-so that a controller can keep the rest shape, and with it the Jacobian,
+On the null space of J_G, S is also the Hessian of the Newton steps that
+solve the statics (`rod_statics`): `rod_statics.TrackRodEquilibrium`
+follows a rest shape to a nearby grasp in a few of them (no SLSQP), so
+that a controller can keep the rest shape, and with it this Jacobian,
 current every frame.
 """
 
@@ -41,15 +42,9 @@ from drake_shapeservo.mechanics.rod_kinematics import (
     RodModelError,
 )
 from drake_shapeservo.mechanics.rod_statics import (
-    DEFAULT_EQUILIBRIUM_TOLERANCE,
-    RodEquilibriumError,
     RodEquilibriumSolution,
-    _CheckEndGap,
-    _RodStatics,
-    _VerifyEquilibrium,
 )
 from drake_shapeservo.mechanics.rod_stiffness import (
-    CalcConstrainedLowestStiffnessValue,
     CalcRodLoadedStiffness,
 )
 from drake_shapeservo.scenario.rod import RodConfig
@@ -61,7 +56,6 @@ __all__ = [
     "CalcRodShapeJacobian",
     "RodShapeJacobian",
     "SingularRestShapeError",
-    "TrackRodEquilibrium",
 ]
 
 DEFAULT_NUM_CENTERLINE_POINTS = 10
@@ -213,94 +207,4 @@ def CalcRodShapeJacobian(
         J=P @ dq_dV,
         dq_dV=dq_dV,
         dwrench_dV=dwrench_dV,
-    )
-
-
-# TrackRodEquilibrium stops when the end is this close to the grasp [m,
-# rad] and the static residual this far below the acceptance tolerance.
-_TRACK_POSE_TOLERANCE = 1e-12
-_TRACK_RESIDUAL_FRACTION = 1e-3
-
-
-def _PoseError(X_target: RigidTransform, X: RigidTransform) -> np.ndarray:
-    """The twist [w; v] (W, at G) that takes X to X_target in unit time."""
-    turn = (X_target.rotation() @ X.rotation().inverse()).ToAngleAxis()
-    return np.concatenate(
-        [turn.angle() * turn.axis(), X_target.translation() - X.translation()]
-    )
-
-
-def TrackRodEquilibrium(
-    config: RodConfig,
-    X_WF: RigidTransform,
-    solution: RodEquilibriumSolution,
-    X_WG: RigidTransform,
-    *,
-    gravity: bool = True,
-    max_iterations: int = 8,
-    tolerance: float = DEFAULT_EQUILIBRIUM_TOLERANCE,
-) -> RodEquilibriumSolution:
-    """The rest shape at the grasp X_WG, followed from a rest shape at a
-    nearby grasp by Newton steps on the statics (the KKT system of the
-    module docstring, right-hand side [-F; pose error]).
-
-    The result is verified as `SolveRodEquilibrium`'s is (end pose, static
-    residual against each joint's load scale, stability); its lowest
-    stiffness is the smallest eigenvalue of S (symmetrized) on the null
-    space of J_G, which at a rest shape is the energy's second variation
-    along the end constraint.
-
-    Args:
-        config: The rod (as solved).
-        X_WF: Pose of the clamp frame F in W (as solved).
-        solution: The rest shape to start from.
-        X_WG: The new grasp pose.
-        gravity: Whether gravity acts (as in the solve).
-        max_iterations: Newton steps allowed.
-        tolerance: Static residual accepted, as in `SolveRodEquilibrium`.
-
-    Returns:
-        The verified rest shape at X_WG.
-
-    Raises:
-        RodEquilibriumError: The grasp is out of reach, Newton did not
-            converge (the grasp moved too far for one step: solve with
-            `SolveRodEquilibrium` instead), or the result is not a
-            verified, stable rest shape.
-    """
-    _CheckEndGap(config, X_WF, X_WG, None)
-    statics = _RodStatics(config, X_WF, gravity)
-    q = np.array(solution.q, dtype=float)
-    w = np.array(solution.end_wrench, dtype=float)
-    scale = _TRACK_RESIDUAL_FRACTION * tolerance * config.BendingStiffness()
-    for _ in range(max_iterations + 1):
-        kinematics = statics.Kinematics(q)
-        J_G = CalcRodEndJacobian(kinematics)
-        F = statics.Gradient(q) - J_G.T @ w
-        error = _PoseError(X_WG, kinematics.X_WG())
-        S = CalcRodLoadedStiffness(config, kinematics, w, statics.g_W)
-        if np.abs(error).max() < _TRACK_POSE_TOLERANCE and (
-            np.abs(F).max() < scale
-        ):
-            break
-        inverse, row_scale = _KktInverse(S, J_G)
-        step = inverse @ (row_scale * np.concatenate([-F, error]))
-        q, w = q + step[: len(q)], w + step[len(q) :]
-    else:
-        raise RodEquilibriumError(
-            f"Rod equilibrium not tracked: {max_iterations} Newton steps "
-            "from the last rest shape did not reach the new grasp (end "
-            f"{np.abs(error[3:]).max():.3g} m and "
-            f"{np.linalg.norm(error[:3]):.3g} rad off). The grasp moved too "
-            "far for tracking: solve with SolveRodEquilibrium."
-        )
-    lowest = CalcConstrainedLowestStiffnessValue(S, J_G)
-    return _VerifyEquilibrium(
-        statics,
-        q,
-        X_WG,
-        tolerance,
-        "tracked by Newton steps",
-        lowest,
-        "tracked",
     )

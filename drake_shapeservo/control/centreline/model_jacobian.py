@@ -4,7 +4,7 @@
 The controller's model of the rod (its belief: stiffness, length, clamp)
 gives the rest shape at the measured grasp by `mechanics.rod_statics.
 SolveRodEquilibrium`, follows it from update to update by Newton steps
-(`mechanics.shape_jacobian.TrackRodEquilibrium`, a few ms), and
+(`mechanics.rod_statics.TrackRodEquilibrium`, a few ms), and
 differentiates it by the implicit function theorem
 (`CalcRodShapeJacobian`): a (3 M x 6) Jacobian per update, no finite
 differences.
@@ -39,11 +39,10 @@ from drake_shapeservo.mechanics.rod_statics import (
     RodEquilibriumError,
     RodEquilibriumSolution,
     SolveRodEquilibrium,
+    TrackRodEquilibrium,
 )
 from drake_shapeservo.mechanics.shape_jacobian import (
     CalcRodShapeJacobian,
-    SingularRestShapeError,
-    TrackRodEquilibrium,
 )
 from drake_shapeservo.scenario.rod import RodConfig
 
@@ -293,8 +292,7 @@ class ModelShapeJacobian(LeafSystem):
                     gravity=self._gravity,
                 )
                 return solution, METHOD_TRACKED, note
-            except (RodEquilibriumError, SingularRestShapeError) as e:
-                # A singular KKT matrix on the way stops the tracking too.
+            except RodEquilibriumError as e:
                 note = f"tracking failed, solved instead: {e}"
         solution = SolveRodEquilibrium(
             self._rod,
