@@ -251,6 +251,42 @@ def test_every_setup_rests_or_is_refused_for_a_physical_reason(p):
     setup = _MakeSetup(p)
     outcome, result = _Solve(setup)
     _CheckOutcome(setup, outcome, result)
+    if outcome == "rest" and result.solver == "newton":
+        _CheckSlsqpAgrees(setup, result)
+
+
+def _CheckSlsqpAgrees(setup: _Setup, newton) -> None:
+    """SLSQP from the same guess ends in Newton's rest shape: Newton gives
+    up rather than find another of a rod's stable rest shapes (docs/
+    design.md 3, The solver)."""
+    slsqp = SolveRodEquilibrium(
+        setup.config,
+        setup.X_WF,
+        setup.X_WG,
+        gravity=setup.gravity,
+        method="slsqp",
+    )
+    distance = np.linalg.norm(newton.centerline - slsqp.centerline, axis=1)
+    assert distance.max() < 1e-6 * setup.config.length
+
+
+def test_newton_solves_a_share_of_the_sampled_setups():
+    # The property test above passes whichever method solves; this checks
+    # that Newton is what solves some of the same kind of set-ups (a
+    # broken Newton that always fell back to SLSQP would pass it), and
+    # that those rest shapes are SLSQP's. 12 seeded draws: 10 rest, 4 of
+    # them by Newton steps at 5d804ff.
+    solvers = []
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        setup = _MakeSetup(_DrawParameters(rng))
+        outcome, result = _Solve(setup)
+        _CheckOutcome(setup, outcome, result)
+        if outcome == "rest":
+            solvers.append(result.solver)
+            if result.solver == "newton":
+                _CheckSlsqpAgrees(setup, result)
+    assert solvers.count("newton") >= 2, solvers
 
 
 # A planar S without gravity: the chord is 0.75 L with parallel tangents,
