@@ -95,10 +95,11 @@ class RodEquilibriumSolution:
 class _RodStatics:
     """Potential energy, its gradient and end kinematics of the rod, as
     functions of the joint angles. The kinematics of the last q asked for
-    are kept (`Set`), and so are its gradient, end Jacobian and best-fit
-    end reaction (read-only arrays), which a Newton step, its convergence
-    test, the constraint's Jacobian, the stability check and the
-    verification all ask for at the same q."""
+    are kept (`Set`), and so are its energy, gradient, end pose, end
+    Jacobian and best-fit end reaction (the arrays read-only), which a
+    Newton step, its line search and convergence test, the constraint's
+    Jacobian, the stability check and the verification all ask for at the
+    same q."""
 
     def __init__(self, config: RodConfig, X_WF: RigidTransform, gravity: bool):
         config.Validate()
