@@ -28,9 +28,14 @@
   of the wall times;
 - ``summary.md``: those quantiles as a table (``SummaryTable``; the
   command prints it);
+- ``summary.md`` also ranks the parameters by how strongly they go with
+  the failures (``associations``: the Mann-Whitney U test of the failed
+  against the converged tasks' values, Holm-adjusted), all of them in
+  ``parameter_associations.csv``;
 - ``success_by_parameter.png``: per sampled parameter and derived
   quantity that varies, the success rate in bins of it (and the share
-  refused);
+  refused), in that ranking (the parameters that go with the failures
+  first, their p-values in the panel titles);
 - ``final_error_cdf.png``: CDFs of the final radius, centre and normal
   errors, of the true-shape error and of the convergence time.
 """
@@ -47,6 +52,11 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from drake_shapeservo.analysis.tables import FormatTable, MetricsToJson
+from drake_shapeservo.sweep.associations import (
+    AssociationsMarkdown,
+    FailureAssociations,
+    ParameterAssociation,
+)
 from drake_shapeservo.sweep.records import WriteAtomically
 from drake_shapeservo.sweep.task import OUTCOMES
 
@@ -55,6 +65,7 @@ FAILURES_CSV = "failures.csv"
 FAILURES_MD = "failures.md"
 SUMMARY_JSON = "summary.json"
 SUMMARY_MD = "summary.md"
+ASSOCIATIONS_CSV = "parameter_associations.csv"
 SUCCESS_FIGURE = "success_by_parameter.png"
 CDF_FIGURE = "final_error_cdf.png"
 
@@ -158,6 +169,7 @@ def WriteSweepSummary(output_dir: str | Path, records: list) -> SweepSummary:
     stats = SweepStats(records)
     files.append(out / SUMMARY_JSON)
     WriteAtomically(files[-1], MetricsToJson(stats) + "\n")
+    associations = FailureAssociations(rows, _VaryingParameters(rows))
     files.append(out / SUMMARY_MD)
     WriteAtomically(
         files[-1],
@@ -165,9 +177,19 @@ def WriteSweepSummary(output_dir: str | Path, records: list) -> SweepSummary:
         + _RatesLine(stats)
         + "\n\n"
         + SummaryTable(stats)
-        + "\n",
+        + "\n\n"
+        + AssociationsMarkdown(associations),
     )
-    for name, make in ((SUCCESS_FIGURE, _SuccessFigure), (CDF_FIGURE, _Cdfs)):
+    files.append(out / ASSOCIATIONS_CSV)
+    columns = [f.name for f in dc.fields(ParameterAssociation)]
+    WriteAtomically(
+        files[-1], _Csv([dc.asdict(a) for a in associations], columns)
+    )
+    figures = (
+        (SUCCESS_FIGURE, lambda r: _SuccessFigure(r, associations)),
+        (CDF_FIGURE, _Cdfs),
+    )
+    for name, make in figures:
         figure = make(rows)
         if figure is not None:
             figure.savefig(out / name, dpi=_DPI)
@@ -436,10 +458,16 @@ def _Bins(values: np.ndarray) -> tuple[np.ndarray, list[str]]:
     return index, labels
 
 
-def _SuccessFigure(rows: list) -> Figure | None:
+def _SuccessFigure(rows: list, associations: list) -> Figure | None:
     names = _VaryingParameters(rows)
     if not names:
         return None
+    # The parameters that go with the failures first (smallest p-value),
+    # then the untested ones in column order.
+    tested = {a.name: a for a in associations}
+    names = [a.name for a in associations if a.name in names] + [
+        n for n in names if n not in tested
+    ]
     ncols = min(3, len(names))
     nrows = math.ceil(len(names) / ncols)
     # Fixed margins: constrained layout would double the drawing time.
@@ -478,7 +506,10 @@ def _SuccessFigure(rows: list) -> Figure | None:
             ax.annotate(f"n={n}", (xi, 1.02), ha="center", fontsize=7)
         ax.set_xticks(x, labels, fontsize=7, rotation=30)
         ax.set_ylim(0.0, 1.12)
-        ax.set_title(name[2:] if name.startswith("p:") else name, fontsize=9)
+        title = name[2:] if name.startswith("p:") else name
+        if name in tested:
+            title += f" (p {tested[name].p_holm:.2g} Holm)"
+        ax.set_title(title, fontsize=9)
         if i == 0:
             ax.legend(fontsize=7, loc="lower left")
     figure.suptitle(
