@@ -406,3 +406,36 @@ def test_a_non_finite_newton_step_falls_back():
     factor = np.array([[1.0, 0.0], [np.nan, 1.0]])
     with pytest.raises(rod_statics._NewtonError, match="not finite"):
         rod_statics._CholeskySolve(factor, np.ones(2))
+
+
+def test_the_statics_keep_each_q_s_values_and_see_it_change_in_place():
+    # SLSQP moves its x in place between calls: the kept values must follow
+    # q's values, not the array, and equal a fresh computation's bits.
+    config, X_WF, X_WG, gravity = _CASES["paper_bend q0"]()
+    dut = _RodStatics(config, X_WF, gravity)
+    q = _InitialGuess(config, X_WF, X_WG, None, dut.num_positions)
+
+    def Values(statics, q):
+        grad, J, reaction = statics.Reaction(q)
+        return [
+            statics.Energy(q),
+            statics.Gradient(q),
+            statics.EndPose(q).GetAsMatrix34(),
+            statics.EndJacobian(q),
+            grad,
+            J,
+            reaction,
+        ]
+
+    for _ in range(2):
+        kept = Values(dut, q)
+        fresh = Values(_RodStatics(config, X_WF, gravity), q.copy())
+        for a, b in zip(kept, fresh, strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert not dut.Gradient(q).flags.writeable
+        q += 0.01  # In place: the next round must see the new q.
+    # A solution owns its arrays: writable, not the statics' kept ones.
+    solution = SolveRodEquilibrium(config, X_WF, X_WG, gravity=gravity)
+    for array in (solution.q, solution.centerline, solution.end_wrench):
+        assert array.flags.writeable
+    solution.end_wrench[:] = 0.0

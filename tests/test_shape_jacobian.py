@@ -440,17 +440,23 @@ def test_a_straight_rod_at_full_stretch_is_singular():
 
 @pytest.mark.parametrize("name", _CASES)
 def test_tracking_follows_the_rest_shape(name):
-    # Three grasp steps of 6 mm and 0.04 rad: each tracked rest shape is
-    # the one SLSQP finds from the previous rest shape, and its lowest
-    # stiffness (analytic, reduced S) is the solver's (forward
-    # differences, which err by ~1e-7 k_b).
+    # Three grasp steps of 6 mm and 0.04 rad: each tracked rest shape (the
+    # solver's Newton steps from the previous rest shape) is the one SLSQP,
+    # an independent method, finds from there, with its lowest stiffness
+    # and end wrench.
     config, X_WF, X_WG, gravity, solution = _Case(name)
     V = np.array([0.3, -0.2, 0.5, 0.4, -0.3, 0.2]) / 0.25
     for _ in range(3):
         X_WG = _Moved(X_WG, V, 0.01)
         reference = SolveRodEquilibrium(
-            config, X_WF, X_WG, gravity=gravity, q_guess=solution.q
+            config,
+            X_WF,
+            X_WG,
+            gravity=gravity,
+            q_guess=solution.q,
+            method="slsqp",
         )
+        assert reference.solver == "slsqp"
         solution = TrackRodEquilibrium(
             config, X_WF, solution, X_WG, gravity=gravity
         )
@@ -480,6 +486,11 @@ def test_tracking_too_far_or_out_of_reach_is_refused():
     )
     with pytest.raises(RodEquilibriumError, match="out of the rod's reach"):
         TrackRodEquilibrium(config, X_WF, solution, out)
+    other_rod = dataclasses.replace(
+        solution, q=np.zeros(3 * (config.num_segments + 2))
+    )
+    with pytest.raises(RodEquilibriumError, match="track a solution of this"):
+        TrackRodEquilibrium(config, X_WF, other_rod, X_WG)
 
 
 def test_tracking_from_a_broken_rest_shape_is_refused_as_such():

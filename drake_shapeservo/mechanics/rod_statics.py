@@ -386,21 +386,31 @@ def TrackRodEquilibrium(
         The verified rest shape at X_WG.
 
     Raises:
-        RodEquilibriumError: The grasp is out of reach, Newton did not
-            converge (the grasp moved too far for tracking: solve with
+        RodEquilibriumError: The grasp is out of reach, ``solution`` is not
+            one of this rod, Newton stopped short (the grasp moved too far
+            for tracking, or the rod is near a snap-through: solve with
             `SolveRodEquilibrium` instead), or the result is not a
             verified, stable rest shape.
     """
     _CheckEndGap(config, X_WF, X_WG, None)
     statics = _RodStatics(config, X_WF, gravity)
+    q_start = np.asarray(solution.q, dtype=float)
+    if q_start.shape != (statics.num_positions,):
+        raise RodEquilibriumError(
+            f"Rod equilibrium not tracked: the last rest shape has "
+            f"{q_start.size} joint angles, the rod {statics.num_positions} "
+            f"({config.num_segments} segments): track a solution of this rod."
+        )
     minimize = _NewtonMinimizer(statics, X_WG, tolerance, max_iterations)
     try:
-        result = minimize(np.asarray(solution.q, dtype=float))
+        result = minimize(q_start)
+        lowest = _LowestStiffnessValue(statics, result.x, X_WG)
     except (_NewtonError, np.linalg.LinAlgError) as e:
         raise RodEquilibriumError(
             "Rod equilibrium not tracked: Newton steps from the last rest "
-            f"shape did not reach the new grasp ({e}). The grasp moved too "
-            "far for tracking: solve with SolveRodEquilibrium."
+            f"shape did not reach the new grasp ({e}): the grasp moved too "
+            "far, or the rod is near a snap-through. Solve with "
+            "SolveRodEquilibrium."
         ) from e
     return _VerifyEquilibrium(
         statics,
@@ -408,7 +418,7 @@ def TrackRodEquilibrium(
         X_WG,
         tolerance,
         "tracked by Newton steps",
-        _LowestStiffnessValue(statics, result.x, X_WG),
+        lowest,
         "tracked",
     )
 
@@ -870,25 +880,34 @@ def _VerifyEquilibrium(statics, q, X_WG, tolerance, message, lowest, solver):
             f"(optimizer: {message}). Try a better q_guess."
         )
     if lowest < -_UNSTABLE_STIFFNESS * statics.config.BendingStiffness():
+        found = (
+            "the rest shape tracked to this grasp is"
+            if solver == "tracked"
+            else "every rest shape found for this grasp is"
+        )
+        hint = (
+            "Solve with SolveRodEquilibrium instead."
+            if solver == "tracked"
+            else "Try a q_guess near the shape you expect, or move the grasp."
+        )
         raise RodEquilibriumError(
-            "Rod equilibrium not stable: every rest shape found for this "
-            f"grasp is unstable (lowest stiffness {lowest:.3g} N m/rad): the "
-            "rod would buckle or snap out of it. Try a q_guess near the "
-            "shape you expect, or move the grasp."
+            f"Rod equilibrium not stable: {found} unstable (lowest stiffness "
+            f"{lowest:.3g} N m/rad): the rod would buckle or snap out of it. "
+            + hint
         )
     statics.Set(q)
-    centerline = statics.Centerline()
+    # Copies: the statics' kept values are read-only and shared.
     return RodEquilibriumSolution(
         q=np.array(q),
-        centerline=centerline,
-        X_WG=X,
+        centerline=np.array(statics.Centerline()),
+        X_WG=RigidTransform(X),
         position_error=position_error,
         orientation_error=orientation_error,
         force_residual=float(np.max(np.abs(residual))),
         force_scale=float(scales[worst]),
         relative_residual=relative_residual,
         lowest_stiffness=lowest,
-        end_wrench=reaction,
+        end_wrench=np.array(reaction),
         solver=solver,
     )
 

@@ -4,8 +4,8 @@
 The controller's model of the rod (its belief: stiffness, length, clamp)
 gives the rest shape at the measured grasp by `mechanics.rod_statics.
 SolveRodEquilibrium`, follows it from update to update by Newton steps
-(`mechanics.rod_statics.TrackRodEquilibrium`, 10-15 ms), and
-differentiates it by the implicit function theorem
+(`mechanics.rod_statics.TrackRodEquilibrium`, 10-16 ms: docs/design.md 3),
+and differentiates it by the implicit function theorem
 (`CalcRodShapeJacobian`): a (3 M x 6) Jacobian per update, no finite
 differences.
 """
