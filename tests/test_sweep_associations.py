@@ -5,6 +5,7 @@ success figure's order)."""
 
 import csv
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -35,6 +36,11 @@ def _Rows(n=60, seed=0):
                 "p:noise": float(rng.normal()),
                 "p:fixed": 2.0,
                 "p:flag": bool(k % 2),
+                # The same order as the stiffness, and reversed: not tested
+                # again; the sampler's redraw count: never tested.
+                "d:stiffness_cubed": stiffness**3,
+                "d:compliance": 1.0 / (0.1 + stiffness),
+                "p:rod_limits.draws": int(stiffness > 0.6) + 1,
             }
         )
     rows += [
@@ -44,7 +50,15 @@ def _Rows(n=60, seed=0):
     return rows
 
 
-_NAMES = ["p:stiffness", "p:noise", "p:fixed", "p:flag"]
+_NAMES = [
+    "p:stiffness",
+    "p:noise",
+    "p:fixed",
+    "p:flag",
+    "d:stiffness_cubed",
+    "d:compliance",
+    "p:rod_limits.draws",
+]
 
 
 def _BruteForceEffect(failed, converged):
@@ -58,19 +72,16 @@ def _BruteForceEffect(failed, converged):
 
 def test_the_parameter_that_decides_the_outcome_ranks_first_and_separates():
     rows = _Rows()
-    associations = FailureAssociations(rows, _NAMES)
-    # The constant is not tested; the rest are, the stiffness first.
-    assert [a.name for a in associations][0] == "p:stiffness"
-    assert {a.name for a in associations} == {
-        "p:stiffness",
-        "p:noise",
-        "p:flag",
-    }
-    first = associations[0]
+    dut = FailureAssociations(rows, _NAMES)
+    # Not tested: the constant, the two columns that order the tasks as the
+    # stiffness does, and the redraw count; the stiffness ranks first.
+    assert [a.name for a in dut][0] == "p:stiffness"
+    assert {a.name for a in dut} == {"p:stiffness", "p:noise", "p:flag"}
+    first = dut[0]
     assert first.separates and first.p_holm < 1e-4
     assert first.effect > 0.5  # failed tasks are the stiffer ones
     assert first.median_failed > 0.6 > first.median_converged
-    assert not any(a.separates for a in associations[1:])
+    assert not any(a.separates for a in dut[1:])
 
 
 def test_groups_effect_and_medians_match_independent_computations():
@@ -101,6 +112,31 @@ def test_groups_effect_and_medians_match_independent_computations():
     )
 
 
+def test_p_value_and_a_negative_effect_by_hand():
+    # Failed tasks with the smaller values, no ties: U from the rank sum,
+    # then the normal approximation with continuity correction.
+    rng = np.random.default_rng(3)
+    values = rng.permutation(np.arange(40, dtype=float))
+    rows = [
+        {"outcome": "converged" if v >= 12 or k % 7 == 0 else "held", "p:x": v}
+        for k, v in enumerate(values)
+    ]
+    failed = [r["p:x"] for r in rows if r["outcome"] == "held"]
+    converged = [r["p:x"] for r in rows if r["outcome"] == "converged"]
+    n_f, n_c = len(failed), len(converged)
+    ranks = np.argsort(np.argsort(failed + converged)) + 1.0
+    u = ranks[:n_f].sum() - n_f * (n_f + 1) / 2
+    z = (abs(u - n_f * n_c / 2) - 0.5) / math.sqrt(
+        n_f * n_c * (n_f + n_c + 1) / 12
+    )
+    p = math.erfc(z / math.sqrt(2))
+    (dut,) = FailureAssociations(rows, ["p:x"])
+    assert dut.effect == pytest.approx(2 * u / (n_f * n_c) - 1)
+    assert dut.effect < -0.5
+    assert dut.p_value == pytest.approx(p, rel=1e-9)
+    assert dut.p_holm == dut.p_value  # one parameter tested
+
+
 def test_holm_adjustment_by_hand():
     p = [0.01, 0.04, 0.03, 0.2]
     # Sorted 0.01, 0.03, 0.04, 0.2 times 4, 3, 2, 1: 0.04, 0.09, 0.08 ->
@@ -121,12 +157,22 @@ def test_too_few_failures_are_not_tested_and_say_so():
     failed = [r for r in converged_only if r["outcome"] == "not_converged"]
     assert len(failed) < MIN_GROUP_SIZE
     assert FailureAssociations(converged_only, _NAMES) == []
-    text = AssociationsMarkdown([])
-    assert "Not tested" in text and str(MIN_GROUP_SIZE) in text
+    text = AssociationsMarkdown([], converged_only)
+    assert f"Not tested: fewer than {MIN_GROUP_SIZE} tasks failed" in text
+    # Enough of both, but nothing that varies: said so, not "too few".
+    constant = [r | {"p:noise": 1.0} for r in _Rows()]
+    assert FailureAssociations(constant, ["p:fixed", "p:noise"]) == []
+    text = AssociationsMarkdown([], constant)
+    assert "no parameter varies" in text and "fewer than" not in text
 
 
 def test_markdown_names_what_separates_and_what_does_not():
-    text = AssociationsMarkdown(FailureAssociations(_Rows(), _NAMES))
+    rows = _Rows()
+    text = AssociationsMarkdown(FailureAssociations(rows, _NAMES), rows)
+    num_failed = sum(
+        r["outcome"] == "not_converged" for r in rows
+    )  # The refused ones are neither.
+    assert f"{num_failed} failed tasks (ran to an end, not converged)" in text
     assert "Separating the failures (Holm-adjusted p < 0.05): p:stiffness." in (
         text
     )
@@ -137,26 +183,14 @@ def test_markdown_names_what_separates_and_what_does_not():
         if r["outcome"] != "refused"
     ]
     assert "No parameter separates the failures" in AssociationsMarkdown(
-        FailureAssociations(unrelated, ["p:stiffness", "p:noise"])
+        FailureAssociations(unrelated, ["p:stiffness", "p:noise"]), unrelated
     )
 
 
-def test_the_summary_writes_the_ranking_and_orders_the_figure(
-    tmp_path, monkeypatch
-):
+def test_the_summary_writes_the_ranking_and_orders_the_figure(tmp_path):
     rows = _Rows()
     associations = FailureAssociations(rows, _NAMES)
-    orders = []
-    original = summary._SuccessFigure
-
-    def Spy(rows, associations):
-        figure = original(rows, associations)
-        orders.append([ax.get_title() for ax in figure.axes])
-        return figure
-
-    monkeypatch.setattr(summary, "_SuccessFigure", Spy)
-    records = [_Record(r) for r in rows]
-    written = summary.WriteSweepSummary(tmp_path, records)
+    written = summary.WriteSweepSummary(tmp_path, [_Record(r) for r in rows])
     assert tmp_path / summary.ASSOCIATIONS_CSV in written.files
     with open(tmp_path / summary.ASSOCIATIONS_CSV) as f:
         table = list(csv.DictReader(f))
@@ -165,13 +199,18 @@ def test_the_summary_writes_the_ranking_and_orders_the_figure(
     text = (tmp_path / summary.SUMMARY_MD).read_text()
     assert "## Sampled parameters against failure" in text
     assert "p:stiffness." in text
-    # The figure's panels: the ranking first, with its adjusted p-values.
-    (titles,) = orders
+    # The figure's panels: the ranking first, with its adjusted p-values,
+    # then the untested columns.
+    dut = summary._SuccessFigure(
+        [summary.RecordRow(_Record(r)) for r in rows], associations
+    )
+    titles = [ax.get_title() for ax in dut.axes]
     assert titles[0].startswith("stiffness (p ")
     assert titles[0].endswith(" Holm)")
     assert [t.split(" (")[0] for t in titles[:3]] == [
         a.name[2:] for a in associations
     ]
+    assert "(p " not in " ".join(titles[3:])
 
 
 def _Record(row):

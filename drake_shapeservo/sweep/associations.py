@@ -1,17 +1,24 @@
 """Which sampled parameters go with a sweep's failures (pure functions).
 
 The question a sweep answers after "how often does it work?" is "what
-breaks it?". For every parameter that varies over the tasks that ran (the
+breaks it?". The tasks that ran to an end are split in two: converged,
+and failed (every other outcome of a task that ran: not_converged, held,
+link_lost; refused tasks did not run and crashed ones did not end, so
+both are left out). For every parameter that varies over them (the
 records' sampled ``p:`` and derived ``d:`` columns, e.g. the rod's
-stiffness, the camera's extrinsic error, the arcs' swept angles), the
-values of the tasks that did not converge are compared with those of the
-tasks that did by the Mann-Whitney U test (two-sided; rank-based, so it
-needs no distribution and handles bools and discrete choices through
-ties), and the parameters are ranked by its p-value. With dozens of
+stiffness, the camera's extrinsic error, the arcs' swept angles; not the
+sampler's redraw counts, ``*.draws``, and not a column that orders the
+tasks exactly as an earlier one does), the failed tasks' values are
+compared with the converged ones' by the Mann-Whitney U test (two-sided;
+rank-based, so it needs no distribution and handles bools and discrete
+choices through ties), and the parameters are ranked by its p-value, the
+strength of the evidence (not the size of the effect). With dozens of
 parameters some small p-values come by chance, so each p-value is also
 given Holm-adjusted (the family-wise error over all the parameters
 tested); only an adjusted p-value below 0.05 says that a parameter
-separates the failures.
+separates the failures. With few failures only a large effect can pass:
+with 15 failed tasks and 54 parameters a raw p-value must be below about
+0.001.
 
 The test finds parameters whose failed tasks lie higher or lower than the
 converged ones. It does not find a failure rate that peaks inside a
@@ -30,13 +37,16 @@ from __future__ import annotations
 
 import dataclasses as dc
 import math
+from collections.abc import Sequence
 
 import numpy as np
-from scipy.stats import mannwhitneyu
+from scipy.stats import mannwhitneyu, rankdata
 
 MIN_GROUP_SIZE = 3
 """Fewest failed and fewest converged tasks with a value for which a
 parameter is tested."""
+
+_NOT_RUN = ("refused", "crashed")
 
 SIGNIFICANCE = 0.05
 """Holm-adjusted p-value below which a parameter is said to separate the
@@ -71,10 +81,17 @@ class ParameterAssociation:
         return self.p_holm < SIGNIFICANCE
 
 
-def HolmAdjusted(p_values) -> np.ndarray:
-    """Holm's step-down adjusted p-values, in the input's order: the k-th
-    smallest of m is multiplied by (m - k + 1), kept non-decreasing in that
-    order and capped at 1."""
+def HolmAdjusted(p_values: Sequence[float]) -> np.ndarray:
+    """Holm's step-down adjusted p-values.
+
+    Args:
+      p_values: m p-values.
+
+    Returns:
+      (m,) the adjusted p-values in the input's order: the k-th smallest of
+      the m multiplied by (m - k + 1), kept non-decreasing in that order
+      and capped at 1.
+    """
     p = np.asarray(p_values, dtype=float)
     m = p.size
     order = np.argsort(p, kind="stable")
@@ -85,21 +102,53 @@ def HolmAdjusted(p_values) -> np.ndarray:
     return out
 
 
+def OutcomeGroups(rows: list) -> tuple[list, list]:
+    """(failed, converged): the rows (records.csv rows as dicts) of the
+    tasks that ran to an end, split as the module docstring says."""
+    ran = [r for r in rows if r.get("outcome") not in _NOT_RUN]
+    return (
+        [r for r in ran if r.get("outcome") != "converged"],
+        [r for r in ran if r.get("outcome") == "converged"],
+    )
+
+
 def FailureAssociations(rows: list, names: list[str]) -> list:
-    """The ParameterAssociation of each of ``names`` (columns of ``rows``,
-    records.csv rows as dicts) that has at least MIN_GROUP_SIZE values in
-    both groups of the tasks that ran (outcome not refused or crashed):
-    converged, and not (not_converged, held). Sorted by p-value, smallest
-    first (ties by name); empty when too few tasks failed or converged."""
-    ran = [r for r in rows if r.get("outcome") not in ("refused", "crashed")]
-    tested = []
+    """Each tested parameter against failure.
+
+    Args:
+      rows: records.csv rows as dicts (column -> number, bool or None).
+      names: the columns to consider; tested are those with at least
+        MIN_GROUP_SIZE values in both groups (`OutcomeGroups`) that vary,
+        except redraw counts (``*.draws``) and columns whose values order
+        the tasks exactly as an earlier tested column's do.
+
+    Returns:
+      A ParameterAssociation per tested column, by p-value, smallest first
+      (ties by name); empty when none is tested.
+    """
+    failed_rows, converged_rows = OutcomeGroups(rows)
+    tested, orders = [], []
     for name in names:
-        failed = _Values(ran, name, converged=False)
-        converged = _Values(ran, name, converged=True)
+        if name.endswith(".draws"):
+            continue
+        failed = _Values(failed_rows, name)
+        converged = _Values(converged_rows, name)
         if min(failed.size, converged.size) < MIN_GROUP_SIZE:
             continue
-        if np.ptp(np.concatenate([failed, converged])) == 0:
+        both = np.concatenate([failed, converged])
+        if np.ptp(both) == 0:
             continue
+        if both.size == len(failed_rows) + len(converged_rows):
+            # Every task has a value: a column that ranks the tasks as an
+            # earlier one does (or exactly reversed) is the same test.
+            ranks = rankdata(both)
+            if any(
+                np.array_equal(ranks, r)
+                or np.array_equal(ranks, both.size + 1 - r)
+                for r in orders
+            ):
+                continue
+            orders.append(ranks)
         test = mannwhitneyu(failed, converged, alternative="two-sided")
         effect = 2.0 * test.statistic / (failed.size * converged.size) - 1.0
         tested.append(
@@ -130,14 +179,35 @@ def FailureAssociations(rows: list, names: list[str]) -> list:
     return sorted(associations, key=lambda a: (a.p_value, a.name))
 
 
-def AssociationsMarkdown(associations: list, *, most: int = 8) -> str:
-    """A section for summary.md: the ``most`` parameters with the smallest
-    p-values, and which of them separate the failures."""
-    title = "## Sampled parameters against failure (not converged)\n\n"
+def AssociationsMarkdown(
+    associations: list, rows: list, *, most: int = 8
+) -> str:
+    """A section for summary.md.
+
+    Args:
+      associations: `FailureAssociations(rows, ...)`.
+      rows: the records.csv rows they were computed from.
+      most: how many parameters to list, smallest p-value first.
+
+    Returns:
+      Markdown: the groups' sizes, which parameters separate the failures
+      (or why none was tested), and the table.
+    """
+    failed, converged = OutcomeGroups(rows)
+    title = (
+        "## Sampled parameters against failure\n\n"
+        f"{len(failed)} failed tasks (ran to an end, not converged) against "
+        f"{len(converged)} converged.\n\n"
+    )
+    if min(len(failed), len(converged)) < MIN_GROUP_SIZE:
+        return (
+            title + f"Not tested: fewer than {MIN_GROUP_SIZE} tasks failed "
+            "or converged.\n"
+        )
     if not associations:
         return (
-            title + "Not tested: fewer than "
-            f"{MIN_GROUP_SIZE} tasks failed or converged.\n"
+            title + "Not tested: no parameter varies with values in both "
+            "groups.\n"
         )
     separating = [a.name for a in associations if a.separates]
     lead = (
@@ -145,7 +215,8 @@ def AssociationsMarkdown(associations: list, *, most: int = 8) -> str:
         f"{SIGNIFICANCE}): {', '.join(separating)}."
         if separating
         else "No parameter separates the failures (every Holm-adjusted "
-        f"p >= {SIGNIFICANCE}, over {len(associations)} tested)."
+        f"p >= {SIGNIFICANCE}, over {len(associations)} tested; with "
+        f"{len(failed)} failures only a large effect could)."
     )
     header = (
         "| parameter | median, failed | median, converged | effect "
@@ -165,19 +236,13 @@ def AssociationsMarkdown(associations: list, *, most: int = 8) -> str:
     )
 
 
-def _Values(rows: list, name: str, *, converged: bool) -> np.ndarray:
-    values = [
-        float(r[name])
-        for r in rows
-        if (r.get("outcome") == "converged") == converged
-        and _IsValue(r.get(name))
-    ]
+def _Values(rows: list, name: str) -> np.ndarray:
+    values = [float(r[name]) for r in rows if _IsValue(r.get(name))]
     return np.array(values, dtype=float)
 
 
 def _IsValue(x) -> bool:
-    if isinstance(x, bool):
-        return True
+    # bool is an int: bools count, as 0 and 1.
     return isinstance(x, (int, float)) and math.isfinite(x)
 
 

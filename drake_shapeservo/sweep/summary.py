@@ -28,10 +28,10 @@
   of the wall times;
 - ``summary.md``: those quantiles as a table (``SummaryTable``; the
   command prints it);
-- ``summary.md`` also ranks the parameters by how strongly they go with
-  the failures (``associations``: the Mann-Whitney U test of the failed
-  against the converged tasks' values, Holm-adjusted), all of them in
-  ``parameter_associations.csv``;
+- ``summary.md`` also ranks the parameters by the evidence that they go
+  with the failures (``associations``: the Mann-Whitney U test of the
+  failed against the converged tasks' values, by p-value, Holm-adjusted),
+  all of them in ``parameter_associations.csv``;
 - ``success_by_parameter.png``: per sampled parameter and derived
   quantity that varies, the success rate in bins of it (and the share
   refused), in that ranking (the parameters that go with the failures
@@ -178,7 +178,7 @@ def WriteSweepSummary(output_dir: str | Path, records: list) -> SweepSummary:
         + "\n\n"
         + SummaryTable(stats)
         + "\n\n"
-        + AssociationsMarkdown(associations),
+        + AssociationsMarkdown(associations, rows),
     )
     files.append(out / ASSOCIATIONS_CSV)
     columns = [f.name for f in dc.fields(ParameterAssociation)]
