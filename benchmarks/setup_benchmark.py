@@ -266,19 +266,18 @@ def Turns(labels: list, first: int, count: int, chunk: int) -> list:
 
 def _Commit(checkout: Path) -> str:
     """The checkout's commit (``+dirty`` with uncommitted changes)."""
+
+    def Git(*arguments):
+        return subprocess.run(
+            ["git", "-C", str(checkout), *arguments],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+
     try:
-        head = subprocess.run(
-            ["git", "-C", str(checkout), "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        status = subprocess.run(
-            ["git", "-C", str(checkout), "status", "--porcelain", "-uno"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
+        head = Git("rev-parse", "--short", "HEAD")
+        status = Git("status", "--porcelain", "-uno")
     except (OSError, subprocess.CalledProcessError):
         return "?"
     return head + ("+dirty" if status else "")

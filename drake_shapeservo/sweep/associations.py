@@ -150,31 +150,24 @@ def FailureAssociations(rows: list, names: list[str]) -> list:
                 continue
             orders.append(ranks)
         test = mannwhitneyu(failed, converged, alternative="two-sided")
-        effect = 2.0 * test.statistic / (failed.size * converged.size) - 1.0
         tested.append(
-            (
-                name,
-                failed,
-                converged,
-                float(effect),
-                float(test.pvalue),
+            ParameterAssociation(
+                name=name,
+                num_failed=int(failed.size),
+                num_converged=int(converged.size),
+                median_failed=float(np.median(failed)),
+                median_converged=float(np.median(converged)),
+                effect=float(
+                    2.0 * test.statistic / (failed.size * converged.size) - 1.0
+                ),
+                p_value=float(test.pvalue),
+                p_holm=math.nan,  # Set below, over all tested.
             )
         )
-    adjusted = HolmAdjusted([t[4] for t in tested])
+    adjusted = HolmAdjusted([a.p_value for a in tested])
     associations = [
-        ParameterAssociation(
-            name=name,
-            num_failed=int(failed.size),
-            num_converged=int(converged.size),
-            median_failed=float(np.median(failed)),
-            median_converged=float(np.median(converged)),
-            effect=effect,
-            p_value=p,
-            p_holm=float(p_holm),
-        )
-        for (name, failed, converged, effect, p), p_holm in zip(
-            tested, adjusted, strict=True
-        )
+        dc.replace(a, p_holm=float(p_holm))
+        for a, p_holm in zip(tested, adjusted, strict=True)
     ]
     return sorted(associations, key=lambda a: (a.p_value, a.name))
 
