@@ -493,6 +493,20 @@ def test_tracking_too_far_or_out_of_reach_is_refused():
         TrackRodEquilibrium(config, X_WF, other_rod, X_WG)
 
 
+def test_tracking_s_old_import_still_works_with_a_deprecation_warning():
+    # TrackRodEquilibrium moved to rod_statics; the old name is the same
+    # function, and says where it went.
+    from drake_shapeservo.mechanics import shape_jacobian
+
+    with pytest.deprecated_call(match="moved to .*rod_statics"):
+        from drake_shapeservo.mechanics.shape_jacobian import (
+            TrackRodEquilibrium as Old,
+        )
+    assert Old is TrackRodEquilibrium
+    with pytest.raises(AttributeError, match="no attribute 'Nonexistent'"):
+        shape_jacobian.Nonexistent  # noqa: B018
+
+
 def test_tracking_from_a_broken_rest_shape_is_refused_as_such():
     # Whatever stops the Newton steps (here their linear algebra, on a
     # non-finite start) is a RodEquilibriumError, the one error the model

@@ -58,6 +58,30 @@ __all__ = [
     "SingularRestShapeError",
 ]
 
+_MOVED_TO_ROD_STATICS = ("TrackRodEquilibrium",)
+"""Names this module exported before they moved to rod_statics (0.1.0):
+still importable from here, with a DeprecationWarning, until 0.2.0."""
+
+
+def __getattr__(name: str):
+    # PEP 562: only names not defined here reach this; the moved ones are
+    # looked up in rod_statics at the call, so they are the same objects.
+    if name in _MOVED_TO_ROD_STATICS:
+        import warnings
+
+        from drake_shapeservo.mechanics import rod_statics
+
+        warnings.warn(
+            f"drake_shapeservo.mechanics.shape_jacobian.{name} moved to "
+            f"drake_shapeservo.mechanics.rod_statics.{name}; import it from "
+            "there (this alias goes in 0.2.0).",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(rod_statics, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 DEFAULT_NUM_CENTERLINE_POINTS = 10
 """M, the centreline points of the shape Jacobian (issue 11's default)."""
 
