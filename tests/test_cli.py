@@ -61,7 +61,7 @@ def test_every_subcommand_module_is_listed():
     assert sorted(found, key=lambda c: c.name) == sorted(
         SUBCOMMANDS, key=lambda c: c.name
     )
-    assert len(found) == 8
+    assert len(found) == 9
 
 
 # ---- errors and exit codes ---------------------------------------------------
@@ -95,6 +95,10 @@ _WORK = [
     (
         ["sweep", "spec.yaml", "--output", "out", "--quiet"],
         "drake_shapeservo.sweep.runner.RunSweep",
+    ),
+    (
+        ["compare-sweeps", "a", "b"],
+        "drake_shapeservo.sweep.compare.ReadSweepRows",
     ),
 ]
 

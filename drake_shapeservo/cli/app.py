@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import drake_shapeservo
 from drake_shapeservo.cli import (
+    compare_sweeps,
     fit,
     identify,
     measure,
@@ -41,6 +42,7 @@ SUBCOMMANDS = (
     validate_jacobian.COMMAND,
     realsense_publisher.COMMAND,
     sweep.COMMAND,
+    compare_sweeps.COMMAND,
 )
 
 

@@ -1,0 +1,76 @@
+"""``drake-shapeservo compare-sweeps``: two sweeps of the same tasks, paired.
+
+::
+
+    drake-shapeservo compare-sweeps A B [--labels NAME_A NAME_B]
+                                        [--output FILE]
+
+A and B are sweep output directories or records.csv files of the same
+tasks (see :mod:`drake_shapeservo.sweep.compare`). Prints the comparison as
+markdown (and writes it to ``--output``). Sweeps of different tasks, or a
+source without records, are ShapeServoErrors (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from drake_shapeservo.cli.options import Subcommand
+
+
+def AddCompareSweepsArguments(parser: argparse.ArgumentParser) -> None:
+    """Declares the compare-sweeps subcommand's arguments on ``parser``."""
+    parser.add_argument(
+        "a",
+        metavar="A",
+        help="the first sweep: its output directory or records.csv",
+    )
+    parser.add_argument(
+        "b", metavar="B", help="the second sweep, of the same tasks"
+    )
+    parser.add_argument(
+        "--labels",
+        nargs=2,
+        metavar=("NAME_A", "NAME_B"),
+        help="names of the sweeps in the tables (default: A's and B's paths)",
+    )
+    parser.add_argument(
+        "--output", metavar="FILE", help="also write the markdown to FILE"
+    )
+
+
+def RunCompareSweepsCommand(args: argparse.Namespace) -> int:
+    """Compares, prints, writes; returns 0."""
+    from drake_shapeservo.sweep.compare import (
+        CompareSweeps,
+        ComparisonMarkdown,
+        ReadSweepRows,
+    )
+
+    label_a, label_b = args.labels or (_Label(args.a), _Label(args.b))
+    comparison = CompareSweeps(
+        ReadSweepRows(args.a),
+        ReadSweepRows(args.b),
+        label_a=label_a,
+        label_b=label_b,
+    )
+    text = ComparisonMarkdown(comparison)
+    print(text, end="")
+    if args.output:
+        Path(args.output).write_text(text)
+    return 0
+
+
+def _Label(source: str) -> str:
+    path = Path(source)
+    return path.stem if path.suffix == ".csv" else path.name or source
+
+
+COMMAND = Subcommand(
+    name="compare-sweeps",
+    help="compare two sweeps of the same tasks task by task: the tasks each "
+    "won or lost, and paired tests of the rates and errors",
+    add_arguments=AddCompareSweepsArguments,
+    run=RunCompareSweepsCommand,
+)
