@@ -48,7 +48,7 @@ def RunCompareSweepsCommand(args: argparse.Namespace) -> int:
         ReadSweepRows,
     )
 
-    label_a, label_b = args.labels or (_Label(args.a), _Label(args.b))
+    label_a, label_b = args.labels or _DefaultLabels(args.a, args.b)
     comparison = CompareSweeps(
         ReadSweepRows(args.a),
         ReadSweepRows(args.b),
@@ -62,9 +62,21 @@ def RunCompareSweepsCommand(args: argparse.Namespace) -> int:
     return 0
 
 
-def _Label(source: str) -> str:
-    path = Path(source)
-    return path.stem if path.suffix == ".csv" else path.name or source
+def _DefaultLabels(a: str, b: str) -> tuple[str, str]:
+    """A directory's name; a records.csv's directory's name, another
+    file's name without .csv; ``(A)`` and ``(B)`` added if they are the
+    same."""
+
+    def Label(source: str) -> str:
+        path = Path(source).resolve()
+        if path.name == "records.csv":
+            return path.parent.name
+        return path.stem if path.suffix == ".csv" else path.name
+
+    label_a, label_b = Label(a), Label(b)
+    if label_a == label_b:
+        return f"{label_a} (A)", f"{label_b} (B)"
+    return label_a, label_b
 
 
 COMMAND = Subcommand(

@@ -59,8 +59,8 @@ __all__ = [
 ]
 
 _MOVED_TO_ROD_STATICS = ("TrackRodEquilibrium",)
-"""Names this module exported before they moved to rod_statics (0.1.0):
-still importable from here, with a DeprecationWarning, until 0.2.0."""
+"""Names this module exported until they moved to rod_statics: still
+importable from here, with a DeprecationWarning, until version 0.2.0."""
 
 
 def __getattr__(name: str):

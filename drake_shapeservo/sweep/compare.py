@@ -12,27 +12,34 @@ task k of one is task k of the other, and the comparison is paired:
   both, only in A, only in B, in neither, and McNemar's exact test of the
   discordant pairs (two-sided: under "no difference" a task that succeeds
   in one sweep only is as likely to be A's as B's, so ``only A`` is
-  Binomial(only A + only B, 1/2)).
+  Binomial(only A + only B, 1/2)). A crashed task counts as a failure; the
+  tasks refused in one sweep only are listed per sweep.
 - **Paired quantities** (final radius, centre and normal errors, the
   true-shape error; the convergence time of the tasks that converged in
-  both): medians in A and B, the median of the per-task difference B - A,
-  how many tasks are equal to the bit (reruns of unchanged code are), and
-  the Wilcoxon signed-rank test of the unequal differences (two-sided).
+  both): medians in A and B, the median of the per-task difference B - A
+  (its sign: which way the change moved them), the median of |B - A| (how
+  far they moved at all), how many tasks are equal to the bit (reruns of
+  unchanged code are), and the Wilcoxon signed-rank test of the unequal
+  differences (two-sided: whether they move one way more than the other).
 - **Changed tasks**: every task whose outcome or within-goal verdict
   differs, with its final errors in both.
 
 Either side is a sweep's output directory (its ``task_*/record.json``) or
-its ``records.csv`` (as kept in benchmarks/results). Before anything is
-compared, every shared task's sampled parameters (the ``p:`` columns) must
-agree, else the sweeps did not run the same tasks and the comparison is
-refused, naming the task and the parameters that differ.
+its ``records.csv`` (as kept in benchmarks/results). Which ``p:`` columns
+are sampled and which are settings is read from the data: a column with
+one value over a sweep's tasks is a setting (it may differ between the
+sweeps, and the comparison names it), one whose values vary is sampled
+and must agree task by task, else the sweeps did not run the same tasks
+and the comparison is refused, naming the task and the parameters.
 """
 
 from __future__ import annotations
 
+import collections
 import csv
 import dataclasses as dc
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -43,16 +50,37 @@ from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.sweep.records import RECORD_FILE, ReadRecord
 from drake_shapeservo.sweep.summary import GOAL_TOLERANCE, RecordRow
 
-_NOT_RUN = ("refused",)
-"""Outcomes of a task that did not run its loop; left out of the rates."""
+_NOT_RUN = "refused"
+"""The outcome of a task that did not run its loop; left out of the rates."""
 
 _PARAMETER_RTOL = 1e-6
 """Relative tolerance of "the same sampled parameter". Sampled values are
 drawn bit for bit alike from (seed, task) and read back exactly from a
 records.csv; the ``p:`` columns also hold a task's computed checks (the
 holding-torque ratios of its rest shapes), which move at rounding between
-code versions (1e-10 between SLSQP and Newton rest shapes). Another seed
-or distribution moves every value by far more."""
+code versions (up to 8e-9 between SLSQP and Newton rest shapes). Another
+seed or distribution moves every value by far more."""
+
+_PARAMETER_ATOL = 1e-12
+"""Absolute tolerance of the same, for computed checks near zero."""
+
+_NUMERIC_COLUMNS = (
+    "attempts",
+    "final_radius_m",
+    "final_center_m",
+    "final_normal_deg",
+    "true_shape_error_m",
+    "convergence_time_s",
+    "held_fraction",
+    "valid_fraction",
+    "straight_elbow_fraction",
+    "real_time_factor",
+    "setup_wall_s",
+    "simulation_wall_s",
+    "total_wall_s",
+)
+"""The records.csv columns read as numbers (with ``p:`` and ``d:``, which
+may also hold a bool or a string; every other column stays text)."""
 
 _QUANTITIES = (
     ("final_radius_m", "final radius error [mm]", 1e3),
@@ -64,10 +92,13 @@ _QUANTITIES = (
 """(column, label, scale to the label's unit) of the paired quantities;
 the convergence time is paired over the tasks converged in both."""
 
+_FINAL_ERRORS = ("final_radius_m", "final_center_m", "final_normal_deg")
+
 
 class SweepComparisonError(ShapeServoError, ValueError):
     """Raised when two sweeps cannot be compared task by task: a source
-    holds no records, or the sweeps did not sample the same tasks."""
+    holds no readable records, or the sweeps did not sample the same
+    tasks."""
 
 
 @dc.dataclass(frozen=True)
@@ -98,6 +129,7 @@ class PairedQuantity:
       n: tasks paired.
       median_a, median_b: medians in A and B, in the label's unit.
       median_difference: median of B - A per task (negative: B smaller).
+      median_change: median of |B - A| per task.
       num_equal: tasks with B == A to the bit.
       p_value: the Wilcoxon signed-rank test's two-sided p-value over the
         unequal pairs; None if every pair is equal or there is none.
@@ -108,8 +140,30 @@ class PairedQuantity:
     median_a: float | None
     median_b: float | None
     median_difference: float | None
+    median_change: float | None
     num_equal: int
     p_value: float | None
+
+
+@dc.dataclass(frozen=True)
+class ChangedTask:
+    """A task whose outcome or within-goal verdict differs.
+
+    Attributes:
+      task: its number.
+      outcome_a, outcome_b: its outcomes.
+      within_goal_a, within_goal_b: its verdicts (None: no final errors).
+      final_a, final_b: final errors (radius m, centre m, normal deg),
+        None where missing.
+    """
+
+    task: int
+    outcome_a: str | None
+    outcome_b: str | None
+    within_goal_a: bool | None
+    within_goal_b: bool | None
+    final_a: tuple
+    final_b: tuple
 
 
 @dc.dataclass(frozen=True)
@@ -120,16 +174,14 @@ class SweepComparison:
       label_a, label_b: the sweeps' names in the tables.
       num_paired: tasks in both.
       only_in_a, only_in_b: tasks one sweep has and the other not.
-      refused: tasks refused in either sweep (left out of the rates).
-      one_sided: the ``p:`` columns of one sweep only, as
-        ``"controller.coupling = paper (B only)"``: settings the other
-        sweep's spec leaves at their defaults.
+      refused_a, refused_b: tasks of both refused in A (B), left out of
+        the rates.
+      settings: the fixed ``p:`` settings that differ, as
+        ``"controller.coupling: full (A), paper (B)"`` (``-``: not set,
+        the spec's default).
       rates: converged and within the goal.
       quantities: the paired numbers.
-      changed: per task whose outcome or within-goal verdict differs:
-        ``task``, ``outcome_a``, ``outcome_b``, ``within_goal_a``,
-        ``within_goal_b`` and the final errors ``final_a`` and
-        ``final_b`` as (radius m, centre m, normal deg).
+      changed: the tasks whose outcome or within-goal verdict differs.
     """
 
     label_a: str
@@ -137,66 +189,74 @@ class SweepComparison:
     num_paired: int
     only_in_a: tuple[int, ...]
     only_in_b: tuple[int, ...]
-    refused: tuple[int, ...]
-    one_sided: tuple[str, ...]
+    refused_a: tuple[int, ...]
+    refused_b: tuple[int, ...]
+    settings: tuple[str, ...]
     rates: tuple[PairedRate, ...]
     quantities: tuple[PairedQuantity, ...]
-    changed: tuple[dict, ...]
+    changed: tuple[ChangedTask, ...]
 
 
 def ReadSweepRows(source: str | Path) -> list[dict]:
-    """A sweep's rows, records.csv's columns with typed values.
+    """A sweep's rows: records.csv's columns, the compared ones typed.
 
     Args:
       source: a sweep's output directory (its ``task_*/record.json``) or a
         records.csv file.
 
     Returns:
-      One dict per task (``task`` an int; numbers as floats, True/False as
-      bools, empty cells as None), in task order.
+      One dict per task, in task order: ``task`` an int, the numeric
+      columns floats (NaN and empty cells None), ``within_goal`` a bool or
+      None, ``p:`` and ``d:`` columns numbers, bools or strings, the rest
+      strings; a directory's rows (summary.RecordRow) agree with its
+      records.csv's on all of these.
 
     Raises:
-      SweepComparisonError: no such file or directory, or no record in it.
+      SweepComparisonError: no such file or directory, nothing readable
+        in it, a task number that is not a whole number, or a task twice
+        (a records.csv of two sweeps: compare each on its own).
     """
     path = Path(source)
     if path.is_dir():
-        indices = sorted(
-            int(p.parent.name.removeprefix("task_"))
-            for p in path.glob(f"task_*/{RECORD_FILE}")
-        )
-        rows = [RecordRow(r) for i in indices if (r := ReadRecord(path, i))]
+        rows = _DirectoryRows(path)
     elif path.is_file():
-        with path.open(newline="") as f:
-            rows = [
-                {k: _Parse(v) for k, v in row.items()}
-                for row in csv.DictReader(f)
-            ]
+        rows = _CsvRows(path)
     else:
         raise SweepComparisonError(
             f"{source}: no such file or directory; give a sweep's output "
             "directory or its records.csv."
         )
-    rows = [r for r in rows if r.get("task") is not None]
     if not rows:
         raise SweepComparisonError(
             f"{source}: no task records in it (a sweep's output directory "
             "holds task_*/record.json; a records.csv a row per task)."
         )
-    for row in rows:
-        row["task"] = int(row["task"])
+    counts = collections.Counter(r["task"] for r in rows)
+    twice = sorted(t for t, n in counts.items() if n > 1)
+    if twice:
+        raise SweepComparisonError(
+            f"{source}: tasks {_List(twice)} appear more than once (rows of "
+            "more than one sweep, e.g. of two couplings); compare each "
+            "sweep's records on their own."
+        )
     return sorted(rows, key=lambda r: r["task"])
 
 
 def McNemarExactP(only_a: int, only_b: int) -> float | None:
-    """McNemar's exact two-sided p-value of the discordant pair counts
-    (None for none): twice the smaller binomial tail of
-    Binomial(only_a + only_b, 1/2), at most 1."""
+    """McNemar's exact two-sided p-value of the discordant pairs.
+
+    Args:
+      only_a, only_b: the tasks that succeed in A only, in B only (>= 0).
+
+    Returns:
+      Twice the smaller tail of Binomial(only_a + only_b, 1/2), at most 1
+      (computed in integers, so any count works); None for no pair.
+    """
     n = only_a + only_b
     if n == 0:
         return None
-    k = min(only_a, only_b)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
-    return min(1.0, 2.0 * tail)
+    tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1))
+    return min(1.0, 2 * tail / 2**n)
 
 
 def CompareSweeps(
@@ -212,50 +272,49 @@ def CompareSweeps(
       rows_a, rows_b: ReadSweepRows of each sweep.
       label_a, label_b: names for the tables.
 
+    Returns:
+      The SweepComparison.
+
     Raises:
-      SweepComparisonError: no task in both, or a shared task whose
-        sampled parameters differ (the sweeps ran different tasks).
+      SweepComparisonError: no task in both, or the sweeps did not sample
+        the same tasks (a sampled parameter differs, or is sampled in one
+        sweep only).
     """
     by_a = {r["task"]: r for r in rows_a}
     by_b = {r["task"]: r for r in rows_b}
     shared = sorted(by_a.keys() & by_b.keys())
     if not shared:
         raise SweepComparisonError(
-            f"{label_a} and {label_b} have no task in common (tasks "
-            f"{_Span(by_a)} against {_Span(by_b)})."
+            f"{label_a} (tasks {_Span(by_a)}) and {label_b} (tasks "
+            f"{_Span(by_b)}) have no task in common; compare two sweeps of "
+            "the same spec (or --tasks runs of it) over the same tasks."
         )
-    for task in shared:
-        _CheckSameTask(task, by_a[task], by_b[task], label_a, label_b)
-    pairs = [(by_a[t], by_b[t]) for t in shared]
-    refused = tuple(
-        t
-        for t, (a, b) in zip(shared, pairs, strict=True)
-        if a.get("outcome") in _NOT_RUN or b.get("outcome") in _NOT_RUN
+    settings = _CheckSameTasks(
+        [by_a[t] for t in shared], [by_b[t] for t in shared], label_a, label_b
     )
+    pairs = [(by_a[t], by_b[t]) for t in shared]
     ran = [
         (a, b)
-        for t, (a, b) in zip(shared, pairs, strict=True)
-        if t not in refused
+        for a, b in pairs
+        if a.get("outcome") != _NOT_RUN and b.get("outcome") != _NOT_RUN
     ]
     rates = (
         _Rate("converged", ran, lambda r: r.get("outcome") == "converged"),
         _Rate("within_goal", ran, lambda r: r.get("within_goal") is True),
     )
-    quantities = []
-    for column, label, scale in _QUANTITIES:
-        chosen = ran
-        if column == "convergence_time_s":
-            chosen = [
-                (a, b)
-                for a, b in ran
-                if a.get("outcome") == b.get("outcome") == "converged"
-            ]
-        quantities.append(_Quantity(label, column, scale, chosen))
-    changed = tuple(
-        _Changed(a, b)
-        for a, b in pairs
-        if a.get("outcome") != b.get("outcome")
-        or a.get("within_goal") != b.get("within_goal")
+    both_converged = [
+        (a, b)
+        for a, b in ran
+        if a.get("outcome") == b.get("outcome") == "converged"
+    ]
+    quantities = tuple(
+        _Quantity(
+            label,
+            column,
+            scale,
+            both_converged if column == "convergence_time_s" else ran,
+        )
+        for column, label, scale in _QUANTITIES
     )
     return SweepComparison(
         label_a=label_a,
@@ -263,31 +322,52 @@ def CompareSweeps(
         num_paired=len(shared),
         only_in_a=tuple(sorted(by_a.keys() - by_b.keys())),
         only_in_b=tuple(sorted(by_b.keys() - by_a.keys())),
-        refused=refused,
-        one_sided=_OneSided(pairs[0], label_a, label_b),
+        refused_a=tuple(
+            a["task"] for a, _ in pairs if a.get("outcome") == _NOT_RUN
+        ),
+        refused_b=tuple(
+            b["task"] for _, b in pairs if b.get("outcome") == _NOT_RUN
+        ),
+        settings=settings,
         rates=rates,
-        quantities=tuple(quantities),
-        changed=changed,
+        quantities=quantities,
+        changed=tuple(
+            _Changed(a, b)
+            for a, b in pairs
+            if a.get("outcome") != b.get("outcome")
+            or a.get("within_goal") != b.get("within_goal")
+        ),
     )
 
 
 def ComparisonMarkdown(comparison: SweepComparison) -> str:
-    """The comparison as markdown: the rates, the paired quantities and
-    the changed tasks."""
+    """The comparison as markdown.
+
+    Args:
+      comparison: a CompareSweeps result.
+
+    Returns:
+      The text: what was paired, the settings that differ, the rates, the
+      paired quantities and the changed tasks, ending in a newline.
+    """
     c = comparison
     a, b = c.label_a, c.label_b
-    lines = [f"# {a} against {b}, task by task", ""]
-    ran = c.num_paired - len(c.refused)
-    lines.append(
-        f"{c.num_paired} tasks in both, {ran} of them ran in both"
-        + (f" (refused in either: {_List(c.refused)})" if c.refused else "")
-        + "."
-    )
-    if c.one_sided:
-        lines.append(f"Set in one sweep only: {'; '.join(c.one_sided)}.")
-    for tasks, where in ((c.only_in_a, a), (c.only_in_b, b)):
+    ran = c.num_paired - len(set(c.refused_a) | set(c.refused_b))
+    lines = [
+        f"# {a} against {b}, task by task",
+        "",
+        f"{c.num_paired} tasks in both, {ran} of them ran in both.",
+    ]
+    for tasks, what in (
+        (c.refused_a, f"Refused in {a}"),
+        (c.refused_b, f"Refused in {b}"),
+        (c.only_in_a, f"Only in {a} (not compared)"),
+        (c.only_in_b, f"Only in {b} (not compared)"),
+    ):
         if tasks:
-            lines.append(f"Only in {where} (not compared): {_List(tasks)}.")
+            lines.append(f"{what}: {_List(tasks)}.")
+    if c.settings:
+        lines.append(f"Settings that differ: {'; '.join(c.settings)}.")
     tol = GOAL_TOLERANCE
     goal = (
         f"{tol['radius_m'] * 1e3:g} mm / {tol['center_m'] * 1e3:g} mm / "
@@ -326,6 +406,7 @@ def ComparisonMarkdown(comparison: SweepComparison) -> str:
                 f"median {a}",
                 f"median {b}",
                 f"median {b} - {a}",
+                f"median abs({b} - {a})",
                 "equal",
                 "Wilcoxon p",
             ],
@@ -336,6 +417,7 @@ def ComparisonMarkdown(comparison: SweepComparison) -> str:
                     _G(q.median_a),
                     _G(q.median_b),
                     _G(q.median_difference),
+                    _G(q.median_change),
                     q.num_equal,
                     _P(q.p_value),
                 ]
@@ -363,13 +445,13 @@ def ComparisonMarkdown(comparison: SweepComparison) -> str:
             ],
             rows=[
                 [
-                    ch["task"],
-                    ch["outcome_a"],
-                    ch["outcome_b"],
-                    _YesNo(ch["within_goal_a"]),
-                    _YesNo(ch["within_goal_b"]),
-                    _Errors(ch["final_a"]),
-                    _Errors(ch["final_b"]),
+                    ch.task,
+                    ch.outcome_a,
+                    ch.outcome_b,
+                    _YesNo(ch.within_goal_a),
+                    _YesNo(ch.within_goal_b),
+                    _Errors(ch.final_a),
+                    _Errors(ch.final_b),
                 ]
                 for ch in c.changed
             ],
@@ -379,8 +461,61 @@ def ComparisonMarkdown(comparison: SweepComparison) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _Parse(text: str):
-    """A records.csv cell as a value: None, bool, float or the string."""
+# ---- reading -----------------------------------------------------------------
+
+_TASK_DIR = re.compile(r"task_(\d+)")
+
+
+def _DirectoryRows(path: Path) -> list[dict]:
+    rows = []
+    for record_file in sorted(path.glob(f"task_*/{RECORD_FILE}")):
+        match = _TASK_DIR.fullmatch(record_file.parent.name)
+        record = ReadRecord(path, int(match.group(1))) if match else None
+        if record is None or not isinstance(record.get("task"), int):
+            raise SweepComparisonError(
+                f"{record_file}: not a task record (a sweep writes "
+                "task_NNNN/record.json with its task number); move it out of "
+                "the sweep's directory."
+            )
+        rows.append(_Typed(RecordRow(record)))
+    return rows
+
+
+def _CsvRows(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        if not reader.fieldnames or "task" not in reader.fieldnames:
+            raise SweepComparisonError(
+                f"{path}: not a sweep's records.csv (no 'task' column)."
+            )
+        rows = []
+        for line, raw in enumerate(reader, start=2):
+            row = _Typed(
+                {
+                    k: _Cell(v) if _IsTyped(k) else (v or None)
+                    for k, v in raw.items()
+                }
+            )
+            if row["task"] is None:
+                raise SweepComparisonError(
+                    f"{path}, line {line}: the task column is "
+                    f"{raw['task']!r}, not a task number."
+                )
+            rows.append(row)
+    return rows
+
+
+def _IsTyped(key: str) -> bool:
+    """Whether a column is read as a value (the rest stay text)."""
+    return (
+        key in ("task", "within_goal")
+        or key in _NUMERIC_COLUMNS
+        or key.startswith(("p:", "d:"))
+    )
+
+
+def _Cell(text: str):
+    """A records.csv cell: None (empty), a bool, a number or the text."""
     if text == "":
         return None
     if text in ("True", "False"):
@@ -391,126 +526,162 @@ def _Parse(text: str):
         return text
 
 
-def _CheckSameTask(task, row_a, row_b, label_a, label_b) -> None:
-    # A column set on one side only is a setting the other's spec leaves
-    # at its default (controller.coupling: paper); _OneSided names it.
-    keys = sorted(
-        k
-        for k in row_a.keys() | row_b.keys()
-        if k.startswith("p:")
-        and row_a.get(k) is not None
-        and row_b.get(k) is not None
-    )
-    differ = [k for k in keys if not _Same(row_a[k], row_b[k])]
-    if not differ:
-        return
-    shown = ", ".join(
-        f"{k[2:]} {row_a.get(k)!r} ({label_a}) vs {row_b.get(k)!r} ({label_b})"
-        for k in differ[:3]
-    )
-    more = f" and {len(differ) - 3} more" if len(differ) > 3 else ""
-    raise SweepComparisonError(
-        f"task {task} is not the same task in {label_a} and {label_b}: "
-        f"{shown}{more}. A paired comparison needs sweeps of the same "
-        "tasks (the same spec distributions, seed and num_tasks; fixed "
-        "settings such as controller.coupling may differ)."
-    )
-
-
-def _OneSided(pair, label_a, label_b) -> tuple[str, ...]:
-    row_a, row_b = pair
-    out = []
-    for row, other, label in ((row_a, row_b, label_a), (row_b, row_a, label_b)):
-        for key in sorted(row):
-            if (
-                key.startswith("p:")
-                and row[key] is not None
-                and other.get(key) is None
+def _Typed(row: dict) -> dict:
+    """The compared columns of a row, typed alike from either source."""
+    out = {}
+    for key, value in row.items():
+        if key == "task":
+            value = _TaskNumber(value)
+        elif key == "within_goal":
+            value = value if isinstance(value, bool) else None
+        elif _IsTyped(key):
+            if isinstance(value, str) and key in _NUMERIC_COLUMNS:
+                value = None
+            elif isinstance(value, (int, float)) and not isinstance(
+                value, bool
             ):
-                out.append(f"{key[2:]} = {row[key]} ({label} only)")
-    return tuple(out)
+                value = float(value) if math.isfinite(value) else None
+        else:
+            value = None if value is None else str(value)
+        out[key] = value
+    return out
+
+
+def _TaskNumber(value) -> int | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    if not (math.isfinite(value) and value == int(value) and value >= 0):
+        return None
+    return int(value)
+
+
+# ---- the same tasks ----------------------------------------------------------
+
+
+def _CheckSameTasks(rows_a, rows_b, label_a, label_b) -> tuple[str, ...]:
+    """The settings that differ; raises if the tasks differ (see the module
+    docstring). rows_a[i] and rows_b[i] are the same task number."""
+    keys = sorted({k for r in rows_a + rows_b for k in r if k.startswith("p:")})
+    settings = []
+    for key in keys:
+        values_a = _Values(rows_a, key)
+        values_b = _Values(rows_b, key)
+        fixed_a, fixed_b = _IsFixed(values_a), _IsFixed(values_b)
+        if fixed_a and fixed_b:
+            value_a = values_a[0] if values_a else None
+            value_b = values_b[0] if values_b else None
+            if not _Same(value_a, value_b):
+                settings.append(
+                    f"{key[2:]}: {_Text(value_a)} ({label_a}), "
+                    f"{_Text(value_b)} ({label_b})"
+                )
+            continue
+        if not values_a or not values_b:
+            where = label_a if values_a else label_b
+            raise SweepComparisonError(
+                f"{key[2:]} is sampled in {where} only: the sweeps did not "
+                "sample the same tasks. " + _SAME_TASKS_HINT
+            )
+        for row_a, row_b in zip(rows_a, rows_b, strict=True):
+            x, y = row_a.get(key), row_b.get(key)
+            # A task refused at sampling keeps only what was drawn so far.
+            if x is not None and y is not None and not _Same(x, y):
+                raise SweepComparisonError(
+                    f"task {row_a['task']} is not the same task in {label_a} "
+                    f"and {label_b}: {key[2:]} is {_Text(x)} in {label_a}, "
+                    f"{_Text(y)} in {label_b}. " + _SAME_TASKS_HINT
+                )
+    return tuple(settings)
+
+
+_SAME_TASKS_HINT = (
+    "A paired comparison needs sweeps of the same tasks: the same spec "
+    "distributions, seed and num_tasks (fixed settings such as "
+    "controller.coupling may differ)."
+)
+
+
+def _Values(rows, key) -> list:
+    return [r[key] for r in rows if r.get(key) is not None]
+
+
+def _IsFixed(values) -> bool:
+    """One value over a sweep's tasks (or none): a setting, not sampled."""
+    return all(_Same(v, values[0]) for v in values[1:])
 
 
 def _Same(x, y) -> bool:
     if isinstance(x, bool) or isinstance(y, bool):
         return x is y
-    if isinstance(x, (int, float)) and isinstance(y, (int, float)):
-        return math.isclose(x, y, rel_tol=_PARAMETER_RTOL, abs_tol=0.0) or (
-            math.isnan(x) and math.isnan(y)
+    if isinstance(x, float) and isinstance(y, float):
+        return math.isclose(
+            x, y, rel_tol=_PARAMETER_RTOL, abs_tol=_PARAMETER_ATOL
         )
     return x == y
 
 
+# ---- the comparison ----------------------------------------------------------
+
+
 def _Rate(name, pairs, success) -> PairedRate:
-    counts = {(True, True): 0, (True, False): 0, (False, True): 0}
-    counts[(False, False)] = 0
-    for a, b in pairs:
-        counts[(success(a), success(b))] += 1
-    only_a, only_b = counts[(True, False)], counts[(False, True)]
+    outcomes = [(success(a), success(b)) for a, b in pairs]
+    only_a = outcomes.count((True, False))
+    only_b = outcomes.count((False, True))
     return PairedRate(
         name=name,
-        both=counts[(True, True)],
+        both=outcomes.count((True, True)),
         only_a=only_a,
         only_b=only_b,
-        neither=counts[(False, False)],
+        neither=outcomes.count((False, False)),
         p_value=McNemarExactP(only_a, only_b),
     )
 
 
 def _Quantity(label, column, scale, pairs) -> PairedQuantity:
     values = [
-        (a.get(column), b.get(column))
+        (a[column], b[column])
         for a, b in pairs
-        if _IsFinite(a.get(column)) and _IsFinite(b.get(column))
+        if a.get(column) is not None and b.get(column) is not None
     ]
     if not values:
-        return PairedQuantity(label, 0, None, None, None, 0, None)
+        return PairedQuantity(label, 0, None, None, None, None, 0, None)
     va = np.array([x for x, _ in values]) * scale
     vb = np.array([y for _, y in values]) * scale
     difference = vb - va
     unequal = difference[difference != 0.0]
-    p_value = None
-    if unequal.size:
-        p_value = float(scipy_stats.wilcoxon(unequal).pvalue)
     return PairedQuantity(
         label=label,
         n=len(values),
         median_a=float(np.median(va)),
         median_b=float(np.median(vb)),
         median_difference=float(np.median(difference)),
+        median_change=float(np.median(np.abs(difference))),
         num_equal=int(difference.size - unequal.size),
-        p_value=p_value,
+        p_value=(
+            float(scipy_stats.wilcoxon(unequal).pvalue)
+            if unequal.size
+            else None
+        ),
     )
 
 
-def _Changed(a, b) -> dict:
-    def Final(row):
-        return tuple(
-            row.get(k)
-            for k in ("final_radius_m", "final_center_m", "final_normal_deg")
-        )
-
-    return {
-        "task": a["task"],
-        "outcome_a": a.get("outcome"),
-        "outcome_b": b.get("outcome"),
-        "within_goal_a": a.get("within_goal"),
-        "within_goal_b": b.get("within_goal"),
-        "final_a": Final(a),
-        "final_b": Final(b),
-    }
-
-
-def _IsFinite(x) -> bool:
-    return (
-        isinstance(x, (int, float))
-        and not isinstance(x, bool)
-        and math.isfinite(x)
+def _Changed(a, b) -> ChangedTask:
+    return ChangedTask(
+        task=a["task"],
+        outcome_a=a.get("outcome"),
+        outcome_b=b.get("outcome"),
+        within_goal_a=a.get("within_goal"),
+        within_goal_b=b.get("within_goal"),
+        final_a=tuple(a.get(k) for k in _FINAL_ERRORS),
+        final_b=tuple(b.get(k) for k in _FINAL_ERRORS),
     )
+
+
+# ---- formatting --------------------------------------------------------------
 
 
 def _Span(rows: dict) -> str:
-    return f"{min(rows)}-{max(rows)}" if rows else "none"
+    return _List(rows) if len(rows) < 8 else f"{min(rows)}-{max(rows)}"
 
 
 def _List(tasks) -> str:
@@ -526,6 +697,12 @@ def _List(tasks) -> str:
     return " ".join(parts)
 
 
+def _Text(value) -> str:
+    if value is None:
+        return "-"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
 def _G(x) -> str:
     return "" if x is None else f"{x:.3g}"
 
@@ -539,7 +716,7 @@ def _YesNo(x) -> str:
 
 
 def _Errors(final) -> str:
-    r, c, n = final
-    if not all(_IsFinite(x) for x in final):
+    if any(x is None for x in final):
         return ""
+    r, c, n = final
     return f"{r * 1e3:.2f} mm / {c * 1e3:.2f} mm / {n:.2f} deg"
