@@ -48,7 +48,11 @@ from scipy import stats as scipy_stats
 from drake_shapeservo.analysis.tables import FormatTable
 from drake_shapeservo.common.errors import ShapeServoError
 from drake_shapeservo.sweep.records import RECORD_FILE, ReadRecord
-from drake_shapeservo.sweep.summary import GOAL_TOLERANCE, RecordRow
+from drake_shapeservo.sweep.summary import (
+    CORE_COLUMNS,
+    GOAL_TOLERANCE,
+    RecordRow,
+)
 
 _NOT_RUN = "refused"
 """The outcome of a task that did not run its loop; left out of the rates."""
@@ -64,20 +68,9 @@ seed or distribution moves every value by far more."""
 _PARAMETER_ATOL = 1e-12
 """Absolute tolerance of the same, for computed checks near zero."""
 
-_NUMERIC_COLUMNS = (
-    "attempts",
-    "final_radius_m",
-    "final_center_m",
-    "final_normal_deg",
-    "true_shape_error_m",
-    "convergence_time_s",
-    "held_fraction",
-    "valid_fraction",
-    "straight_elbow_fraction",
-    "real_time_factor",
-    "setup_wall_s",
-    "simulation_wall_s",
-    "total_wall_s",
+_TEXT_COLUMNS = ("name", "coupling", "outcome", "reason", "error_type")
+_NUMERIC_COLUMNS = tuple(
+    c for c in CORE_COLUMNS if c not in (*_TEXT_COLUMNS, "task", "within_goal")
 )
 """The records.csv columns read as numbers (with ``p:`` and ``d:``, which
 may also hold a bool or a string; every other column stays text)."""

@@ -86,7 +86,7 @@ _ERRORS = (
     ("center_m", "final centre error [mm]", 1e3),
     ("normal_deg", "final normal error [deg]", 1.0),
 )
-_CORE_COLUMNS = (
+CORE_COLUMNS = (
     "task",
     "name",
     "coupling",
@@ -108,6 +108,8 @@ _CORE_COLUMNS = (
     "simulation_wall_s",
     "total_wall_s",
 )
+"""records.csv's first columns, in order (then the ``p:`` and ``d:``
+columns, then ``metrics.*``)."""
 _NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
 
 
@@ -201,7 +203,7 @@ def RecordRow(record: dict) -> dict:
     """A record as one row of records.csv (column -> value)."""
     final = record.get("final_error") or {}
     wall = record.get("wall_time_s") or {}
-    row = {key: record.get(key) for key in _CORE_COLUMNS}
+    row = {key: record.get(key) for key in CORE_COLUMNS}
     row.update(
         within_goal=WithinGoal(record),
         final_radius_m=final.get("radius_m"),
@@ -404,11 +406,11 @@ def _IsNumber(x) -> bool:
 
 
 def _Columns(rows: list) -> list[str]:
-    columns = list(_CORE_COLUMNS)
+    columns = list(CORE_COLUMNS)
     extra = {}
     for row in rows:
         for key in row:
-            if key not in _CORE_COLUMNS:
+            if key not in CORE_COLUMNS:
                 extra.setdefault(key, None)
     params = [k for k in extra if k.startswith(("p:", "d:"))]
     return (
