@@ -277,6 +277,10 @@ def test_bad_sources_are_refused_with_what_to_do(tmp_path):
         SweepComparisonError, match="line 3: the task column is '7.5'"
     ):
         ReadSweepRows(tmp_path / "bad.csv")
+    for cut in ("task,outcome\n3,converged\n4\n", "task,outcome\n3,held,9\n"):
+        (tmp_path / "cut.csv").write_text(cut)
+        with pytest.raises(SweepComparisonError, match="not as many cells"):
+            ReadSweepRows(tmp_path / "cut.csv")
     (tmp_path / "other.csv").write_text("a,b\n1,2\n")
     with pytest.raises(SweepComparisonError, match="no 'task' column"):
         ReadSweepRows(tmp_path / "other.csv")

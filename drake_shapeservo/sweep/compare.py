@@ -483,6 +483,12 @@ def _CsvRows(path: Path) -> list[dict]:
             )
         rows = []
         for line, raw in enumerate(reader, start=2):
+            if None in raw or None in raw.values():
+                raise SweepComparisonError(
+                    f"{path}, line {line}: not as many cells as the header's "
+                    f"{len(reader.fieldnames)} columns (a cut or hand-edited "
+                    "file); compare the sweep's output directory instead."
+                )
             row = _Typed(
                 {
                     k: _Cell(v) if _IsTyped(k) else (v or None)
