@@ -54,8 +54,11 @@ from drake_shapeservo.sweep.summary import (
     RecordRow,
 )
 
-_NOT_RUN = "refused"
-"""The outcome of a task that did not run its loop; left out of the rates."""
+_REFUSED = "refused"
+"""The outcome of a task that did not run its loop; left out of the rates
+(a crashed task ran, and counts as a failure: unlike the ranking of
+associations.py, which leaves both out, a comparison must see a change
+that makes tasks crash)."""
 
 _PARAMETER_RTOL = 1e-6
 """Relative tolerance of "the same sampled parameter". Sampled values are
@@ -278,18 +281,16 @@ def CompareSweeps(
     shared = sorted(by_a.keys() & by_b.keys())
     if not shared:
         raise SweepComparisonError(
-            f"{label_a} (tasks {_Span(by_a)}) and {label_b} (tasks "
-            f"{_Span(by_b)}) have no task in common; compare two sweeps of "
+            f"{label_a} (tasks {_List(by_a)}) and {label_b} (tasks "
+            f"{_List(by_b)}) have no task in common; compare two sweeps of "
             "the same spec (or --tasks runs of it) over the same tasks."
         )
-    settings = _CheckSameTasks(
-        [by_a[t] for t in shared], [by_b[t] for t in shared], label_a, label_b
-    )
     pairs = [(by_a[t], by_b[t]) for t in shared]
+    settings = _CheckSameTasks(pairs, label_a, label_b)
     ran = [
         (a, b)
         for a, b in pairs
-        if a.get("outcome") != _NOT_RUN and b.get("outcome") != _NOT_RUN
+        if a.get("outcome") != _REFUSED and b.get("outcome") != _REFUSED
     ]
     rates = (
         _Rate("converged", ran, lambda r: r.get("outcome") == "converged"),
@@ -316,10 +317,10 @@ def CompareSweeps(
         only_in_a=tuple(sorted(by_a.keys() - by_b.keys())),
         only_in_b=tuple(sorted(by_b.keys() - by_a.keys())),
         refused_a=tuple(
-            a["task"] for a, _ in pairs if a.get("outcome") == _NOT_RUN
+            a["task"] for a, _ in pairs if a.get("outcome") == _REFUSED
         ),
         refused_b=tuple(
-            b["task"] for _, b in pairs if b.get("outcome") == _NOT_RUN
+            b["task"] for _, b in pairs if b.get("outcome") == _REFUSED
         ),
         settings=settings,
         rates=rates,
@@ -407,16 +408,17 @@ def ComparisonMarkdown(comparison: SweepComparison) -> str:
                 [
                     q.label,
                     q.n,
-                    _G(q.median_a),
-                    _G(q.median_b),
-                    _G(q.median_difference),
-                    _G(q.median_change),
+                    q.median_a,
+                    q.median_b,
+                    q.median_difference,
+                    q.median_change,
                     q.num_equal,
                     _P(q.p_value),
                 ]
                 for q in c.quantities
             ],
             markdown=True,
+            float_format=".3g",
         ),
         "",
         f"## Tasks whose outcome changed ({len(c.changed)})",
@@ -557,9 +559,11 @@ def _TaskNumber(value) -> int | None:
 # ---- the same tasks ----------------------------------------------------------
 
 
-def _CheckSameTasks(rows_a, rows_b, label_a, label_b) -> tuple[str, ...]:
+def _CheckSameTasks(pairs, label_a, label_b) -> tuple[str, ...]:
     """The settings that differ; raises if the tasks differ (see the module
-    docstring). rows_a[i] and rows_b[i] are the same task number."""
+    docstring). pairs: (A's row, B's row) of each shared task."""
+    rows_a = [a for a, _ in pairs]
+    rows_b = [b for _, b in pairs]
     keys = sorted({k for r in rows_a + rows_b for k in r if k.startswith("p:")})
     settings = []
     for key in keys:
@@ -581,7 +585,7 @@ def _CheckSameTasks(rows_a, rows_b, label_a, label_b) -> tuple[str, ...]:
                 f"{key[2:]} is sampled in {where} only: the sweeps did not "
                 "sample the same tasks. " + _SAME_TASKS_HINT
             )
-        for row_a, row_b in zip(rows_a, rows_b, strict=True):
+        for row_a, row_b in pairs:
             x, y = row_a.get(key), row_b.get(key)
             # A task refused at sampling keeps only what was drawn so far.
             if x is not None and y is not None and not _Same(x, y):
@@ -679,10 +683,6 @@ def _Changed(a, b) -> ChangedTask:
 # ---- formatting --------------------------------------------------------------
 
 
-def _Span(rows: dict) -> str:
-    return _List(rows) if len(rows) < 8 else f"{min(rows)}-{max(rows)}"
-
-
 def _List(tasks) -> str:
     """Task numbers with runs as ranges: ``3 5-9 12``."""
     parts, tasks = [], sorted(tasks)
@@ -702,12 +702,9 @@ def _Text(value) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
-def _G(x) -> str:
-    return "" if x is None else f"{x:.3g}"
-
-
-def _P(p) -> str:
-    return "" if p is None else f"{p:.2g}"
+def _P(p) -> str | None:
+    # Two digits of a p-value; None stays None, FormatTable's "-".
+    return None if p is None else f"{p:.2g}"
 
 
 def _YesNo(x) -> str:
