@@ -20,14 +20,9 @@ in ONE invocation, alternating subprocesses of
   in the loop, so the plant's work per step is the loop's (a moving,
   bending rod costs the solver more than a still one),
 
-- ``scipy`` (when numba is installed): this checkout's loop again with
-  its compiled kernels switched off (``DRAKE_SHAPESERVO_COMPILED=0``,
-  perception/compiled.py): what they buy, and that both loops end on the
-  same feature, bit for bit,
-
 each with PYTHONPATH set to its checkout, ``--repeats`` times in the order
-new, old, station, replay, scipy (reversed on every other round, so that
-no side always runs first after another). Every subprocess simulates the
+new, old, station (reversed on every other round, so that neither side
+always runs first after the other). Every subprocess simulates the
 scenario (default paper_bend, its default settings: camera 848x480 at
 30 Hz, 2 ms plant steps) for ``--duration`` simulated seconds (default the
 scenario's own duration, 15 s) and reports its real-time factor
@@ -54,7 +49,6 @@ Run: python benchmarks/loop_benchmark.py [--json] [--repeats 3]
 """
 
 import argparse
-import importlib.util
 import json
 import os
 import subprocess
@@ -68,8 +62,6 @@ _NEW_ROOT = Path(__file__).resolve().parent.parent
 _DEFAULT_BASE = Path("/tmp/base")
 _BASE_COMMIT = "cd2e6fa"
 _SETTLE = 0.2  # s simulated by the station before timing.
-# perception/compiled.py's switch (the environment variable it reads).
-_COMPILED_SWITCH = "DRAKE_SHAPESERVO_COMPILED"
 
 
 def _LoopRtf(scenario_name: str, duration: float | None) -> dict:
@@ -229,10 +221,9 @@ def _Worker(args) -> int:
     return 0
 
 
-def _RunWorker(kind: str, root: Path, args, extra_env=None) -> dict:
-    """Runs one measurement in a fresh interpreter on checkout ``root``
-    (with ``extra_env`` set in its environment)."""
-    env = dict(os.environ, **(extra_env or {}))
+def _RunWorker(kind: str, root: Path, args) -> dict:
+    """Runs one measurement in a fresh interpreter on checkout ``root``."""
+    env = dict(os.environ)
     env["PYTHONPATH"] = str(root)
     env.setdefault("LP_NUM_THREADS", "0")
     env.setdefault("MPLBACKEND", "Agg")
@@ -268,18 +259,15 @@ def _Measure(args) -> dict:
             f"no checkout at {base}: make one with `git worktree add "
             f"--detach {base} {_BASE_COMMIT}` or pass --base."
         )
-    runs = [("new", "loop", _NEW_ROOT, {}), ("old", "loop", base, {})]
-    runs.append(("station", "station", _NEW_ROOT, {}))
-    runs.append(("replay", "replay", _NEW_ROOT, {}))
-    if importlib.util.find_spec("numba") is not None:
-        # This checkout's loop without its compiled kernels: what they buy.
-        runs.append(("scipy", "loop", _NEW_ROOT, {_COMPILED_SWITCH: "0"}))
+    runs = [("new", "loop", _NEW_ROOT), ("old", "loop", base)]
+    runs.append(("station", "station", _NEW_ROOT))
+    runs.append(("replay", "replay", _NEW_ROOT))
     rounds = []
     for r in range(args.repeats):
         order = runs if r % 2 == 0 else runs[::-1]
         row = {}
-        for name, kind, root, extra_env in order:
-            row[name] = _RunWorker(kind, root, args, extra_env)
+        for name, kind, root in order:
+            row[name] = _RunWorker(kind, root, args)
             if not args.json:
                 print(
                     f"  round {r + 1}: {name:7s} RTF {row[name]['rtf']:.3f}",
@@ -289,17 +277,8 @@ def _Measure(args) -> dict:
         rounds.append(row)
     median = {
         name: float(np.median([row[name]["rtf"] for row in rounds]))
-        for name, _, _, _ in runs
+        for name, _, _ in runs
     }
-    compiled = {}
-    if "scipy" in median:
-        compiled = {
-            "speedup_compiled_vs_scipy": median["new"] / median["scipy"],
-            "loop_vs_replay_scipy": median["scipy"] / median["replay"],
-            # The kernels change no result: both loops end on the same y.
-            "same_y_end_compiled_and_scipy": rounds[-1]["new"]["y_end"]
-            == rounds[-1]["scipy"]["y_end"],
-        }
     return {
         "scenario": args.scenario,
         "duration_s": args.duration,
@@ -322,7 +301,6 @@ def _Measure(args) -> dict:
             for row in rounds
         ],
         "y_end": {k: rounds[-1][k].get("y_end") for k in ("new", "old")},
-        **compiled,
     }
 
 
@@ -355,20 +333,6 @@ def _PrintReport(result: dict) -> None:
             f"replay {row['rtf']['replay']:.3f} -> {row['speedup']:.2f}x, "
             f"loop/station {row['loop_vs_station']:.3f}, loop/replay "
             f"{row['loop_vs_replay']:.3f}"
-            + (
-                f"; without the compiled kernels {row['rtf']['scipy']:.3f}"
-                if "scipy" in row["rtf"]
-                else ""
-            )
-        )
-    if "speedup_compiled_vs_scipy" in result:
-        print(
-            "  compiled kernels (numba): the loop "
-            f"{result['speedup_compiled_vs_scipy']:.2f}x as fast as with "
-            f"scipy's (median RTF {m['scipy']:.3f}, "
-            f"{result['loop_vs_replay_scipy']:.3f} of the replaying "
-            "station); the same final feature: "
-            f"{result['same_y_end_compiled_and_scipy']}"
         )
 
 

@@ -35,8 +35,7 @@ The pipeline (RodCloudExtractor.Extract), cheapest cuts first:
    same input gives the same output).
 7. **Outlier removal** (statistical: mean distance to the k nearest
    neighbours; or radius: minimum neighbour count), with
-   scipy.spatial.cKDTree, or the same search compiled (perception.compiled,
-   when numba is installed). It runs late so that its cost is bounded by
+   scipy.spatial.cKDTree. It runs late so that its cost is bounded by
    ``max_points``.
 8. Optional **cluster pruning**: points are linked when closer than
    ``cluster_radius``; connected clusters holding less than
@@ -58,7 +57,6 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from drake_shapeservo.perception import compiled
 from drake_shapeservo.perception.known_geometry import (
     EllipsoidBoundingBox,
     InEllipsoid,
@@ -310,14 +308,7 @@ def NearestNeighbours(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(distances, indices), each (N, min(k, N - 1) + 1): every point's
     nearest points, itself first. One query serves both the statistical
-    filter and the cluster pruning.
-
-    With numba installed, the compiled search of perception.compiled
-    (the same distances and neighbours to the bit, in about half the
-    time); else, or with ``DRAKE_SHAPESERVO_COMPILED=0``, scipy's cKDTree.
-    """
-    if compiled.Enabled():
-        return compiled.NearestNeighbours(points, k)
+    filter and the cluster pruning."""
     n = len(points)
     return cKDTree(points).query(points, k=min(k, max(n - 1, 0)) + 1)
 
@@ -385,9 +376,6 @@ def LargeClusters(
         neighbours if neighbours is not None else NearestNeighbours(points, 6)
     )
     linked = distances[:, 1:] < radius
-    if compiled.Enabled():
-        sizes = compiled.ComponentSizes(indices[:, 1:], linked)
-        return sizes >= min_fraction * len(points)
     # The graph in CSR form straight from the table (row i: the linked
     # neighbours of point i, in table order), float64 as csgraph wants it:
     # no COO -> CSR sort and no dtype conversion.
@@ -440,7 +428,6 @@ class RodCloudExtractor:
         """
         self._params = dataclasses.replace(config.filters)
         self._params.Validate()
-        compiled.Warm()  # Not in the first frame's time.
         self._intrinsics = intrinsics
         self._p_WF = _Vec3(p_WF, "p_WF")
         self._auto_box = not config.HasBox()
