@@ -4,8 +4,10 @@
 the loop's, with cProfile, which sees Drake's C++ as one opaque call
 (``Simulator.AdvanceTo``, the camera's ``Eval``). This script samples the
 whole process, C++ and Python alike, with ``perf record -g`` while one
-closed-loop run simulates (set-up excluded: perf attaches after the
-Diagram is built), and prints each part's share of the samples:
+closed-loop run simulates (set-up excluded: perf runs the loop as its
+child with its events off, and the child switches them on through perf's
+control FIFO once the Diagram is built), and prints each part's share of
+the samples:
 
 - the plant step (``MultibodyPlant::CalcStepDiscrete``, inclusive), and in
   it the free-motion velocities (articulated-body algorithm), the SAP
@@ -22,18 +24,19 @@ Diagram is built), and prints each part's share of the samples:
 
 Inclusive shares overlap their indented parts; the self-time rows do not
 overlap each other but do overlap the inclusive ones. Needs ``perf``
-(linux-tools) and permission to profile one's own processes
-(``/proc/sys/kernel/perf_event_paranoid`` <= 2)::
+(Debian's linux-perf, 5.9 or newer for ``--control``) and permission to
+profile one's own processes (``/proc/sys/kernel/perf_event_paranoid``
+<= 2)::
 
     python benchmarks/native_profile.py [--scenario paper_bend]
         [--duration 4] [--frequency 999]
 """
 
 import argparse
+import json
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -144,12 +147,40 @@ def _Report(data: Path, *args: str) -> str:
     ).stdout
 
 
+def _Child(args) -> int:
+    """Under perf: builds the loop with perf's events off, then switches
+    them on (perf's control FIFO) for the simulation only."""
+    from drake_shapeservo.closed_loop.build import BuildClosedLoop
+    from drake_shapeservo.closed_loop.simulate import SimulateClosedLoop
+    from drake_shapeservo.scenario import LoadScenario
+
+    loop = BuildClosedLoop(LoadScenario(args.scenario))
+    with open(args.control, "w") as control, open(args.ack) as ack:
+
+        def Tell(command: str) -> None:
+            control.write(command + "\n")
+            control.flush()
+            ack.readline()  # perf's "ack": the events are switched.
+
+        Tell("enable")
+        cpu = time.process_time()
+        SimulateClosedLoop(loop, duration=args.duration, progress=False)
+        cpu = time.process_time() - cpu
+        Tell("disable")
+    print(json.dumps({"cpu_s": cpu}))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="paper_bend")
     parser.add_argument("--duration", type=float, default=4.0)
     parser.add_argument("--frequency", type=int, default=999)
+    parser.add_argument("--control", help=argparse.SUPPRESS)
+    parser.add_argument("--ack", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.control:
+        return _Child(args)
     if shutil.which("perf") is None:
         print(
             "native_profile.py needs Linux perf on PATH (Debian: apt install "
@@ -157,33 +188,31 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 2
-    from drake_shapeservo.closed_loop.build import BuildClosedLoop
-    from drake_shapeservo.closed_loop.simulate import SimulateClosedLoop
-    from drake_shapeservo.scenario import LoadScenario
-
-    loop = BuildClosedLoop(LoadScenario(args.scenario))
     with tempfile.TemporaryDirectory() as tmp:
-        data = Path(tmp) / "perf.data"
-        recorder = subprocess.Popen(
-            ["perf", "record", "-F", str(args.frequency), "-g",
-             "-p", str(os.getpid()), "-o", str(data)],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+        data, control, ack = (Path(tmp) / n for n in ("data", "ctl", "ack"))
+        os.mkfifo(control)
+        os.mkfifo(ack)
+        # perf runs the loop as its child (no attaching to another process:
+        # that needs ptrace rights), its events off until the child, set
+        # up, switches them on.
+        done = subprocess.run(
+            ["perf", "record", "-F", str(args.frequency), "-g", "-D", "-1",
+             f"--control=fifo:{control},{ack}", "-o", str(data), "--",
+             sys.executable, __file__, "--scenario", args.scenario,
+             "--duration", str(args.duration),
+             "--control", str(control), "--ack", str(ack)],
+            capture_output=True,
             text=True,
         )  # fmt: skip
-        time.sleep(1.0)  # perf attaches.
-        if recorder.poll() is not None:
+        lines = [x for x in done.stdout.splitlines() if x.startswith("{")]
+        if done.returncode != 0 or not lines:
             print(
-                "perf record could not attach: "
-                f"{recorder.stderr.read().strip()}",
+                f"perf record failed ({done.returncode}): "
+                f"{done.stderr.strip()[-2000:]}",
                 file=sys.stderr,
             )
             return 2
-        cpu = time.process_time()
-        SimulateClosedLoop(loop, duration=args.duration, progress=False)
-        cpu = time.process_time() - cpu
-        recorder.send_signal(signal.SIGINT)
-        recorder.wait()
+        cpu = json.loads(lines[-1])["cpu_s"]
         symbols = ParseReport(
             _Report(data, "--children", "--sort", "sym"), children=True
         )
