@@ -24,7 +24,7 @@ the samples:
 
 Inclusive shares overlap their indented parts; the self-time rows do not
 overlap each other but do overlap the inclusive ones. Needs ``perf``
-(Debian's linux-perf, 5.9 or newer for ``--control``) and permission to
+(Debian's linux-perf, 5.10 or newer for ``--control=fifo:``) and permission to
 profile one's own processes (``/proc/sys/kernel/perf_event_paranoid``
 <= 2)::
 
@@ -37,6 +37,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -93,16 +94,29 @@ SELF_BY_OBJECT = (
     ("Drake (libdrake.so, self)", ("libdrake",)),
 )
 
+# The profiled child's whole run, set-up included, may take this long [s].
+_TIMEOUT_S = 1800.0
+
 _ROW = re.compile(r"^\s*([0-9.]+)%\s+(?:([0-9.]+)%\s+)?(.*\S)\s*$")
 
 
-def ParseReport(text: str, *, children: bool) -> list[tuple[float, str]]:
-    """(percent, name) per row of ``perf report --stdio -g none`` output.
+def ParseReport(
+    text: str, *, children: bool, counts: bool = False
+) -> list[tuple[float, str]]:
+    """The rows of a ``perf report --stdio -g none`` output.
 
-    With ``children`` the report has two percentage columns (children,
-    self) and the first is returned. Comment lines (``#``) and blank lines
-    are skipped; a row's name is everything after its percentages, with
-    perf's ``[.] `` / ``[k] `` marker removed.
+    Args:
+        text: the report.
+        children: whether it is a ``--children`` report, whose rows have
+            two percentage columns (children, self); rows with one are
+            then skipped.
+        counts: whether it has a sample-count column after the
+            percentages (``-n``), which is then dropped from the name.
+
+    Returns:
+        (percent of the samples, name) per row: the first percentage, and
+        everything after the percentages with perf's ``[.] `` / ``[k] ``
+        marker removed. Comment (``#``) and blank lines are skipped.
     """
     rows = []
     for line in text.splitlines():
@@ -113,29 +127,65 @@ def ParseReport(text: str, *, children: bool) -> list[tuple[float, str]]:
             continue
         if children and match.group(2) is None:
             continue
-        name = re.sub(r"^\[[.k]\]\s+", "", match.group(3))
+        name = match.group(3)
+        if counts:
+            name = re.sub(r"^[0-9]+\s+", "", name)
+        name = re.sub(r"^\[[.k]\]\s+", "", name)
         rows.append((float(match.group(1)), name))
     return rows
 
 
-def InclusiveShares(rows, patterns=INCLUSIVE) -> list[tuple[str, float, bool]]:
-    """Each pattern's largest inclusive share [%] among matching symbols
-    (a symbol's children total; the largest, because a function that calls
-    itself or has several instantiations appears more than once)."""
+def InclusiveShares(
+    rows: list[tuple[float, str]], patterns=INCLUSIVE
+) -> list[tuple[str, float | None, bool]]:
+    """Each pattern's inclusive share of the samples.
+
+    Args:
+        rows: ParseReport of a ``--children --sort sym`` report.
+        patterns: (label, symbol substring, indented) triples.
+
+    Returns:
+        (label, share [%] or None, indented) per pattern: the largest
+        children total among the symbols containing the substring (the
+        largest: a function that calls itself, or has several
+        instantiations, appears more than once); None if no symbol does
+        (renamed or inlined in another Drake).
+    """
     out = []
     for label, needle, indented in patterns:
         shares = [p for p, name in rows if needle in name]
-        out.append((label, max(shares, default=0.0), indented))
+        out.append((label, max(shares) if shares else None, indented))
     return out
 
 
-def SelfShares(rows, groups=SELF_BY_OBJECT) -> list[tuple[str, float]]:
-    """Each group's summed self share [%] over the shared objects whose
-    names contain one of its substrings."""
+def SelfShares(
+    rows: list[tuple[float, str]], groups=SELF_BY_OBJECT
+) -> list[tuple[str, float]]:
+    """Each group's self share of the samples.
+
+    Args:
+        rows: ParseReport of a ``--no-children --sort dso`` report.
+        groups: (label, shared-object name substrings) pairs.
+
+    Returns:
+        (label, share [%]) per group: the sum over the shared objects
+        whose names contain one of its substrings (0 if none ran).
+    """
     return [
         (label, sum(p for p, name in rows if any(s in name for s in needles)))
         for label, needles in groups
     ]
+
+
+def SampleCount(text: str) -> int:
+    """The samples of a ``perf report --stdio -n -g none --sort dso``
+    output: the sum of its rows' sample-count column."""
+    total = 0
+    for line in text.splitlines():
+        match = re.match(r"^\s*[0-9.]+%\s+([0-9]+)\s+\S", line)
+        if match is not None:
+            total += int(match.group(1))
+    return total
 
 
 def _Report(data: Path, *args: str) -> str:
@@ -174,11 +224,20 @@ def _Child(args) -> int:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="paper_bend")
-    parser.add_argument("--duration", type=float, default=4.0)
-    parser.add_argument("--frequency", type=int, default=999)
+    parser.add_argument(
+        "--duration", type=float, default=4.0, help="simulated s (> 0)"
+    )
+    parser.add_argument(
+        "--frequency", type=int, default=999, help="samples per CPU s [Hz]"
+    )
+    # perf's control and ack FIFOs: given to the child perf runs.
     parser.add_argument("--control", help=argparse.SUPPRESS)
     parser.add_argument("--ack", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if not args.duration > 0 or args.frequency <= 0:
+        parser.error("--duration and --frequency must be > 0")
+    if (args.control is None) != (args.ack is None):
+        parser.error("--control and --ack go together (perf's FIFOs)")
     if args.control:
         return _Child(args)
     if shutil.which("perf") is None:
@@ -195,20 +254,32 @@ def main(argv=None) -> int:
         # perf runs the loop as its child (no attaching to another process:
         # that needs ptrace rights), its events off until the child, set
         # up, switches them on.
-        done = subprocess.run(
+        recorder = subprocess.Popen(
             ["perf", "record", "-F", str(args.frequency), "-g", "-D", "-1",
              f"--control=fifo:{control},{ack}", "-o", str(data), "--",
              sys.executable, __file__, "--scenario", args.scenario,
              "--duration", str(args.duration),
              "--control", str(control), "--ack", str(ack)],
-            capture_output=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
             text=True,
+            start_new_session=True,  # perf and the loop: one group to kill.
         )  # fmt: skip
-        lines = [x for x in done.stdout.splitlines() if x.startswith("{")]
-        if done.returncode != 0 or not lines:
+        try:
+            stdout, stderr = recorder.communicate(timeout=_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            os.killpg(recorder.pid, signal.SIGKILL)
+            recorder.communicate()
             print(
-                f"perf record failed ({done.returncode}): "
-                f"{done.stderr.strip()[-2000:]}",
+                f"perf record did not finish within {_TIMEOUT_S:g} s; stopped.",
+                file=sys.stderr,
+            )
+            return 2
+        lines = [x for x in stdout.splitlines() if x.startswith("{")]
+        if recorder.returncode != 0 or not lines:
+            print(
+                f"perf record failed ({recorder.returncode}): "
+                f"{stderr.strip()[-2000:]}",
                 file=sys.stderr,
             )
             return 2
@@ -216,17 +287,19 @@ def main(argv=None) -> int:
         symbols = ParseReport(
             _Report(data, "--children", "--sort", "sym"), children=True
         )
-        objects = ParseReport(
-            _Report(data, "--no-children", "--sort", "dso"), children=False
-        )
+        by_object = _Report(data, "--no-children", "-n", "--sort", "dso")
+        objects = ParseReport(by_object, children=False, counts=True)
+        samples = SampleCount(by_object)
     print(
         f"native profile: {args.scenario}, {args.duration:g} s simulated, "
         f"{cpu / args.duration:.3f} CPU s per simulated s under perf at "
-        f"{args.frequency} Hz; load {os.getloadavg()[0]:.2f}"
+        f"{args.frequency} Hz; {samples} samples over {cpu:.2f} CPU s; "
+        f"load {os.getloadavg()[0]:.2f}"
     )
     print(f"{'inclusive (C++ call trees)':<42} {'share':>6}")
     for label, share, indented in InclusiveShares(symbols):
-        print(f"{('  ' if indented else '') + label:<42} {share:5.1f}%")
+        shown = "not found" if share is None else f"{share:5.1f}%"
+        print(f"{('  ' if indented else '') + label:<42} {shown:>6}")
     print(f"{'self, by where the samples land':<42} {'share':>6}")
     for label, share in SelfShares(objects):
         print(f"{label:<42} {share:5.1f}%")
