@@ -1,11 +1,11 @@
 """Tests of ``drake-shapeservo fit`` (drake_shapeservo/cli/fit.py)."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 from cli_testing import AssertOneLineError, RunJson, RunMain
+from script_modules import LoadScript
 
 from drake_shapeservo.common.choices import ARC_FIT_LOSSES
 from drake_shapeservo.perception.arc_fit import FitArc
@@ -34,11 +34,7 @@ def _AssertMatchesFit(result, fit, num_points):
 
 def test_sample_cloud_is_small_and_reproducible():
     assert _SAMPLE.stat().st_size < 100_000
-    spec = importlib.util.spec_from_file_location(
-        "make_sample_cloud", _REPO / "examples" / "make_sample_cloud.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = LoadScript(_REPO / "examples" / "make_sample_cloud.py")
     points, y_true = module.MakeSampleCloud()
     committed = np.load(_SAMPLE)
     assert committed.dtype == np.float32

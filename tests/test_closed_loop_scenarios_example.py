@@ -1,11 +1,11 @@
 """examples/closed_loop_scenarios.py: its table's outcome column."""
 
-import importlib.util
 import sys
 import types
 from pathlib import Path
 
 import pytest
+from script_modules import LoadScript
 
 from drake_shapeservo.targets.shapes import TargetError
 
@@ -15,10 +15,7 @@ _FILE = _EXAMPLES / "closed_loop_scenarios.py"
 
 @pytest.fixture(scope="module")
 def example():
-    spec = importlib.util.spec_from_file_location("example", _FILE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return LoadScript(_FILE, "example")
 
 
 def _Metrics(outcome: str, conv) -> dict:

@@ -1,7 +1,6 @@
 """benchmarks/native_profile.py: perf's report parsed into the loop's parts,
 on report text in perf's format, and one real profile where perf can run."""
 
-import importlib.util
 import os
 import re
 import shutil
@@ -10,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from script_modules import LoadScript
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "native_profile.py"
@@ -49,10 +49,7 @@ OBJECTS = f"""\
 
 @pytest.fixture(scope="module")
 def profile():
-    spec = importlib.util.spec_from_file_location("native_profile", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return LoadScript(SCRIPT)
 
 
 def test_report_rows_keep_the_first_share_and_drop_perfs_marker(profile):

@@ -2,13 +2,13 @@
 two short paper_bend tasks in real child processes, and its statistics on
 synthetic times."""
 
-import importlib.util
 import json
 import os
 import shutil
 from pathlib import Path
 
 import pytest
+from script_modules import LoadScript
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "setup_benchmark.py"
@@ -24,10 +24,7 @@ vary:
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("setup_benchmark", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return LoadScript(SCRIPT)
 
 
 @pytest.fixture

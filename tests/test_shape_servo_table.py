@@ -1,12 +1,12 @@
 """benchmarks/shape_servo_table.py on small synthetic sweep records."""
 
 import csv
-import importlib.util
 import io
 import json
 from pathlib import Path
 
 import pytest
+from script_modules import LoadScript
 
 SCRIPT = (
     Path(__file__).resolve().parents[1] / "benchmarks" / "shape_servo_table.py"
@@ -15,10 +15,7 @@ SCRIPT = (
 
 @pytest.fixture(scope="module")
 def table():
-    spec = importlib.util.spec_from_file_location("shape_servo_table", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return LoadScript(SCRIPT)
 
 
 def _Record(task, outcome="converged", error=0.001, time=2.0):
