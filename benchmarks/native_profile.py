@@ -100,6 +100,16 @@ _TIMEOUT_S = 1800.0
 _ROW = re.compile(r"^\s*([0-9.]+)%\s+(?:([0-9.]+)%\s+)?(.*\S)\s*$")
 
 
+def _Rows(text: str):
+    """The regex matches (_ROW) of a perf report's rows: comment (``#``),
+    blank and other lines skipped."""
+    for line in text.splitlines():
+        if line.strip() and not line.lstrip().startswith("#"):
+            match = _ROW.match(line)
+            if match is not None:
+                yield match
+
+
 def ParseReport(
     text: str, *, children: bool, counts: bool = False
 ) -> list[tuple[float, str]]:
@@ -119,12 +129,7 @@ def ParseReport(
         marker removed. Comment (``#``) and blank lines are skipped.
     """
     rows = []
-    for line in text.splitlines():
-        if not line.strip() or line.lstrip().startswith("#"):
-            continue
-        match = _ROW.match(line)
-        if match is None:
-            continue
+    for match in _Rows(text):
         if children and match.group(2) is None:
             continue
         name = match.group(3)
@@ -181,10 +186,10 @@ def SampleCount(text: str) -> int:
     """The samples of a ``perf report --stdio -n -g none --sort dso``
     output: the sum of its rows' sample-count column."""
     total = 0
-    for line in text.splitlines():
-        match = re.match(r"^\s*[0-9.]+%\s+([0-9]+)\s+\S", line)
-        if match is not None:
-            total += int(match.group(1))
+    for match in _Rows(text):
+        count = re.match(r"[0-9]+\s", match.group(3))
+        if count is not None:
+            total += int(count.group(0))
     return total
 
 
